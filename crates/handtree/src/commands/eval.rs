@@ -1,0 +1,87 @@
+//! `handtree eval`: the field's protocol on result files, with a table, JSON and figures.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use handtree_core::Dataset;
+use handtree_eval::{JointSubset, Prediction, evaluate};
+
+use crate::shared_data::shared_data_dir;
+
+/// Arguments of `handtree eval`.
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// Dataset: camera and joint layout of the files (nyu, icvl, msra).
+    #[arg(long)]
+    dataset: Dataset,
+    /// Ground-truth file (uvd). Default: the dataset's test ground truth in ../shared/data.
+    #[arg(long)]
+    gt: Option<PathBuf>,
+    /// A prediction file, `FILE` or `NAME=FILE`; repeat for several methods.
+    /// Default: every published result file in ../shared/data/<dataset>/results.
+    #[arg(long = "pred", value_name = "[NAME=]FILE")]
+    preds: Vec<String>,
+    /// Joints to score: all, or paper11 (the paper's 11 NYU joints).
+    #[arg(long, default_value = "all")]
+    joints: JointSubset,
+    /// Output folder for evaluation.json, table.txt and the PNG figures.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+/// Runs `handtree eval`.
+pub fn run(args: EvalArgs) -> Result<()> {
+    let dataset = args.dataset;
+    let gt = match args.gt {
+        Some(gt) => gt,
+        None => default_ground_truth(dataset)?,
+    };
+    let preds: Vec<Prediction> = if args.preds.is_empty() {
+        default_predictions(dataset)?
+    } else {
+        args.preds.iter().map(|a| Prediction::from_arg(a)).collect()
+    };
+    let eval = evaluate(dataset, &gt, &preds, args.joints)?;
+    print!("{}", eval.table());
+    let out = args.out.unwrap_or_else(|| PathBuf::from("out").join(format!("eval-{dataset}")));
+    let written = eval.write_report(&out)?;
+    println!("wrote {} files to {}", written.len(), out.display());
+    Ok(())
+}
+
+fn dataset_dir(dataset: Dataset) -> Result<PathBuf> {
+    let shared = shared_data_dir()
+        .context("no --gt/--pred given and no ../shared/data found (set HANDTREE_SHARED_DATA)")?;
+    Ok(shared.join(dataset.name()))
+}
+
+fn default_ground_truth(dataset: Dataset) -> Result<PathBuf> {
+    let path = dataset_dir(dataset)?.join(format!("{dataset}_test_groundtruth_label.txt"));
+    if !path.is_file() {
+        bail!("{}: default ground truth not found; pass --gt", path.display());
+    }
+    Ok(path)
+}
+
+fn default_predictions(dataset: Dataset) -> Result<Vec<Prediction>> {
+    let dir = dataset_dir(dataset)?.join("results");
+    let mut files =
+        list_txt(&dir).with_context(|| format!("{}: cannot list results; pass --pred", dir.display()))?;
+    files.sort();
+    if files.is_empty() {
+        bail!("{}: no result files; pass --pred", dir.display());
+    }
+    Ok(files.iter().map(|p| Prediction::from_arg(&p.to_string_lossy())).collect())
+}
+
+fn list_txt(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(dir)? {
+        let path = entry?.path();
+        if path.extension().is_some_and(|e| e == "txt") {
+            out.push(path);
+        }
+    }
+    Ok(out)
+}

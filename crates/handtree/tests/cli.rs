@@ -1,0 +1,164 @@
+//! The `handtree` binary end to end: outputs, exit codes and messages on bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn shared_nyu() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/nyu")
+}
+
+fn gt() -> PathBuf {
+    shared_nyu().join("nyu_test_groundtruth_label.txt")
+}
+
+fn handtree(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_handtree")).args(args).output().expect("binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// The ground truth with line `line` (1-based) replaced by `f(line)`, or removed if `None`.
+fn corrupt_gt(dir: &Path, name: &str, line: usize, f: impl Fn(&str) -> Option<String>) -> PathBuf {
+    let text = std::fs::read_to_string(gt()).unwrap();
+    let mut out = String::new();
+    for (i, l) in text.lines().enumerate() {
+        let new = if i + 1 == line { f(l) } else { Some(l.to_string()) };
+        if let Some(new) = new {
+            out.push_str(&new);
+            out.push('\n');
+        }
+    }
+    let path = dir.join(name);
+    std::fs::write(&path, out).unwrap();
+    path
+}
+
+/// Runs eval with one prediction file and expects exit code 2, a message containing every
+/// `needle`, and no output folder.
+fn expect_rejected(pred: &Path, needles: &[&str]) {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("report");
+    let o = handtree(&[
+        "eval",
+        "--dataset",
+        "nyu",
+        "--gt",
+        gt().to_str().unwrap(),
+        "--pred",
+        pred.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "stderr: {err}");
+    for n in needles {
+        assert!(err.contains(n), "{n:?} not in {err:?}");
+    }
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(!out.exists(), "partial output left behind");
+}
+
+#[test]
+fn eval_writes_table_json_and_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("report");
+    let dpp = shared_nyu().join("results/ICCVW17_NYU_DeepPrior++.txt");
+    let pose_ren = shared_nyu().join("results/NEUCOM18_NYU_Pose_REN.txt");
+    let o = handtree(&[
+        "eval",
+        "--dataset",
+        "nyu",
+        "--gt",
+        gt().to_str().unwrap(),
+        "--pred",
+        &format!("DPP={}", dpp.display()),
+        "--pred",
+        pose_ren.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(table.contains("DPP") && table.contains("12.238") && table.contains("44.7%"), "{table}");
+    assert!(table.contains("Pose-REN") && table.contains("11.811"), "{table}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("evaluation.json")).unwrap()).unwrap();
+    let methods = json["methods"].as_array().unwrap();
+    assert_eq!(methods[0]["name"], "DPP");
+    assert_eq!(methods[0]["success_max"].as_array().unwrap().len(), 81);
+    assert_eq!(methods[0]["per_joint_mean_mm"].as_array().unwrap().len(), 14);
+    for png in ["success_max.png", "success_mean.png", "per_joint.png"] {
+        let bytes = std::fs::read(out.join(png)).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{png}");
+    }
+}
+
+#[test]
+fn eval_defaults_to_the_shared_results() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("report");
+    let o = handtree(&["eval", "--dataset", "nyu", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(table.lines().filter(|l| l.ends_with('%')).count(), 12, "{table}");
+    assert!(table.contains("V2V-PoseNet") && table.contains("8.419"), "{table}");
+}
+
+/// `line` with its value number `k` (0-based) replaced by `new`.
+fn replace_value(line: &str, k: usize, new: &str) -> String {
+    let mut v: Vec<&str> = line.split_whitespace().collect();
+    v[k] = new;
+    v.join(" ")
+}
+
+#[test]
+fn wrong_value_count_names_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = corrupt_gt(dir.path(), "short.txt", 17, |l| {
+        let v: Vec<&str> = l.split_whitespace().collect();
+        Some(v[..41].join(" "))
+    });
+    expect_rejected(&p, &["short.txt:17:", "expected 42 values (14 joints x 3), found 41"]);
+}
+
+#[test]
+fn non_number_names_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = corrupt_gt(dir.path(), "word.txt", 5, |l| Some(replace_value(l, 1, "abc")));
+    expect_rejected(&p, &["word.txt:5:", "value 2 \"abc\" is not a number"]);
+}
+
+#[test]
+fn nan_and_inf_are_rejected() {
+    let dir = tempfile::tempdir().unwrap();
+    for (name, bad) in [("nan.txt", "nan"), ("inf.txt", "inf"), ("neg_inf.txt", "-inf")] {
+        let p = corrupt_gt(dir.path(), name, 3, |l| Some(replace_value(l, 4, bad)));
+        expect_rejected(&p, &[&format!("{name}:3:"), "value 5 is", "must be finite"]);
+    }
+}
+
+#[test]
+fn frame_count_mismatch_is_rejected() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = corrupt_gt(dir.path(), "fewer.txt", 100, |_| None);
+    expect_rejected(&p, &["fewer.txt: 8251 frames", "has 8252"]);
+}
+
+#[test]
+fn empty_and_missing_files_are_rejected() {
+    let dir = tempfile::tempdir().unwrap();
+    let empty = dir.path().join("empty.txt");
+    std::fs::write(&empty, "").unwrap();
+    expect_rejected(&empty, &["empty.txt: the file is empty"]);
+    let missing = dir.path().join("missing.txt");
+    expect_rejected(&missing, &["missing.txt: cannot read"]);
+}
+
+#[test]
+fn unknown_dataset_is_rejected() {
+    let o = handtree(&["eval", "--dataset", "hands2017", "--gt", "x", "--pred", "y"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("unknown dataset \"hands2017\""), "{}", stderr(&o));
+}
