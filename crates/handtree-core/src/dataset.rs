@@ -7,6 +7,7 @@ use std::fmt;
 use std::str::FromStr;
 
 use crate::camera::CameraIntrinsics;
+use crate::skeleton::Finger;
 
 /// A public depth hand-pose dataset.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -26,10 +27,22 @@ pub struct EvalJoint {
     pub name: &'static str,
     /// The short label of the field's per-joint figures, e.g. `P1`.
     pub short: &'static str,
+    /// The finger the joint is on (`None`: wrist or palm), for colouring drawings.
+    pub finger: Option<Finger>,
 }
 
+/// An evaluation joint; its finger is read off its name's prefix.
 const fn j(name: &'static str, short: &'static str) -> EvalJoint {
-    EvalJoint { name, short }
+    let b = name.as_bytes();
+    let finger = match (b[0], b[1]) {
+        (b't', _) => Some(Finger::Thumb),
+        (b'i', _) => Some(Finger::Index),
+        (b'm', _) => Some(Finger::Middle),
+        (b'r', _) => Some(Finger::Ring),
+        (b'p', b'i') => Some(Finger::Pinky),
+        _ => None,
+    };
+    EvalJoint { name, short, finger }
 }
 
 /// NYU's 14 evaluation joints: NYU 36-joint ids [0,3,6,9,12,15,18,21,24,25,27,30,31,32]
@@ -96,6 +109,67 @@ const MSRA_21: [EvalJoint; 21] = [
     j("thumb_tip", "T4"),
 ];
 
+/// NYU-14 bones: tip-PIP per finger, the thumb chain, every finger to the palm point, the
+/// wrist sides to the palm point.
+const NYU_14_BONES: [(usize, usize); 13] = [
+    (0, 1),
+    (2, 3),
+    (4, 5),
+    (6, 7),
+    (8, 9),
+    (9, 10),
+    (1, 13),
+    (3, 13),
+    (5, 13),
+    (7, 13),
+    (10, 13),
+    (11, 13),
+    (12, 13),
+];
+
+/// ICVL-16 bones: palm to each root, root-mid-tip per finger.
+const ICVL_16_BONES: [(usize, usize); 15] = [
+    (0, 1),
+    (1, 2),
+    (2, 3),
+    (0, 4),
+    (4, 5),
+    (5, 6),
+    (0, 7),
+    (7, 8),
+    (8, 9),
+    (0, 10),
+    (10, 11),
+    (11, 12),
+    (0, 13),
+    (13, 14),
+    (14, 15),
+];
+
+/// MSRA-21 bones: wrist to each MCP, then MCP-PIP-DIP-TIP.
+const MSRA_21_BONES: [(usize, usize); 20] = [
+    (0, 1),
+    (1, 2),
+    (2, 3),
+    (3, 4),
+    (0, 5),
+    (5, 6),
+    (6, 7),
+    (7, 8),
+    (0, 9),
+    (9, 10),
+    (10, 11),
+    (11, 12),
+    (0, 13),
+    (13, 14),
+    (14, 15),
+    (15, 16),
+    (0, 17),
+    (17, 18),
+    (18, 19),
+    (19, 20),
+];
+
 /// The paper's 11 NYU joints (section "Comparison with state of the art": "11 joints most
 /// similar to [Tompson] out of our 20"), as indices into [`Dataset::Nyu`]'s 14. Our reading:
 /// the finger joints (tips, PIPs, thumb IP and MCP); the two wrist-side points and the palm
@@ -124,12 +198,38 @@ impl Dataset {
         }
     }
 
-    /// The dataset's own camera, for reading and cropping its frames.
+    /// The dataset's own camera, for reading and cropping its frames, in the convention of its
+    /// xyz labels: NYU and MSRA label y up (negative `fy`), ICVL labels uvd only (y down).
     pub fn camera(self) -> CameraIntrinsics {
         match self {
             Dataset::Nyu => CameraIntrinsics::NYU,
             Dataset::Icvl => CameraIntrinsics::ICVL,
-            Dataset::Msra => CameraIntrinsics::MSRA,
+            Dataset::Msra => CameraIntrinsics { fy: -CameraIntrinsics::MSRA.fy, ..CameraIntrinsics::MSRA },
+        }
+    }
+
+    /// Image size (width, height) of the dataset's frames.
+    pub fn image_size(self) -> (usize, usize) {
+        match self {
+            Dataset::Nyu => (640, 480),
+            Dataset::Icvl | Dataset::Msra => (320, 240),
+        }
+    }
+
+    /// The cube (mm) the field usually crops this dataset with (DeepPrior++ and successors).
+    pub fn default_cube_mm(self) -> f64 {
+        match self {
+            Dataset::Nyu => 300.0,
+            Dataset::Icvl | Dataset::Msra => 200.0,
+        }
+    }
+
+    /// The bones of the evaluation layout as (joint, joint) pairs, for drawing skeletons.
+    pub fn eval_bones(self) -> &'static [(usize, usize)] {
+        match self {
+            Dataset::Nyu => &NYU_14_BONES,
+            Dataset::Icvl => &ICVL_16_BONES,
+            Dataset::Msra => &MSRA_21_BONES,
         }
     }
 
@@ -185,5 +285,15 @@ mod tests {
         assert_eq!(Dataset::Icvl.eval_joints().len(), 16);
         assert_eq!(Dataset::Msra.eval_joints().len(), 21);
         assert!(NYU_PAPER_11.iter().all(|&i| i < 14));
+        assert_eq!(NYU_14[0].finger, Some(Finger::Pinky));
+        assert_eq!(NYU_14[13].finger, None);
+        assert_eq!(ICVL_16[0].finger, None);
+        assert_eq!(MSRA_21[20].finger, Some(Finger::Thumb));
+        for d in Dataset::ALL {
+            let n = d.eval_joints().len();
+            assert!(d.eval_bones().iter().all(|&(a, b)| a < n && b < n && a != b));
+            // Every joint is on some bone.
+            assert!((0..n).all(|j| d.eval_bones().iter().any(|&(a, b)| a == j || b == j)));
+        }
     }
 }

@@ -1,12 +1,23 @@
-//! The ML-free core of handtree: cameras, datasets' joint layouts, and file helpers.
+//! The ML-free core of handtree: cameras, depth images, the canonical hand, datasets' joint
+//! layouts, hand centres, cube crops and surface normals.
 //!
 //! Every step of the data path (see `design.md`) is a module with plain types in and out.
 #![deny(missing_docs)]
 
 pub mod atomic_file;
 pub mod camera;
+pub mod crop;
 pub mod dataset;
+pub mod depth_image;
+pub mod hand_centre;
+pub mod normals;
+pub mod skeleton;
 
 pub use atomic_file::{write_atomic, write_atomic_with};
 pub use camera::CameraIntrinsics;
+pub use crop::{BadCentre, Crop, CropSpec, CropTransform, cone_background};
 pub use dataset::{Dataset, EvalJoint, UnknownDataset};
+pub use depth_image::DepthImage;
+pub use hand_centre::{CentreParams, NoHand, estimate_centre};
+pub use normals::{depth_slope, surface_normals};
+pub use skeleton::{Finger, JOINT_COUNT, JointMap, Skeleton};

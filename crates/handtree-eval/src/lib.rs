@@ -4,6 +4,7 @@
 
 pub mod evaluation;
 pub mod metrics;
+pub mod overlay;
 pub mod plot;
 pub mod report;
 pub mod result_file;

@@ -20,12 +20,15 @@ struct Cli {
 enum Command {
     /// Score result files (the field's uvd format) against a ground truth.
     Eval(commands::eval::EvalArgs),
+    /// Crop one depth frame around the hand and draw its labelled joints.
+    Crop(commands::crop::CropArgs),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Eval(args) => commands::eval::run(args),
+        Command::Crop(args) => commands::crop::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

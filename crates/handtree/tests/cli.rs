@@ -162,3 +162,90 @@ fn unknown_dataset_is_rejected() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("unknown dataset \"hands2017\""), "{}", stderr(&o));
 }
+
+#[test]
+fn crop_draws_the_real_nyu_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("crop.png");
+    let frame = shared_nyu().join("samples/depth_1_0000001.png");
+    let o = handtree(&[
+        "crop",
+        "--dataset",
+        "nyu",
+        "--frame",
+        frame.to_str().unwrap(),
+        "--label",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("14 of 14 joints inside the crop"));
+    let bytes = std::fs::read(&out).unwrap();
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+    // With REN's centres file instead of the estimate.
+    let centres = shared_nyu().join("centers/ren_center_uvd.txt");
+    let o = handtree(&[
+        "crop",
+        "--dataset",
+        "nyu",
+        "--frame",
+        frame.to_str().unwrap(),
+        "--label",
+        "1",
+        "--centres",
+        centres.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("centre: x -141.8 y -38.1 z 756.4 mm"));
+}
+
+#[test]
+fn crop_rejects_a_frame_of_the_wrong_kind() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("crop.png");
+    // An NYU RGB PNG read as an ICVL 16-bit frame.
+    let frame = shared_nyu().join("samples/depth_1_0000001.png");
+    let o = handtree(&[
+        "crop",
+        "--dataset",
+        "icvl",
+        "--frame",
+        frame.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("depth_1_0000001.png: expected a 16-bit grey"), "{}", stderr(&o));
+    // A 128x128 preprocessed crop (8-bit values in RGB) holds no depth readings in range.
+    let crop = shared_nyu().join("samples/crop128_0.png");
+    let o = handtree(&[
+        "crop",
+        "--dataset",
+        "nyu",
+        "--frame",
+        crop.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("crop128_0.png: cannot estimate the hand centre: no hand found"),
+        "{}",
+        stderr(&o)
+    );
+    let o = handtree(&[
+        "crop",
+        "--dataset",
+        "msra",
+        "--frame",
+        frame.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("depth_1_0000001.png: image size"), "{}", stderr(&o));
+    assert!(!out.exists());
+}

@@ -1,0 +1,298 @@
+//! The cube crop of the paper (section 3.1, "Network details"; derivatives in section 3.3): a
+//! cube of `cube_mm` around the hand centre, projected to the image, cropped and resized to
+//! S x S by nearest neighbour, with depth relative to the centre (zero-mean) and the paper's cone
+//! background `5 sqrt((u - S/2)^2 + (v - S/2)^2) + 100` where the cube holds no hand.
+//!
+//! Crop frame: u_c, v_c in crop pixels (pixel centres at integers), z_c = z - M^z in mm, where M
+//! is the centre. For a camera point (x, y, z) with image projection (u, v):
+//! `u_c = (u - M^u) s_u + S/2`, `s_u = S M^z / (c |f_x|)` (and likewise v), exactly the paper's
+//! `j^u` with `scale_x = w M^z / (c f_x)`.
+
+use crate::camera::CameraIntrinsics;
+use crate::depth_image::DepthImage;
+
+/// Size of the crop: the cube's edge in mm and the output side in pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CropSpec {
+    /// Edge of the cube around the hand centre (mm).
+    pub cube_mm: f64,
+    /// Side of the square output crop (pixels); the paper uses 192.
+    pub size: usize,
+}
+
+impl Default for CropSpec {
+    /// The paper's 192 x 192 crop of a 300 mm cube (the cube NYU is usually cropped with).
+    fn default() -> Self {
+        Self { cube_mm: 300.0, size: 192 }
+    }
+}
+
+/// A hand centre that cannot define a crop.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[error("hand centre ({x:.1}, {y:.1}, {z:.1}) mm cannot define a crop: depth must be positive and finite")]
+pub struct BadCentre {
+    /// x (mm).
+    pub x: f64,
+    /// y (mm).
+    pub y: f64,
+    /// z (mm).
+    pub z: f64,
+}
+
+/// The exact mapping between camera mm and the crop frame, for one centre and cube.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CropTransform {
+    camera: CameraIntrinsics,
+    centre: [f64; 3],
+    centre_uv: [f64; 2],
+    scale: [f64; 2],
+    spec: CropSpec,
+}
+
+impl CropTransform {
+    /// The transform of the cube `spec` centred on `centre` (camera mm).
+    pub fn new(camera: CameraIntrinsics, centre: [f64; 3], spec: CropSpec) -> Result<Self, BadCentre> {
+        let [x, y, z] = centre;
+        if !(z > 0.0 && z.is_finite() && x.is_finite() && y.is_finite()) {
+            return Err(BadCentre { x, y, z });
+        }
+        let [mu, mv, _] = camera.xyz_to_uvd(centre);
+        let s = spec.size as f64 * z / spec.cube_mm;
+        Ok(Self {
+            camera,
+            centre,
+            centre_uv: [mu, mv],
+            scale: [s / camera.fx.abs(), s / camera.fy.abs()],
+            spec,
+        })
+    }
+
+    /// The camera.
+    pub fn camera(&self) -> &CameraIntrinsics {
+        &self.camera
+    }
+
+    /// The hand centre M (camera mm).
+    pub fn centre(&self) -> [f64; 3] {
+        self.centre
+    }
+
+    /// The cube and output size.
+    pub fn spec(&self) -> CropSpec {
+        self.spec
+    }
+
+    /// Crop pixels per image pixel along u and v.
+    pub fn scale(&self) -> [f64; 2] {
+        self.scale
+    }
+
+    /// Camera point (mm) to the crop frame (u_c, v_c px; z_c mm relative to the centre).
+    #[inline]
+    pub fn forward(&self, xyz: [f64; 3]) -> [f64; 3] {
+        let [u, v, z] = self.camera.xyz_to_uvd(xyz);
+        let half = self.spec.size as f64 / 2.0;
+        [
+            (u - self.centre_uv[0]) * self.scale[0] + half,
+            (v - self.centre_uv[1]) * self.scale[1] + half,
+            z - self.centre[2],
+        ]
+    }
+
+    /// Crop frame (u_c, v_c px; z_c mm) back to the camera point (mm): the inverse of `forward`.
+    #[inline]
+    pub fn inverse(&self, [uc, vc, zc]: [f64; 3]) -> [f64; 3] {
+        let [u, v] = self.image_uv(uc, vc);
+        self.camera.uvd_to_xyz([u, v, zc + self.centre[2]])
+    }
+
+    /// The image pixel position (u, v) of crop position (u_c, v_c).
+    #[inline]
+    pub fn image_uv(&self, uc: f64, vc: f64) -> [f64; 2] {
+        let half = self.spec.size as f64 / 2.0;
+        [(uc - half) / self.scale[0] + self.centre_uv[0], (vc - half) / self.scale[1] + self.centre_uv[1]]
+    }
+
+    /// Millimetres spanned by one crop pixel along u at crop depth `zc` (mm relative to the
+    /// centre); equals cube/S at the centre's depth.
+    #[inline]
+    pub fn mm_per_pixel(&self, zc: f64) -> f64 {
+        (zc + self.centre[2]) / (self.scale[0] * self.camera.fx.abs())
+    }
+}
+
+/// The paper's cone background at crop position (u, v) of an S x S crop (mm behind the centre).
+#[inline]
+pub fn cone_background(u: f64, v: f64, size: usize) -> f32 {
+    let h = size as f64 / 2.0;
+    (5.0 * ((u - h).powi(2) + (v - h).powi(2)).sqrt() + 100.0) as f32
+}
+
+/// An S x S crop: depth relative to the centre (mm) where the cube holds the hand, the cone
+/// background elsewhere, a mask of hand pixels, and the transform that made it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Crop {
+    depth: Vec<f32>,
+    hand: Vec<bool>,
+    transform: CropTransform,
+    /// Per crop column, the source image column (or -1 outside the image); scratch for `fill`.
+    cols: Vec<i64>,
+}
+
+impl Crop {
+    /// Crops `image` with `transform`.
+    pub fn new(image: &DepthImage, transform: CropTransform) -> Self {
+        let mut crop = Self { depth: Vec::new(), hand: Vec::new(), transform, cols: Vec::new() };
+        crop.fill(image, transform);
+        crop
+    }
+
+    /// Re-crops into this crop's buffers (no allocation once they have the right size).
+    pub fn fill(&mut self, image: &DepthImage, transform: CropTransform) {
+        let s = transform.spec.size;
+        self.transform = transform;
+        self.depth.resize(s * s, 0.0);
+        self.hand.resize(s * s, false);
+        self.cols.clear();
+        self.cols.extend((0..s).map(|i| {
+            let u = transform.image_uv(i as f64, 0.0)[0].round();
+            if u >= 0.0 && u < image.width() as f64 { u as i64 } else { -1 }
+        }));
+        let mz = transform.centre[2] as f32;
+        let half = (transform.spec.cube_mm / 2.0) as f32;
+        for j in 0..s {
+            let v = transform.image_uv(0.0, j as f64)[1].round();
+            let row = (v >= 0.0 && v < image.height() as f64).then(|| image.row(v as usize));
+            let out = &mut self.depth[j * s..(j + 1) * s];
+            let mask = &mut self.hand[j * s..(j + 1) * s];
+            for i in 0..s {
+                let d = match (row, self.cols[i]) {
+                    (Some(row), c) if c >= 0 => row[c as usize],
+                    _ => 0.0,
+                };
+                let rel = d - mz;
+                if d > 0.0 && rel.abs() <= half {
+                    out[i] = rel;
+                    mask[i] = true;
+                } else {
+                    out[i] = cone_background(i as f64, j as f64, s);
+                    mask[i] = false;
+                }
+            }
+        }
+    }
+
+    /// The side S (pixels).
+    pub fn size(&self) -> usize {
+        self.transform.spec.size
+    }
+
+    /// The transform between camera mm and this crop.
+    pub fn transform(&self) -> &CropTransform {
+        &self.transform
+    }
+
+    /// Depth values, row-major (mm relative to the centre; cone background off the hand).
+    pub fn depth(&self) -> &[f32] {
+        &self.depth
+    }
+
+    /// Mutable depth values (for augmentation and synthetic edits).
+    pub fn depth_mut(&mut self) -> &mut [f32] {
+        &mut self.depth
+    }
+
+    /// Hand mask, row-major: true where the value is hand surface, false on the background.
+    pub fn hand_mask(&self) -> &[bool] {
+        &self.hand
+    }
+
+    /// Mutable hand mask.
+    pub fn hand_mask_mut(&mut self) -> &mut [bool] {
+        &mut self.hand
+    }
+
+    /// The crop pixel nearest to (u_c, v_c), or `None` outside the crop.
+    #[inline]
+    pub fn pixel_at(&self, uc: f64, vc: f64) -> Option<usize> {
+        let (i, j) = (uc.round(), vc.round());
+        let s = self.size() as f64;
+        (i >= 0.0 && j >= 0.0 && i < s && j < s).then(|| j as usize * self.size() + i as usize)
+    }
+
+    /// The value I(u_c, v_c) at the nearest crop pixel; outside the crop, the cone background.
+    #[inline]
+    pub fn sample(&self, uc: f64, vc: f64) -> f32 {
+        match self.pixel_at(uc, vc) {
+            Some(p) => self.depth[p],
+            None => cone_background(uc, vc, self.size()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const CAMERAS: [CameraIntrinsics; 3] =
+        [CameraIntrinsics::NYU, CameraIntrinsics::ICVL, CameraIntrinsics::MSRA];
+
+    #[test]
+    fn centre_maps_to_crop_centre_and_cube_to_edges() {
+        let t = CropTransform::new(CameraIntrinsics::NYU, [-40.0, 25.0, 700.0], CropSpec::default()).unwrap();
+        let c = t.forward([-40.0, 25.0, 700.0]);
+        assert!((c[0] - 96.0).abs() < 1e-9 && (c[1] - 96.0).abs() < 1e-9 && c[2] == 0.0);
+        // A point half a cube to the side, at the centre's depth, lands on the crop's edge.
+        let e = t.forward([-40.0 + 150.0, 25.0, 700.0]);
+        assert!((e[0] - 192.0).abs() < 1e-9, "{e:?}");
+        assert!((t.mm_per_pixel(0.0) - 300.0 / 192.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn crops_a_plane_to_zero_mean_with_cone_outside() {
+        let cam = CameraIntrinsics::MSRA;
+        let mut img = DepthImage::zeros(320, 240);
+        // A 400 mm plane covering the middle of the image.
+        for v in 80..160 {
+            for u in 110..210 {
+                img.pixels_mut()[v * 320 + u] = 400.0;
+            }
+        }
+        let t = CropTransform::new(cam, [0.0, 0.0, 410.0], CropSpec { cube_mm: 200.0, size: 64 }).unwrap();
+        let crop = Crop::new(&img, t);
+        assert_eq!(crop.sample(32.0, 32.0), -10.0);
+        assert!(crop.hand_mask()[32 * 64 + 32]);
+        assert_eq!(crop.sample(0.0, 0.0), cone_background(0.0, 0.0, 64));
+        assert!(!crop.hand_mask()[0]);
+        assert_eq!(crop.sample(-5.0, 200.0), cone_background(-5.0, 200.0, 64));
+    }
+
+    #[test]
+    fn rejects_a_centre_without_depth() {
+        let e = CropTransform::new(CameraIntrinsics::NYU, [0.0, 0.0, 0.0], CropSpec::default());
+        assert!(e.is_err());
+        assert!(
+            CropTransform::new(CameraIntrinsics::NYU, [f64::NAN, 0.0, 500.0], CropSpec::default()).is_err()
+        );
+    }
+
+    proptest! {
+        #[test]
+        fn inverse_undoes_forward(
+            cam in 0usize..3,
+            centre in (-200.0f64..200.0, -200.0f64..200.0, 200.0f64..1500.0),
+            offset in (-300.0f64..300.0, -300.0f64..300.0, -190.0f64..300.0),
+            cube in 100.0f64..500.0,
+            size in 16usize..256,
+        ) {
+            let c = [centre.0, centre.1, centre.2];
+            let t = CropTransform::new(CAMERAS[cam], c, CropSpec { cube_mm: cube, size }).unwrap();
+            let j = [c[0] + offset.0, c[1] + offset.1, c[2] + offset.2];
+            let back = t.inverse(t.forward(j));
+            for k in 0..3 {
+                prop_assert!((back[k] - j[k]).abs() < 1e-3, "{back:?} vs {j:?}");
+            }
+        }
+    }
+}

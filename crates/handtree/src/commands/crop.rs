@@ -1,0 +1,114 @@
+//! `handtree crop`: one frame through the data path (read, hand centre, cube crop), written as
+//! a picture with the labelled joints and skeleton drawn on it.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use handtree_core::{CentreParams, Crop, CropSpec, CropTransform, Dataset, estimate_centre, write_atomic};
+use handtree_data::{CentreFormat, read_centres, read_depth};
+use handtree_eval::PoseTable;
+use handtree_eval::overlay::{Skeleton2d, Style, caption, crop_picture, draw_skeleton, png_bytes};
+
+use crate::shared_data::shared_data_dir;
+
+/// Arguments of `handtree crop`.
+#[derive(Args, Debug)]
+pub struct CropArgs {
+    /// Dataset: file format, camera and joint layout (nyu, icvl, msra).
+    #[arg(long)]
+    dataset: Dataset,
+    /// The depth frame (NYU PNG, ICVL 16-bit PNG or MSRA .bin).
+    #[arg(long)]
+    frame: PathBuf,
+    /// 1-based line of the labels file holding this frame's joints (and of the centres file).
+    #[arg(long)]
+    label: Option<usize>,
+    /// Labels in the field's uvd format. Default: the dataset's test ground truth in ../shared/data.
+    #[arg(long)]
+    labels: Option<PathBuf>,
+    /// Hand centres file (one line per frame); default: estimate the centre from the frame.
+    #[arg(long)]
+    centres: Option<PathBuf>,
+    /// Coordinates of the centres file: uvd (REN's) or xyz (V2V's).
+    #[arg(long, default_value = "uvd", value_parser = ["uvd", "xyz"])]
+    centres_format: String,
+    /// Cube edge in mm (default: the dataset's usual cube).
+    #[arg(long)]
+    cube: Option<f64>,
+    /// Output side S in pixels.
+    #[arg(long, default_value_t = 192)]
+    size: usize,
+    /// Output picture (PNG, the crop enlarged 3x).
+    #[arg(long, default_value = "out/crop.png")]
+    out: PathBuf,
+}
+
+/// Runs `handtree crop`.
+pub fn run(args: CropArgs) -> Result<()> {
+    let dataset = args.dataset;
+    let camera = dataset.camera();
+    let depth = read_depth(dataset, &args.frame)?;
+    let line = args.label;
+    let centre = match (&args.centres, line) {
+        (Some(path), Some(line)) => {
+            let format = if args.centres_format == "xyz" { CentreFormat::Xyz } else { CentreFormat::Uvd };
+            let centres = read_centres(path, format, &camera)?;
+            let c = centres.get(line - 1).with_context(|| format!("{}: no line {line}", path.display()))?;
+            c.with_context(|| format!("{}:{line}: no centre for this frame", path.display()))?
+        }
+        (Some(_), None) => bail!("--centres needs --label to pick the frame's line"),
+        (None, _) => estimate_centre(&depth, &camera, &CentreParams::default())
+            .with_context(|| format!("{}: cannot estimate the hand centre", args.frame.display()))?,
+    };
+    let spec = CropSpec { cube_mm: args.cube.unwrap_or(dataset.default_cube_mm()), size: args.size };
+    if !(spec.cube_mm > 0.0 && spec.size >= 8) {
+        bail!("--cube must be positive and --size at least 8");
+    }
+    let t = CropTransform::new(camera, centre, spec)?;
+    let crop = Crop::new(&depth, t);
+    let scale = 3.0;
+    let mut img =
+        crop_picture(crop.depth(), crop.hand_mask(), spec.size, (spec.cube_mm / 2.0) as f32, scale as u32);
+    println!("centre: x {:.1} y {:.1} z {:.1} mm", centre[0], centre[1], centre[2]);
+    if let Some(line) = line {
+        let labels = match args.labels {
+            Some(p) => p,
+            None => shared_data_dir()
+                .context("no --labels given and no ../shared/data found")?
+                .join(dataset.name())
+                .join(format!("{dataset}_test_groundtruth_label.txt")),
+        };
+        let table = PoseTable::read(&labels, dataset.eval_joints().len())?;
+        if line == 0 || line > table.frames() {
+            bail!("{}: --label {line} is outside 1..={}", labels.display(), table.frames());
+        }
+        let joints: Vec<[f64; 3]> =
+            table.frame(line - 1).iter().map(|&uvd| t.forward(camera.uvd_to_xyz(uvd))).collect();
+        let inside = joints.iter().filter(|c| crop.pixel_at(c[0], c[1]).is_some()).count();
+        println!("{inside} of {} joints inside the crop; surface in front of each joint (mm):", joints.len());
+        for (j, c) in joints.iter().enumerate() {
+            let gap = crop
+                .pixel_at(c[0], c[1])
+                .filter(|&p| crop.hand_mask()[p])
+                .map(|p| c[2] - crop.depth()[p] as f64);
+            let name = dataset.eval_joints()[j].name;
+            match gap {
+                Some(g) => println!("  {name:>14}: {g:6.1}"),
+                None => println!("  {name:>14}: off the hand"),
+            }
+        }
+        let points: Vec<[f64; 2]> = joints.iter().map(|c| [c[0], c[1]]).collect();
+        let fingers: Vec<_> = dataset.eval_joints().iter().map(|j| j.finger).collect();
+        let sk = Skeleton2d { points: &points, bones: dataset.eval_bones(), fingers: &fingers };
+        draw_skeleton(&mut img, &sk, scale, Style::Solid);
+        caption(&mut img, &format!("{} line {line}, cube {} mm", dataset.name(), spec.cube_mm));
+    }
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    }
+    write_atomic(&args.out, &png_bytes(&img))
+        .with_context(|| format!("{}: cannot write", args.out.display()))?;
+    println!("wrote {}", args.out.display());
+    Ok(())
+}
