@@ -4,7 +4,8 @@
 //! y-up convention of NYU's evaluation scripts; the sign never changes a 3D error.
 
 /// Pinhole intrinsics: focal lengths and principal point, in pixels.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CameraIntrinsics {
     /// Focal length along u (pixels).
     pub fx: f64,

@@ -18,6 +18,8 @@ pub enum Dataset {
     Icvl,
     /// MSRA 2015 (Sun et al.): 320x240, 21 joints.
     Msra,
+    /// handtree's synthetic hands: NYU's camera and file format, the canonical 21 joints.
+    Synth,
 }
 
 /// One joint of a dataset's evaluation layout.
@@ -170,6 +172,55 @@ const MSRA_21_BONES: [(usize, usize); 20] = [
     (19, 20),
 ];
 
+/// The canonical 21 joints (see `Skeleton`), as the synthetic dataset labels them.
+const SYNTH_21: [EvalJoint; 21] = [
+    j("wrist", "W"),
+    j("thumb_cmc", "T1"),
+    j("thumb_mcp", "T2"),
+    j("thumb_ip", "T3"),
+    j("thumb_tip", "T4"),
+    j("index_mcp", "I1"),
+    j("index_pip", "I2"),
+    j("index_dip", "I3"),
+    j("index_tip", "I4"),
+    j("middle_mcp", "M1"),
+    j("middle_pip", "M2"),
+    j("middle_dip", "M3"),
+    j("middle_tip", "M4"),
+    j("ring_mcp", "R1"),
+    j("ring_pip", "R2"),
+    j("ring_dip", "R3"),
+    j("ring_tip", "R4"),
+    j("pinky_mcp", "P1"),
+    j("pinky_pip", "P2"),
+    j("pinky_dip", "P3"),
+    j("pinky_tip", "P4"),
+];
+
+/// Canonical bones (parent, child), as `Skeleton::bones` lists them.
+const SYNTH_21_BONES: [(usize, usize); 20] = [
+    (0, 1),
+    (1, 2),
+    (2, 3),
+    (3, 4),
+    (0, 5),
+    (5, 6),
+    (6, 7),
+    (7, 8),
+    (0, 9),
+    (9, 10),
+    (10, 11),
+    (11, 12),
+    (0, 13),
+    (13, 14),
+    (14, 15),
+    (15, 16),
+    (0, 17),
+    (17, 18),
+    (18, 19),
+    (19, 20),
+];
+
 /// The paper's 11 NYU joints (section "Comparison with state of the art": "11 joints most
 /// similar to [Tompson] out of our 20"), as indices into [`Dataset::Nyu`]'s 14. Our reading:
 /// the finger joints (tips, PIPs, thumb IP and MCP); the two wrist-side points and the palm
@@ -178,7 +229,7 @@ pub const NYU_PAPER_11: [usize; 11] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10];
 
 impl Dataset {
     /// All known datasets.
-    pub const ALL: [Dataset; 3] = [Dataset::Nyu, Dataset::Icvl, Dataset::Msra];
+    pub const ALL: [Dataset; 4] = [Dataset::Nyu, Dataset::Icvl, Dataset::Msra, Dataset::Synth];
 
     /// The lower-case name used on the command line and in files.
     pub fn name(self) -> &'static str {
@@ -186,6 +237,7 @@ impl Dataset {
             Dataset::Nyu => "nyu",
             Dataset::Icvl => "icvl",
             Dataset::Msra => "msra",
+            Dataset::Synth => "synth",
         }
     }
 
@@ -195,6 +247,7 @@ impl Dataset {
             Dataset::Nyu => CameraIntrinsics::NYU_EVAL,
             Dataset::Icvl => CameraIntrinsics::ICVL,
             Dataset::Msra => CameraIntrinsics::MSRA,
+            Dataset::Synth => CameraIntrinsics::NYU,
         }
     }
 
@@ -202,7 +255,7 @@ impl Dataset {
     /// xyz labels: NYU and MSRA label y up (negative `fy`), ICVL labels uvd only (y down).
     pub fn camera(self) -> CameraIntrinsics {
         match self {
-            Dataset::Nyu => CameraIntrinsics::NYU,
+            Dataset::Nyu | Dataset::Synth => CameraIntrinsics::NYU,
             Dataset::Icvl => CameraIntrinsics::ICVL,
             Dataset::Msra => CameraIntrinsics { fy: -CameraIntrinsics::MSRA.fy, ..CameraIntrinsics::MSRA },
         }
@@ -211,7 +264,7 @@ impl Dataset {
     /// Image size (width, height) of the dataset's frames.
     pub fn image_size(self) -> (usize, usize) {
         match self {
-            Dataset::Nyu => (640, 480),
+            Dataset::Nyu | Dataset::Synth => (640, 480),
             Dataset::Icvl | Dataset::Msra => (320, 240),
         }
     }
@@ -219,7 +272,7 @@ impl Dataset {
     /// The cube (mm) the field usually crops this dataset with (DeepPrior++ and successors).
     pub fn default_cube_mm(self) -> f64 {
         match self {
-            Dataset::Nyu => 300.0,
+            Dataset::Nyu | Dataset::Synth => 300.0,
             Dataset::Icvl | Dataset::Msra => 200.0,
         }
     }
@@ -230,6 +283,7 @@ impl Dataset {
             Dataset::Nyu => &NYU_14_BONES,
             Dataset::Icvl => &ICVL_16_BONES,
             Dataset::Msra => &MSRA_21_BONES,
+            Dataset::Synth => &SYNTH_21_BONES,
         }
     }
 
@@ -239,6 +293,7 @@ impl Dataset {
             Dataset::Nyu => &NYU_14,
             Dataset::Icvl => &ICVL_16,
             Dataset::Msra => &MSRA_21,
+            Dataset::Synth => &SYNTH_21,
         }
     }
 }
@@ -251,7 +306,7 @@ impl fmt::Display for Dataset {
 
 /// A dataset name that handtree does not know.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown dataset {0:?} (known: nyu, icvl, msra)")]
+#[error("unknown dataset {0:?} (known: nyu, icvl, msra, synth)")]
 pub struct UnknownDataset(pub String);
 
 impl FromStr for Dataset {
@@ -289,6 +344,10 @@ mod tests {
         assert_eq!(NYU_14[13].finger, None);
         assert_eq!(ICVL_16[0].finger, None);
         assert_eq!(MSRA_21[20].finger, Some(Finger::Thumb));
+        // The synthetic layout is the canonical skeleton itself.
+        let names: Vec<&str> = SYNTH_21.iter().map(|j| j.name).collect();
+        assert_eq!(names, crate::skeleton::Skeleton::names().to_vec());
+        assert_eq!(SYNTH_21_BONES.to_vec(), crate::skeleton::Skeleton::bones().collect::<Vec<_>>());
         for d in Dataset::ALL {
             let n = d.eval_joints().len();
             assert!(d.eval_bones().iter().all(|&(a, b)| a < n && b < n && a != b));

@@ -11,6 +11,7 @@ pub mod dataset;
 pub mod depth_image;
 pub mod hand_centre;
 pub mod normals;
+pub mod random;
 pub mod skeleton;
 
 pub use atomic_file::{write_atomic, write_atomic_with};
@@ -20,4 +21,5 @@ pub use dataset::{Dataset, EvalJoint, UnknownDataset};
 pub use depth_image::DepthImage;
 pub use hand_centre::{CentreParams, NoHand, estimate_centre};
 pub use normals::{depth_slope, surface_normals};
+pub use random::Rng;
 pub use skeleton::{Finger, JOINT_COUNT, JointMap, Skeleton};

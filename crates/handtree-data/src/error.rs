@@ -7,12 +7,12 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum DataError {
     /// The file could not be opened, read or written.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {error}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
-        /// The underlying error.
-        source: io::Error,
+        /// The underlying error (shown in the message, not chained, so it prints once).
+        error: io::Error,
     },
     /// The file's content is not what its format requires.
     #[error("{}: {message}", path.display())]
@@ -36,8 +36,8 @@ pub enum DataError {
 
 impl DataError {
     /// An I/O error on `path`.
-    pub fn io(path: &Path, source: io::Error) -> Self {
-        DataError::Io { path: path.to_path_buf(), source }
+    pub fn io(path: &Path, error: io::Error) -> Self {
+        DataError::Io { path: path.to_path_buf(), error }
     }
 
     /// A format error in `path`.

@@ -164,10 +164,10 @@ impl FrameSource for MsraSet {
     }
 }
 
-/// Reads one depth frame in `dataset`'s file format (NYU PNG, ICVL 16-bit PNG, MSRA `.bin`).
+/// Reads one depth frame in `dataset`'s file format (NYU and synthetic PNG, ICVL 16-bit PNG, MSRA `.bin`).
 pub fn read_depth(dataset: Dataset, path: &Path) -> Result<DepthImage, DataError> {
     match dataset {
-        Dataset::Nyu => nyu::read_depth(path),
+        Dataset::Nyu | Dataset::Synth => nyu::read_depth(path),
         Dataset::Icvl => icvl::read_depth(path),
         Dataset::Msra => msra::read_bin(path),
     }

@@ -1,5 +1,6 @@
 //! Datasets on disk: readers and writers of NYU, ICVL and MSRA 2015 (depth frames, labels),
-//! centres files, and lazy dataset views that read frames on demand and in parallel.
+//! centres files, lazy dataset views that read frames on demand and in parallel, and the
+//! procedural synthetic hands.
 //! Every error names the file, and the line where one applies.
 #![deny(missing_docs)]
 
@@ -11,9 +12,11 @@ pub mod mat_v5;
 pub mod msra;
 pub mod nyu;
 pub mod png_depth;
+pub mod synth;
 
 pub use centres::{CentreFormat, read_centres};
 pub use error::DataError;
 pub use frames::{Frame, FrameSource, IcvlSet, MsraSet, read_depth};
 pub use nyu::{NyuDir, NyuLabels};
 pub use png_depth::{DepthPng, PngScratch, decode_depth_png, read_depth_png, write_depth_png};
+pub use synth::{SynthConfig, SynthSample, SynthSet, Synthesizer};

@@ -18,12 +18,12 @@ pub enum ReportError {
     #[error(transparent)]
     Plot(#[from] PlotError),
     /// A file or the folder could not be written.
-    #[error("{}: cannot write: {source}", path.display())]
+    #[error("{}: cannot write: {error}", path.display())]
     Io {
         /// The file or folder.
         path: PathBuf,
-        /// The underlying error.
-        source: io::Error,
+        /// The underlying error (in the message, not chained).
+        error: io::Error,
     },
 }
 
@@ -109,7 +109,7 @@ impl Evaluation {
             labels.iter().zip(&bars).map(|(l, v)| Series { label: l, values: v }).collect();
         let per_joint = per_joint_chart(&format!("{title}: per-joint mean error"), &groups, &bar_series)?;
 
-        std::fs::create_dir_all(dir).map_err(|source| ReportError::Io { path: dir.into(), source })?;
+        std::fs::create_dir_all(dir).map_err(|error| ReportError::Io { path: dir.into(), error })?;
         let (json, table) = (self.to_json(), self.table());
         let contents: [(&str, &[u8]); 5] = [
             ("evaluation.json", json.as_bytes()),
@@ -121,7 +121,7 @@ impl Evaluation {
         let mut written = Vec::with_capacity(contents.len());
         for (name, bytes) in contents {
             let path = dir.join(name);
-            write_atomic(&path, bytes).map_err(|source| ReportError::Io { path: path.clone(), source })?;
+            write_atomic(&path, bytes).map_err(|error| ReportError::Io { path: path.clone(), error })?;
             written.push(path);
         }
         Ok(written)

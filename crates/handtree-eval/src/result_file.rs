@@ -21,12 +21,12 @@ pub struct PoseTable {
 #[derive(Debug, thiserror::Error)]
 pub enum ResultFileError {
     /// The file could not be opened or read.
-    #[error("{}: cannot read: {source}", path.display())]
+    #[error("{}: cannot read: {error}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
-        /// The underlying error.
-        source: io::Error,
+        /// The underlying error (in the message, not chained).
+        error: io::Error,
     },
     /// The file holds no frames.
     #[error("{}: the file is empty (no frames)", path.display())]
@@ -121,7 +121,7 @@ impl PoseTable {
     /// Reads a result file with `joints` joints per line.
     pub fn read(path: &Path, joints: usize) -> Result<Self, ResultFileError> {
         let bytes =
-            std::fs::read(path).map_err(|source| ResultFileError::Io { path: path.to_path_buf(), source })?;
+            std::fs::read(path).map_err(|error| ResultFileError::Io { path: path.to_path_buf(), error })?;
         Self::parse_bytes(&bytes, path, joints)
     }
 

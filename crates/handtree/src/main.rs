@@ -22,6 +22,8 @@ enum Command {
     Eval(commands::eval::EvalArgs),
     /// Crop one depth frame around the hand and draw its labelled joints.
     Crop(commands::crop::CropArgs),
+    /// Render synthetic hands to disk (NYU format) with a contact sheet.
+    Synth(commands::synth::SynthArgs),
 }
 
 fn main() -> ExitCode {
@@ -29,6 +31,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Eval(args) => commands::eval::run(args),
         Command::Crop(args) => commands::crop::run(args),
+        Command::Synth(args) => commands::synth::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

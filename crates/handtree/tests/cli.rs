@@ -249,3 +249,36 @@ fn crop_rejects_a_frame_of_the_wrong_kind() {
     assert!(stderr(&o).contains("depth_1_0000001.png: image size"), "{}", stderr(&o));
     assert!(!out.exists());
 }
+
+#[test]
+fn synth_writes_both_splits_in_nyu_format() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("synth");
+    let o =
+        handtree(&["synth", "--count", "12", "--test", "4", "--seed", "9", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("train: 12 frames") && stdout.contains("self-occluded"), "{stdout}");
+    for split in ["train", "test"] {
+        assert!(out.join(split).join("joint_data.mat").is_file());
+        assert!(out.join(split).join("depth_1_0000004.png").is_file());
+    }
+    assert!(out.join("contact_sheet.png").is_file() && out.join("synth.json").is_file());
+    // The test labels are in the field's format: the ground truth scores 0 against itself.
+    let labels = out.join("test/labels_uvd.txt");
+    let o = handtree(&[
+        "eval",
+        "--dataset",
+        "synth",
+        "--gt",
+        labels.to_str().unwrap(),
+        "--pred",
+        labels.to_str().unwrap(),
+        "--out",
+        dir.path().join("eval").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("0.000"));
+    let o = handtree(&["synth", "--count", "0", "--test", "0", "--out", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+}

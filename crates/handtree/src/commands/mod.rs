@@ -2,3 +2,4 @@
 
 pub mod crop;
 pub mod eval;
+pub mod synth;

@@ -1,0 +1,38 @@
+//! Synthetic hands rendered per second (640x480 NYU camera, the hand's box only), on all cores
+//! with one synthesizer per thread, with and without sensor effects.
+//! Run: `cargo bench -p handtree-data --bench synth`.
+
+use std::hint::black_box;
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use handtree_data::{SynthConfig, Synthesizer};
+use rayon::prelude::*;
+
+const FRAMES: usize = 256;
+
+fn render_batch(config: &SynthConfig, seed: u64) -> f32 {
+    (0..FRAMES)
+        .into_par_iter()
+        .map_init(
+            || Synthesizer::new(config.clone()),
+            |s, i| {
+                let sample = s.generate(seed, i as u64);
+                sample.joints[0][2] as f32 + s.depth().at(0, 0)
+            },
+        )
+        .sum()
+}
+
+fn bench(c: &mut Criterion) {
+    let mut g = c.benchmark_group("synth");
+    g.throughput(Throughput::Elements(FRAMES as u64));
+    g.sample_size(20);
+    let with_sensor = SynthConfig::default();
+    let exact = SynthConfig { sensor: None, ..SynthConfig::default() };
+    g.bench_function("render_256_sensor", |b| b.iter(|| black_box(render_batch(&with_sensor, 1))));
+    g.bench_function("render_256_exact", |b| b.iter(|| black_box(render_batch(&exact, 1))));
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

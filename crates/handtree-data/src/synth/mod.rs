@@ -1,0 +1,234 @@
+//! Synthetic hands: a procedural depth renderer that makes every part of handtree trainable and
+//! testable with no downloads. A sample is drawn from (seed, index) alone, so the sequence is
+//! endless, deterministic, and can be generated in any order on any number of threads.
+//!
+//! Pipeline per sample: shape + pose ([`pose_sampler`]) -> joints and flesh in the hand frame
+//! ([`hand_model`]) -> viewpoint and placement -> exact z-buffer ([`render`]) -> sensor effects.
+
+pub mod hand_model;
+pub mod pose_sampler;
+pub mod render;
+pub mod writer;
+
+use std::path::PathBuf;
+
+use handtree_core::{CameraIntrinsics, Dataset, DepthImage, JOINT_COUNT, JointMap, Rng};
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::error::DataError;
+use crate::frames::{Frame, FrameSource};
+use hand_model::{HandPose, HandShape};
+use pose_sampler::{PoseMix, ShapeRange, ViewRange};
+use render::{Primitive, Renderer, SensorEffects};
+
+/// Everything that defines the synthetic distribution.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SynthConfig {
+    /// Image width (pixels).
+    pub width: usize,
+    /// Image height (pixels).
+    pub height: usize,
+    /// The camera, in the convention of the labels (NYU's: y up).
+    pub camera: CameraIntrinsics,
+    /// How poses are drawn.
+    pub pose: PoseMix,
+    /// Body proportions.
+    pub shape: ShapeRange,
+    /// Viewpoints.
+    pub view: ViewRange,
+    /// Range of the palm centre's depth (mm).
+    pub distance_mm: [f64; 2],
+    /// The palm centre projects into the central fraction of the image given here.
+    pub image_fraction: f64,
+    /// Sensor effects; `None` gives the exact z-buffer.
+    pub sensor: Option<SensorEffects>,
+}
+
+impl Default for SynthConfig {
+    /// NYU's camera and image size, hands 550-900 mm away, Kinect-like sensor effects.
+    fn default() -> Self {
+        let (width, height) = Dataset::Synth.image_size();
+        Self {
+            width,
+            height,
+            camera: Dataset::Synth.camera(),
+            pose: PoseMix::default(),
+            shape: ShapeRange::default(),
+            view: ViewRange::default(),
+            distance_mm: [550.0, 900.0],
+            image_fraction: 0.6,
+            sensor: Some(SensorEffects::default()),
+        }
+    }
+}
+
+/// One synthetic hand's ground truth (its depth image stays in the [`Synthesizer`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SynthSample {
+    /// The 21 canonical joints in camera mm, in the convention of `SynthConfig::camera`.
+    pub joints: [[f64; 3]; JOINT_COUNT],
+    /// The joints in uvd (pixels, pixels, mm).
+    pub uvd: [[f64; 3]; JOINT_COUNT],
+    /// The palm centre in camera mm (labels' convention): the hand centre the synthetic crops
+    /// use, playing the part of a dataset's given centres (the renderer knows it exactly).
+    pub centre: [f64; 3],
+    /// Whether each joint is seen: the surface at its pixel is its own flesh (within its radius
+    /// plus 3 mm), not a nearer part of the hand. Measured before sensor effects.
+    pub visible: [bool; JOINT_COUNT],
+    /// The pose drawn.
+    pub pose: HandPose,
+    /// The shape drawn.
+    pub shape: HandShape,
+}
+
+/// Smallest z component (camera frame, z forward) of the forearm's direction: a forearm may
+/// point somewhat towards the camera, never straight at it.
+const MAX_FOREARM_TOWARDS_CAMERA: f64 = -0.25;
+
+/// The seed offset of the fixed test split: its frames never coincide with training frames.
+pub const TEST_STREAM_SALT: u64 = 0x7E57_5E7D_0000_0001;
+
+/// Draws and renders synthetic hands; owns its renderer, so keep one per thread.
+pub struct Synthesizer {
+    config: SynthConfig,
+    renderer: Renderer,
+    flesh: Vec<Primitive>,
+    placed: Vec<Primitive>,
+}
+
+impl Synthesizer {
+    /// A synthesizer for `config`.
+    pub fn new(config: SynthConfig) -> Self {
+        let renderer = Renderer::new(config.camera, config.width, config.height);
+        Self { config, renderer, flesh: Vec::new(), placed: Vec::new() }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SynthConfig {
+        &self.config
+    }
+
+    /// The depth image of the last sample (mm, 0 = no reading).
+    pub fn depth(&self) -> &DepthImage {
+        self.renderer.image()
+    }
+
+    /// Draws and renders sample `index` of stream `seed`; its depth is then in [`Self::depth`].
+    pub fn generate(&mut self, seed: u64, index: u64) -> SynthSample {
+        let mut rng = Rng::stream(seed, index);
+        let c = &self.config;
+        let shape = pose_sampler::sample_shape(&mut rng, &c.shape);
+        let pose = pose_sampler::sample_pose(&mut rng, &c.pose);
+        // The body is behind the hand: views whose forearm points at the camera are redrawn.
+        let forearm = hand_model::forearm_direction(&shape);
+        let mut rot = pose_sampler::sample_rotation(&mut rng, &c.view);
+        for _ in 0..64 {
+            if (rot * forearm).z >= MAX_FOREARM_TOWARDS_CAMERA {
+                break;
+            }
+            rot = pose_sampler::sample_rotation(&mut rng, &c.view);
+        }
+        let joints_h = hand_model::joints(&shape, &pose);
+        // Place the palm centre at a random depth and image position.
+        let cam = *self.renderer.camera();
+        let z = rng.uniform(c.distance_mm[0], c.distance_mm[1]);
+        let half = c.image_fraction / 2.0;
+        let u = c.width as f64 * rng.uniform(0.5 - half, 0.5 + half);
+        let v = c.height as f64 * rng.uniform(0.5 - half, 0.5 + half);
+        let target = Vector3::new((u - cam.cx) * z / cam.fx, (v - cam.cy) * z / cam.fy, z);
+        let palm_centre = Vector3::new(0.0, 44.0, 0.0) * shape.palm;
+        let t = target - rot * palm_centre;
+        hand_model::flesh(&shape, &joints_h, &mut self.flesh);
+        self.placed.clear();
+        self.placed.extend(self.flesh.iter().map(|p| p.transformed(&rot, &t)));
+        self.renderer.render(&self.placed);
+        let mut sample = self.ground_truth(&shape, &pose, &rot, &t, &joints_h);
+        sample.centre = self.config.camera.uvd_to_xyz(cam.xyz_to_uvd([target.x, target.y, target.z]));
+        if let Some(fx) = self.config.sensor {
+            self.renderer.apply_sensor(&fx, &mut rng);
+        }
+        sample
+    }
+
+    fn ground_truth(
+        &self,
+        shape: &HandShape,
+        pose: &HandPose,
+        rot: &Matrix3<f64>,
+        t: &Vector3<f64>,
+        joints_h: &[Vector3<f64>; JOINT_COUNT],
+    ) -> SynthSample {
+        let cam = self.renderer.camera();
+        let img = self.renderer.image();
+        let mut out = SynthSample {
+            joints: [[0.0; 3]; JOINT_COUNT],
+            uvd: [[0.0; 3]; JOINT_COUNT],
+            centre: [0.0; 3],
+            visible: [false; JOINT_COUNT],
+            pose: *pose,
+            shape: *shape,
+        };
+        for (j, p) in joints_h.iter().enumerate() {
+            let q = rot * p + t;
+            let uvd = cam.xyz_to_uvd([q.x, q.y, q.z]);
+            out.uvd[j] = uvd;
+            out.joints[j] = self.config.camera.uvd_to_xyz(uvd);
+            let surface = img.get(uvd[0].round() as i64, uvd[1].round() as i64).unwrap_or(0.0) as f64;
+            out.visible[j] = surface > 0.0 && surface >= uvd[2] - hand_model::joint_radius(shape, j) - 3.0;
+        }
+        out
+    }
+}
+
+/// A synthetic dataset of `len` frames drawn on demand from (seed, index), as a [`FrameSource`]
+/// (each load renders its frame; for throughput keep a [`Synthesizer`] per thread instead).
+#[derive(Debug, Clone)]
+pub struct SynthSet {
+    /// The distribution.
+    pub config: SynthConfig,
+    /// The stream's seed.
+    pub seed: u64,
+    /// Number of frames.
+    pub len: usize,
+}
+
+impl SynthSet {
+    fn render(&self, i: usize) -> (DepthImage, SynthSample) {
+        let mut s = Synthesizer::new(self.config.clone());
+        let sample = s.generate(self.seed, i as u64);
+        (s.depth().clone(), sample)
+    }
+}
+
+impl FrameSource for SynthSet {
+    fn len(&self) -> usize {
+        self.len
+    }
+    fn camera(&self) -> CameraIntrinsics {
+        self.config.camera
+    }
+    fn layout(&self) -> JointMap {
+        JointMap::CANONICAL
+    }
+    fn joints(&self, i: usize) -> Vec<[f64; 3]> {
+        self.render(i).1.joints.to_vec()
+    }
+    fn depth_path(&self, i: usize) -> PathBuf {
+        PathBuf::from(format!("synth:{}/{i}", self.seed))
+    }
+    fn read_depth(&self, i: usize) -> Result<DepthImage, DataError> {
+        Ok(self.render(i).0)
+    }
+    fn load(&self, i: usize) -> Result<Frame, DataError> {
+        let (depth, sample) = self.render(i);
+        Ok(Frame {
+            path: self.depth_path(i),
+            depth,
+            camera: self.config.camera,
+            joints: sample.joints.to_vec(),
+            layout: JointMap::CANONICAL,
+        })
+    }
+}

@@ -1,0 +1,546 @@
+//! The depth renderer of the synthetic hands: exact ray casting of tapered capsules (round
+//! cones) and ellipsoids, each primitive visited only over its own image bounding box, into an
+//! exact z-buffer that covers the hand's box only; then optional sensor effects.
+//!
+//! Camera frame here: x right, y down, z forward (mm), positive focal lengths. A pixel's ray is
+//! `d = ((u - cx)/fx, (v - cy)/fy, 1)`, so a hit at ray parameter s has depth z = s.
+
+use handtree_core::{CameraIntrinsics, DepthImage, Rng};
+use nalgebra::{Matrix3, Vector3};
+
+/// A solid of the hand's flesh, in some frame (mm).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Primitive {
+    /// The union of the spheres swept from (a, ra) to (b, rb): a capsule with tapered body.
+    RoundCone {
+        /// First end.
+        a: Vector3<f64>,
+        /// Second end.
+        b: Vector3<f64>,
+        /// Radius at `a`.
+        ra: f64,
+        /// Radius at `b`.
+        rb: f64,
+    },
+    /// An ellipsoid: centre, orthonormal axes (rows) and semi-axis lengths.
+    Ellipsoid {
+        /// Centre.
+        centre: Vector3<f64>,
+        /// Rows: the unit axes.
+        axes: Matrix3<f64>,
+        /// Semi-axis lengths along the axes.
+        radii: Vector3<f64>,
+    },
+}
+
+impl Primitive {
+    /// A round cone from (a, ra) to (b, rb).
+    pub fn round_cone(a: Vector3<f64>, b: Vector3<f64>, ra: f64, rb: f64) -> Self {
+        Primitive::RoundCone { a, b, ra, rb }
+    }
+
+    /// An ellipsoid.
+    pub fn ellipsoid(centre: Vector3<f64>, axes: Matrix3<f64>, radii: Vector3<f64>) -> Self {
+        Primitive::Ellipsoid { centre, axes, radii }
+    }
+
+    /// The primitive moved by `p -> r p + t` (r a rotation).
+    pub fn transformed(&self, r: &Matrix3<f64>, t: &Vector3<f64>) -> Self {
+        match *self {
+            Primitive::RoundCone { a, b, ra, rb } => {
+                Primitive::RoundCone { a: r * a + t, b: r * b + t, ra, rb }
+            }
+            Primitive::Ellipsoid { centre, axes, radii } => {
+                Primitive::Ellipsoid { centre: r * centre + t, axes: axes * r.transpose(), radii }
+            }
+        }
+    }
+
+    /// Depth of the first hit of the ray `s * d` (s > 0), if any. Exact; see `Prepared` for the
+    /// fast version the renderer uses. Used by tests as the reference.
+    pub fn hit(&self, d: Vector3<f64>) -> Option<f64> {
+        Prepared::new(self).hit(d.x as f32, d.y as f32).map(f64::from)
+    }
+
+    /// Spheres that bound the primitive.
+    fn bounds(&self) -> [(Vector3<f64>, f64); 2] {
+        match *self {
+            Primitive::RoundCone { a, b, ra, rb } => [(a, ra), (b, rb)],
+            Primitive::Ellipsoid { centre, radii, .. } => {
+                let r = radii.max();
+                [(centre, r), (centre, r)]
+            }
+        }
+    }
+}
+
+/// A primitive prepared for ray casting from the camera centre, in f32.
+#[derive(Debug, Clone, Copy)]
+enum Prepared {
+    Cone {
+        a: [f32; 3],
+        a2r: f32, // |A|^2 - ra^2
+        b: [f32; 3],
+        b2r: f32, // |B|^2 - rb^2
+        body: Option<ConeBody>,
+    },
+    Ellipsoid {
+        /// Rows: axes divided by their radii.
+        m: [[f32; 3]; 3],
+        /// M C.
+        k: [f32; 3],
+        k2: f32, // |k|^2 - 1
+    },
+}
+
+/// The tangent-cone part of a round cone (absent when one end sphere contains the other).
+#[derive(Debug, Clone, Copy)]
+struct ConeBody {
+    w: [f32; 3],
+    h0: f32, // -A.w
+    c2: f32, // cos^2 of the half angle
+    sn: f32, // sin of the half angle
+    ra: f32,
+    a0: f32,
+    h_lo: f32,
+    h_hi: f32,
+    a: [f32; 3],
+}
+
+#[inline(always)]
+fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// Nearest positive root of s^2 dd - 2 s dc + c0 = 0 (a sphere-like quadric).
+#[inline(always)]
+fn near_root(dd: f32, dc: f32, c0: f32) -> Option<f32> {
+    let disc = dc * dc - dd * c0;
+    if disc < 0.0 {
+        return None;
+    }
+    let s = (dc - disc.sqrt()) / dd;
+    (s > 0.0).then_some(s)
+}
+
+impl Prepared {
+    fn new(p: &Primitive) -> Self {
+        let f = |v: Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
+        match *p {
+            Primitive::RoundCone { a, b, ra, rb } => {
+                let ba = b - a;
+                let len = ba.norm();
+                let rr = ra - rb;
+                let body = (len > rr.abs() + 1e-9).then(|| {
+                    let w = ba / len;
+                    let sn = rr / len;
+                    let c2 = 1.0 - sn * sn;
+                    let h0 = -a.dot(&w);
+                    let a0 = c2 * (a.norm_squared() - h0 * h0) - (ra - h0 * sn).powi(2);
+                    ConeBody {
+                        w: f(w),
+                        h0: h0 as f32,
+                        c2: c2 as f32,
+                        sn: sn as f32,
+                        ra: ra as f32,
+                        a0: a0 as f32,
+                        h_lo: (ra * sn) as f32,
+                        h_hi: (len + rb * sn) as f32,
+                        a: f(a),
+                    }
+                });
+                Prepared::Cone {
+                    a: f(a),
+                    a2r: (a.norm_squared() - ra * ra) as f32,
+                    b: f(b),
+                    b2r: (b.norm_squared() - rb * rb) as f32,
+                    body,
+                }
+            }
+            Primitive::Ellipsoid { centre, axes, radii } => {
+                let mut m = [[0f32; 3]; 3];
+                for i in 0..3 {
+                    let row = axes.row(i) / radii[i];
+                    m[i] = [row[0] as f32, row[1] as f32, row[2] as f32];
+                }
+                let k = [dot(m[0], f(centre)), dot(m[1], f(centre)), dot(m[2], f(centre))];
+                Prepared::Ellipsoid { m, k, k2: dot(k, k) - 1.0 }
+            }
+        }
+    }
+
+    /// Depth of the first hit along d = (x, y, 1).
+    #[inline]
+    fn hit(&self, x: f32, y: f32) -> Option<f32> {
+        let d = [x, y, 1.0];
+        let dd = x * x + y * y + 1.0;
+        match self {
+            Prepared::Cone { a, a2r, b, b2r, body } => {
+                let mut best = near_root(dd, dot(d, *a), *a2r);
+                if let Some(s) = near_root(dd, dot(d, *b), *b2r) {
+                    best = Some(best.map_or(s, |t| t.min(s)));
+                }
+                if let Some(c) = body {
+                    // The lateral surface: (|Q|^2 - h^2) cos^2 = (ra - h sin)^2 with Q = s d - A,
+                    // h = Q.w, valid between the two tangent circles.
+                    let hd = dot(d, c.w);
+                    let a2 = c.c2 * dd - hd * hd;
+                    let a1 = c.c2 * (-dot(d, c.a) - c.h0 * hd) + hd * c.sn * (c.ra - c.h0 * c.sn);
+                    let disc = a1 * a1 - a2 * c.a0;
+                    if disc >= 0.0 && a2.abs() > 1e-12 {
+                        let sq = disc.sqrt();
+                        for s in [(-a1 - sq) / a2, (-a1 + sq) / a2] {
+                            let h = s * hd + c.h0;
+                            if s > 0.0 && h >= c.h_lo && h <= c.h_hi && best.is_none_or(|t| s < t) {
+                                best = Some(s);
+                            }
+                        }
+                    }
+                }
+                best
+            }
+            Prepared::Ellipsoid { m, k, k2 } => {
+                let md = [dot(m[0], d), dot(m[1], d), dot(m[2], d)];
+                near_root(dot(md, md), dot(md, *k), *k2)
+            }
+        }
+    }
+}
+
+/// Sensor effects applied after rendering.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SensorEffects {
+    /// Depth noise standard deviation at 1 m (mm); it grows with the square of the depth, as a
+    /// structured-light sensor's does. 0 disables noise.
+    pub noise_mm_at_1m: f64,
+    /// Surfaces seen more obliquely than this (degrees) may have no reading.
+    pub grazing_deg: f64,
+    /// Probability that a grazing pixel has no reading.
+    pub grazing_dropout: f64,
+    /// Probability that any hand pixel has no reading.
+    pub speckle: f64,
+    /// Round depths to whole mm, as NYU's PNGs store them.
+    pub quantise_mm: bool,
+}
+
+impl SensorEffects {
+    /// No effects: the exact z-buffer.
+    pub const NONE: SensorEffects = SensorEffects {
+        noise_mm_at_1m: 0.0,
+        grazing_deg: 90.0,
+        grazing_dropout: 0.0,
+        speckle: 0.0,
+        quantise_mm: false,
+    };
+}
+
+impl Default for SensorEffects {
+    /// A Kinect-like sensor: ~1.5 mm noise at 1 m, grazing dropouts beyond 75 degrees, whole mm.
+    fn default() -> Self {
+        Self {
+            noise_mm_at_1m: 1.5,
+            grazing_deg: 75.0,
+            grazing_dropout: 0.6,
+            speckle: 0.0005,
+            quantise_mm: true,
+        }
+    }
+}
+
+/// A pixel rectangle [u0, u1) x [v0, v1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct PixelBox {
+    /// First column.
+    pub u0: usize,
+    /// First row.
+    pub v0: usize,
+    /// One past the last column.
+    pub u1: usize,
+    /// One past the last row.
+    pub v1: usize,
+}
+
+/// A reusable renderer for one camera: owns the depth frame it draws into and clears only the
+/// box it drew last, so that a stream of frames costs the hand's box per frame, not the image.
+pub struct Renderer {
+    camera: CameraIntrinsics,
+    image: DepthImage,
+    drawn: PixelBox,
+    xs: Vec<f32>,
+    ys: Vec<f32>,
+    prepared: Vec<(Prepared, PixelBox, f32)>,
+}
+
+impl Renderer {
+    /// A renderer for a `width x height` camera; the sign of `fy` is ignored (y is down here).
+    pub fn new(camera: CameraIntrinsics, width: usize, height: usize) -> Self {
+        let cam = CameraIntrinsics { fx: camera.fx.abs(), fy: camera.fy.abs(), ..camera };
+        let xs = (0..width).map(|u| ((u as f64 - cam.cx) / cam.fx) as f32).collect();
+        let ys = (0..height).map(|v| ((v as f64 - cam.cy) / cam.fy) as f32).collect();
+        Self {
+            camera: cam,
+            image: DepthImage::zeros(width, height),
+            drawn: PixelBox::default(),
+            xs,
+            ys,
+            prepared: Vec::new(),
+        }
+    }
+
+    /// The camera (y down).
+    pub fn camera(&self) -> &CameraIntrinsics {
+        &self.camera
+    }
+
+    /// The last rendered frame (mm, 0 = no reading).
+    pub fn image(&self) -> &DepthImage {
+        &self.image
+    }
+
+    /// The box the last frame was drawn into.
+    pub fn drawn_box(&self) -> PixelBox {
+        self.drawn
+    }
+
+    /// The image box that bounds a sphere (conservative), or `None` if it is not in front of
+    /// the camera by at least 1 mm.
+    fn sphere_box(&self, c: Vector3<f64>, r: f64) -> Option<[f64; 4]> {
+        let (near, far) = (c.z - r, c.z + r);
+        if near < 1.0 {
+            return None;
+        }
+        let ratio = |n: f64| [n / near, n / far];
+        let [x0, x1] = ratio(c.x - r);
+        let [x2, x3] = ratio(c.x + r);
+        let [y0, y1] = ratio(c.y - r);
+        let [y2, y3] = ratio(c.y + r);
+        let cam = &self.camera;
+        Some([
+            cam.fx * x0.min(x1) + cam.cx,
+            cam.fy * y0.min(y1) + cam.cy,
+            cam.fx * x2.max(x3) + cam.cx,
+            cam.fy * y2.max(y3) + cam.cy,
+        ])
+    }
+
+    /// Renders the primitives (camera frame, mm) into the frame, exactly: each pixel holds the
+    /// depth of the nearest surface along its ray, 0 where no primitive is hit.
+    pub fn render(&mut self, primitives: &[Primitive]) -> &DepthImage {
+        let (w, h) = (self.image.width(), self.image.height());
+        // Clear what the previous frame drew.
+        let old = self.drawn;
+        for v in old.v0..old.v1 {
+            self.image.pixels_mut()[v * w + old.u0..v * w + old.u1].fill(0.0);
+        }
+        self.prepared.clear();
+        let mut all = PixelBox { u0: w, v0: h, u1: 0, v1: 0 };
+        for p in primitives {
+            let mut bb = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+            let mut zmin = f64::INFINITY;
+            let mut visible = true;
+            for (c, r) in p.bounds() {
+                match self.sphere_box(c, r) {
+                    Some(b) => {
+                        bb = [bb[0].min(b[0]), bb[1].min(b[1]), bb[2].max(b[2]), bb[3].max(b[3])];
+                        zmin = zmin.min(c.z - r);
+                    }
+                    None => visible = false,
+                }
+            }
+            if !visible {
+                continue;
+            }
+            let clamp = |x: f64, n: usize| x.clamp(0.0, n as f64) as usize;
+            let pb = PixelBox {
+                u0: clamp(bb[0].floor(), w),
+                v0: clamp(bb[1].floor(), h),
+                u1: clamp(bb[2].ceil() + 1.0, w),
+                v1: clamp(bb[3].ceil() + 1.0, h),
+            };
+            if pb.u0 >= pb.u1 || pb.v0 >= pb.v1 {
+                continue;
+            }
+            all = PixelBox {
+                u0: all.u0.min(pb.u0),
+                v0: all.v0.min(pb.v0),
+                u1: all.u1.max(pb.u1),
+                v1: all.v1.max(pb.v1),
+            };
+            self.prepared.push((Prepared::new(p), pb, zmin as f32));
+        }
+        if all.u0 >= all.u1 {
+            self.drawn = PixelBox::default();
+            return &self.image;
+        }
+        // Nearest primitives first, so that the depth test rejects most of the later ones.
+        self.prepared.sort_by(|a, b| a.2.total_cmp(&b.2));
+        let px = self.image.pixels_mut();
+        for v in all.v0..all.v1 {
+            px[v * w + all.u0..v * w + all.u1].fill(f32::INFINITY);
+        }
+        for (prim, pb, zmin) in &self.prepared {
+            for v in pb.v0..pb.v1 {
+                let y = self.ys[v];
+                let row = &mut px[v * w + pb.u0..v * w + pb.u1];
+                for (z, &x) in row.iter_mut().zip(&self.xs[pb.u0..pb.u1]) {
+                    if *z <= *zmin {
+                        continue;
+                    }
+                    if let Some(s) = prim.hit(x, y)
+                        && s < *z
+                    {
+                        *z = s;
+                    }
+                }
+            }
+        }
+        for v in all.v0..all.v1 {
+            for z in &mut px[v * w + all.u0..v * w + all.u1] {
+                if !z.is_finite() {
+                    *z = 0.0;
+                }
+            }
+        }
+        self.drawn = all;
+        &self.image
+    }
+
+    /// Applies sensor effects to the last frame, inside the drawn box, drawing from `rng`.
+    pub fn apply_sensor(&mut self, fx: &SensorEffects, rng: &mut Rng) {
+        let (w, b) = (self.image.width(), self.drawn);
+        let focal = self.camera.fx as f32;
+        let tan_graze = (fx.grazing_deg.to_radians().tan()) as f32;
+        let px = self.image.pixels_mut();
+        // Grazing test on the exact surface, before noise: slope dz/dx from neighbours.
+        if fx.grazing_dropout > 0.0 && fx.grazing_deg < 90.0 {
+            for v in b.v0 + 1..b.v1.saturating_sub(1) {
+                for u in b.u0 + 1..b.u1.saturating_sub(1) {
+                    let i = v * w + u;
+                    let z = px[i];
+                    if z <= 0.0 {
+                        continue;
+                    }
+                    let (l, r, t, d) = (px[i - 1], px[i + 1], px[i - w], px[i + w]);
+                    if l <= 0.0 || r <= 0.0 || t <= 0.0 || d <= 0.0 {
+                        continue; // silhouette: leave it
+                    }
+                    let (gu, gv) = ((r - l) * 0.5, (d - t) * 0.5);
+                    let slope = (gu * gu + gv * gv).sqrt() * focal / z;
+                    if slope > tan_graze && rng.chance(fx.grazing_dropout) {
+                        // Mark for dropping; a negative value keeps neighbours' slopes intact.
+                        px[i] = -z;
+                    }
+                }
+            }
+        }
+        for v in b.v0..b.v1 {
+            for z in &mut px[v * w + b.u0..v * w + b.u1] {
+                if *z < 0.0 || (*z > 0.0 && fx.speckle > 0.0 && rng.chance(fx.speckle)) {
+                    *z = 0.0;
+                    continue;
+                }
+                if *z > 0.0 {
+                    if fx.noise_mm_at_1m > 0.0 {
+                        let sigma = fx.noise_mm_at_1m * (*z as f64 / 1000.0).powi(2);
+                        *z = (*z as f64 + sigma * rng.normal()).max(1.0) as f32;
+                    }
+                    if fx.quantise_mm {
+                        *z = z.round();
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Reference: first hit with the union of many spheres along the cone (marching in t).
+    fn swept_spheres_hit(d: Vector3<f64>, a: Vector3<f64>, b: Vector3<f64>, ra: f64, rb: f64) -> Option<f64> {
+        let dd = d.norm_squared();
+        (0..=4000)
+            .filter_map(|i| {
+                let t = i as f64 / 4000.0;
+                let c = a + (b - a) * t;
+                let r = ra + (rb - ra) * t;
+                let dc = d.dot(&c);
+                let disc = dc * dc - dd * (c.norm_squared() - r * r);
+                (disc >= 0.0).then(|| (dc - disc.sqrt()) / dd)
+            })
+            .min_by(f64::total_cmp)
+    }
+
+    #[test]
+    fn round_cone_hits_match_swept_spheres() {
+        let cases = [
+            (Vector3::new(-20.0, 5.0, 500.0), Vector3::new(25.0, -10.0, 520.0), 12.0, 7.0),
+            (Vector3::new(0.0, 0.0, 480.0), Vector3::new(0.0, 0.0, 530.0), 8.0, 14.0), // along the ray
+            (Vector3::new(10.0, 40.0, 600.0), Vector3::new(-5.0, -30.0, 560.0), 10.0, 10.0),
+        ];
+        for (a, b, ra, rb) in cases {
+            let prim = Primitive::round_cone(a, b, ra, rb);
+            for i in -30..=30 {
+                for j in -30..=30 {
+                    let d = Vector3::new(i as f64 * 0.0025, j as f64 * 0.0025, 1.0);
+                    let want = swept_spheres_hit(d, a, b, ra, rb);
+                    let got = prim.hit(d);
+                    match (want, got) {
+                        (Some(w), Some(g)) => assert!((w - g).abs() < 0.05, "{d:?}: {w} vs {g}"),
+                        (None, None) => {}
+                        // Grazing rays may differ by the marching's resolution.
+                        (w, g) => {
+                            let ok = swept_spheres_hit(d * 1.0, a, b, ra + 0.05, rb + 0.05).is_some()
+                                == g.is_some()
+                                || swept_spheres_hit(d, a, b, (ra - 0.05).max(0.1), (rb - 0.05).max(0.1))
+                                    .is_some()
+                                    == g.is_some();
+                            assert!(ok, "{d:?}: {w:?} vs {g:?}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn ellipsoid_hit_is_exact_on_its_axes() {
+        let prim = Primitive::ellipsoid(
+            Vector3::new(0.0, 0.0, 500.0),
+            Matrix3::identity(),
+            Vector3::new(40.0, 20.0, 10.0),
+        );
+        assert!((prim.hit(Vector3::new(0.0, 0.0, 1.0)).unwrap() - 490.0).abs() < 1e-3);
+        // Turn it a quarter about the camera's y axis around its centre: the 40 mm axis now lies
+        // along the ray.
+        let r = Matrix3::new(0.0, 0.0, 1.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0);
+        let c = Vector3::new(0.0, 0.0, 500.0);
+        let rotated = prim.transformed(&r, &(c - r * c));
+        assert!((rotated.hit(Vector3::new(0.0, 0.0, 1.0)).unwrap() - 460.0).abs() < 1e-3);
+        // 30 mm to the side is now outside (the 10 mm axis lies along x).
+        assert!(rotated.hit(Vector3::new(30.0 / 500.0, 0.0, 1.0)).is_none());
+    }
+
+    #[test]
+    fn renders_a_sphere_exactly_and_clears_the_previous_box() {
+        let cam = CameraIntrinsics { fx: 500.0, fy: 500.0, cx: 160.0, cy: 120.0 };
+        let mut r = Renderer::new(cam, 320, 240);
+        let sphere =
+            Primitive::round_cone(Vector3::new(0.0, 0.0, 400.0), Vector3::new(0.0, 0.0, 400.0), 30.0, 30.0);
+        let img = r.render(&[sphere]);
+        assert!((img.at(160, 120) - 370.0).abs() < 1e-3);
+        assert_eq!(img.at(0, 0), 0.0);
+        // The silhouette radius: 30 mm at ~400 mm is about 37.6 px (tangent cone).
+        let radius_px = 500.0 * 30.0 / (400.0f64 * 400.0 - 900.0).sqrt();
+        let inside = img.pixels().iter().filter(|&&z| z > 0.0).count() as f64;
+        let area = std::f64::consts::PI * radius_px * radius_px;
+        assert!((inside - area).abs() / area < 0.03, "{inside} vs {area}");
+        let moved =
+            Primitive::round_cone(Vector3::new(80.0, 0.0, 400.0), Vector3::new(80.0, 0.0, 400.0), 10.0, 10.0);
+        let img = r.render(&[moved]);
+        assert_eq!(img.at(160, 120), 0.0, "previous frame not cleared");
+        assert!(img.at(260, 120) > 0.0);
+    }
+}

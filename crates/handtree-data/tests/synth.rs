@@ -1,0 +1,122 @@
+//! The synthetic renderer: geometry it must respect, determinism, joint limits and shapes, and
+//! the NYU-format disk output read back by the NYU reader.
+
+use handtree_core::Rng;
+use handtree_core::{Finger, JOINT_COUNT};
+use handtree_data::synth::hand_model::{self, HandPose, LIMITS};
+use handtree_data::synth::pose_sampler::{
+    Gesture, PoseMix, ShapeRange, ViewRange, sample_pose, sample_shape,
+};
+use handtree_data::synth::writer::write_split;
+use handtree_data::{FrameSource, NyuDir, SynthConfig, Synthesizer};
+use proptest::prelude::*;
+
+fn exact(view: ViewRange) -> SynthConfig {
+    SynthConfig { sensor: None, view, ..SynthConfig::default() }
+}
+
+/// With the exact z-buffer, the surface seen at every joint's pixel lies in front of the joint
+/// (joints are inside the flesh); visible joints have their own flesh there.
+#[test]
+fn surface_lies_in_front_of_every_joint() {
+    for view in [ViewRange::default(), ViewRange::Sphere] {
+        let mut s = Synthesizer::new(exact(view));
+        let (mut joints, mut hidden) = (0usize, 0usize);
+        for i in 0..300 {
+            let sample = s.generate(11, i);
+            for (j, uvd) in sample.uvd.iter().enumerate() {
+                let (u, v) = (uvd[0].round() as i64, uvd[1].round() as i64);
+                let Some(surface) = s.depth().get(u, v) else { continue };
+                assert!(surface > 0.0, "sample {i} joint {j}: no surface at its pixel");
+                assert!(
+                    (surface as f64) < uvd[2],
+                    "sample {i} joint {j}: surface {surface} behind joint {}",
+                    uvd[2]
+                );
+                joints += 1;
+                hidden += usize::from(!sample.visible[j]);
+            }
+        }
+        let fraction = hidden as f64 / joints as f64;
+        println!("{view:?}: {:.1} % of {joints} joints self-occluded", 100.0 * fraction);
+        assert!((0.05..0.7).contains(&fraction), "{fraction}");
+    }
+}
+
+#[test]
+fn same_seed_same_images_bit_for_bit() {
+    let config = SynthConfig::default();
+    let (mut a, mut b) = (Synthesizer::new(config.clone()), Synthesizer::new(config));
+    // b renders other frames first: the output depends on (seed, index) only.
+    b.generate(5, 99);
+    for i in [0u64, 7, 3] {
+        let (sa, sb) = (a.generate(5, i), b.generate(5, i));
+        assert_eq!(sa, sb);
+        let (pa, pb) = (a.depth().pixels(), b.depth().pixels());
+        assert!(pa.iter().zip(pb).all(|(x, y)| x.to_bits() == y.to_bits()), "frame {i} differs");
+    }
+    let other = a.generate(6, 3);
+    assert_ne!(other.joints, b.generate(5, 3).joints);
+}
+
+#[test]
+fn disk_output_reads_back_through_the_nyu_reader() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = SynthConfig::default();
+    let summary = write_split(dir.path(), &config, 3, 6, &|_| {}).unwrap();
+    let set = NyuDir::open(dir.path(), 0).unwrap();
+    assert_eq!(set.len(), 6);
+    let mut s = Synthesizer::new(config);
+    for i in 0..6 {
+        let sample = s.generate(3, i as u64);
+        let frame = set.load(i).unwrap();
+        assert_eq!(frame.depth, *s.depth(), "frame {i}");
+        assert_eq!(frame.joints, sample.joints.to_vec());
+        assert_eq!(set.labels.uvd(0, i), &sample.uvd[..]);
+        assert_eq!(summary.samples[i], sample);
+    }
+}
+
+#[test]
+fn gestures_are_within_limits_and_look_like_themselves() {
+    for g in Gesture::ALL {
+        assert!(HandPose::from_degrees(g.degrees()).within_limits(), "{g:?}");
+    }
+    let j = hand_model::joints(&Default::default(), &HandPose::from_degrees(Gesture::Point.degrees()));
+    let reach = |f: Finger| (j[f.chain()[3]] - j[0]).norm();
+    assert!(reach(Finger::Index) > reach(Finger::Middle) + 40.0, "pointing index must stand out");
+    let j = hand_model::joints(&Default::default(), &HandPose::from_degrees(Gesture::Pinch.degrees()));
+    let gap = (j[Finger::Thumb.chain()[3]] - j[Finger::Index.chain()[3]]).norm();
+    assert!(gap < 35.0, "pinch: thumb and index tips {gap} mm apart");
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 2000, ..ProptestConfig::default() })]
+
+    #[test]
+    fn sampled_poses_respect_joint_limits(seed in any::<u64>()) {
+        let pose = sample_pose(&mut Rng::new(seed), &PoseMix::default());
+        prop_assert!(pose.within_limits());
+        for (a, l) in pose.angles.iter().zip(&LIMITS) {
+            prop_assert!(a.to_degrees() >= l.min_deg - 1e-6 && a.to_degrees() <= l.max_deg + 1e-6, "{}", l.name);
+        }
+    }
+
+    #[test]
+    fn bone_lengths_stay_within_the_scale_range(seed in any::<u64>()) {
+        let range = ShapeRange::default();
+        let mut rng = Rng::new(seed);
+        let shape = sample_shape(&mut rng, &range);
+        let pose = sample_pose(&mut rng, &PoseMix::default());
+        let j = hand_model::joints(&shape, &pose);
+        for f in Finger::ALL {
+            let c = f.chain();
+            for k in 0..3 {
+                let ratio = (j[c[k + 1]] - j[c[k]]).norm() / hand_model::BONES[f as usize][k];
+                prop_assert!(ratio >= range.fingers[0] - 1e-9 && ratio <= range.fingers[1] + 1e-9, "{f:?} bone {k}: {ratio}");
+            }
+        }
+        prop_assert!(shape.palm >= range.palm[0] && shape.palm <= range.palm[1]);
+        prop_assert_eq!(j.len(), JOINT_COUNT);
+    }
+}

@@ -1,0 +1,131 @@
+//! `handtree synth`: synthetic hands written to disk in NYU's format, a training split and a
+//! fixed test split, with a contact sheet to look at.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use handtree_core::{Crop, CropSpec, CropTransform, Dataset, write_atomic};
+use handtree_data::synth::pose_sampler::ViewRange;
+use handtree_data::synth::writer::write_split;
+use handtree_data::synth::{SynthConfig, Synthesizer, TEST_STREAM_SALT};
+use handtree_eval::PoseTable;
+use handtree_eval::overlay::{
+    Skeleton2d, Style, caption, contact_sheet, crop_picture, draw_skeleton, png_bytes,
+};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Arguments of `handtree synth`.
+#[derive(Args, Debug)]
+pub struct SynthArgs {
+    /// Training frames to render.
+    #[arg(long, default_value_t = 1000)]
+    count: usize,
+    /// Frames of the fixed test split (drawn from a stream of their own, whatever --count is).
+    #[arg(long, default_value_t = 200)]
+    test: usize,
+    /// Output folder: train/ and test/ in NYU's format, contact_sheet.png, synth.json.
+    #[arg(long, default_value = "out/synth")]
+    out: PathBuf,
+    /// Seed of the whole dataset.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Viewpoints: `around` (near the palm-facing view) or `sphere` (every viewpoint).
+    #[arg(long, default_value = "around", value_parser = ["around", "sphere"])]
+    view: String,
+    /// Render the exact z-buffer, without sensor noise and dropouts.
+    #[arg(long)]
+    exact: bool,
+}
+
+/// The distribution `args` ask for.
+fn config(args: &SynthArgs) -> SynthConfig {
+    let mut c = SynthConfig::default();
+    if args.view == "sphere" {
+        c.view = ViewRange::Sphere;
+    }
+    if args.exact {
+        c.sensor = None;
+    }
+    c
+}
+
+/// Runs `handtree synth`.
+pub fn run(args: SynthArgs) -> Result<()> {
+    if args.count == 0 && args.test == 0 {
+        bail!("nothing to render: --count and --test are both 0");
+    }
+    let config = config(&args);
+    std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
+    let json = serde_json::to_string_pretty(&serde_json::json!({ "seed": args.seed, "config": config }))?;
+    write_atomic(&args.out.join("synth.json"), json.as_bytes())
+        .with_context(|| format!("{}: cannot write synth.json", args.out.display()))?;
+    let splits = [("train", args.seed, args.count), ("test", args.seed ^ TEST_STREAM_SALT, args.test)];
+    for (name, seed, count) in splits {
+        if count == 0 {
+            continue;
+        }
+        let dir = args.out.join(name);
+        let bar = ProgressBar::new(count as u64).with_style(
+            ProgressStyle::with_template("{prefix:>5} [{bar:40}] {pos}/{len} frames, {per_sec}, eta {eta}")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        bar.set_prefix(name);
+        let start = Instant::now();
+        let summary = write_split(&dir, &config, seed, count, &|n| bar.set_position(n as u64))?;
+        bar.finish();
+        let secs = start.elapsed().as_secs_f64();
+        println!(
+            "{name}: {count} frames in {secs:.2} s ({:.0} frames/s rendered, encoded and written), \
+             {:.1} % of joints self-occluded",
+            count as f64 / secs,
+            100.0 * summary.occluded_fraction
+        );
+        let uvd: Vec<[f64; 3]> = summary.samples.iter().flat_map(|s| s.uvd).collect();
+        let labels = dir.join("labels_uvd.txt");
+        PoseTable::new(21, uvd)
+            .write(&labels)
+            .with_context(|| format!("{}: cannot write", labels.display()))?;
+    }
+    let sheet = args.out.join("contact_sheet.png");
+    write_contact_sheet(&config, args.seed, 36, &sheet)?;
+    println!("wrote {} (train/, test/, contact_sheet.png, synth.json)", args.out.display());
+    Ok(())
+}
+
+/// Renders the first `n` training hands, crops each around its palm centre and draws its
+/// skeleton, in a grid.
+pub fn write_contact_sheet(config: &SynthConfig, seed: u64, n: usize, path: &Path) -> Result<()> {
+    let mut synth = Synthesizer::new(config.clone());
+    let dataset = Dataset::Synth;
+    let fingers: Vec<_> = dataset.eval_joints().iter().map(|j| j.finger).collect();
+    let spec = CropSpec { cube_mm: dataset.default_cube_mm(), size: 128 };
+    let mut tiles = Vec::with_capacity(n);
+    for i in 0..n {
+        let sample = synth.generate(seed, i as u64);
+        let t = CropTransform::new(config.camera, sample.centre, spec)?;
+        let crop = Crop::new(synth.depth(), t);
+        let mut img = crop_picture(crop.depth(), crop.hand_mask(), spec.size, (spec.cube_mm / 2.0) as f32, 2);
+        let points: Vec<[f64; 2]> = sample
+            .joints
+            .iter()
+            .map(|&p| {
+                let c = t.forward(p);
+                [c[0], c[1]]
+            })
+            .collect();
+        draw_skeleton(
+            &mut img,
+            &Skeleton2d { points: &points, bones: dataset.eval_bones(), fingers: &fingers },
+            2.0,
+            Style::Solid,
+        );
+        let hidden = sample.visible.iter().filter(|v| !**v).count();
+        caption(&mut img, &format!("#{i}  {hidden} hidden"));
+        tiles.push(img);
+    }
+    let sheet = contact_sheet(&tiles, 6);
+    write_atomic(path, &png_bytes(&sheet)).with_context(|| format!("{}: cannot write", path.display()))
+}
