@@ -28,7 +28,8 @@ fn bench(c: &mut Criterion) {
     g.throughput(Throughput::Elements(FRAMES as u64));
     g.sample_size(20);
     let with_sensor = SynthConfig::default();
-    let exact = SynthConfig { sensor: None, ..SynthConfig::default() };
+    let exact =
+        SynthConfig { sensor: handtree_data::synth::render::SensorEffects::NONE, ..SynthConfig::default() };
     g.bench_function("render_256_sensor", |b| b.iter(|| black_box(render_batch(&with_sensor, 1))));
     g.bench_function("render_256_exact", |b| b.iter(|| black_box(render_batch(&exact, 1))));
     g.finish();

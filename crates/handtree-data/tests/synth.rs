@@ -12,7 +12,7 @@ use handtree_data::{FrameSource, NyuDir, SynthConfig, Synthesizer};
 use proptest::prelude::*;
 
 fn exact(view: ViewRange) -> SynthConfig {
-    SynthConfig { sensor: None, view, ..SynthConfig::default() }
+    SynthConfig { sensor: handtree_data::synth::render::SensorEffects::NONE, view, ..SynthConfig::default() }
 }
 
 /// With the exact z-buffer, the surface seen at every joint's pixel lies in front of the joint

@@ -189,6 +189,23 @@ pub enum EvalError {
     NoPredictions,
 }
 
+impl Evaluation {
+    /// An evaluation of already scored methods on all of `dataset`'s evaluation joints
+    /// (e.g. a trained model on its held-out set, scored from its joint errors).
+    pub fn from_scores(dataset: Dataset, ground_truth: &Path, methods: Vec<MethodScore>) -> Self {
+        let joints = dataset.eval_joints();
+        Evaluation {
+            dataset: dataset.name().to_string(),
+            joint_subset: JointSubset::All.name().to_string(),
+            ground_truth: ground_truth.to_path_buf(),
+            joint_names: joints.iter().map(|j| j.name.to_string()).collect(),
+            joint_labels: joints.iter().map(|j| j.short.to_string()).collect(),
+            thresholds_mm: default_thresholds(),
+            methods,
+        }
+    }
+}
+
 /// Reads the ground truth and every prediction (in parallel) and scores them.
 pub fn evaluate(
     dataset: Dataset,

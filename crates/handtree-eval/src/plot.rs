@@ -137,6 +137,61 @@ pub fn success_chart(
     encode_png(buf, size, WHAT)
 }
 
+/// A line chart of (x, y) series, e.g. a training curve: held-out error over time.
+pub fn line_chart(
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    series: &[(&str, &[(f64, f64)])],
+) -> Result<Vec<u8>, PlotError> {
+    const WHAT: &str = "line chart";
+    ensure_font()?;
+    let size = (1000u32, 640u32);
+    let mut buf = vec![255u8; (size.0 * size.1 * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, size).into_drawing_area();
+        root.fill(&WHITE).map_err(draw_err(WHAT))?;
+        let points = series.iter().flat_map(|(_, p)| p.iter());
+        let (x_max, y_max) = points.fold((0.0f64, 0.0f64), |(a, b), &(x, y)| (a.max(x), b.max(y)));
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, (FAMILY, 24))
+            .margin(16)
+            .x_label_area_size(50)
+            .y_label_area_size(64)
+            .build_cartesian_2d(0.0..x_max.max(1e-9) * 1.02, 0.0..y_max.max(1e-9) * 1.08)
+            .map_err(draw_err(WHAT))?;
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .label_style((FAMILY, 15))
+            .axis_desc_style((FAMILY, 17))
+            .light_line_style(RGBColor(235, 235, 235))
+            .bold_line_style(RGBColor(205, 205, 205))
+            .draw()
+            .map_err(draw_err(WHAT))?;
+        for (i, (label, pts)) in series.iter().enumerate() {
+            let c = colour(i);
+            chart
+                .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
+                .map_err(draw_err(WHAT))?
+                .label(*label)
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 24, y)], c.stroke_width(3)));
+            chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, c.filled()))).map_err(draw_err(WHAT))?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .label_font((FAMILY, 15))
+            .background_style(WHITE.mix(0.9))
+            .border_style(RGBColor(160, 160, 160))
+            .draw()
+            .map_err(draw_err(WHAT))?;
+        root.present().map_err(draw_err(WHAT))?;
+    }
+    encode_png(buf, size, WHAT)
+}
+
 /// Per-joint mean errors (mm) as bars grouped by joint, one colour per method; `joint_labels`
 /// name the groups (the field's short labels, with a trailing "Mean" group if the caller adds it).
 pub fn per_joint_chart(

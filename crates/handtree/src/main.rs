@@ -24,6 +24,12 @@ enum Command {
     Crop(commands::crop::CropArgs),
     /// Render synthetic hands to disk (NYU format) with a contact sheet.
     Synth(commands::synth::SynthArgs),
+    /// Train the network (a preset and variant, or a TOML configuration) into a run folder.
+    Train(commands::train::TrainArgs),
+    /// Predict joints of depth frames with a trained run.
+    Predict(commands::predict::PredictArgs),
+    /// The main job: synthetic data, a few minutes of training, evaluation and the report.
+    Demo(commands::demo::DemoArgs),
 }
 
 fn main() -> ExitCode {
@@ -32,6 +38,9 @@ fn main() -> ExitCode {
         Command::Eval(args) => commands::eval::run(args),
         Command::Crop(args) => commands::crop::run(args),
         Command::Synth(args) => commands::synth::run(args),
+        Command::Train(args) => commands::train::run(args),
+        Command::Predict(args) => commands::predict::run(args),
+        Command::Demo(args) => commands::demo::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -42,8 +42,8 @@ pub struct SynthConfig {
     pub distance_mm: [f64; 2],
     /// The palm centre projects into the central fraction of the image given here.
     pub image_fraction: f64,
-    /// Sensor effects; `None` gives the exact z-buffer.
-    pub sensor: Option<SensorEffects>,
+    /// Sensor effects; [`SensorEffects::NONE`] gives the exact z-buffer.
+    pub sensor: SensorEffects,
 }
 
 impl Default for SynthConfig {
@@ -59,7 +59,7 @@ impl Default for SynthConfig {
             view: ViewRange::default(),
             distance_mm: [550.0, 900.0],
             image_fraction: 0.6,
-            sensor: Some(SensorEffects::default()),
+            sensor: SensorEffects::default(),
         }
     }
 }
@@ -71,9 +71,6 @@ pub struct SynthSample {
     pub joints: [[f64; 3]; JOINT_COUNT],
     /// The joints in uvd (pixels, pixels, mm).
     pub uvd: [[f64; 3]; JOINT_COUNT],
-    /// The palm centre in camera mm (labels' convention): the hand centre the synthetic crops
-    /// use, playing the part of a dataset's given centres (the renderer knows it exactly).
-    pub centre: [f64; 3],
     /// Whether each joint is seen: the surface at its pixel is its own flesh (within its radius
     /// plus 3 mm), not a nearer part of the hand. Measured before sensor effects.
     pub visible: [bool; JOINT_COUNT],
@@ -144,9 +141,9 @@ impl Synthesizer {
         self.placed.clear();
         self.placed.extend(self.flesh.iter().map(|p| p.transformed(&rot, &t)));
         self.renderer.render(&self.placed);
-        let mut sample = self.ground_truth(&shape, &pose, &rot, &t, &joints_h);
-        sample.centre = self.config.camera.uvd_to_xyz(cam.xyz_to_uvd([target.x, target.y, target.z]));
-        if let Some(fx) = self.config.sensor {
+        let sample = self.ground_truth(&shape, &pose, &rot, &t, &joints_h);
+        if self.config.sensor != SensorEffects::NONE {
+            let fx = self.config.sensor;
             self.renderer.apply_sensor(&fx, &mut rng);
         }
         sample
@@ -165,7 +162,6 @@ impl Synthesizer {
         let mut out = SynthSample {
             joints: [[0.0; 3]; JOINT_COUNT],
             uvd: [[0.0; 3]; JOINT_COUNT],
-            centre: [0.0; 3],
             visible: [false; JOINT_COUNT],
             pose: *pose,
             shape: *shape,

@@ -7,14 +7,25 @@ use clap::Args;
 use handtree_core::Dataset;
 use handtree_eval::{JointSubset, Prediction, evaluate};
 
+use crate::commands::device::DeviceArg;
+use crate::commands::run_report::write_run_report;
 use crate::shared_data::shared_data_dir;
 
 /// Arguments of `handtree eval`.
 #[derive(Args, Debug)]
 pub struct EvalArgs {
-    /// Dataset: camera and joint layout of the files (nyu, icvl, msra).
-    #[arg(long)]
-    dataset: Dataset,
+    /// Dataset: camera and joint layout of the files (nyu, icvl, msra, synth).
+    #[arg(long, required_unless_present = "model")]
+    dataset: Option<Dataset>,
+    /// A trained run: score it on its held-out set and write RUN/report/.
+    #[arg(long, conflicts_with_all = ["gt", "preds", "dataset"])]
+    model: Option<PathBuf>,
+    /// Held-out samples scored with --model.
+    #[arg(long, default_value_t = 1000)]
+    frames: usize,
+    /// Device for --model.
+    #[command(flatten)]
+    device: DeviceArg,
     /// Ground-truth file (uvd). Default: the dataset's test ground truth in ../shared/data.
     #[arg(long)]
     gt: Option<PathBuf>,
@@ -32,7 +43,13 @@ pub struct EvalArgs {
 
 /// Runs `handtree eval`.
 pub fn run(args: EvalArgs) -> Result<()> {
-    let dataset = args.dataset;
+    if let Some(run) = &args.model {
+        let report = write_run_report(run, args.device.device()?, args.frames)?;
+        print!("{}", report.evaluation.table());
+        println!("wrote {}", report.dir.display());
+        return Ok(());
+    }
+    let dataset = args.dataset.expect("clap requires --dataset without --model");
     let gt = match args.gt {
         Some(gt) => gt,
         None => default_ground_truth(dataset)?,

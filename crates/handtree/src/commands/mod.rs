@@ -1,5 +1,10 @@
 //! One module per CLI verb.
 
 pub mod crop;
+pub mod demo;
+pub mod device;
 pub mod eval;
+pub mod predict;
+pub mod run_report;
 pub mod synth;
+pub mod train;

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use handtree_core::{Crop, CropSpec, CropTransform, Dataset, write_atomic};
+use handtree_core::{Crop, CropSpec, CropTransform, Dataset, palm_centre, write_atomic};
 use handtree_data::synth::pose_sampler::ViewRange;
 use handtree_data::synth::writer::write_split;
 use handtree_data::synth::{SynthConfig, Synthesizer, TEST_STREAM_SALT};
@@ -46,7 +46,7 @@ fn config(args: &SynthArgs) -> SynthConfig {
         c.view = ViewRange::Sphere;
     }
     if args.exact {
-        c.sensor = None;
+        c.sensor = handtree_data::synth::render::SensorEffects::NONE;
     }
     c
 }
@@ -95,7 +95,8 @@ pub fn run(args: SynthArgs) -> Result<()> {
     Ok(())
 }
 
-/// Renders the first `n` training hands, crops each around its palm centre and draws its
+/// Renders the first `n` training hands, crops each around its palm centre (the centroid of the
+/// palm joints, as training crops are) and draws its
 /// skeleton, in a grid.
 pub fn write_contact_sheet(config: &SynthConfig, seed: u64, n: usize, path: &Path) -> Result<()> {
     let mut synth = Synthesizer::new(config.clone());
@@ -105,7 +106,7 @@ pub fn write_contact_sheet(config: &SynthConfig, seed: u64, n: usize, path: &Pat
     let mut tiles = Vec::with_capacity(n);
     for i in 0..n {
         let sample = synth.generate(seed, i as u64);
-        let t = CropTransform::new(config.camera, sample.centre, spec)?;
+        let t = CropTransform::new(config.camera, palm_centre(&sample.joints), spec)?;
         let crop = Crop::new(synth.depth(), t);
         let mut img = crop_picture(crop.depth(), crop.hand_mask(), spec.size, (spec.cube_mm / 2.0) as f32, 2);
         let points: Vec<[f64; 2]> = sample

@@ -1,0 +1,184 @@
+//! Samples as the network and the loss see them, in plain arrays (no tensors): the crop
+//! (normalised), the appearance loss's depth gradients, the ground-truth joints relative to the
+//! centre, the projection, the dynamics targets and the palm quaternion. Built on the data
+//! workers, turned into tensors on the training thread.
+
+use handtree_core::finger_dynamics::{DynamicsParams, hand_dynamics};
+use handtree_core::{Crop, JOINT_COUNT, PalmTemplate, depth_slope, palm_of, surface_normals};
+use tch::{Device, Kind, Tensor};
+
+/// Values of the projection per sample: centre M (mm), fx, fy, cx, cy, and the crop scales.
+pub const PROJ: usize = 9;
+/// Values of the dynamics targets per finger: state code, e_G (3), first-bend and second-bend flags.
+pub const DYN: usize = 6;
+
+/// A batch in plain arrays, sample-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BatchData {
+    /// Samples.
+    pub size: usize,
+    /// Crop side S.
+    pub input_size: usize,
+    /// Half the cube (mm): the unit of the network's inputs and outputs.
+    pub half_cube: f32,
+    /// `[B, S, S]` depth relative to the centre / half cube (cone background off the hand).
+    pub input: Vec<f32>,
+    /// `[B, 2, S, S]` dI/du and dI/dv (mm per crop pixel) from the crop's surface normals.
+    pub grad: Vec<f32>,
+    /// `[B, 21, 3]` ground-truth joints minus the centre (mm).
+    pub joints: Vec<f32>,
+    /// `[B, PROJ]` projection (see [`PROJ`]).
+    pub proj: Vec<f32>,
+    /// `[B, 4, DYN]` dynamics targets of index, middle, ring, pinky.
+    pub dynamics: Vec<f32>,
+    /// `[B, 4]` palm viewpoint quaternion (w, x, y, z).
+    pub quaternion: Vec<f32>,
+}
+
+impl BatchData {
+    /// An empty batch of `size` samples of side `input_size`.
+    pub fn new(size: usize, input_size: usize, cube_mm: f64) -> Self {
+        let s2 = input_size * input_size;
+        Self {
+            size,
+            input_size,
+            half_cube: (cube_mm / 2.0) as f32,
+            input: vec![0.0; size * s2],
+            grad: vec![0.0; size * 2 * s2],
+            joints: vec![0.0; size * JOINT_COUNT * 3],
+            proj: vec![0.0; size * PROJ],
+            dynamics: vec![0.0; size * 4 * DYN],
+            quaternion: vec![0.0; size * 4],
+        }
+    }
+
+    /// The ground-truth joints of sample `b` relative to the centre (mm).
+    pub fn sample_joints(&self, b: usize) -> &[f32] {
+        &self.joints[b * JOINT_COUNT * 3..(b + 1) * JOINT_COUNT * 3]
+    }
+
+    fn proj_of(&self, b: usize) -> [f64; PROJ] {
+        std::array::from_fn(|k| self.proj[b * PROJ + k] as f64)
+    }
+
+    /// A point given relative to sample `b`'s centre (mm) in camera mm.
+    pub fn camera_point(&self, b: usize, rel: [f64; 3]) -> [f64; 3] {
+        let p = self.proj_of(b);
+        [p[0] + rel[0], p[1] + rel[1], p[2] + rel[2]]
+    }
+
+    /// A point relative to sample `b`'s centre (mm) in uvd (pixels, pixels, mm).
+    pub fn uvd(&self, b: usize, rel: [f64; 3]) -> [f64; 3] {
+        let p = self.proj_of(b);
+        let [x, y, z] = self.camera_point(b, rel);
+        [p[3] * x / z + p[5], p[4] * y / z + p[6], z]
+    }
+
+    /// A point relative to sample `b`'s centre (mm) in crop pixels (as `CropTransform::forward`).
+    pub fn crop_uv(&self, b: usize, rel: [f64; 3]) -> [f64; 2] {
+        let p = self.proj_of(b);
+        let [u, v, _] = self.uvd(b, rel);
+        let (mu, mv) = (p[3] * p[0] / p[2] + p[5], p[4] * p[1] / p[2] + p[6]);
+        let h = self.input_size as f64 / 2.0;
+        [(u - mu) * p[7] + h, (v - mv) * p[8] + h]
+    }
+}
+
+/// Per-worker scratch of [`write_sample`], so that filling a batch allocates nothing.
+#[derive(Debug, Default)]
+pub struct SampleScratch {
+    normals: Vec<[f32; 3]>,
+}
+
+/// Writes one sample (a crop and its canonical joints in camera mm) into slot `b` of `batch`.
+pub fn write_sample(
+    batch: &mut BatchData,
+    b: usize,
+    crop: &Crop,
+    joints: &[[f64; 3]; JOINT_COUNT],
+    dynamics: &DynamicsParams,
+    template: &PalmTemplate,
+    scratch: &mut SampleScratch,
+) {
+    let s = batch.input_size;
+    assert_eq!(crop.size(), s, "crop size must match the batch");
+    let s2 = s * s;
+    let half = batch.half_cube;
+    for (o, &d) in batch.input[b * s2..(b + 1) * s2].iter_mut().zip(crop.depth()) {
+        *o = d / half;
+    }
+    surface_normals(crop, &mut scratch.normals);
+    let t = crop.transform();
+    let bg_px = t.mm_per_pixel(0.0) as f32;
+    let (gu, gv) = batch.grad[b * 2 * s2..(b + 1) * 2 * s2].split_at_mut(s2);
+    for p in 0..s2 {
+        let px = if crop.hand_mask()[p] { t.mm_per_pixel(crop.depth()[p] as f64) as f32 } else { bg_px };
+        let [sx, sy] = depth_slope(scratch.normals[p]);
+        gu[p] = sx * px;
+        gv[p] = sy * px;
+    }
+    let m = t.centre();
+    for (j, p) in joints.iter().enumerate() {
+        for k in 0..3 {
+            batch.joints[(b * JOINT_COUNT + j) * 3 + k] = (p[k] - m[k]) as f32;
+        }
+    }
+    let cam = t.camera();
+    let [su, sv] = t.scale();
+    let proj = [m[0], m[1], m[2], cam.fx, cam.fy, cam.cx, cam.cy, su, sv];
+    for (o, v) in batch.proj[b * PROJ..(b + 1) * PROJ].iter_mut().zip(proj) {
+        *o = v as f32;
+    }
+    for (f, g) in hand_dynamics(joints, dynamics).iter().enumerate() {
+        let o = &mut batch.dynamics[(b * 4 + f) * DYN..(b * 4 + f + 1) * DYN];
+        o[0] = g.state.code() as f32;
+        o[1..4].copy_from_slice(&g.axis.map(|x| x as f32));
+        o[4] = g.first_bend as u8 as f32;
+        o[5] = g.second_bend as u8 as f32;
+    }
+    let q = template.quaternion_to(&palm_of(joints));
+    batch.quaternion[b * 4..(b + 1) * 4].copy_from_slice(&q.map(|x| x as f32));
+}
+
+/// A batch on the device.
+#[derive(Debug)]
+pub struct BatchTensors {
+    /// `[B, 1, S, S]` network input.
+    pub input: Tensor,
+    /// `[B, S*S]` I in mm (input x half cube), the appearance loss's image.
+    pub crop_mm: Tensor,
+    /// `[B, 2, S*S]` dI/du, dI/dv (mm per crop pixel).
+    pub grad: Tensor,
+    /// `[B, 21, 3]` ground truth relative to the centre (mm).
+    pub joints: Tensor,
+    /// `[B, PROJ]` projection.
+    pub proj: Tensor,
+    /// `[B, 4, DYN]` dynamics targets.
+    pub dynamics: Tensor,
+    /// `[B, 4]` palm quaternion.
+    pub quaternion: Tensor,
+    /// Crop side S.
+    pub input_size: usize,
+    /// Half the cube (mm).
+    pub half_cube: f64,
+}
+
+impl BatchTensors {
+    /// Moves a batch to `device` as tensors of `kind` (f32 for training, f64 for checks).
+    pub fn new(b: &BatchData, device: Device, kind: Kind) -> Self {
+        let (n, s) = (b.size as i64, b.input_size as i64);
+        let t = |v: &[f32], shape: &[i64]| Tensor::from_slice(v).view(shape).to_kind(kind).to_device(device);
+        let input = t(&b.input, &[n, 1, s, s]);
+        Self {
+            crop_mm: (&input * b.half_cube as f64).view([n, s * s]),
+            input,
+            grad: t(&b.grad, &[n, 2, s * s]),
+            joints: t(&b.joints, &[n, JOINT_COUNT as i64, 3]),
+            proj: t(&b.proj, &[n, PROJ as i64]),
+            dynamics: t(&b.dynamics, &[n, 4, DYN as i64]),
+            quaternion: t(&b.quaternion, &[n, 4]),
+            input_size: b.input_size,
+            half_cube: b.half_cube as f64,
+        }
+    }
+}

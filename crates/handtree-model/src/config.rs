@@ -1,0 +1,465 @@
+//! A run's configuration as data (TOML): the network (tree topology, widths, heads), the loss
+//! weights, training hyper-parameters and the data. Presets `paper` and `cpu`, and the paper's
+//! baselines and ablation methods as variants of them.
+
+use std::path::PathBuf;
+
+use handtree_core::{CropSpec, DynamicsParams};
+use handtree_data::SynthConfig;
+use serde::{Deserialize, Serialize};
+
+/// Which network family.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Architecture {
+    /// The paper's tree: shared early blocks branching into finger and palm branches.
+    Tree,
+    /// Baseline: one chain of conv blocks with the tree's conv capacity, global pose only.
+    SingleChannel,
+    /// Baseline: one chain with the capacity of one tree path; branches only in FC layers.
+    FcBranching,
+}
+
+/// A node of the tree: conv blocks applied to its parent's output. A node without children is a
+/// leaf; a leaf names the part it serves (a finger or the palm).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TreeNode {
+    /// Unique name (parameter names derive from it).
+    pub name: String,
+    /// The parent's name; empty for the root.
+    #[serde(default)]
+    pub parent: String,
+    /// Output channels of each block (conv 3x3 + ReLU + 2x2 max-pool).
+    pub channels: Vec<i64>,
+    /// For leaves: `thumb`, `index`, `middle`, `ring`, `pinky` or `palm`.
+    #[serde(default)]
+    pub part: Option<String>,
+}
+
+/// The network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Network family.
+    pub architecture: Architecture,
+    /// Side S of the input crop (pixels).
+    pub input_size: usize,
+    /// Edge of the crop cube (mm).
+    pub cube_mm: f64,
+    /// The tree (for `single_channel` and `fc_branching`, the tree whose capacity they match).
+    pub tree: Vec<TreeNode>,
+    /// Channels of the feature vector each leaf's last conv (kernel = remaining map) produces.
+    pub feature: i64,
+    /// Width of the hidden FC layers of every head (the paper: 1024).
+    pub hidden: i64,
+    /// Width of the fusion network's hidden layer (the paper: 1024).
+    pub fusion_hidden: i64,
+    /// Dropout probability between hidden FC layers.
+    pub dropout: f64,
+    /// Local poses include the palm joints (methods 2+); false: a finger's own joints (1:local).
+    pub local_palm: bool,
+    /// The palm branch regresses the viewpoint quaternion (4+); false: it regresses palm joints.
+    pub viewpoint: bool,
+    /// The fusion network and its global pose (4+).
+    pub fusion: bool,
+    /// The final pose takes its palm joints from the quaternion (7:6+palm).
+    pub palm_from_viewpoint: bool,
+}
+
+impl ModelConfig {
+    /// The crop the network reads.
+    pub fn crop_spec(&self) -> CropSpec {
+        CropSpec { cube_mm: self.cube_mm, size: self.input_size }
+    }
+}
+
+/// Weights of the loss terms (paper eq. 1, on terms in mm^2, mm and cosines; see `loss.rs`) and
+/// the dynamics thresholds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LossConfig {
+    /// lambda_1: local poses, summed squared error (mm^2).
+    pub local: f64,
+    /// lambda_2: global pose, summed squared error (mm^2).
+    pub global: f64,
+    /// lambda_3: appearance hinge (mm).
+    pub appearance: f64,
+    /// lambda_4: hand dynamics (cosines).
+    pub dynamics: f64,
+    /// Weight of the viewpoint quaternion's squared error, on the objective's scale (the paper
+    /// gives none).
+    pub viewpoint: f64,
+    /// Thresholds of L_dyn.
+    #[serde(default)]
+    pub dynamics_params: DynamicsParams,
+}
+
+/// Optimisation and bookkeeping.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Seed of everything: weights, data, dropout.
+    pub seed: u64,
+    /// Samples per step.
+    pub batch: usize,
+    /// Total steps.
+    pub steps: usize,
+    /// Initial learning rate.
+    pub lr: f64,
+    /// Steps at which the learning rate is multiplied by `lr_gamma`.
+    pub lr_steps: Vec<usize>,
+    /// Learning-rate factor at each of `lr_steps`.
+    pub lr_gamma: f64,
+    /// SGD momentum.
+    pub momentum: f64,
+    /// L2 weight decay.
+    pub weight_decay: f64,
+    /// Gradients are rescaled to at most this global norm (0: off).
+    pub clip_grad_norm: f64,
+    /// Steps between checkpoints.
+    pub checkpoint_every: usize,
+    /// Steps between validations.
+    pub eval_every: usize,
+    /// Held-out samples scored at each validation.
+    pub val_samples: usize,
+    /// Data worker threads.
+    pub workers: usize,
+    /// libtorch intra-op threads (0: libtorch's default).
+    pub threads: usize,
+    /// Stop after this many minutes of training even if steps remain (0: no limit).
+    pub minutes: f64,
+}
+
+/// Where training samples come from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "source", rename_all = "snake_case", deny_unknown_fields)]
+pub enum DataConfig {
+    /// The synthetic stream: an endless sequence of fresh hands; validation and test use the
+    /// fixed test stream.
+    Synth {
+        /// The distribution.
+        #[serde(default)]
+        synth: SynthConfig,
+        /// Cycle the first `repeat` samples of the stream (0: an endless stream of fresh hands).
+        #[serde(default)]
+        repeat: usize,
+    },
+    /// An NYU-format folder (`joint_data.mat` + depth PNGs), e.g. written by `handtree synth`.
+    NyuDir {
+        /// Training folder.
+        train: PathBuf,
+        /// Validation folder.
+        val: PathBuf,
+    },
+}
+
+/// A whole run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// The preset and variant this was built from (informational).
+    pub name: String,
+    /// The network.
+    pub model: ModelConfig,
+    /// The loss.
+    pub loss: LossConfig,
+    /// Training.
+    pub train: TrainConfig,
+    /// Data.
+    pub data: DataConfig,
+}
+
+/// A configuration that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// An unknown preset or variant name.
+    #[error("unknown {kind} {name:?} (known: {known})")]
+    Unknown {
+        /// "preset" or "variant".
+        kind: &'static str,
+        /// The name given.
+        name: String,
+        /// The known names.
+        known: String,
+    },
+    /// The TOML could not be parsed.
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The values are inconsistent.
+    #[error("invalid configuration: {0}")]
+    Invalid(String),
+}
+
+fn node(name: &str, parent: &str, channels: &[i64], part: Option<&str>) -> TreeNode {
+    TreeNode {
+        name: name.into(),
+        parent: parent.into(),
+        channels: channels.to_vec(),
+        part: part.map(Into::into),
+    }
+}
+
+/// The paper's topology: root -> {index+middle, ring+pinky, thumb, palm};
+/// index+middle -> {index, middle}; ring+pinky -> {ring, pinky}. `w` gives the channels of the
+/// root blocks, the first-level blocks and the leaf blocks.
+fn paper_tree(root: &[i64], level1: &[i64], leaf: &[i64]) -> Vec<TreeNode> {
+    let mut t = vec![node("root", "", root, None)];
+    t.push(node("index_middle", "root", level1, None));
+    t.push(node("ring_pinky", "root", level1, None));
+    // Thumb and palm take the first-level and leaf blocks in one node: every path has the same depth.
+    let long: Vec<i64> = level1.iter().chain(leaf).copied().collect();
+    t.push(node("thumb", "root", &long, Some("thumb")));
+    t.push(node("palm", "root", &long, Some("palm")));
+    for (f, p) in [
+        ("index", "index_middle"),
+        ("middle", "index_middle"),
+        ("ring", "ring_pinky"),
+        ("pinky", "ring_pinky"),
+    ] {
+        t.push(node(f, p, leaf, Some(f)));
+    }
+    t
+}
+
+/// The preset names.
+pub const PRESETS: [&str; 3] = ["paper", "cpu", "tiny"];
+
+/// The variant names: the paper's ablation methods and baselines.
+pub const VARIANTS: [&str; 8] = [
+    "full",
+    "m1_local",
+    "m2_palm",
+    "m3_constraint",
+    "m4_fusion",
+    "m7_palm",
+    "single_channel",
+    "fc_branching",
+];
+
+impl RunConfig {
+    /// A preset: `paper` (S = 192, FC 1024, the paper's optimiser) or `cpu` (small enough to
+    /// train in minutes on 2 cores), with the full model (4:3+viewpoint+fusion).
+    pub fn preset(name: &str) -> Result<Self, ConfigError> {
+        let loss = LossConfig {
+            local: 4.0,
+            global: 4.0,
+            appearance: 3.0,
+            dynamics: 20.0,
+            viewpoint: 4.0,
+            dynamics_params: DynamicsParams::default(),
+        };
+        let data = DataConfig::Synth { synth: SynthConfig::default(), repeat: 0 };
+        match name {
+            "paper" => Ok(RunConfig {
+                name: "paper/full".into(),
+                model: ModelConfig {
+                    architecture: Architecture::Tree,
+                    input_size: 192,
+                    cube_mm: 300.0,
+                    // 192 -> 96 -> 48 | 24 | 12 -> 6, then a 6x6 conv to the feature vector.
+                    tree: paper_tree(&[32, 64], &[64], &[96, 128]),
+                    feature: 1024,
+                    hidden: 1024,
+                    fusion_hidden: 1024,
+                    dropout: 0.3,
+                    local_palm: true,
+                    viewpoint: true,
+                    fusion: true,
+                    palm_from_viewpoint: false,
+                },
+                loss,
+                train: TrainConfig {
+                    seed: 1,
+                    batch: 50,
+                    steps: 12_000,
+                    // The paper's 0.5e-6 is for its unnormalised loss; ours is in half-cube units.
+                    lr: 1e-2,
+                    lr_steps: vec![9_000],
+                    lr_gamma: 0.1,
+                    momentum: 0.9,
+                    weight_decay: 0.0005,
+                    clip_grad_norm: 10.0,
+                    checkpoint_every: 1000,
+                    eval_every: 500,
+                    val_samples: 1000,
+                    workers: 4,
+                    threads: 0,
+                    minutes: 0.0,
+                },
+                data,
+            }),
+            "cpu" => Ok(RunConfig {
+                name: "cpu/full".into(),
+                model: ModelConfig {
+                    architecture: Architecture::Tree,
+                    input_size: 96,
+                    cube_mm: 300.0,
+                    // 96 -> 48 -> 24 | 12 | 6 -> 3, then a 3x3 conv to the feature vector.
+                    tree: paper_tree(&[16, 32], &[32], &[48, 64]),
+                    feature: 128,
+                    hidden: 256,
+                    fusion_hidden: 256,
+                    dropout: 0.2,
+                    local_palm: true,
+                    viewpoint: true,
+                    fusion: true,
+                    palm_from_viewpoint: false,
+                },
+                loss,
+                train: TrainConfig {
+                    seed: 1,
+                    batch: 32,
+                    // About 20 minutes on 2 cores at ~200 images/s.
+                    steps: 7_500,
+                    lr: 1e-2,
+                    lr_steps: vec![5_600],
+                    lr_gamma: 0.1,
+                    momentum: 0.9,
+                    weight_decay: 0.0005,
+                    clip_grad_norm: 10.0,
+                    checkpoint_every: 250,
+                    eval_every: 250,
+                    val_samples: 512,
+                    workers: 1,
+                    threads: 2,
+                    minutes: 0.0,
+                },
+                data,
+            }),
+            "tiny" => {
+                // A minimal network for tests and smoke runs: seconds, one thread, deterministic.
+                let mut c = Self::preset("cpu")?;
+                c.name = "tiny/full".into();
+                let m = &mut c.model;
+                (m.input_size, m.tree, m.feature, m.hidden, m.fusion_hidden, m.dropout) =
+                    (32, paper_tree(&[8], &[8], &[8]), 32, 32, 32, 0.0);
+                let t = &mut c.train;
+                (t.batch, t.steps, t.lr_steps, t.checkpoint_every, t.eval_every, t.val_samples, t.threads) =
+                    (8, 200, vec![150], 20, 50, 16, 1);
+                Ok(c)
+            }
+            _ => Err(ConfigError::Unknown { kind: "preset", name: name.into(), known: PRESETS.join(", ") }),
+        }
+    }
+
+    /// Applies a variant: the paper's ablation methods (section "Ablation study") and baselines.
+    pub fn with_variant(mut self, variant: &str) -> Result<Self, ConfigError> {
+        let m = &mut self.model;
+        let l = &mut self.loss;
+        match variant {
+            "full" | "m4_fusion" => {}
+            "m1_local" => {
+                (m.local_palm, m.viewpoint, m.fusion) = (false, false, false);
+                (l.global, l.appearance, l.dynamics, l.viewpoint) = (0.0, 0.0, 0.0, 0.0);
+            }
+            "m2_palm" => {
+                (m.viewpoint, m.fusion) = (false, false);
+                (l.global, l.appearance, l.dynamics, l.viewpoint) = (0.0, 0.0, 0.0, 0.0);
+            }
+            "m3_constraint" => {
+                (m.viewpoint, m.fusion) = (false, false);
+                (l.global, l.viewpoint) = (0.0, 0.0);
+            }
+            "m7_palm" => m.palm_from_viewpoint = true,
+            "single_channel" => {
+                m.architecture = Architecture::SingleChannel;
+                (m.viewpoint, m.fusion) = (false, true);
+                (l.local, l.viewpoint) = (0.0, 0.0);
+            }
+            "fc_branching" => {
+                m.architecture = Architecture::FcBranching;
+                (m.viewpoint, m.fusion) = (false, false);
+                (l.global, l.viewpoint) = (0.0, 0.0);
+            }
+            _ => {
+                return Err(ConfigError::Unknown {
+                    kind: "variant",
+                    name: variant.into(),
+                    known: VARIANTS.join(", "),
+                });
+            }
+        }
+        let preset = self.name.split('/').next().unwrap_or("").to_string();
+        self.name = format!("{preset}/{variant}");
+        self.validate()?;
+        Ok(self)
+    }
+
+    /// Reads a configuration from TOML text; `path` names the file in errors.
+    pub fn from_toml(text: &str, path: &str) -> Result<Self, ConfigError> {
+        let c: RunConfig = toml::from_str(text)
+            .map_err(|e| ConfigError::Parse { path: path.into(), message: e.to_string() })?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// The configuration as TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("a configuration always serialises")
+    }
+
+    /// Checks the values for consistency.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        let m = &self.model;
+        let t = &self.train;
+        if m.input_size < 16 || m.cube_mm <= 0.0 {
+            return bad(format!("input_size {} / cube_mm {} out of range", m.input_size, m.cube_mm));
+        }
+        if t.batch == 0 || t.steps == 0 || t.lr.is_nan() || t.lr <= 0.0 {
+            return bad("batch, steps and lr must be positive".into());
+        }
+        if !(0.0..1.0).contains(&m.dropout) {
+            return bad(format!("dropout {} must be in [0, 1)", m.dropout));
+        }
+        if m.palm_from_viewpoint && !m.viewpoint {
+            return bad("palm_from_viewpoint needs viewpoint".into());
+        }
+        if !m.fusion && m.viewpoint && !m.local_palm {
+            return bad(
+                "without fusion the local poses must give the palm joints: viewpoint needs local_palm".into(),
+            );
+        }
+        if m.architecture == Architecture::SingleChannel && !m.fusion {
+            return bad("single_channel predicts the global pose: it needs fusion".into());
+        }
+        let l = &self.loss;
+        if [l.local, l.global, l.appearance, l.dynamics, l.viewpoint].iter().any(|w| w.is_nan() || *w < 0.0) {
+            return bad("loss weights must be non-negative".into());
+        }
+        crate::network::TreeLayout::new(m).map(|_| ()).map_err(ConfigError::Invalid)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_and_variants_validate_and_round_trip_through_toml() {
+        for p in PRESETS {
+            for v in VARIANTS {
+                let c = RunConfig::preset(p).unwrap().with_variant(v).unwrap();
+                let back = RunConfig::from_toml(&c.to_toml(), "x.toml").unwrap();
+                assert_eq!(back, c, "{p}/{v}");
+            }
+        }
+        assert!(RunConfig::preset("gpu").is_err());
+        assert!(RunConfig::preset("cpu").unwrap().with_variant("m9").is_err());
+    }
+
+    #[test]
+    fn bad_toml_names_the_file() {
+        let e = RunConfig::from_toml("name = 3", "run.toml").unwrap_err().to_string();
+        assert!(e.starts_with("run.toml:"), "{e}");
+        let mut c = RunConfig::preset("cpu").unwrap();
+        c.model.dropout = 1.5;
+        assert!(RunConfig::from_toml(&c.to_toml(), "r.toml").unwrap_err().to_string().contains("dropout"));
+    }
+}

@@ -1,0 +1,20 @@
+//! The network of the paper, its constrained loss, training and inference, on tch (libtorch).
+//! The only crate of the workspace that knows tensors; everything it hands out is plain data.
+#![deny(missing_docs)]
+
+pub mod batch;
+pub mod config;
+pub mod inference;
+pub mod loss;
+pub mod network;
+pub mod optimizer;
+pub mod pipeline;
+pub mod train;
+
+pub use config::{Architecture, DataConfig, LossConfig, ModelConfig, RunConfig, TrainConfig};
+pub use tch::Device;
+
+/// Whether libtorch sees a CUDA device.
+pub fn cuda_available() -> bool {
+    tch::Cuda::is_available()
+}

@@ -1,0 +1,206 @@
+//! Gradient checks of the constraint losses against finite differences (f64):
+//! L_app's normals gradient against the smooth definition of the hinge on an analytic surface,
+//! and L_dyn against its reference implementation for every finger state; L_dyn is zero on the
+//! ground truth.
+
+use handtree_core::finger_dynamics::{DynamicsParams, FingerState, hand_dynamics, hand_loss};
+use handtree_core::{
+    CameraIntrinsics, Crop, CropSpec, CropTransform, DepthImage, JOINT_COUNT, PalmTemplate, palm_of,
+};
+use handtree_data::{SynthConfig, Synthesizer};
+use handtree_model::batch::{BatchData, BatchTensors, SampleScratch, write_sample};
+use handtree_model::loss::{appearance, dynamics};
+use tch::{Device, Kind, Tensor};
+
+type Joints = [[f64; 3]; JOINT_COUNT];
+
+fn pose_tensor(j: &Joints, centre: [f64; 3]) -> Tensor {
+    let flat: Vec<f64> =
+        j.iter().flat_map(|p| [p[0] - centre[0], p[1] - centre[1], p[2] - centre[2]]).collect();
+    Tensor::from_slice(&flat).view([1, JOINT_COUNT as i64, 3]).set_requires_grad(true)
+}
+
+fn grad_of(j: &Joints, centre: [f64; 3], f: impl Fn(&Tensor) -> Tensor) -> (f64, Vec<f64>) {
+    let pose = pose_tensor(j, centre);
+    let y = f(&pose);
+    y.backward();
+    let g = pose.grad().view([-1]);
+    (y.double_value(&[]), (0..3 * JOINT_COUNT as i64).map(|i| g.double_value(&[i])).collect())
+}
+
+/// A tilted plane z = 500 + 0.5 x seen by a camera whose crop pixels are exactly image pixels
+/// (s_u = s_v = 1), so the normals' central differences see the plane itself.
+struct Plane {
+    cam: CameraIntrinsics,
+    centre: [f64; 3],
+    spec: CropSpec,
+}
+
+impl Plane {
+    fn new() -> Self {
+        let cam = CameraIntrinsics { fx: 300.0, fy: 300.0, cx: 160.0, cy: 120.0 };
+        Self { cam, centre: [0.0, 0.0, 500.0], spec: CropSpec { cube_mm: 64.0 * 500.0 / 300.0, size: 64 } }
+    }
+    /// Depth of the plane along the ray through image position (u, v).
+    fn depth_at(&self, u: f64) -> f64 {
+        500.0 / (1.0 - 0.5 * (u - self.cam.cx) / self.cam.fx)
+    }
+    fn image(&self) -> DepthImage {
+        let mm = (0..240 * 320).map(|i| self.depth_at((i % 320) as f64) as f32).collect();
+        DepthImage::from_mm(320, 240, mm)
+    }
+    /// The smooth definition: sum over joints of max(0, I(u(j), v(j)) - z(j)), depths relative
+    /// to the centre, I the plane's exact depth along the joint's ray.
+    fn hinge(&self, j: &Joints) -> f64 {
+        j.iter()
+            .map(|p| {
+                let [u, _, _] = self.cam.xyz_to_uvd(*p);
+                (self.depth_at(u) - p[2]).max(0.0)
+            })
+            .sum()
+    }
+}
+
+#[test]
+fn appearance_gradient_is_the_normals_gradient_of_the_smooth_hinge() {
+    let plane = Plane::new();
+    let t = CropTransform::new(plane.cam, plane.centre, plane.spec).unwrap();
+    let crop = Crop::new(&plane.image(), t);
+    // Joints spread over the crop, half in front of the surface (violating), half behind.
+    let mut joints: Joints = [[0.0; 3]; JOINT_COUNT];
+    for (k, p) in joints.iter_mut().enumerate() {
+        let (x, y) = (-40.0 + 4.0 * k as f64, 25.0 - 2.5 * k as f64);
+        let surface = 500.0 / (1.0 - 0.5 * x / 500.0); // on the plane at depth ~500, x = X
+        let z = if k % 2 == 0 { surface - 12.0 } else { surface + 9.0 };
+        *p = [x * z / 500.0, y * z / 500.0, z];
+    }
+    let mut batch = BatchData::new(1, 64, plane.spec.cube_mm);
+    let template = PalmTemplate::mean_of(&[palm_of(&joints)]);
+    write_sample(
+        &mut batch,
+        0,
+        &crop,
+        &joints,
+        &DynamicsParams::default(),
+        &template,
+        &mut SampleScratch::default(),
+    );
+    let bt = BatchTensors::new(&batch, Device::Cpu, Kind::Double);
+    let (value, grad) = grad_of(&joints, plane.centre, |pose| appearance(pose, &bt).1);
+    let true_value = appearance(&pose_tensor(&joints, plane.centre), &bt).0.double_value(&[]);
+    // The value the loss reports is the hinge on the crop (nearest pixel), close to the smooth one.
+    assert!((true_value - plane.hinge(&joints)).abs() < 0.05 * plane.hinge(&joints), "{true_value}");
+    assert!(value.is_finite());
+    let h = 1e-4;
+    for j in 0..JOINT_COUNT {
+        for k in 0..3 {
+            let (mut a, mut b) = (joints, joints);
+            a[j][k] += h;
+            b[j][k] -= h;
+            let fd = (plane.hinge(&a) - plane.hinge(&b)) / (2.0 * h);
+            let g = grad[3 * j + k];
+            assert!(
+                (fd - g).abs() <= 0.02 * fd.abs().max(0.05) + 1e-3,
+                "joint {j} axis {k}: autograd {g} vs fd {fd}"
+            );
+        }
+    }
+}
+
+/// A hand whose four fingers are in the four states: index collinear, middle coplanar, ring
+/// coplanar with a degenerate bend, pinky free.
+fn four_state_hand() -> Joints {
+    let mut j = [[0.0; 3]; JOINT_COUNT];
+    let fingers: [[[f64; 3]; 4]; 4] = [
+        [[20.0, 80.0, 0.0], [20.0, 120.0, 0.0], [20.0, 145.0, 0.0], [20.0, 165.0, 0.0]],
+        [[5.0, 85.0, 0.0], [5.0, 125.0, 0.0], [5.0, 140.0, 22.0], [5.0, 135.0, 40.0]],
+        [[-10.0, 80.0, 0.0], [-10.0, 120.0, 0.0], [-10.0, 145.0, 0.0], [-10.0, 155.0, 18.0]],
+        [[-25.0, 70.0, 0.0], [-25.0, 100.0, 0.0], [-25.0, 112.0, 15.0], [-5.0, 118.0, 25.0]],
+    ];
+    for (f, chain) in fingers.iter().enumerate() {
+        for (k, p) in chain.iter().enumerate() {
+            j[5 + 4 * f + k] = [p[0], p[1], p[2] + 600.0];
+        }
+    }
+    for (k, p) in j.iter_mut().take(5).enumerate() {
+        *p = [30.0, 20.0 * k as f64, 600.0];
+    }
+    j
+}
+
+fn targets(gt: &Joints, p: &DynamicsParams) -> Tensor {
+    let d = hand_dynamics(gt, p);
+    let v: Vec<f64> = d
+        .iter()
+        .flat_map(|g| {
+            [
+                g.state.code() as f64,
+                g.axis[0],
+                g.axis[1],
+                g.axis[2],
+                g.first_bend as u8 as f64,
+                g.second_bend as u8 as f64,
+            ]
+        })
+        .collect();
+    Tensor::from_slice(&v).view([1, 4, 6])
+}
+
+#[test]
+fn dynamics_gradient_matches_finite_differences_in_every_state() {
+    let p = DynamicsParams::default();
+    let gt = four_state_hand();
+    let states: Vec<FingerState> = hand_dynamics(&gt, &p).iter().map(|g| g.state).collect();
+    assert_eq!(
+        states,
+        [FingerState::Collinear, FingerState::Coplanar, FingerState::CoplanarDegenerate, FingerState::Free]
+    );
+    let tg = targets(&gt, &p);
+    // A prediction that violates every active constraint.
+    let mut pred = gt;
+    for (n, j) in (5..JOINT_COUNT).enumerate() {
+        let s = (n as f64 * 1.7).sin();
+        pred[j] = [
+            pred[j][0] + 18.0 * s,
+            pred[j][1] + 6.0 * (n as f64).cos(),
+            pred[j][2] + 14.0 * (n as f64 * 0.9).cos(),
+        ];
+    }
+    let centre = [0.0, 0.0, 0.0];
+    let (value, grad) = grad_of(&pred, centre, |pose| dynamics(pose, &tg, &p));
+    let gdyn = hand_dynamics(&gt, &p);
+    let reference = hand_loss(&pred, &gdyn, &p);
+    assert!((value - reference).abs() < 1e-9, "torch {value} vs reference {reference}");
+    assert!(value > 0.3, "the prediction must violate the constraints: {value}");
+    let h = 1e-6;
+    let mut checked = 0;
+    for j in 5..JOINT_COUNT {
+        for k in 0..3 {
+            let (mut a, mut b) = (pred, pred);
+            a[j][k] += h;
+            b[j][k] -= h;
+            let fd = (hand_loss(&a, &gdyn, &p) - hand_loss(&b, &gdyn, &p)) / (2.0 * h);
+            let g = grad[3 * j + k];
+            assert!((fd - g).abs() < 1e-5 + 1e-4 * fd.abs(), "joint {j} axis {k}: autograd {g} vs fd {fd}");
+            checked += usize::from(g != 0.0);
+        }
+    }
+    assert!(checked > 20, "only {checked} non-zero gradients");
+    // The free finger (pinky) gets no gradient.
+    assert!((17..21).all(|j| (0..3).all(|k| grad[3 * j + k] == 0.0)));
+}
+
+#[test]
+fn dynamics_is_zero_on_the_ground_truth() {
+    let p = DynamicsParams::default();
+    let gt = four_state_hand();
+    assert_eq!(hand_loss(&gt, &hand_dynamics(&gt, &p), &p), 0.0);
+    let mut s = Synthesizer::new(SynthConfig::default());
+    for i in 0..300 {
+        let sample = s.generate(4, i);
+        let g = hand_dynamics(&sample.joints, &p);
+        assert_eq!(hand_loss(&sample.joints, &g, &p), 0.0, "sample {i}");
+        let torch = dynamics(&pose_tensor(&sample.joints, [0.0; 3]), &targets(&sample.joints, &p), &p);
+        assert!(torch.double_value(&[]).abs() < 1e-12, "sample {i}: {}", torch.double_value(&[]));
+    }
+}

@@ -1,0 +1,70 @@
+//! `handtree demo`: the main job on the embedded default data: render synthetic hands, train
+//! the `cpu` preset for a few minutes, score it on the held-out synthetic set, write the report.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::Result;
+use clap::Args;
+use handtree_data::SynthConfig;
+use handtree_model::RunConfig;
+use handtree_model::pipeline::NoAugment;
+use handtree_model::train::train;
+
+use crate::commands::device::DeviceArg;
+use crate::commands::run_report::write_run_report;
+use crate::commands::synth::write_contact_sheet;
+use crate::commands::train::Progress;
+
+/// Arguments of `handtree demo`.
+#[derive(Args, Debug)]
+pub struct DemoArgs {
+    /// Minutes of training (the step count is set for ~200 images/s, with the lr drop at 3/4).
+    #[arg(long, default_value_t = 5.0)]
+    minutes: f64,
+    /// The run folder (replaced if it holds an earlier demo).
+    #[arg(long, default_value = "runs/demo")]
+    out: PathBuf,
+    /// Held-out samples scored in the report.
+    #[arg(long, default_value_t = 1000)]
+    frames: usize,
+    /// Device.
+    #[command(flatten)]
+    device: DeviceArg,
+}
+
+/// Runs `handtree demo`.
+pub fn run(args: DemoArgs) -> Result<()> {
+    let device = args.device.device()?;
+    let mut config = RunConfig::preset("cpu")?;
+    let steps = ((args.minutes * 60.0 * 200.0 / config.train.batch as f64) as usize).max(10);
+    config.train.steps = steps;
+    config.train.lr_steps = vec![steps * 3 / 4];
+    config.train.minutes = args.minutes * 1.5;
+    config.name = "cpu/demo".into();
+    if args.out.join("checkpoint.safetensors").exists() {
+        std::fs::remove_dir_all(&args.out)?;
+    }
+    std::fs::create_dir_all(&args.out)?;
+    let synth = SynthConfig::default();
+    write_contact_sheet(&synth, config.train.seed, 36, &args.out.join("synthetic_hands.png"))?;
+    println!(
+        "1/3 synthetic hands: {} (training draws a fresh stream of them)",
+        args.out.join("synthetic_hands.png").display()
+    );
+    println!(
+        "2/3 training the cpu preset for ~{:.0} min ({steps} steps of {})",
+        args.minutes, config.train.batch
+    );
+    let mut progress = Progress::new();
+    let summary = train(&args.out, &config, false, device, Arc::new(NoAugment), &mut progress)?;
+    println!("    {} steps at {:.0} images/s", summary.steps, summary.images_per_second);
+    let report = write_run_report(&args.out, device, args.frames)?;
+    println!("3/3 held-out synthetic test set ({} frames):", args.frames);
+    print!("{}", report.evaluation.table());
+    println!(
+        "report: {} (table.txt, success_max.png, per_joint.png, training_curve.png, predictions.png)",
+        report.dir.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,136 @@
+//! `handtree train`: trains a preset (and variant), or a TOML configuration, into a run folder.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use handtree_model::RunConfig;
+use handtree_model::loss::LossValues;
+use handtree_model::pipeline::NoAugment;
+use handtree_model::train::{Observer, train};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::commands::device::DeviceArg;
+
+/// Arguments of `handtree train`.
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    /// Preset: `cpu` (minutes on a laptop) or `paper` (S = 192, FC 1024; for a GPU).
+    #[arg(long, default_value = "cpu")]
+    pub preset: String,
+    /// The paper's ablation methods and baselines: full, m1_local, m2_palm, m3_constraint,
+    /// m4_fusion, m7_palm, single_channel, fc_branching.
+    #[arg(long, default_value = "full")]
+    pub variant: String,
+    /// A TOML configuration (instead of --preset/--variant); see a run's config.toml.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The run folder (config, checkpoints, metrics, weights).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue the run in --out from its last checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// Override the number of steps.
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Stop after this many minutes (a checkpoint is written).
+    #[arg(long)]
+    pub minutes: Option<f64>,
+    /// Override the seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Override the batch size.
+    #[arg(long)]
+    pub batch: Option<usize>,
+    /// Device.
+    #[command(flatten)]
+    pub device: DeviceArg,
+}
+
+impl TrainArgs {
+    /// The configuration these arguments describe.
+    pub fn config(&self) -> Result<RunConfig> {
+        let mut c = match &self.config {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("{}: cannot read", path.display()))?;
+                RunConfig::from_toml(&text, &path.display().to_string())?
+            }
+            None => RunConfig::preset(&self.preset)?.with_variant(&self.variant)?,
+        };
+        if let Some(s) = self.steps {
+            c.train.steps = s;
+            c.train.lr_steps = c.train.lr_steps.iter().map(|&x| x.min(s * 3 / 4)).collect();
+        }
+        if let Some(m) = self.minutes {
+            c.train.minutes = m;
+        }
+        if let Some(s) = self.seed {
+            c.train.seed = s;
+        }
+        if let Some(b) = self.batch {
+            c.train.batch = b;
+        }
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+/// A progress bar with ETA and the latest losses.
+pub struct Progress {
+    bar: ProgressBar,
+    last_val: Option<f64>,
+}
+
+impl Progress {
+    /// A hidden bar when stderr is not a terminal keeps logs clean.
+    pub fn new() -> Self {
+        let bar = ProgressBar::new(0).with_style(
+            ProgressStyle::with_template("{bar:30} {pos}/{len} steps {per_sec} eta {eta} {msg}")
+                .expect("template")
+                .progress_chars("=> "),
+        );
+        Self { bar, last_val: None }
+    }
+}
+
+impl Observer for Progress {
+    fn started(&mut self, step: usize, total: usize) {
+        self.bar.set_length(total as u64);
+        self.bar.set_position(step as u64);
+        self.bar.reset_eta();
+    }
+    fn stepped(&mut self, step: usize, v: &LossValues) {
+        self.bar.set_position(step as u64);
+        if step.is_multiple_of(10) {
+            let val = self.last_val.map(|m| format!(" | val {m:.1} mm")).unwrap_or_default();
+            self.bar.set_message(format!("loss {:.0}{val}", v.total));
+        }
+    }
+    fn validated(&mut self, step: usize, mean_mm: f64) {
+        self.last_val = Some(mean_mm);
+        self.bar.println(format!("step {step}: held-out mean error {mean_mm:.2} mm"));
+    }
+}
+
+/// Runs `handtree train`.
+pub fn run(args: TrainArgs) -> Result<()> {
+    let config = args.config()?;
+    let device = args.device.device()?;
+    println!("training {} into {} on {device:?}", config.name, args.out.display());
+    let mut progress = Progress::new();
+    let summary = train(&args.out, &config, args.resume, device, Arc::new(NoAugment), &mut progress)?;
+    progress.bar.finish_and_clear();
+    println!(
+        "{} steps ({} this session, {:.0} s, {:.1} images/s); held-out mean error {:.2} mm{}",
+        summary.steps,
+        summary.session_steps,
+        summary.session_seconds,
+        summary.images_per_second,
+        summary.val_mean_mm,
+        if summary.stopped_by_budget { " (stopped by the time budget)" } else { "" }
+    );
+    Ok(())
+}

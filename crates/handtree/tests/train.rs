@@ -1,0 +1,166 @@
+//! Training end to end through the binary, on the `tiny` preset: kill -9 and --resume give
+//! exactly the weights of an uninterrupted run; a diverging loss stops with the step and term;
+//! the trained run predicts and is scored with the field's protocol.
+
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn handtree(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_handtree")).args(args).output().expect("binary runs")
+}
+
+fn ok(o: &Output) {
+    assert!(
+        o.status.success(),
+        "stderr: {}\nstdout: {}",
+        String::from_utf8_lossy(&o.stderr),
+        String::from_utf8_lossy(&o.stdout)
+    );
+}
+
+const STEPS: &str = "400";
+
+#[test]
+fn kill_minus_9_then_resume_ends_with_the_uninterrupted_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    ok(&handtree(&["train", "--preset", "tiny", "--steps", STEPS, "--out", a.to_str().unwrap()]));
+
+    let mut child = Command::new(env!("CARGO_BIN_EXE_handtree"))
+        .args(["train", "--preset", "tiny", "--steps", STEPS, "--out", b.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Kill as soon as a checkpoint is on disk, long before the run ends.
+    let start = Instant::now();
+    while !b.join("checkpoint.safetensors").exists() {
+        assert!(start.elapsed() < Duration::from_secs(120), "no checkpoint appeared");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    std::thread::sleep(Duration::from_millis(30));
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    assert!(!b.join("model.safetensors").exists(), "the run finished before it was killed");
+
+    let o =
+        handtree(&["train", "--preset", "tiny", "--steps", STEPS, "--out", b.to_str().unwrap(), "--resume"]);
+    ok(&o);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(!stdout.contains(&format!("({STEPS} this session")), "the resumed run started over: {stdout}");
+    let (wa, wb) = (
+        std::fs::read(a.join("model.safetensors")).unwrap(),
+        std::fs::read(b.join("model.safetensors")).unwrap(),
+    );
+    assert!(wa == wb, "resumed weights differ from the uninterrupted run's");
+    // The metrics log has one validation line per 50 steps, none repeated.
+    let lines = std::fs::read_to_string(b.join("metrics.jsonl")).unwrap();
+    let steps: Vec<u64> = lines
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["step"].as_u64().unwrap())
+        .collect();
+    assert_eq!(steps, (1..=8).map(|k| k * 50).collect::<Vec<_>>());
+}
+
+#[test]
+fn a_diverging_loss_stops_the_run_naming_step_and_term() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("diverge.toml");
+    let run = dir.path().join("run");
+    // The tiny preset with an absurd learning rate and no clipping.
+    ok(&handtree(&[
+        "train",
+        "--preset",
+        "tiny",
+        "--steps",
+        "1",
+        "--out",
+        dir.path().join("seed").to_str().unwrap(),
+    ]));
+    let text = std::fs::read_to_string(dir.path().join("seed/config.toml")).unwrap();
+    let text = text
+        .replace("\nlr = 0.01\n", "\nlr = 1000000.0\n")
+        .replace("clip_grad_norm = 10.0", "clip_grad_norm = 0.0")
+        .replace("\nsteps = 1\n", "\nsteps = 50\n");
+    assert!(text.contains("lr = 1000000.0") && text.contains("steps = 50"), "{text}");
+    std::fs::write(&config, text).unwrap();
+    let o = handtree(&["train", "--config", config.to_str().unwrap(), "--out", run.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("error: step ") && err.contains("loss term") && err.contains("not finite"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn a_trained_run_predicts_and_is_scored() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    ok(&handtree(&["train", "--preset", "tiny", "--steps", "60", "--out", run.to_str().unwrap()]));
+    let o = handtree(&["eval", "--model", run.to_str().unwrap(), "--frames", "40"]);
+    ok(&o);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("tiny/full"));
+    for f in [
+        "evaluation.json",
+        "success_max.png",
+        "per_joint.png",
+        "training_curve.png",
+        "predictions.png",
+        "predictions_uvd.txt",
+        "labels_uvd.txt",
+    ] {
+        assert!(run.join("report").join(f).is_file(), "{f}");
+    }
+    // The written predictions score the same through the file-based evaluator.
+    let report = run.join("report");
+    let o = handtree(&[
+        "eval",
+        "--dataset",
+        "synth",
+        "--gt",
+        report.join("labels_uvd.txt").to_str().unwrap(),
+        "--pred",
+        report.join("predictions_uvd.txt").to_str().unwrap(),
+        "--out",
+        dir.path().join("e").to_str().unwrap(),
+    ]);
+    ok(&o);
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("evaluation.json")).unwrap()).unwrap();
+    let from_model = json["methods"][0]["mean_error_mm"].as_f64().unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("e/evaluation.json")).unwrap())
+            .unwrap();
+    let from_files = json["methods"][0]["mean_error_mm"].as_f64().unwrap();
+    assert!((from_model - from_files).abs() < 0.01, "{from_model} vs {from_files}");
+
+    // predict on frames written by `handtree synth`.
+    let synth = dir.path().join("synth");
+    ok(&handtree(&["synth", "--count", "1", "--test", "3", "--out", synth.to_str().unwrap()]));
+    let frames: Vec<String> =
+        (1..=3).map(|i| synth.join(format!("test/depth_1_{i:07}.png")).display().to_string()).collect();
+    let out = dir.path().join("pred");
+    let mut args =
+        vec!["predict", "--model", run.to_str().unwrap(), "--out", out.to_str().unwrap(), "--input"];
+    args.extend(frames.iter().map(String::as_str));
+    ok(&handtree(&args));
+    let text = std::fs::read_to_string(out.join("predictions_uvd.txt")).unwrap();
+    assert_eq!(text.lines().count(), 3);
+    assert!(text.lines().all(|l| l.split_whitespace().count() == 63));
+    assert!(out.join("depth_1_0000002_overlay.png").is_file());
+    // A missing frame is an error naming it, and nothing is written.
+    let out2 = dir.path().join("pred2");
+    let o = handtree(&[
+        "predict",
+        "--model",
+        run.to_str().unwrap(),
+        "--out",
+        out2.to_str().unwrap(),
+        "--input",
+        "/nonexistent.png",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent.png"));
+    assert!(!out2.exists());
+    let _ = Path::new("");
+}

@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# Installs the libtorch that handtree's model crate links against: PyPI's torch==2.13.0 in the
+# project's own virtual environment (.venv), and a stable link .venv/libtorch to it (named by
+# .cargo/config.toml). Idempotent: a second run only checks.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+TORCH_VERSION=2.13.0
+PY=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+  "$PY" -m venv .venv
+fi
+if ! .venv/bin/python -c "import torch, sys; sys.exit(0 if torch.__version__.split('+')[0] == '$TORCH_VERSION' else 1)" 2>/dev/null; then
+  .venv/bin/pip install --quiet --progress-bar off "torch==$TORCH_VERSION"
+fi
+TORCH_DIR=$(.venv/bin/python -c "import torch, pathlib; print(pathlib.Path(torch.__file__).parent)")
+ln -sfn "$TORCH_DIR" .venv/libtorch
+test -f .venv/libtorch/lib/libtorch_cpu.so
+echo "libtorch $TORCH_VERSION ready at .venv/libtorch -> $TORCH_DIR"
