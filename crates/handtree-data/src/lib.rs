@@ -4,6 +4,7 @@
 //! Every error names the file, and the line where one applies.
 #![deny(missing_docs)]
 
+pub mod augment;
 pub mod centres;
 pub mod error;
 pub mod frames;

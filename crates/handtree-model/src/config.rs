@@ -6,6 +6,7 @@ use std::path::PathBuf;
 
 use handtree_core::{CropSpec, DynamicsParams};
 use handtree_data::SynthConfig;
+use handtree_data::augment::{AugmentConfig, AugmentMode};
 use serde::{Deserialize, Serialize};
 
 /// Which network family.
@@ -168,6 +169,9 @@ pub struct RunConfig {
     pub train: TrainConfig,
     /// Data.
     pub data: DataConfig,
+    /// Augmentation of the training samples (validation samples are never augmented).
+    #[serde(default)]
+    pub augment: AugmentConfig,
 }
 
 /// A configuration that cannot be used.
@@ -293,6 +297,7 @@ impl RunConfig {
                     minutes: 0.0,
                 },
                 data,
+                augment: AugmentConfig::default(),
             }),
             "cpu" => Ok(RunConfig {
                 name: "cpu/full".into(),
@@ -331,6 +336,7 @@ impl RunConfig {
                     minutes: 0.0,
                 },
                 data,
+                augment: AugmentConfig::default(),
             }),
             "tiny" => {
                 // A minimal network for tests and smoke runs: seconds, one thread, deterministic.
@@ -348,7 +354,10 @@ impl RunConfig {
         }
     }
 
-    /// Applies a variant: the paper's ablation methods (section "Ablation study") and baselines.
+    /// Applies a variant: the paper's ablation methods (section "Ablation study") and baselines:
+    /// 1:local, 2:1+palm, 3:2+constraint, 4:3+viewpoint+fusion (= full), 5:4+aug (non-rigid,
+    /// rotation ±30), 6:4+aug (±90), 7:6+palm (palm joints from the quaternion), and the
+    /// single-channel and FC-branching baselines.
     pub fn with_variant(mut self, variant: &str) -> Result<Self, ConfigError> {
         let m = &mut self.model;
         let l = &mut self.loss;
@@ -366,7 +375,12 @@ impl RunConfig {
                 (m.viewpoint, m.fusion) = (false, false);
                 (l.global, l.viewpoint) = (0.0, 0.0);
             }
-            "m7_palm" => m.palm_from_viewpoint = true,
+            "m5_aug" => (self.augment.mode, self.augment.rotation_deg) = (AugmentMode::NonRigid, 30.0),
+            "m6_aug" => (self.augment.mode, self.augment.rotation_deg) = (AugmentMode::NonRigid, 90.0),
+            "m7_palm" => {
+                m.palm_from_viewpoint = true;
+                (self.augment.mode, self.augment.rotation_deg) = (AugmentMode::NonRigid, 90.0);
+            }
             "single_channel" => {
                 m.architecture = Architecture::SingleChannel;
                 (m.viewpoint, m.fusion) = (false, true);

@@ -11,6 +11,7 @@ use handtree_core::finger_dynamics::DynamicsParams;
 use handtree_core::{
     Crop, CropSpec, CropTransform, DepthImage, JOINT_COUNT, JointMap, PalmTemplate, palm_centre,
 };
+use handtree_data::augment::AugmentConfig;
 use handtree_data::synth::TEST_STREAM_SALT;
 use handtree_data::{FrameSource, NyuDir, PngScratch, SynthConfig, Synthesizer};
 
@@ -38,6 +39,20 @@ pub struct NoAugment;
 
 impl Augment for NoAugment {
     fn apply(&self, _: &mut TrainSample, _: u64) {}
+}
+
+/// The configured augmentation of `handtree_data::augment`, with randomness drawn from
+/// (its seed, the sample's index).
+#[derive(Debug, Clone, Copy)]
+pub struct Augmentation(pub AugmentConfig);
+
+impl Augment for Augmentation {
+    fn apply(&self, sample: &mut TrainSample, index: u64) {
+        if self.0.mode != handtree_data::augment::AugmentMode::Off {
+            let mut rng = handtree_core::Rng::stream(self.0.seed, index);
+            handtree_data::augment::augment(&self.0, &mut sample.crop, &mut sample.joints, &mut rng);
+        }
+    }
 }
 
 /// Where samples come from. Implementations hold the shared, read-only part; each worker keeps

@@ -21,8 +21,8 @@ use crate::loss::{LossValues, final_pose, loss};
 use crate::network::TreeNet;
 use crate::optimizer::Sgd;
 use crate::pipeline::{
-    Augment, BatchSpec, NoAugment, NyuDirSource, Pipeline, SampleSource, SynthSource, TrainSample,
-    blank_sample, make_batch,
+    Augment, Augmentation, BatchSpec, NoAugment, NyuDirSource, Pipeline, SampleSource, SynthSource,
+    TrainSample, blank_sample, make_batch,
 };
 
 /// Files of a run directory.
@@ -407,14 +407,13 @@ fn truncate_log(path: &Path, step: usize) -> Result<(), TrainError> {
     write_atomic(path, kept.as_bytes()).map_err(|e| run_err(path, e))
 }
 
-/// Trains (or, with `resume`, continues) the run in `dir` with `config`, using `augment` on the
-/// training samples.
+/// Trains (or, with `resume`, continues) the run in `dir` with `config` (its augmentation
+/// applies to the training samples).
 pub fn train(
     dir: &Path,
     config: &RunConfig,
     resume: bool,
     device: Device,
-    augment: Arc<dyn Augment>,
     observer: &mut dyn Observer,
 ) -> Result<TrainSummary, TrainError> {
     let run = RunDir::new(dir);
@@ -476,6 +475,7 @@ pub fn train(
         truncate_log(&run.metrics(), start)?;
     }
     let spec = batch_spec(&config, template);
+    let augment: Arc<dyn Augment> = Arc::new(Augmentation(config.augment));
     let val = match &sources {
         Sources::Synth { val, .. } => validation_of(&**val, &spec, c.val_samples)?,
         Sources::Nyu { val, .. } => validation_of(&**val, &spec, c.val_samples.min(val.dir.len()))?,

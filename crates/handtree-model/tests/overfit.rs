@@ -1,11 +1,8 @@
 //! A tiny set overfits: the network memorises 64 synthetic samples to under 2 mm mean error,
 //! which shows that the network, the loss and the optimiser fit what they are shown.
 
-use std::sync::Arc;
-
 use handtree_model::Device;
 use handtree_model::config::{DataConfig, RunConfig};
-use handtree_model::pipeline::NoAugment;
 use handtree_model::train::{Model, RunDir, Silent, train, training_samples};
 
 #[test]
@@ -27,7 +24,7 @@ fn sixty_four_samples_are_memorised_to_under_2_mm() {
         c.train.threads,
     ) = (16, steps, vec![steps * 3 / 4], steps, steps, 2);
     let dir = tempfile::tempdir().unwrap();
-    train(dir.path(), &c, false, Device::Cpu, Arc::new(NoAugment), &mut Silent).unwrap();
+    train(dir.path(), &c, false, Device::Cpu, &mut Silent).unwrap();
     let model = Model::load(&RunDir::new(dir.path()), Device::Cpu).unwrap();
     let fit = model.score(&training_samples(&model.config, &model.template, 64).unwrap());
     println!("mean error on the 64 training samples after {steps} steps: {:.2} mm", fit.mean_mm);

@@ -30,6 +30,10 @@ enum Command {
     Predict(commands::predict::PredictArgs),
     /// The main job: synthetic data, a few minutes of training, evaluation and the report.
     Demo(commands::demo::DemoArgs),
+    /// The paper's redundancy removal over a label file.
+    Dedup(commands::dedup::DedupArgs),
+    /// A grid of crops and their (non-rigid) augmentations.
+    Augment(commands::augment::AugmentArgs),
 }
 
 fn main() -> ExitCode {
@@ -41,6 +45,8 @@ fn main() -> ExitCode {
         Command::Train(args) => commands::train::run(args),
         Command::Predict(args) => commands::predict::run(args),
         Command::Demo(args) => commands::demo::run(args),
+        Command::Dedup(args) => commands::dedup::run(args),
+        Command::Augment(args) => commands::augment::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -282,3 +282,42 @@ fn synth_writes_both_splits_in_nyu_format() {
     let o = handtree(&["synth", "--count", "0", "--test", "0", "--out", out.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
 }
+
+#[test]
+fn dedup_counts_the_remaining_frames_and_writes_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("kept.txt");
+    let o = handtree(&[
+        "dedup",
+        "--labels",
+        gt().to_str().unwrap(),
+        "--dataset",
+        "nyu",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let kept: Vec<usize> =
+        std::fs::read_to_string(&out).unwrap().lines().map(|l| l.parse().unwrap()).collect();
+    assert!(stdout.starts_with(&format!("{} of 8252 frames remain", kept.len())), "{stdout}");
+    assert_eq!(kept[0], 1);
+    assert!(kept.windows(2).all(|w| w[0] < w[1]) && kept.len() < 8252);
+    // A larger threshold keeps fewer frames.
+    let o = handtree(&["dedup", "--labels", gt().to_str().unwrap(), "--threshold", "30"]);
+    let fewer: usize = String::from_utf8_lossy(&o.stdout).split_whitespace().next().unwrap().parse().unwrap();
+    assert!(fewer < kept.len());
+    let o = handtree(&["dedup", "--labels", "/nonexistent/labels.txt"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("/nonexistent/labels.txt"));
+}
+
+#[test]
+fn augment_draws_a_grid() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("grid.png");
+    let o = handtree(&["augment", "--count", "2", "--per", "3", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let bytes = std::fs::read(&out).unwrap();
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+}

@@ -2,13 +2,11 @@
 //! the `cpu` preset for a few minutes, score it on the held-out synthetic set, write the report.
 
 use std::path::PathBuf;
-use std::sync::Arc;
 
 use anyhow::Result;
 use clap::Args;
 use handtree_data::SynthConfig;
 use handtree_model::RunConfig;
-use handtree_model::pipeline::NoAugment;
 use handtree_model::train::train;
 
 use crate::commands::device::DeviceArg;
@@ -57,7 +55,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         args.minutes, config.train.batch
     );
     let mut progress = Progress::new();
-    let summary = train(&args.out, &config, false, device, Arc::new(NoAugment), &mut progress)?;
+    let summary = train(&args.out, &config, false, device, &mut progress)?;
     println!("    {} steps at {:.0} images/s", summary.steps, summary.images_per_second);
     let report = write_run_report(&args.out, device, args.frames)?;
     println!("3/3 held-out synthetic test set ({} frames):", args.frames);

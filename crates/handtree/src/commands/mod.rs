@@ -1,6 +1,8 @@
 //! One module per CLI verb.
 
+pub mod augment;
 pub mod crop;
+pub mod dedup;
 pub mod demo;
 pub mod device;
 pub mod eval;

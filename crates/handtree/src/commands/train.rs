@@ -1,13 +1,11 @@
 //! `handtree train`: trains a preset (and variant), or a TOML configuration, into a run folder.
 
 use std::path::PathBuf;
-use std::sync::Arc;
 
 use anyhow::{Context, Result};
 use clap::Args;
 use handtree_model::RunConfig;
 use handtree_model::loss::LossValues;
-use handtree_model::pipeline::NoAugment;
 use handtree_model::train::{Observer, train};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -121,7 +119,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let device = args.device.device()?;
     println!("training {} into {} on {device:?}", config.name, args.out.display());
     let mut progress = Progress::new();
-    let summary = train(&args.out, &config, args.resume, device, Arc::new(NoAugment), &mut progress)?;
+    let summary = train(&args.out, &config, args.resume, device, &mut progress)?;
     progress.bar.finish_and_clear();
     println!(
         "{} steps ({} this session, {:.0} s, {:.1} images/s); held-out mean error {:.2} mm{}",
