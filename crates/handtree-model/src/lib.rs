@@ -3,6 +3,7 @@
 #![deny(missing_docs)]
 
 pub mod batch;
+pub mod benchmark;
 pub mod config;
 pub mod inference;
 pub mod loss;

@@ -375,6 +375,42 @@ impl TreeNet {
         &self.layout
     }
 
+    /// The resolved structure as JSON (conv chains, leaf convs, heads, fusion), from which the
+    /// PyTorch reference script (`scripts/reference_pytorch.py`) builds the same network.
+    pub fn describe(&self) -> serde_json::Value {
+        let l = &self.layout;
+        let nodes: Vec<_> = l
+            .nodes
+            .iter()
+            .enumerate()
+            .map(|(i, n)| serde_json::json!({"name": n.name, "parent": l.parents[i], "in": l.in_channels[i], "channels": n.channels}))
+            .collect();
+        let leaves: Vec<_> = l
+            .leaves
+            .iter()
+            .map(|&n| serde_json::json!({"node": n, "in": l.nodes[n].channels.last(), "kernel": l.out_size[n], "feature": self.config.feature}))
+            .collect();
+        let heads: Vec<_> = PARTS
+            .iter()
+            .zip(&self.heads)
+            .enumerate()
+            .map(|(slot, (part, h))| {
+                let local = h.local.as_ref().map(|_| 3 * part.local_joints(self.config.local_palm).len());
+                serde_json::json!({"part": part.name(), "leaf": l.part_leaf[slot], "local": local, "global": h.global.is_some(), "quaternion": h.quaternion.is_some()})
+            })
+            .collect();
+        let fused: i64 = self.heads.iter().map(|h| if h.global.is_some() || h.quaternion.is_some() { self.config.hidden } else { 0 }).sum();
+        serde_json::json!({
+            "input_size": self.config.input_size,
+            "dropout": self.config.dropout,
+            "hidden": self.config.hidden,
+            "nodes": nodes,
+            "leaves": leaves,
+            "heads": heads,
+            "fusion": self.fusion.as_ref().map(|_| serde_json::json!({"in": fused, "hidden": self.config.fusion_hidden, "out": 3 * JOINT_COUNT})),
+        })
+    }
+
     /// One forward pass.
     ///
     /// # Shapes

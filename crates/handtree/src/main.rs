@@ -34,6 +34,8 @@ enum Command {
     Dedup(commands::dedup::DedupArgs),
     /// A grid of crops and their (non-rigid) augmentations.
     Augment(commands::augment::AugmentArgs),
+    /// Speed of training and inference, and the same network in PyTorch.
+    Bench(commands::bench::BenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -47,6 +49,7 @@ fn main() -> ExitCode {
         Command::Demo(args) => commands::demo::run(args),
         Command::Dedup(args) => commands::dedup::run(args),
         Command::Augment(args) => commands::augment::run(args),
+        Command::Bench(args) => commands::bench::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,6 +1,7 @@
 //! One module per CLI verb.
 
 pub mod augment;
+pub mod bench;
 pub mod crop;
 pub mod dedup;
 pub mod demo;

@@ -1,0 +1,137 @@
+//! Timings behind `handtree bench`: training steps (with the full constrained loss, or a plain
+//! squared error to compare with the PyTorch reference script), the whole training pipeline
+//! (data workers included) and batch-1 inference. Each returns per-repeat milliseconds.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use handtree_core::PalmTemplate;
+use tch::{Device, Kind, Tensor, nn};
+
+use crate::batch::{BatchData, BatchTensors, SampleScratch};
+use crate::config::{DataConfig, RunConfig};
+use crate::loss::loss;
+use crate::network::TreeNet;
+use crate::optimizer::Sgd;
+use crate::pipeline::{Augment, Augmentation, BatchSpec, Pipeline, SampleSource, SynthSource, blank_sample, make_batch};
+
+fn template() -> PalmTemplate {
+    PalmTemplate::mean_of(&[[[0.0, 0.0, 0.0], [24.0, 22.0, 8.0], [26.0, 82.0, 0.0], [-27.0, 70.0, 0.0]]])
+}
+
+fn synth_source(config: &RunConfig) -> SynthSource {
+    let synth = match &config.data {
+        DataConfig::Synth { synth, .. } => synth.clone(),
+        DataConfig::NyuDir { .. } => handtree_data::SynthConfig::default(),
+    };
+    SynthSource::train(synth, config.train.seed, config.model.crop_spec(), 0)
+}
+
+fn spec(config: &RunConfig) -> BatchSpec {
+    BatchSpec { batch: config.train.batch, crop: config.model.crop_spec(), dynamics: config.loss.dynamics_params, template: template() }
+}
+
+/// Real batches of synthetic hands, made once (so that step timings exclude the data).
+pub fn sample_batches(config: &RunConfig, n: usize) -> Vec<BatchData> {
+    let source = synth_source(config);
+    let spec = spec(config);
+    let (mut w, mut s, mut sc) = (source.worker(), blank_sample(spec.crop), SampleScratch::default());
+    (0..n as u64)
+        .map(|k| make_batch(&source, &mut w, &crate::pipeline::NoAugment, &spec, k * spec.batch as u64, spec.batch, &mut s, &mut sc).expect("synthetic batch"))
+        .collect()
+}
+
+/// Milliseconds of each of `repeats` training steps (forward, loss, backward, SGD) on
+/// pre-made batches; `simple_loss` replaces the constrained loss by the summed squared error
+/// of the global pose (what the PyTorch reference times).
+pub fn train_steps(config: &RunConfig, device: Device, repeats: usize, simple_loss: bool) -> Vec<f64> {
+    let batches: Vec<BatchTensors> = sample_batches(config, 4).iter().map(|b| BatchTensors::new(b, device, Kind::Float)).collect();
+    let vs = nn::VarStore::new(device);
+    let net = TreeNet::new(&vs.root(), &config.model).expect("a valid model");
+    let params = vs.trainable_variables();
+    let mut sgd = Sgd::new(&params, config.train.momentum, config.train.weight_decay);
+    let mut times = Vec::with_capacity(repeats);
+    for i in 0..repeats + 3 {
+        let b = &batches[i % batches.len()];
+        let t = Instant::now();
+        let out = net.forward(&b.input, true);
+        let objective = if simple_loss {
+            let g = out.global.as_ref().expect("the reference times models with a global pose");
+            (g - b.joints.flatten(1, -1) / b.half_cube).square().sum(Kind::Float) / b.joints.size()[0] as f64
+        } else {
+            loss(&out, b, &config.model, &config.loss).objective
+        };
+        Sgd::zero_grad(&params);
+        objective.backward();
+        sgd.step(&params, 1e-4, 1.0);
+        let _ = objective.double_value(&[]);
+        if i >= 3 {
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    times
+}
+
+/// Images per second of `steps` training steps fed by the real pipeline (workers rendering and
+/// augmenting on their threads), after 3 warm-up steps.
+pub fn pipeline_images_per_second(config: &RunConfig, device: Device, steps: usize) -> f64 {
+    let augment: Arc<dyn Augment> = Arc::new(Augmentation(config.augment));
+    let mut pipeline = Pipeline::start(Arc::new(synth_source(config)), augment, spec(config), 0, config.train.workers, 2);
+    let vs = nn::VarStore::new(device);
+    let net = TreeNet::new(&vs.root(), &config.model).expect("a valid model");
+    let params = vs.trainable_variables();
+    let mut sgd = Sgd::new(&params, config.train.momentum, config.train.weight_decay);
+    let mut start = Instant::now();
+    for i in 0..steps + 3 {
+        if i == 3 {
+            start = Instant::now();
+        }
+        let data = pipeline.next_batch().expect("synthetic batches");
+        let b = BatchTensors::new(&data, device, Kind::Float);
+        let out = net.forward(&b.input, true);
+        let l = loss(&out, &b, &config.model, &config.loss);
+        Sgd::zero_grad(&params);
+        l.objective.backward();
+        sgd.step(&params, 1e-4, 1.0);
+        let _ = l.values();
+    }
+    (steps * config.train.batch) as f64 / start.elapsed().as_secs_f64()
+}
+
+/// Milliseconds of each of `repeats` batch-1 forward passes (evaluation mode, no gradients).
+pub fn inference_latency(config: &RunConfig, device: Device, repeats: usize) -> Vec<f64> {
+    let vs = nn::VarStore::new(device);
+    let net = TreeNet::new(&vs.root(), &config.model).expect("a valid model");
+    let s = config.model.input_size as i64;
+    let x = Tensor::randn([1, 1, s, s], (Kind::Float, device));
+    let mut times = Vec::with_capacity(repeats);
+    tch::no_grad(|| {
+        for i in 0..repeats + 5 {
+            let t = Instant::now();
+            let out = net.forward(&x, false);
+            let g = out.global.or_else(|| out.local.into_iter().flatten().next()).expect("an output");
+            let _ = g.double_value(&[0, 0]);
+            if i >= 5 {
+                times.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+    });
+    times
+}
+
+/// The median of `v`.
+pub fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    if s.is_empty() { f64::NAN } else if s.len() % 2 == 1 { s[s.len() / 2] } else { 0.5 * (s[s.len() / 2 - 1] + s[s.len() / 2]) }
+}
+
+/// Sets libtorch's intra-op threads.
+pub fn set_threads(n: usize) {
+    tch::set_num_threads(n as i32);
+}
+
+/// An empty CPU parameter store (to build a network whose structure is to be described).
+pub fn var_store() -> nn::VarStore {
+    nn::VarStore::new(Device::Cpu)
+}

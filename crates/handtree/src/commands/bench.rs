@@ -1,0 +1,109 @@
+//! `handtree bench`: the speed numbers of the network, measured in one run: training images/s
+//! of the `cpu` preset (model only, and fed by the data pipeline with and without the non-rigid
+//! augmentation), batch-1 inference latency of both presets, and the same network in PyTorch
+//! (scripts/reference_pytorch.py) on the same machine, as ratios. Medians of repeats.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use handtree_core::write_atomic;
+use handtree_data::augment::AugmentMode;
+use handtree_model::RunConfig;
+use handtree_model::benchmark::{inference_latency, median, pipeline_images_per_second, set_threads, train_steps};
+use handtree_model::network::TreeNet;
+
+use crate::commands::device::DeviceArg;
+
+/// Arguments of `handtree bench`.
+#[derive(Args, Debug)]
+pub struct BenchArgs {
+    /// Repeats per timing (medians are reported).
+    #[arg(long, default_value_t = 30)]
+    repeats: usize,
+    /// libtorch threads (the cpu preset trains with 2).
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// The Python interpreter with torch for the reference timings; default .venv/bin/python
+    /// when it exists. `none` skips them.
+    #[arg(long)]
+    python: Option<String>,
+    /// Results folder (bench.json and the networks' structures).
+    #[arg(long, default_value = "out/bench")]
+    out: PathBuf,
+    /// Device.
+    #[command(flatten)]
+    device: DeviceArg,
+}
+
+/// Runs `handtree bench`.
+pub fn run(args: BenchArgs) -> Result<()> {
+    let device = args.device.device()?;
+    set_threads(args.threads);
+    std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
+    let cpu = RunConfig::preset("cpu")?;
+    let paper = RunConfig::preset("paper")?;
+    let mut results = serde_json::Map::new();
+    let say = |results: &mut serde_json::Map<String, serde_json::Value>, key: &str, value: f64, text: String| {
+        println!("{text}");
+        results.insert(key.into(), value.into());
+    };
+    let full = median(&train_steps(&cpu, device, args.repeats, false));
+    say(&mut results, "cpu_train_step_ms", full, format!("cpu preset, training step (batch {}, full loss): {full:.1} ms = {:.0} images/s", cpu.train.batch, cpu.train.batch as f64 / full * 1e3));
+    let simple = median(&train_steps(&cpu, device, args.repeats, true));
+    say(&mut results, "cpu_train_step_simple_ms", simple, format!("cpu preset, training step (squared error only): {simple:.1} ms = {:.0} images/s", cpu.train.batch as f64 / simple * 1e3));
+    let steps = args.repeats.max(10);
+    let fed = pipeline_images_per_second(&cpu, device, steps);
+    say(&mut results, "cpu_pipeline_images_per_s", fed, format!("cpu preset, training fed by the data pipeline: {fed:.0} images/s"));
+    let mut aug = cpu.clone();
+    aug.augment.mode = AugmentMode::NonRigid;
+    let fed_aug = pipeline_images_per_second(&aug, device, steps);
+    say(&mut results, "cpu_pipeline_nonrigid_images_per_s", fed_aug, format!("cpu preset, same with non-rigid augmentation: {fed_aug:.0} images/s"));
+    for (name, c) in [("cpu", &cpu), ("paper", &paper)] {
+        let ms = median(&inference_latency(c, device, args.repeats));
+        say(&mut results, &format!("{name}_latency_ms"), ms, format!("{name} preset, batch-1 inference: {ms:.2} ms ({:.0} frames/s)", 1e3 / ms));
+    }
+
+    let python = match args.python.as_deref() {
+        Some("none") => None,
+        Some(p) => Some(p.to_string()),
+        None => std::path::Path::new(".venv/bin/python").is_file().then(|| ".venv/bin/python".to_string()),
+    };
+    if let Some(python) = python {
+        for (name, c) in [("cpu", &cpu), ("paper", &paper)] {
+            let vs = tch_free_structure(c)?;
+            let path = args.out.join(format!("{name}.json"));
+            write_atomic(&path, vs.as_bytes())?;
+            let batch = if name == "cpu" { c.train.batch } else { 1 };
+            let o = Command::new(&python)
+                .args(["scripts/reference_pytorch.py", "--structure"])
+                .arg(&path)
+                .args(["--batch", &batch.to_string(), "--repeats", &args.repeats.to_string(), "--threads", &args.threads.to_string()])
+                .output()
+                .with_context(|| format!("running {python} scripts/reference_pytorch.py"))?;
+            if !o.status.success() {
+                anyhow::bail!("reference script failed: {}", String::from_utf8_lossy(&o.stderr));
+            }
+            let r: serde_json::Value = serde_json::from_slice(o.stdout.split(|&b| b == b'\n').rfind(|l| !l.is_empty()).unwrap_or(&[]))?;
+            if name == "cpu" {
+                let t = r["train_step_ms"].as_f64().unwrap_or(f64::NAN);
+                say(&mut results, "pytorch_cpu_train_step_ms", t, format!("PyTorch {}, cpu preset training step (squared error): {t:.1} ms; handtree is {:.2}x as fast", r["torch"], t / simple));
+            }
+            let l = r["latency_ms"].as_f64().unwrap_or(f64::NAN);
+            let ours = results[&format!("{name}_latency_ms")].as_f64().unwrap_or(f64::NAN);
+            say(&mut results, &format!("pytorch_{name}_latency_ms"), l, format!("PyTorch, {name} preset batch-1 inference: {l:.2} ms; handtree is {:.2}x as fast", l / ours));
+        }
+    }
+    let path = args.out.join("bench.json");
+    write_atomic(&path, serde_json::to_string_pretty(&results)?.as_bytes())?;
+    println!("wrote {}", path.display());
+    Ok(())
+}
+
+/// The network's structure as JSON, for the reference script.
+fn tch_free_structure(c: &RunConfig) -> Result<String> {
+    let vs = handtree_model::benchmark::var_store();
+    let net = TreeNet::new(&vs.root(), &c.model).map_err(anyhow::Error::msg)?;
+    Ok(serde_json::to_string_pretty(&net.describe())?)
+}
