@@ -13,7 +13,9 @@ use crate::config::{DataConfig, RunConfig};
 use crate::loss::loss;
 use crate::network::TreeNet;
 use crate::optimizer::Sgd;
-use crate::pipeline::{Augment, Augmentation, BatchSpec, Pipeline, SampleSource, SynthSource, blank_sample, make_batch};
+use crate::pipeline::{
+    Augment, Augmentation, BatchSpec, Pipeline, SampleSource, SynthSource, blank_sample, make_batch,
+};
 
 fn template() -> PalmTemplate {
     PalmTemplate::mean_of(&[[[0.0, 0.0, 0.0], [24.0, 22.0, 8.0], [26.0, 82.0, 0.0], [-27.0, 70.0, 0.0]]])
@@ -28,7 +30,12 @@ fn synth_source(config: &RunConfig) -> SynthSource {
 }
 
 fn spec(config: &RunConfig) -> BatchSpec {
-    BatchSpec { batch: config.train.batch, crop: config.model.crop_spec(), dynamics: config.loss.dynamics_params, template: template() }
+    BatchSpec {
+        batch: config.train.batch,
+        crop: config.model.crop_spec(),
+        dynamics: config.loss.dynamics_params,
+        template: template(),
+    }
 }
 
 /// Real batches of synthetic hands, made once (so that step timings exclude the data).
@@ -37,7 +44,19 @@ pub fn sample_batches(config: &RunConfig, n: usize) -> Vec<BatchData> {
     let spec = spec(config);
     let (mut w, mut s, mut sc) = (source.worker(), blank_sample(spec.crop), SampleScratch::default());
     (0..n as u64)
-        .map(|k| make_batch(&source, &mut w, &crate::pipeline::NoAugment, &spec, k * spec.batch as u64, spec.batch, &mut s, &mut sc).expect("synthetic batch"))
+        .map(|k| {
+            make_batch(
+                &source,
+                &mut w,
+                &crate::pipeline::NoAugment,
+                &spec,
+                k * spec.batch as u64,
+                spec.batch,
+                &mut s,
+                &mut sc,
+            )
+            .expect("synthetic batch")
+        })
         .collect()
 }
 
@@ -45,7 +64,8 @@ pub fn sample_batches(config: &RunConfig, n: usize) -> Vec<BatchData> {
 /// pre-made batches; `simple_loss` replaces the constrained loss by the summed squared error
 /// of the global pose (what the PyTorch reference times).
 pub fn train_steps(config: &RunConfig, device: Device, repeats: usize, simple_loss: bool) -> Vec<f64> {
-    let batches: Vec<BatchTensors> = sample_batches(config, 4).iter().map(|b| BatchTensors::new(b, device, Kind::Float)).collect();
+    let batches: Vec<BatchTensors> =
+        sample_batches(config, 4).iter().map(|b| BatchTensors::new(b, device, Kind::Float)).collect();
     let vs = nn::VarStore::new(device);
     let net = TreeNet::new(&vs.root(), &config.model).expect("a valid model");
     let params = vs.trainable_variables();
@@ -76,7 +96,8 @@ pub fn train_steps(config: &RunConfig, device: Device, repeats: usize, simple_lo
 /// augmenting on their threads), after 3 warm-up steps.
 pub fn pipeline_images_per_second(config: &RunConfig, device: Device, steps: usize) -> f64 {
     let augment: Arc<dyn Augment> = Arc::new(Augmentation(config.augment));
-    let mut pipeline = Pipeline::start(Arc::new(synth_source(config)), augment, spec(config), 0, config.train.workers, 2);
+    let mut pipeline =
+        Pipeline::start(Arc::new(synth_source(config)), augment, spec(config), 0, config.train.workers, 2);
     let vs = nn::VarStore::new(device);
     let net = TreeNet::new(&vs.root(), &config.model).expect("a valid model");
     let params = vs.trainable_variables();
@@ -123,7 +144,13 @@ pub fn inference_latency(config: &RunConfig, device: Device, repeats: usize) -> 
 pub fn median(v: &[f64]) -> f64 {
     let mut s = v.to_vec();
     s.sort_by(f64::total_cmp);
-    if s.is_empty() { f64::NAN } else if s.len() % 2 == 1 { s[s.len() / 2] } else { 0.5 * (s[s.len() / 2 - 1] + s[s.len() / 2]) }
+    if s.is_empty() {
+        f64::NAN
+    } else if s.len() % 2 == 1 {
+        s[s.len() / 2]
+    } else {
+        0.5 * (s[s.len() / 2 - 1] + s[s.len() / 2])
+    }
 }
 
 /// Sets libtorch's intra-op threads.

@@ -399,7 +399,11 @@ impl TreeNet {
                 serde_json::json!({"part": part.name(), "leaf": l.part_leaf[slot], "local": local, "global": h.global.is_some(), "quaternion": h.quaternion.is_some()})
             })
             .collect();
-        let fused: i64 = self.heads.iter().map(|h| if h.global.is_some() || h.quaternion.is_some() { self.config.hidden } else { 0 }).sum();
+        let fused: i64 = self
+            .heads
+            .iter()
+            .map(|h| if h.global.is_some() || h.quaternion.is_some() { self.config.hidden } else { 0 })
+            .sum();
         serde_json::json!({
             "input_size": self.config.input_size,
             "dropout": self.config.dropout,

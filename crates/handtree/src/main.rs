@@ -36,6 +36,8 @@ enum Command {
     Augment(commands::augment::AugmentArgs),
     /// Speed of training and inference, and the same network in PyTorch.
     Bench(commands::bench::BenchArgs),
+    /// The paper's ablation study on synthetic data: every method, the same budget, one table.
+    Ablation(commands::ablation::AblationArgs),
 }
 
 fn main() -> ExitCode {
@@ -50,6 +52,7 @@ fn main() -> ExitCode {
         Command::Dedup(args) => commands::dedup::run(args),
         Command::Augment(args) => commands::augment::run(args),
         Command::Bench(args) => commands::bench::run(args),
+        Command::Ablation(args) => commands::ablation::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,7 +1,11 @@
 //! The `handtree` binary end to end: outputs, exit codes and messages on bad input.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
+
+use common::{handtree, stderr};
 
 fn shared_nyu() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/nyu")
@@ -9,14 +13,6 @@ fn shared_nyu() -> PathBuf {
 
 fn gt() -> PathBuf {
     shared_nyu().join("nyu_test_groundtruth_label.txt")
-}
-
-fn handtree(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_handtree")).args(args).output().expect("binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
 /// The ground truth with line `line` (1-based) replaced by `f(line)`, or removed if `None`.

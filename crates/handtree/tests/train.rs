@@ -2,22 +2,12 @@
 //! exactly the weights of an uninterrupted run; a diverging loss stops with the step and term;
 //! the trained run predicts and is scored with the field's protocol.
 
-use std::path::Path;
-use std::process::{Command, Output, Stdio};
+mod common;
+
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn handtree(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_handtree")).args(args).output().expect("binary runs")
-}
-
-fn ok(o: &Output) {
-    assert!(
-        o.status.success(),
-        "stderr: {}\nstdout: {}",
-        String::from_utf8_lossy(&o.stderr),
-        String::from_utf8_lossy(&o.stdout)
-    );
-}
+use common::{handtree, ok};
 
 const STEPS: &str = "400";
 
@@ -162,5 +152,4 @@ fn a_trained_run_predicts_and_is_scored() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent.png"));
     assert!(!out2.exists());
-    let _ = Path::new("");
 }

@@ -10,9 +10,7 @@ use handtree_core::{
 };
 use handtree_data::augment::{AugmentConfig, AugmentMode, augment};
 use handtree_data::{FrameSource, NyuDir, SynthConfig, Synthesizer};
-use handtree_eval::overlay::{
-    Skeleton2d, Style, caption, contact_sheet, crop_picture, draw_skeleton, png_bytes,
-};
+use handtree_eval::overlay::{contact_sheet, crop_with_skeleton, png_bytes};
 
 /// Arguments of `handtree augment`.
 #[derive(Args, Debug)]
@@ -75,26 +73,8 @@ pub fn run(args: AugmentArgs) -> Result<()> {
     let spec = CropSpec { cube_mm: 300.0, size: 128 };
     let mode = if args.mode == "standard" { AugmentMode::Standard } else { AugmentMode::NonRigid };
     let config = AugmentConfig { mode, rotation_deg: args.rotation, ..AugmentConfig::default() };
-    let dataset = Dataset::Synth;
-    let fingers: Vec<_> = dataset.eval_joints().iter().map(|j| j.finger).collect();
     let tile = |crop: &Crop, joints: &[[f64; 3]; JOINT_COUNT], text: &str| {
-        let t = crop.transform();
-        let pts: Vec<[f64; 2]> = joints
-            .iter()
-            .map(|&p| {
-                let c = t.forward(p);
-                [c[0], c[1]]
-            })
-            .collect();
-        let mut img = crop_picture(crop.depth(), crop.hand_mask(), spec.size, (spec.cube_mm / 2.0) as f32, 2);
-        draw_skeleton(
-            &mut img,
-            &Skeleton2d { points: &pts, bones: dataset.eval_bones(), fingers: &fingers },
-            2.0,
-            Style::Solid,
-        );
-        caption(&mut img, text);
-        img
+        crop_with_skeleton(crop, joints, Dataset::Synth, 2, text)
     };
     let mut tiles = Vec::new();
     for (i, (crop, joints)) in originals(&args, spec)?.into_iter().enumerate() {

@@ -11,7 +11,9 @@ use clap::Args;
 use handtree_core::write_atomic;
 use handtree_data::augment::AugmentMode;
 use handtree_model::RunConfig;
-use handtree_model::benchmark::{inference_latency, median, pipeline_images_per_second, set_threads, train_steps};
+use handtree_model::benchmark::{
+    inference_latency, median, pipeline_images_per_second, set_threads, train_steps,
+};
 use handtree_model::network::TreeNet;
 
 use crate::commands::device::DeviceArg;
@@ -45,24 +47,57 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let cpu = RunConfig::preset("cpu")?;
     let paper = RunConfig::preset("paper")?;
     let mut results = serde_json::Map::new();
-    let say = |results: &mut serde_json::Map<String, serde_json::Value>, key: &str, value: f64, text: String| {
-        println!("{text}");
-        results.insert(key.into(), value.into());
-    };
+    let say =
+        |results: &mut serde_json::Map<String, serde_json::Value>, key: &str, value: f64, text: String| {
+            println!("{text}");
+            results.insert(key.into(), value.into());
+        };
     let full = median(&train_steps(&cpu, device, args.repeats, false));
-    say(&mut results, "cpu_train_step_ms", full, format!("cpu preset, training step (batch {}, full loss): {full:.1} ms = {:.0} images/s", cpu.train.batch, cpu.train.batch as f64 / full * 1e3));
+    say(
+        &mut results,
+        "cpu_train_step_ms",
+        full,
+        format!(
+            "cpu preset, training step (batch {}, full loss): {full:.1} ms = {:.0} images/s",
+            cpu.train.batch,
+            cpu.train.batch as f64 / full * 1e3
+        ),
+    );
     let simple = median(&train_steps(&cpu, device, args.repeats, true));
-    say(&mut results, "cpu_train_step_simple_ms", simple, format!("cpu preset, training step (squared error only): {simple:.1} ms = {:.0} images/s", cpu.train.batch as f64 / simple * 1e3));
+    say(
+        &mut results,
+        "cpu_train_step_simple_ms",
+        simple,
+        format!(
+            "cpu preset, training step (squared error only): {simple:.1} ms = {:.0} images/s",
+            cpu.train.batch as f64 / simple * 1e3
+        ),
+    );
     let steps = args.repeats.max(10);
     let fed = pipeline_images_per_second(&cpu, device, steps);
-    say(&mut results, "cpu_pipeline_images_per_s", fed, format!("cpu preset, training fed by the data pipeline: {fed:.0} images/s"));
+    say(
+        &mut results,
+        "cpu_pipeline_images_per_s",
+        fed,
+        format!("cpu preset, training fed by the data pipeline: {fed:.0} images/s"),
+    );
     let mut aug = cpu.clone();
     aug.augment.mode = AugmentMode::NonRigid;
     let fed_aug = pipeline_images_per_second(&aug, device, steps);
-    say(&mut results, "cpu_pipeline_nonrigid_images_per_s", fed_aug, format!("cpu preset, same with non-rigid augmentation: {fed_aug:.0} images/s"));
+    say(
+        &mut results,
+        "cpu_pipeline_nonrigid_images_per_s",
+        fed_aug,
+        format!("cpu preset, same with non-rigid augmentation: {fed_aug:.0} images/s"),
+    );
     for (name, c) in [("cpu", &cpu), ("paper", &paper)] {
         let ms = median(&inference_latency(c, device, args.repeats));
-        say(&mut results, &format!("{name}_latency_ms"), ms, format!("{name} preset, batch-1 inference: {ms:.2} ms ({:.0} frames/s)", 1e3 / ms));
+        say(
+            &mut results,
+            &format!("{name}_latency_ms"),
+            ms,
+            format!("{name} preset, batch-1 inference: {ms:.2} ms ({:.0} frames/s)", 1e3 / ms),
+        );
     }
 
     let python = match args.python.as_deref() {
@@ -79,20 +114,46 @@ pub fn run(args: BenchArgs) -> Result<()> {
             let o = Command::new(&python)
                 .args(["scripts/reference_pytorch.py", "--structure"])
                 .arg(&path)
-                .args(["--batch", &batch.to_string(), "--repeats", &args.repeats.to_string(), "--threads", &args.threads.to_string()])
+                .args([
+                    "--batch",
+                    &batch.to_string(),
+                    "--repeats",
+                    &args.repeats.to_string(),
+                    "--threads",
+                    &args.threads.to_string(),
+                ])
                 .output()
                 .with_context(|| format!("running {python} scripts/reference_pytorch.py"))?;
             if !o.status.success() {
                 anyhow::bail!("reference script failed: {}", String::from_utf8_lossy(&o.stderr));
             }
-            let r: serde_json::Value = serde_json::from_slice(o.stdout.split(|&b| b == b'\n').rfind(|l| !l.is_empty()).unwrap_or(&[]))?;
+            let r: serde_json::Value = serde_json::from_slice(
+                o.stdout.split(|&b| b == b'\n').rfind(|l| !l.is_empty()).unwrap_or(&[]),
+            )?;
             if name == "cpu" {
                 let t = r["train_step_ms"].as_f64().unwrap_or(f64::NAN);
-                say(&mut results, "pytorch_cpu_train_step_ms", t, format!("PyTorch {}, cpu preset training step (squared error): {t:.1} ms; handtree is {:.2}x as fast", r["torch"], t / simple));
+                say(
+                    &mut results,
+                    "pytorch_cpu_train_step_ms",
+                    t,
+                    format!(
+                        "PyTorch {}, cpu preset training step (squared error): {t:.1} ms; handtree is {:.2}x as fast",
+                        r["torch"],
+                        t / simple
+                    ),
+                );
             }
             let l = r["latency_ms"].as_f64().unwrap_or(f64::NAN);
             let ours = results[&format!("{name}_latency_ms")].as_f64().unwrap_or(f64::NAN);
-            say(&mut results, &format!("pytorch_{name}_latency_ms"), l, format!("PyTorch, {name} preset batch-1 inference: {l:.2} ms; handtree is {:.2}x as fast", l / ours));
+            say(
+                &mut results,
+                &format!("pytorch_{name}_latency_ms"),
+                l,
+                format!(
+                    "PyTorch, {name} preset batch-1 inference: {l:.2} ms; handtree is {:.2}x as fast",
+                    l / ours
+                ),
+            );
         }
     }
     let path = args.out.join("bench.json");

@@ -8,7 +8,7 @@ use clap::Args;
 use handtree_core::{CentreParams, Crop, CropSpec, CropTransform, Dataset, estimate_centre, write_atomic};
 use handtree_data::{CentreFormat, read_centres, read_depth};
 use handtree_eval::PoseTable;
-use handtree_eval::overlay::{Skeleton2d, Style, caption, crop_picture, draw_skeleton, png_bytes};
+use handtree_eval::overlay::{crop_picture, crop_with_skeleton, png_bytes};
 
 use crate::shared_data::shared_data_dir;
 
@@ -67,9 +67,7 @@ pub fn run(args: CropArgs) -> Result<()> {
     }
     let t = CropTransform::new(camera, centre, spec)?;
     let crop = Crop::new(&depth, t);
-    let scale = 3.0;
-    let mut img =
-        crop_picture(crop.depth(), crop.hand_mask(), spec.size, (spec.cube_mm / 2.0) as f32, scale as u32);
+    let mut img = crop_picture(crop.depth(), crop.hand_mask(), spec.size, (spec.cube_mm / 2.0) as f32, 3);
     println!("centre: x {:.1} y {:.1} z {:.1} mm", centre[0], centre[1], centre[2]);
     if let Some(line) = line {
         let labels = match args.labels {
@@ -83,8 +81,8 @@ pub fn run(args: CropArgs) -> Result<()> {
         if line == 0 || line > table.frames() {
             bail!("{}: --label {line} is outside 1..={}", labels.display(), table.frames());
         }
-        let joints: Vec<[f64; 3]> =
-            table.frame(line - 1).iter().map(|&uvd| t.forward(camera.uvd_to_xyz(uvd))).collect();
+        let xyz: Vec<[f64; 3]> = table.frame(line - 1).iter().map(|&uvd| camera.uvd_to_xyz(uvd)).collect();
+        let joints: Vec<[f64; 3]> = xyz.iter().map(|&p| t.forward(p)).collect();
         let inside = joints.iter().filter(|c| crop.pixel_at(c[0], c[1]).is_some()).count();
         println!("{inside} of {} joints inside the crop; surface in front of each joint (mm):", joints.len());
         for (j, c) in joints.iter().enumerate() {
@@ -98,11 +96,8 @@ pub fn run(args: CropArgs) -> Result<()> {
                 None => println!("  {name:>14}: off the hand"),
             }
         }
-        let points: Vec<[f64; 2]> = joints.iter().map(|c| [c[0], c[1]]).collect();
-        let fingers: Vec<_> = dataset.eval_joints().iter().map(|j| j.finger).collect();
-        let sk = Skeleton2d { points: &points, bones: dataset.eval_bones(), fingers: &fingers };
-        draw_skeleton(&mut img, &sk, scale, Style::Solid);
-        caption(&mut img, &format!("{} line {line}, cube {} mm", dataset.name(), spec.cube_mm));
+        let text = format!("{} line {line}, cube {} mm", dataset.name(), spec.cube_mm);
+        img = crop_with_skeleton(&crop, &xyz, dataset, 3, &text);
     }
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;

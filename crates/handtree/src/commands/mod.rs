@@ -1,5 +1,6 @@
 //! One module per CLI verb.
 
+pub mod ablation;
 pub mod augment;
 pub mod bench;
 pub mod crop;

@@ -8,7 +8,7 @@ use clap::Args;
 use handtree_core::{CentreParams, Crop, CropTransform, Dataset, JOINT_COUNT, estimate_centre, write_atomic};
 use handtree_data::{CentreFormat, read_centres, read_depth};
 use handtree_eval::PoseTable;
-use handtree_eval::overlay::{Skeleton2d, Style, caption, crop_picture, draw_skeleton, png_bytes};
+use handtree_eval::overlay::{crop_with_skeleton, png_bytes};
 use handtree_model::inference::Predictor;
 
 use crate::commands::device::DeviceArg;
@@ -69,29 +69,12 @@ pub fn run(args: PredictArgs) -> Result<()> {
     let refs: Vec<&Crop> = crops.iter().collect();
     let joints = predictor.predict(&refs);
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
-    let dataset = Dataset::Synth;
-    let fingers: Vec<_> = dataset.eval_joints().iter().map(|j| j.finger).collect();
     let mut uvd = Vec::with_capacity(joints.len() * JOINT_COUNT);
     for ((path, crop), j) in args.input.iter().zip(&crops).zip(&joints) {
         uvd.extend(j.iter().map(|&p| camera.xyz_to_uvd(p)));
-        let t = crop.transform();
-        let pts: Vec<[f64; 2]> = j
-            .iter()
-            .map(|&p| {
-                let c = t.forward(p);
-                [c[0], c[1]]
-            })
-            .collect();
-        let mut img = crop_picture(crop.depth(), crop.hand_mask(), spec.size, (spec.cube_mm / 2.0) as f32, 3);
-        draw_skeleton(
-            &mut img,
-            &Skeleton2d { points: &pts, bones: dataset.eval_bones(), fingers: &fingers },
-            3.0,
-            Style::Solid,
-        );
         let name =
             path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "frame".into());
-        caption(&mut img, &name);
+        let img = crop_with_skeleton(crop, j, Dataset::Synth, 3, &name);
         write_atomic(&args.out.join(format!("{name}_overlay.png")), &png_bytes(&img))?;
     }
     PoseTable::new(JOINT_COUNT, uvd).write(&args.out.join("predictions_uvd.txt"))?;

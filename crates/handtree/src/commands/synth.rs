@@ -11,9 +11,7 @@ use handtree_data::synth::pose_sampler::ViewRange;
 use handtree_data::synth::writer::write_split;
 use handtree_data::synth::{SynthConfig, Synthesizer, TEST_STREAM_SALT};
 use handtree_eval::PoseTable;
-use handtree_eval::overlay::{
-    Skeleton2d, Style, caption, contact_sheet, crop_picture, draw_skeleton, png_bytes,
-};
+use handtree_eval::overlay::{contact_sheet, crop_with_skeleton, png_bytes};
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// Arguments of `handtree synth`.
@@ -101,30 +99,14 @@ pub fn run(args: SynthArgs) -> Result<()> {
 pub fn write_contact_sheet(config: &SynthConfig, seed: u64, n: usize, path: &Path) -> Result<()> {
     let mut synth = Synthesizer::new(config.clone());
     let dataset = Dataset::Synth;
-    let fingers: Vec<_> = dataset.eval_joints().iter().map(|j| j.finger).collect();
     let spec = CropSpec { cube_mm: dataset.default_cube_mm(), size: 128 };
     let mut tiles = Vec::with_capacity(n);
     for i in 0..n {
         let sample = synth.generate(seed, i as u64);
         let t = CropTransform::new(config.camera, palm_centre(&sample.joints), spec)?;
         let crop = Crop::new(synth.depth(), t);
-        let mut img = crop_picture(crop.depth(), crop.hand_mask(), spec.size, (spec.cube_mm / 2.0) as f32, 2);
-        let points: Vec<[f64; 2]> = sample
-            .joints
-            .iter()
-            .map(|&p| {
-                let c = t.forward(p);
-                [c[0], c[1]]
-            })
-            .collect();
-        draw_skeleton(
-            &mut img,
-            &Skeleton2d { points: &points, bones: dataset.eval_bones(), fingers: &fingers },
-            2.0,
-            Style::Solid,
-        );
         let hidden = sample.visible.iter().filter(|v| !**v).count();
-        caption(&mut img, &format!("#{i}  {hidden} hidden"));
+        let img = crop_with_skeleton(&crop, &sample.joints, dataset, 2, &format!("#{i}  {hidden} hidden"));
         tiles.push(img);
     }
     let sheet = contact_sheet(&tiles, 6);

@@ -1,0 +1,198 @@
+//! `handtree ablation`: the paper's ablation study (section "Ablation study") rerun on the
+//! synthetic data: every method trained from scratch for the same number of steps (the budget),
+//! each scored on the same held-out set, one table (Markdown and JSON) and one set of charts.
+//! Resumable per method: finished methods are kept, interrupted ones continue.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use handtree_core::{Dataset, JOINT_COUNT, Skeleton, write_atomic};
+use handtree_eval::plot::{Series, success_chart};
+use handtree_eval::{Evaluation, JointErrors, MethodScore, default_thresholds, success_rate};
+use handtree_model::RunConfig;
+use handtree_model::network::parameter_count;
+use handtree_model::train::{Model, RunDir, held_out, train};
+
+use crate::commands::device::DeviceArg;
+use crate::commands::train::Progress;
+
+/// The methods of the paper's ablation that this command trains, with their table labels.
+pub const METHODS: [(&str, &str); 8] = [
+    ("m1_local", "1:local"),
+    ("m2_palm", "2:1+palm"),
+    ("m3_constraint", "3:2+constraint"),
+    ("m4_fusion", "4:3+viewpoint+fusion"),
+    ("m5_aug", "5:4+aug"),
+    ("m7_palm", "7:6+palm"),
+    ("single_channel", "single-channel"),
+    ("fc_branching", "FC-branching"),
+];
+
+/// Images per second the step budget is planned with (the cpu preset on 2 cores, measured by
+/// `handtree bench`); the steps, not the clock, decide what is trained, so reruns agree.
+const PLANNED_IMAGES_PER_S: f64 = 200.0;
+
+/// Arguments of `handtree ablation`.
+#[derive(Args, Debug)]
+pub struct AblationArgs {
+    /// Preset every method starts from.
+    #[arg(long, default_value = "cpu")]
+    preset: String,
+    /// Total minutes for all methods (training is planned at 200 images/s; 15 % is kept for
+    /// the evaluation). Each method gets the same number of steps.
+    #[arg(long, default_value_t = 40.0)]
+    budget: f64,
+    /// Folder of the study (one run folder per method, the table and the charts).
+    #[arg(long, default_value = "runs/ablation")]
+    out: PathBuf,
+    /// Held-out samples every method is scored on.
+    #[arg(long, default_value_t = 1000)]
+    frames: usize,
+    /// Only these methods (comma-separated variant names); default: all.
+    #[arg(long, value_delimiter = ',')]
+    methods: Vec<String>,
+    /// Device.
+    #[command(flatten)]
+    device: DeviceArg,
+}
+
+/// One method's row.
+#[derive(serde::Serialize)]
+struct Row {
+    method: String,
+    label: String,
+    steps: usize,
+    mean_error_mm: f64,
+    success_20mm: f64,
+    success_40mm: f64,
+    palm_mean_error_mm: f64,
+    images_per_s: f64,
+    parameters: i64,
+}
+
+/// Runs `handtree ablation`.
+pub fn run(args: AblationArgs) -> Result<()> {
+    let device = args.device.device()?;
+    let methods: Vec<(&str, &str)> = if args.methods.is_empty() {
+        METHODS.to_vec()
+    } else {
+        let mut m = Vec::new();
+        for name in &args.methods {
+            let found = METHODS
+                .iter()
+                .find(|(v, _)| v == name)
+                .with_context(|| format!("unknown method {name:?}"))?;
+            m.push(*found);
+        }
+        m
+    };
+    if !(args.budget > 0.0) {
+        bail!("--budget must be positive");
+    }
+    let minutes_each = args.budget * 0.85 / methods.len() as f64;
+    let base = RunConfig::preset(&args.preset)?;
+    let steps = ((minutes_each * 60.0 * PLANNED_IMAGES_PER_S / base.train.batch as f64) as usize).max(20);
+    println!(
+        "ablation: {} methods x {steps} steps of {} ({:.1} min each at {PLANNED_IMAGES_PER_S} images/s), scored on {} held-out frames",
+        methods.len(),
+        base.train.batch,
+        minutes_each,
+        args.frames
+    );
+    std::fs::create_dir_all(&args.out)?;
+    let start = std::time::Instant::now();
+    let thresholds = default_thresholds();
+    let (mut scores, mut rows, mut palm_curves) = (Vec::new(), Vec::new(), Vec::new());
+    let mut val = None;
+    for (variant, label) in &methods {
+        let mut config = RunConfig::preset(&args.preset)?.with_variant(variant)?;
+        config.train.steps = steps;
+        config.train.lr_steps = vec![steps * 3 / 4];
+        // A safety cap for slow machines; the step count stays the plan.
+        config.train.minutes = minutes_each * 4.0;
+        let dir = args.out.join(variant);
+        let run = RunDir::new(&dir);
+        if !run.model().is_file() {
+            let resume = run.checkpoint().is_file();
+            println!("{label}: training{}", if resume { " (resuming)" } else { "" });
+            train(&dir, &config, resume, device, &mut Progress::new())?;
+        } else {
+            println!("{label}: trained earlier, kept");
+        }
+        let model = Model::load(&run, device)?;
+        // Every method is scored on the same frames (the held-out stream of the same seed).
+        let set = match &val {
+            Some(v) => v,
+            None => val.insert(held_out(&model.config, &model.template, args.frames)?),
+        };
+        let s = model.score(set);
+        let errors = JointErrors::from_mm(JOINT_COUNT, s.errors_mm.clone());
+        let score = MethodScore::from_errors(label, &dir, &errors, &thresholds);
+        let palm = errors.select(&Skeleton::PALM);
+        palm_curves.push((label.to_string(), success_rate(palm.frame_max(), &thresholds)));
+        let images_per_s = std::fs::read_to_string(run.metrics())
+            .ok()
+            .and_then(|t| t.lines().last().and_then(|l| serde_json::from_str::<serde_json::Value>(l).ok()))
+            .and_then(|v| Some(v["images"].as_f64()? / v["seconds"].as_f64()?))
+            .unwrap_or(f64::NAN);
+        rows.push(Row {
+            method: variant.to_string(),
+            label: label.to_string(),
+            steps: model.config.train.steps,
+            mean_error_mm: score.mean_error_mm,
+            success_20mm: score.success_max_at(&thresholds, 20.0).unwrap_or(f64::NAN),
+            success_40mm: score.success_max_at(&thresholds, 40.0).unwrap_or(f64::NAN),
+            palm_mean_error_mm: palm.mean(),
+            images_per_s,
+            parameters: parameter_count(&model.vs),
+        });
+        println!("{label}: {:.2} mm", score.mean_error_mm);
+        scores.push(score);
+    }
+    let eval = Evaluation::from_scores(Dataset::Synth, &args.out.join("held-out"), scores);
+    let report = args.out.join("report");
+    eval.write_report(&report)?;
+    // Palm joints: regressed as joints (methods without the viewpoint) against taken from it (7).
+    let palm_series: Vec<Series<'_>> =
+        palm_curves.iter().map(|(l, c)| Series { label: l, values: c }).collect();
+    let png = success_chart(
+        "Palm joints: worst palm-joint error",
+        "Maximum allowed distance to GT (mm)",
+        &thresholds,
+        &palm_series,
+    )?;
+    write_atomic(&report.join("palm_joints.png"), &png)?;
+
+    let mut md = format!(
+        "| method | mean error (mm) | SR@20 mm | SR@40 mm | palm joints (mm) | train images/s | parameters |\n|---|---|---|---|---|---|---|\n"
+    );
+    for r in &rows {
+        let _ = writeln!(
+            md,
+            "| {} | {:.2} | {:.1} % | {:.1} % | {:.2} | {:.0} | {} |",
+            r.label,
+            r.mean_error_mm,
+            100.0 * r.success_20mm,
+            100.0 * r.success_40mm,
+            r.palm_mean_error_mm,
+            r.images_per_s,
+            r.parameters
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\n{} steps of {} per method ({} images), held-out set: {} synthetic frames; {:.1} minutes in all.",
+        steps,
+        base.train.batch,
+        steps * base.train.batch,
+        args.frames,
+        start.elapsed().as_secs_f64() / 60.0
+    );
+    write_atomic(&args.out.join("ablation.md"), md.as_bytes())?;
+    write_atomic(&args.out.join("ablation.json"), serde_json::to_string_pretty(&rows)?.as_bytes())?;
+    print!("{md}");
+    println!("wrote {} (ablation.md, ablation.json, report/)", args.out.display());
+    Ok(())
+}

@@ -1,0 +1,61 @@
+//! The ablation command on the `tiny` preset: every method is trained into its own run, the
+//! table is written, and a rerun with the same seed gives the same numbers (from the finished
+//! runs it keeps, and from scratch).
+
+mod common;
+
+use common::{handtree, ok};
+
+fn table(dir: &std::path::Path) -> Vec<(String, f64)> {
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("ablation.json")).unwrap()).unwrap();
+    rows.as_array()
+        .unwrap()
+        .iter()
+        .map(|r| (r["method"].as_str().unwrap().to_string(), r["mean_error_mm"].as_f64().unwrap()))
+        .collect()
+}
+
+#[test]
+fn ablation_trains_each_method_and_reproduces_its_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let args = |out: &std::path::Path| {
+        vec![
+            "ablation".to_string(),
+            "--preset".into(),
+            "tiny".into(),
+            "--budget".into(),
+            "0.04".into(),
+            "--frames".into(),
+            "24".into(),
+            "--methods".into(),
+            "m1_local,m4_fusion,single_channel".into(),
+            "--out".into(),
+            out.display().to_string(),
+        ]
+    };
+    let run = |out: &std::path::Path| {
+        let a = args(out);
+        ok(&handtree(&a.iter().map(String::as_str).collect::<Vec<_>>()));
+    };
+    run(&a);
+    let first = table(&a);
+    assert_eq!(
+        first.iter().map(|r| r.0.as_str()).collect::<Vec<_>>(),
+        ["m1_local", "m4_fusion", "single_channel"]
+    );
+    // Each method has its own trained run; no two share results.
+    for (m, _) in &first {
+        assert!(a.join(m).join("model.safetensors").is_file(), "{m}");
+    }
+    assert!(first[0].1 != first[1].1 && first[1].1 != first[2].1);
+    for f in ["ablation.md", "report/success_max.png", "report/per_joint.png", "report/palm_joints.png"] {
+        assert!(a.join(f).is_file(), "{f}");
+    }
+    // Resumed from the kept runs, and again from scratch elsewhere: the same numbers.
+    run(&a);
+    assert_eq!(table(&a), first);
+    run(&b);
+    assert_eq!(table(&b), first);
+}

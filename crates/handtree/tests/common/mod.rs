@@ -1,0 +1,19 @@
+//! Helpers shared by the binary's integration tests.
+
+use std::process::{Command, Output};
+
+/// Runs the `handtree` binary with `args`.
+pub fn handtree(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_handtree")).args(args).output().expect("binary runs")
+}
+
+/// The process's standard error as text.
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Asserts success, showing both streams otherwise.
+#[allow(dead_code)]
+pub fn ok(o: &Output) {
+    assert!(o.status.success(), "stderr: {}\nstdout: {}", stderr(o), String::from_utf8_lossy(&o.stdout));
+}
