@@ -5,6 +5,7 @@
 use std::io::Cursor;
 use std::sync::OnceLock;
 
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
@@ -69,6 +70,25 @@ fn draw_err<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> PlotError {
     move |e| PlotError { what, message: format!("{e:?}") }
 }
 
+/// A chart with f64 axes on the bitmap backend.
+type F64Chart<'a, 'b> = ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// The legend of the series drawn so far, in the style of every chart here.
+fn draw_legend<'a, 'b: 'a>(
+    chart: &mut F64Chart<'a, 'b>,
+    position: SeriesLabelPosition,
+    what: &'static str,
+) -> Result<(), PlotError> {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .label_font((FAMILY, 15))
+        .background_style(WHITE.mix(0.9))
+        .border_style(RGBColor(160, 160, 160))
+        .draw()
+        .map_err(draw_err(what))
+}
+
 /// Encodes an RGB8 buffer as PNG.
 fn encode_png(buf: Vec<u8>, (w, h): (u32, u32), what: &'static str) -> Result<Vec<u8>, PlotError> {
     let img =
@@ -124,14 +144,7 @@ pub fn success_chart(
                 .label(s.label)
                 .legend(move |(x, y)| PathElement::new([(x, y), (x + 24, y)], c.stroke_width(3)));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .label_font((FAMILY, 15))
-            .background_style(WHITE.mix(0.9))
-            .border_style(RGBColor(160, 160, 160))
-            .draw()
-            .map_err(draw_err(WHAT))?;
+        draw_legend(&mut chart, SeriesLabelPosition::LowerRight, WHAT)?;
         root.present().map_err(draw_err(WHAT))?;
     }
     encode_png(buf, size, WHAT)
@@ -179,14 +192,7 @@ pub fn line_chart(
                 .legend(move |(x, y)| PathElement::new([(x, y), (x + 24, y)], c.stroke_width(3)));
             chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, c.filled()))).map_err(draw_err(WHAT))?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .label_font((FAMILY, 15))
-            .background_style(WHITE.mix(0.9))
-            .border_style(RGBColor(160, 160, 160))
-            .draw()
-            .map_err(draw_err(WHAT))?;
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight, WHAT)?;
         root.present().map_err(draw_err(WHAT))?;
     }
     encode_png(buf, size, WHAT)

@@ -213,6 +213,28 @@ impl TreeLayout {
         self.leaves[self.part_leaf[PARTS.iter().position(|p| *p == part).expect("a part")]]
     }
 
+    /// Multiply-adds of all conv layers for one image of side `input_size` (each 3x3 conv runs
+    /// at its block's input resolution; the leaf convs produce one feature vector each).
+    pub fn conv_flops(&self, input_size: usize, feature: i64) -> f64 {
+        let mut total = 0.0;
+        let mut size_out = vec![0usize; self.nodes.len()];
+        for (i, n) in self.nodes.iter().enumerate() {
+            let mut size = self.parents[i].map_or(input_size, |p| size_out[p]);
+            let mut c = self.in_channels[i];
+            for &o in &n.channels {
+                total += (size * size) as f64 * (c * o * 9) as f64;
+                c = o;
+                size /= 2;
+            }
+            size_out[i] = size;
+        }
+        for &l in &self.leaves {
+            let k = self.out_size[l] as i64;
+            total += (*self.nodes[l].channels.last().unwrap() * feature * k * k) as f64;
+        }
+        total
+    }
+
     /// Parameters of all conv layers, leaf convs (to `feature` channels) included.
     pub fn conv_parameters(&self, feature: i64) -> i64 {
         let mut total = 0;

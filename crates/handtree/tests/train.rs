@@ -153,3 +153,22 @@ fn a_trained_run_predicts_and_is_scored() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent.png"));
     assert!(!out2.exists());
 }
+
+#[test]
+fn the_demo_runs_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let o = handtree(&["demo", "--minutes", "0.03", "--frames", "16", "--out", out.to_str().unwrap()]);
+    ok(&o);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("1/3") && stdout.contains("3/3") && stdout.contains("cpu/demo"), "{stdout}");
+    for f in [
+        "synthetic_hands.png",
+        "model.safetensors",
+        "report/table.txt",
+        "report/training_curve.png",
+        "report/predictions.png",
+    ] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+}

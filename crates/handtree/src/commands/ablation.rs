@@ -19,20 +19,31 @@ use crate::commands::device::DeviceArg;
 use crate::commands::train::Progress;
 
 /// The methods of the paper's ablation that this command trains, with their table labels.
+/// Method 7 is method 6 with the palm joints taken from the viewpoint: one trained network,
+/// scored both ways (rows 6 and 7).
 pub const METHODS: [(&str, &str); 8] = [
     ("m1_local", "1:local"),
     ("m2_palm", "2:1+palm"),
     ("m3_constraint", "3:2+constraint"),
     ("m4_fusion", "4:3+viewpoint+fusion"),
-    ("m5_aug", "5:4+aug"),
+    ("m5_aug", "5:4+aug (±30°)"),
     ("m7_palm", "7:6+palm"),
     ("single_channel", "single-channel"),
     ("fc_branching", "FC-branching"),
 ];
 
-/// Images per second the step budget is planned with (the cpu preset on 2 cores, measured by
-/// `handtree bench`); the steps, not the clock, decide what is trained, so reruns agree.
+/// Images per second of the `cpu` tree that the budget is planned with (measured by
+/// `handtree bench` on 2 cores: 198 fed by the data pipeline).
 const PLANNED_IMAGES_PER_S: f64 = 200.0;
+
+/// Planned time per image of a method relative to the cpu tree, from its conv multiply-adds:
+/// 0.27 + 0.73 x (its / the tree's), fitted to the measured speeds of the tree, the
+/// single-channel and the FC-branching networks. The plan depends on the configurations only,
+/// so the steps, and the table, are the same on every rerun.
+fn relative_cost(config: &RunConfig, tree_flops: f64) -> f64 {
+    let layout = handtree_model::network::TreeLayout::new(&config.model).expect("a valid model");
+    0.27 + 0.73 * layout.conv_flops(config.model.input_size, config.model.feature) / tree_flops
+}
 
 /// Arguments of `handtree ablation`.
 #[derive(Args, Debug)]
@@ -91,14 +102,21 @@ pub fn run(args: AblationArgs) -> Result<()> {
     if !(args.budget > 0.0) {
         bail!("--budget must be positive");
     }
-    let minutes_each = args.budget * 0.85 / methods.len() as f64;
     let base = RunConfig::preset(&args.preset)?;
-    let steps = ((minutes_each * 60.0 * PLANNED_IMAGES_PER_S / base.train.batch as f64) as usize).max(20);
+    let tree = handtree_model::network::TreeLayout::new(&base.model).expect("a valid preset");
+    let tree_flops = tree.conv_flops(base.model.input_size, base.model.feature);
+    let mut costs = Vec::new();
+    for (variant, _) in &methods {
+        costs.push(relative_cost(&RunConfig::preset(&args.preset)?.with_variant(variant)?, tree_flops));
+    }
+    // 85 % of the budget trains, shared so that every method runs the same steps.
+    let tree_minutes = args.budget * 0.85 / costs.iter().sum::<f64>();
+    let steps = ((tree_minutes * 60.0 * PLANNED_IMAGES_PER_S / base.train.batch as f64) as usize).max(20);
     println!(
-        "ablation: {} methods x {steps} steps of {} ({:.1} min each at {PLANNED_IMAGES_PER_S} images/s), scored on {} held-out frames",
+        "ablation: {} methods x {steps} steps of {} (planned {:.1} min for the tree at {PLANNED_IMAGES_PER_S} images/s), scored on {} held-out frames",
         methods.len(),
         base.train.batch,
-        minutes_each,
+        tree_minutes,
         args.frames
     );
     std::fs::create_dir_all(&args.out)?;
@@ -106,12 +124,12 @@ pub fn run(args: AblationArgs) -> Result<()> {
     let thresholds = default_thresholds();
     let (mut scores, mut rows, mut palm_curves) = (Vec::new(), Vec::new(), Vec::new());
     let mut val = None;
-    for (variant, label) in &methods {
+    for ((variant, label), cost) in methods.iter().zip(&costs) {
         let mut config = RunConfig::preset(&args.preset)?.with_variant(variant)?;
         config.train.steps = steps;
         config.train.lr_steps = vec![steps * 3 / 4];
         // A safety cap for slow machines; the step count stays the plan.
-        config.train.minutes = minutes_each * 4.0;
+        config.train.minutes = tree_minutes * cost * 3.0;
         let dir = args.out.join(variant);
         let run = RunDir::new(&dir);
         if !run.model().is_file() {
@@ -127,29 +145,38 @@ pub fn run(args: AblationArgs) -> Result<()> {
             Some(v) => v,
             None => val.insert(held_out(&model.config, &model.template, args.frames)?),
         };
-        let s = model.score(set);
-        let errors = JointErrors::from_mm(JOINT_COUNT, s.errors_mm.clone());
-        let score = MethodScore::from_errors(label, &dir, &errors, &thresholds);
-        let palm = errors.select(&Skeleton::PALM);
-        palm_curves.push((label.to_string(), success_rate(palm.frame_max(), &thresholds)));
         let images_per_s = std::fs::read_to_string(run.metrics())
             .ok()
             .and_then(|t| t.lines().last().and_then(|l| serde_json::from_str::<serde_json::Value>(l).ok()))
             .and_then(|v| Some(v["images"].as_f64()? / v["seconds"].as_f64()?))
             .unwrap_or(f64::NAN);
-        rows.push(Row {
-            method: variant.to_string(),
-            label: label.to_string(),
-            steps: model.config.train.steps,
-            mean_error_mm: score.mean_error_mm,
-            success_20mm: score.success_max_at(&thresholds, 20.0).unwrap_or(f64::NAN),
-            success_40mm: score.success_max_at(&thresholds, 40.0).unwrap_or(f64::NAN),
-            palm_mean_error_mm: palm.mean(),
-            images_per_s,
-            parameters: parameter_count(&model.vs),
-        });
-        println!("{label}: {:.2} mm", score.mean_error_mm);
-        scores.push(score);
+        // Method 7's network is method 6's: score it with the palm from the fused pose first.
+        let mut model = model;
+        let mut ways = vec![(label.to_string(), model.config.model.palm_from_viewpoint)];
+        if model.config.model.palm_from_viewpoint {
+            ways.insert(0, ("6:4+aug (±90°)".to_string(), false));
+        }
+        for (label, palm_from_viewpoint) in ways {
+            model.config.model.palm_from_viewpoint = palm_from_viewpoint;
+            let s = model.score(set);
+            let errors = JointErrors::from_mm(JOINT_COUNT, s.errors_mm.clone());
+            let score = MethodScore::from_errors(&label, &dir, &errors, &thresholds);
+            let palm = errors.select(&Skeleton::PALM);
+            palm_curves.push((label.clone(), success_rate(palm.frame_max(), &thresholds)));
+            rows.push(Row {
+                method: variant.to_string(),
+                label: label.clone(),
+                steps: model.config.train.steps,
+                mean_error_mm: score.mean_error_mm,
+                success_20mm: score.success_max_at(&thresholds, 20.0).unwrap_or(f64::NAN),
+                success_40mm: score.success_max_at(&thresholds, 40.0).unwrap_or(f64::NAN),
+                palm_mean_error_mm: palm.mean(),
+                images_per_s,
+                parameters: parameter_count(&model.vs),
+            });
+            println!("{label}: {:.2} mm", score.mean_error_mm);
+            scores.push(score);
+        }
     }
     let eval = Evaluation::from_scores(Dataset::Synth, &args.out.join("held-out"), scores);
     let report = args.out.join("report");
