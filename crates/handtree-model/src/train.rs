@@ -540,7 +540,10 @@ pub fn train(
         acc.viewpoint += values.viewpoint;
         *k += 1;
         let seconds = elapsed_before + t0.elapsed().as_secs_f64();
-        if step.is_multiple_of(c.eval_every) || step == c.steps {
+        // The time budget ends the run after this step: it still gets its validation point
+        // (the curve ends where training ended) and its checkpoint.
+        let out_of_time = c.minutes > 0.0 && seconds >= c.minutes * 60.0;
+        if step.is_multiple_of(c.eval_every) || step == c.steps || out_of_time {
             let k = window.1.max(1) as f64;
             let a = window.0;
             let train = LossValues {
@@ -562,13 +565,13 @@ pub fn train(
                 }),
             )?;
         }
-        if step.is_multiple_of(c.checkpoint_every) || step == c.steps {
+        if step.is_multiple_of(c.checkpoint_every) || step == c.steps || out_of_time {
             save_checkpoint(step, seconds, &sgd)?;
         }
-    }
-    let seconds = elapsed_before + t0.elapsed().as_secs_f64();
-    if stopped_by_budget {
-        save_checkpoint(step, seconds, &sgd)?;
+        if out_of_time {
+            stopped_by_budget = true;
+            break;
+        }
     }
     model.save_weights(&run.model())?;
     let session_seconds = t0.elapsed().as_secs_f64();

@@ -99,7 +99,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
         }
         m
     };
-    if !(args.budget > 0.0) {
+    if args.budget.is_nan() || args.budget <= 0.0 {
         bail!("--budget must be positive");
     }
     let base = RunConfig::preset(&args.preset)?;
@@ -192,8 +192,8 @@ pub fn run(args: AblationArgs) -> Result<()> {
     )?;
     write_atomic(&report.join("palm_joints.png"), &png)?;
 
-    let mut md = format!(
-        "| method | mean error (mm) | SR@20 mm | SR@40 mm | palm joints (mm) | train images/s | parameters |\n|---|---|---|---|---|---|---|\n"
+    let mut md = String::from(
+        "| method | mean error (mm) | SR@20 mm | SR@40 mm | palm joints (mm) | train images/s | parameters |\n|---|---|---|---|---|---|---|\n",
     );
     for r in &rows {
         let _ = writeln!(
