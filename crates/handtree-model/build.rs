@@ -11,4 +11,6 @@ fn main() {
     let lib = lib.canonicalize().unwrap_or(lib);
     println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib.display());
     println!("cargo:lib_dir={}", lib.display());
+    // Where cuda.rs opens libtorch_cuda.so from when a run asks for a GPU.
+    println!("cargo:rustc-env=HANDTREE_LIBTORCH_LIB={}", lib.display());
 }

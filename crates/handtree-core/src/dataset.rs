@@ -148,29 +148,23 @@ const ICVL_16_BONES: [(usize, usize); 15] = [
     (14, 15),
 ];
 
-/// MSRA-21 bones: wrist to each MCP, then MCP-PIP-DIP-TIP.
-const MSRA_21_BONES: [(usize, usize); 20] = [
-    (0, 1),
-    (1, 2),
-    (2, 3),
-    (3, 4),
-    (0, 5),
-    (5, 6),
-    (6, 7),
-    (7, 8),
-    (0, 9),
-    (9, 10),
-    (10, 11),
-    (11, 12),
-    (0, 13),
-    (13, 14),
-    (14, 15),
-    (15, 16),
-    (0, 17),
-    (17, 18),
-    (18, 19),
-    (19, 20),
-];
+/// Bones of a 21-joint hand listed as the wrist then five 4-joint chains (MSRA's order and the
+/// canonical one share this topology): wrist to each chain's first joint, then along the chain.
+const WRIST_AND_FIVE_CHAINS_BONES: [(usize, usize); 20] = {
+    let mut bones = [(0, 0); 20];
+    let mut chain = 0;
+    while chain < 5 {
+        let first = 1 + 4 * chain;
+        bones[4 * chain] = (0, first);
+        let mut k = 1;
+        while k < 4 {
+            bones[4 * chain + k] = (first + k - 1, first + k);
+            k += 1;
+        }
+        chain += 1;
+    }
+    bones
+};
 
 /// The canonical 21 joints (see `Skeleton`), as the synthetic dataset labels them.
 const SYNTH_21: [EvalJoint; 21] = [
@@ -195,30 +189,6 @@ const SYNTH_21: [EvalJoint; 21] = [
     j("pinky_pip", "P2"),
     j("pinky_dip", "P3"),
     j("pinky_tip", "P4"),
-];
-
-/// Canonical bones (parent, child), as `Skeleton::bones` lists them.
-const SYNTH_21_BONES: [(usize, usize); 20] = [
-    (0, 1),
-    (1, 2),
-    (2, 3),
-    (3, 4),
-    (0, 5),
-    (5, 6),
-    (6, 7),
-    (7, 8),
-    (0, 9),
-    (9, 10),
-    (10, 11),
-    (11, 12),
-    (0, 13),
-    (13, 14),
-    (14, 15),
-    (15, 16),
-    (0, 17),
-    (17, 18),
-    (18, 19),
-    (19, 20),
 ];
 
 /// The paper's 11 NYU joints (section "Comparison with state of the art": "11 joints most
@@ -282,8 +252,7 @@ impl Dataset {
         match self {
             Dataset::Nyu => &NYU_14_BONES,
             Dataset::Icvl => &ICVL_16_BONES,
-            Dataset::Msra => &MSRA_21_BONES,
-            Dataset::Synth => &SYNTH_21_BONES,
+            Dataset::Msra | Dataset::Synth => &WRIST_AND_FIVE_CHAINS_BONES,
         }
     }
 
@@ -347,7 +316,10 @@ mod tests {
         // The synthetic layout is the canonical skeleton itself.
         let names: Vec<&str> = SYNTH_21.iter().map(|j| j.name).collect();
         assert_eq!(names, crate::skeleton::Skeleton::names().to_vec());
-        assert_eq!(SYNTH_21_BONES.to_vec(), crate::skeleton::Skeleton::bones().collect::<Vec<_>>());
+        assert_eq!(
+            WRIST_AND_FIVE_CHAINS_BONES.to_vec(),
+            crate::skeleton::Skeleton::bones().collect::<Vec<_>>()
+        );
         for d in Dataset::ALL {
             let n = d.eval_joints().len();
             assert!(d.eval_bones().iter().all(|&(a, b)| a < n && b < n && a != b));

@@ -5,6 +5,7 @@
 pub mod batch;
 pub mod benchmark;
 pub mod config;
+pub mod cuda;
 pub mod inference;
 pub mod loss;
 pub mod network;
@@ -13,9 +14,5 @@ pub mod pipeline;
 pub mod train;
 
 pub use config::{Architecture, DataConfig, LossConfig, ModelConfig, RunConfig, TrainConfig};
+pub use cuda::{cuda_available, load_cuda_backend};
 pub use tch::Device;
-
-/// Whether libtorch sees a CUDA device.
-pub fn cuda_available() -> bool {
-    tch::Cuda::is_available()
-}

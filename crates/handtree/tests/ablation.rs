@@ -58,4 +58,22 @@ fn ablation_trains_each_method_and_reproduces_its_table() {
     assert_eq!(table(&a), first);
     run(&b);
     assert_eq!(table(&b), first);
+    // Another seed at the same steps: its own networks, scored on the same held-out frames.
+    let c = dir.path().join("c");
+    let mut again = args(&c);
+    let methods = again.len() - 3;
+    again[methods] = "m1_local".into();
+    let steps: Vec<u64> = steps_of(&a);
+    again.extend(["--seed".into(), "2".into(), "--steps".into(), steps[0].to_string()]);
+    ok(&handtree(&again.iter().map(String::as_str).collect::<Vec<_>>()));
+    assert_eq!(steps_of(&c), [steps[0]]);
+    let other = table(&c);
+    assert_eq!(other[0].0, "m1_local");
+    assert!(other[0].1 != first[0].1);
+}
+
+fn steps_of(dir: &std::path::Path) -> Vec<u64> {
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("ablation.json")).unwrap()).unwrap();
+    rows.as_array().unwrap().iter().map(|r| r["steps"].as_u64().unwrap()).collect()
 }

@@ -172,3 +172,68 @@ fn the_demo_runs_end_to_end() {
         assert!(out.join(f).is_file(), "{f}");
     }
 }
+
+#[test]
+fn a_time_budget_ends_the_run_with_a_validation_point_and_a_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let o = handtree(&[
+        "train",
+        "--preset",
+        "tiny",
+        "--steps",
+        "1000000",
+        "--minutes",
+        "0.02",
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    ok(&o);
+    let lines = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+    let last: serde_json::Value = serde_json::from_str(lines.lines().last().unwrap()).unwrap();
+    let step = last["step"].as_u64().unwrap();
+    assert!(step > 0 && step < 1_000_000, "{step}");
+    assert!(last["val_mean_mm"].as_f64().unwrap().is_finite());
+    assert!(last["seconds"].as_f64().unwrap() >= 1.2);
+    assert!(run.join("checkpoint.safetensors").is_file() && run.join("model.safetensors").is_file());
+    // Resuming a finished budget trains nothing more and logs nothing twice.
+    ok(&handtree(&[
+        "train",
+        "--preset",
+        "tiny",
+        "--steps",
+        "1000000",
+        "--minutes",
+        "0.02",
+        "--out",
+        run.to_str().unwrap(),
+        "--resume",
+    ]));
+    assert_eq!(std::fs::read_to_string(run.join("metrics.jsonl")).unwrap(), lines);
+}
+
+#[test]
+fn a_cuda_device_trains_where_there_is_one_and_is_a_clear_error_where_not() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let o = handtree(&[
+        "train",
+        "--preset",
+        "tiny",
+        "--steps",
+        "20",
+        "--device",
+        "cuda",
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    if handtree_model::cuda_available() {
+        ok(&o);
+        assert!(run.join("model.safetensors").is_file());
+    } else {
+        assert_eq!(o.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("--device cuda"), "{err}");
+        assert!(!run.join("model.safetensors").exists());
+    }
+}

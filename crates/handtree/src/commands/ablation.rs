@@ -61,6 +61,14 @@ pub struct AblationArgs {
     /// Held-out samples every method is scored on.
     #[arg(long, default_value_t = 1000)]
     frames: usize,
+    /// Seed of every method's training (weights, data stream); default: the preset's. The
+    /// held-out set stays the same for every seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Steps per method instead of the plan from the budget (to add methods or seeds to an
+    /// earlier study at its step count).
+    #[arg(long)]
+    steps: Option<usize>,
     /// Only these methods (comma-separated variant names); default: all.
     #[arg(long, value_delimiter = ',')]
     methods: Vec<String>,
@@ -74,12 +82,15 @@ pub struct AblationArgs {
 struct Row {
     method: String,
     label: String,
+    seed: u64,
     steps: usize,
     mean_error_mm: f64,
     success_20mm: f64,
     success_40mm: f64,
     palm_mean_error_mm: f64,
     images_per_s: f64,
+    /// Minutes its training took (all sessions of the run, from its metrics log).
+    train_minutes: f64,
     parameters: i64,
 }
 
@@ -111,7 +122,9 @@ pub fn run(args: AblationArgs) -> Result<()> {
     }
     // 85 % of the budget trains, shared so that every method runs the same steps.
     let tree_minutes = args.budget * 0.85 / costs.iter().sum::<f64>();
-    let steps = ((tree_minutes * 60.0 * PLANNED_IMAGES_PER_S / base.train.batch as f64) as usize).max(20);
+    let steps = args
+        .steps
+        .unwrap_or(((tree_minutes * 60.0 * PLANNED_IMAGES_PER_S / base.train.batch as f64) as usize).max(20));
     println!(
         "ablation: {} methods x {steps} steps of {} (planned {:.1} min for the tree at {PLANNED_IMAGES_PER_S} images/s), scored on {} held-out frames",
         methods.len(),
@@ -124,9 +137,13 @@ pub fn run(args: AblationArgs) -> Result<()> {
     let thresholds = default_thresholds();
     let (mut scores, mut rows, mut palm_curves) = (Vec::new(), Vec::new(), Vec::new());
     let mut val = None;
+    let mut train_total = 0.0;
     for ((variant, label), cost) in methods.iter().zip(&costs) {
         let mut config = RunConfig::preset(&args.preset)?.with_variant(variant)?;
         config.train.steps = steps;
+        if let Some(seed) = args.seed {
+            config.train.seed = seed;
+        }
         config.train.lr_steps = vec![steps * 3 / 4];
         // A safety cap for slow machines; the step count stays the plan.
         config.train.minutes = tree_minutes * cost * 3.0;
@@ -140,16 +157,22 @@ pub fn run(args: AblationArgs) -> Result<()> {
             println!("{label}: trained earlier, kept");
         }
         let model = Model::load(&run, device)?;
-        // Every method is scored on the same frames (the held-out stream of the same seed).
+        // Every method, of every seed, is scored on the same frames: the preset seed's held-out
+        // stream (a training stream of another seed is independent of it).
         let set = match &val {
             Some(v) => v,
-            None => val.insert(held_out(&model.config, &model.template, args.frames)?),
+            None => {
+                let mut c = model.config.clone();
+                c.train.seed = base.train.seed;
+                val.insert(held_out(&c, &model.template, args.frames)?)
+            }
         };
-        let images_per_s = std::fs::read_to_string(run.metrics())
+        let last = std::fs::read_to_string(run.metrics())
             .ok()
-            .and_then(|t| t.lines().last().and_then(|l| serde_json::from_str::<serde_json::Value>(l).ok()))
-            .and_then(|v| Some(v["images"].as_f64()? / v["seconds"].as_f64()?))
-            .unwrap_or(f64::NAN);
+            .and_then(|t| t.lines().last().and_then(|l| serde_json::from_str::<serde_json::Value>(l).ok()));
+        let field = |k: &str| last.as_ref().and_then(|v| v[k].as_f64()).unwrap_or(f64::NAN);
+        let (images_per_s, train_minutes) = (field("images") / field("seconds"), field("seconds") / 60.0);
+        train_total += train_minutes;
         // Method 7's network is method 6's: score it with the palm from the fused pose first.
         let mut model = model;
         let mut ways = vec![(label.to_string(), model.config.model.palm_from_viewpoint)];
@@ -166,12 +189,14 @@ pub fn run(args: AblationArgs) -> Result<()> {
             rows.push(Row {
                 method: variant.to_string(),
                 label: label.clone(),
+                seed: model.config.train.seed,
                 steps: model.config.train.steps,
                 mean_error_mm: score.mean_error_mm,
                 success_20mm: score.success_max_at(&thresholds, 20.0).unwrap_or(f64::NAN),
                 success_40mm: score.success_max_at(&thresholds, 40.0).unwrap_or(f64::NAN),
                 palm_mean_error_mm: palm.mean(),
                 images_per_s,
+                train_minutes,
                 parameters: parameter_count(&model.vs),
             });
             println!("{label}: {:.2} mm", score.mean_error_mm);
@@ -210,11 +235,16 @@ pub fn run(args: AblationArgs) -> Result<()> {
     }
     let _ = writeln!(
         md,
-        "\n{} steps of {} per method ({} images), held-out set: {} synthetic frames; {:.1} minutes in all.",
+        "\n{} steps of {} per method ({} images), seed {}, held-out set: {} synthetic frames. Budget {:.1} min: \
+         training took {:.1} min (all methods, all sessions), this invocation {:.1} min (scoring and \
+         charts included).",
         steps,
         base.train.batch,
         steps * base.train.batch,
+        args.seed.unwrap_or(base.train.seed),
         args.frames,
+        args.budget,
+        train_total,
         start.elapsed().as_secs_f64() / 60.0
     );
     write_atomic(&args.out.join("ablation.md"), md.as_bytes())?;

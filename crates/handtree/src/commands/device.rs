@@ -18,6 +18,9 @@ impl DeviceArg {
         match self.name.as_str() {
             "cpu" => Ok(Device::Cpu),
             s if s == "cuda" || s.starts_with("cuda:") => {
+                if let Err(why) = handtree_model::load_cuda_backend() {
+                    bail!("--device {s}: libtorch's CUDA backend could not be loaded: {why}");
+                }
                 if !handtree_model::cuda_available() {
                     bail!("--device {s}: no CUDA device is available to libtorch here");
                 }
