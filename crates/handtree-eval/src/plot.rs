@@ -206,15 +206,27 @@ pub fn per_joint_chart(
     methods: &[Series<'_>],
 ) -> Result<Vec<u8>, PlotError> {
     const WHAT: &str = "per-joint chart";
-    const LEGEND_WIDTH: u32 = 240;
+    const LEGEND_FONT: u32 = 15;
     ensure_font()?;
     let groups = joint_labels.len();
-    let size = ((groups as u32 * 22 * methods.len().max(1) as u32 / 2).clamp(1000, 2400), 720u32);
+    let bars_width = (groups as u32 * 22 * methods.len().max(1) as u32 / 2).clamp(760, 2160);
+    // The legend is as wide as its longest label (swatch, gap, text, margin).
+    let mut legend_width = 240u32;
+    {
+        let mut probe = [255u8; 3];
+        let area = BitMapBackend::with_buffer(&mut probe, (1, 1)).into_drawing_area();
+        for m in methods {
+            let (w, _) =
+                area.estimate_text_size(m.label, &TextStyle::from((FAMILY, LEGEND_FONT).into_font())).map_err(draw_err(WHAT))?;
+            legend_width = legend_width.max(32 + w + 16);
+        }
+    }
+    let size = (bars_width + legend_width, 720u32);
     let mut buf = vec![255u8; (size.0 * size.1 * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut buf, size).into_drawing_area();
         root.fill(&WHITE).map_err(draw_err(WHAT))?;
-        let (plot_area, legend_area) = root.split_horizontally(size.0 - LEGEND_WIDTH);
+        let (plot_area, legend_area) = root.split_horizontally(bars_width);
         let y_max = methods.iter().flat_map(|m| m.values.iter().copied()).fold(0.0f64, f64::max);
         let y_max = (y_max * 1.15).max(1.0).ceil();
         // x in thousandths of a group (integer axes take explicit key points and formatters):
@@ -264,7 +276,7 @@ pub fn per_joint_chart(
                 .draw(&Rectangle::new([(8, y - 7), (24, y + 7)], colour(i).filled()))
                 .map_err(draw_err(WHAT))?;
             legend_area
-                .draw(&Text::new(m.label.to_string(), (32, y - 9), (FAMILY, 15)))
+                .draw(&Text::new(m.label.to_string(), (32, y - 9), (FAMILY, LEGEND_FONT)))
                 .map_err(draw_err(WHAT))?;
         }
         root.present().map_err(draw_err(WHAT))?;
@@ -304,5 +316,15 @@ mod tests {
         assert!(img.pixels().any(|p| p.0 == [colour(0).0, colour(0).1, colour(0).2]));
         // Text was drawn: dark anti-aliased glyph pixels exist outside the bars.
         assert!(img.pixels().filter(|p| p.0[0] < 60 && p.0[1] < 60 && p.0[2] < 60).count() > 200);
+        // A long legend label widens the picture and ends inside it: the last pixel columns are
+        // blank.
+        let long = "4:3+viewpoint+fusion, trained with a long descriptive name (14.88 mm)";
+        let png = per_joint_chart("t", &labels, &[Series { label: long, values: &[3.0, 5.0] }]).unwrap();
+        let wide = decode(&png);
+        assert!(wide.width() > img.width());
+        let (w, h) = wide.dimensions();
+        for x in w - 12..w {
+            assert!((0..h).all(|y| wide.get_pixel(x, y).0 == [255, 255, 255]), "text at column {x}");
+        }
     }
 }

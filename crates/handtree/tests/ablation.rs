@@ -58,18 +58,22 @@ fn ablation_trains_each_method_and_reproduces_its_table() {
     assert_eq!(table(&a), first);
     run(&b);
     assert_eq!(table(&b), first);
-    // Another seed at the same steps: its own networks, scored on the same held-out frames.
+    // Another seed at the same steps, on a finite training set: its own networks, scored on the
+    // same held-out frames.
     let c = dir.path().join("c");
     let mut again = args(&c);
     let methods = again.len() - 3;
     again[methods] = "m1_local".into();
     let steps: Vec<u64> = steps_of(&a);
     again.extend(["--seed".into(), "2".into(), "--steps".into(), steps[0].to_string()]);
+    again.extend(["--train-frames".into(), "64".into()]);
     ok(&handtree(&again.iter().map(String::as_str).collect::<Vec<_>>()));
     assert_eq!(steps_of(&c), [steps[0]]);
     let other = table(&c);
     assert_eq!(other[0].0, "m1_local");
     assert!(other[0].1 != first[0].1);
+    let config = std::fs::read_to_string(c.join("m1_local/config.toml")).unwrap();
+    assert!(config.contains("repeat = 64") && config.contains("seed = 2"), "{config}");
 }
 
 fn steps_of(dir: &std::path::Path) -> Vec<u64> {

@@ -11,7 +11,7 @@ use clap::Args;
 use handtree_core::{Dataset, JOINT_COUNT, Skeleton, write_atomic};
 use handtree_eval::plot::{Series, success_chart};
 use handtree_eval::{Evaluation, JointErrors, MethodScore, default_thresholds, success_rate};
-use handtree_model::RunConfig;
+use handtree_model::{DataConfig, RunConfig};
 use handtree_model::network::parameter_count;
 use handtree_model::train::{Model, RunDir, held_out, train};
 
@@ -69,6 +69,11 @@ pub struct AblationArgs {
     /// earlier study at its step count).
     #[arg(long)]
     steps: Option<usize>,
+    /// Train on a finite set: the first N frames of the synthetic stream, cycled (as a dataset
+    /// of N frames is; the augmentation still draws afresh on every pass). Default: the endless
+    /// stream.
+    #[arg(long)]
+    train_frames: Option<usize>,
     /// Only these methods (comma-separated variant names); default: all.
     #[arg(long, value_delimiter = ',')]
     methods: Vec<String>,
@@ -143,6 +148,12 @@ pub fn run(args: AblationArgs) -> Result<()> {
         config.train.steps = steps;
         if let Some(seed) = args.seed {
             config.train.seed = seed;
+        }
+        if let Some(n) = args.train_frames {
+            match &mut config.data {
+                DataConfig::Synth { repeat, .. } => *repeat = n,
+                _ => bail!("--train-frames: the preset {} does not train on synthetic data", args.preset),
+            }
         }
         config.train.lr_steps = vec![steps * 3 / 4];
         // A safety cap for slow machines; the step count stays the plan.
@@ -235,12 +246,16 @@ pub fn run(args: AblationArgs) -> Result<()> {
     }
     let _ = writeln!(
         md,
-        "\n{} steps of {} per method ({} images), seed {}, held-out set: {} synthetic frames. Budget {:.1} min: \
+        "\n{} steps of {} per method ({} images) on {}, seed {}, held-out set: {} synthetic frames. Budget {:.1} min: \
          training took {:.1} min (all methods, all sessions), this invocation {:.1} min (scoring and \
          charts included).",
         steps,
         base.train.batch,
         steps * base.train.batch,
+        match args.train_frames {
+            Some(n) => format!("a finite set of {n} training frames"),
+            None => "the endless synthetic stream".to_string(),
+        },
         args.seed.unwrap_or(base.train.seed),
         args.frames,
         args.budget,
