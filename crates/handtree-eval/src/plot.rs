@@ -216,8 +216,9 @@ pub fn per_joint_chart(
         let mut probe = [255u8; 3];
         let area = BitMapBackend::with_buffer(&mut probe, (1, 1)).into_drawing_area();
         for m in methods {
-            let (w, _) =
-                area.estimate_text_size(m.label, &TextStyle::from((FAMILY, LEGEND_FONT).into_font())).map_err(draw_err(WHAT))?;
+            let (w, _) = area
+                .estimate_text_size(m.label, &TextStyle::from((FAMILY, LEGEND_FONT).into_font()))
+                .map_err(draw_err(WHAT))?;
             legend_width = legend_width.max(32 + w + 16);
         }
     }

@@ -177,18 +177,16 @@ fn the_demo_runs_end_to_end() {
 fn a_time_budget_ends_the_run_with_a_validation_point_and_a_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let o = handtree(&[
-        "train",
-        "--preset",
-        "tiny",
-        "--steps",
-        "1000000",
-        "--minutes",
-        "0.02",
-        "--out",
-        run.to_str().unwrap(),
-    ]);
-    ok(&o);
+    let budget = ["train", "--preset", "tiny", "--steps", "1000000", "--minutes", "0.02", "--out"];
+    let args = |resume: bool| {
+        let mut a = budget.to_vec();
+        a.push(run.to_str().unwrap());
+        if resume {
+            a.push("--resume");
+        }
+        a
+    };
+    ok(&handtree(&args(false)));
     let lines = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
     let last: serde_json::Value = serde_json::from_str(lines.lines().last().unwrap()).unwrap();
     let step = last["step"].as_u64().unwrap();
@@ -197,18 +195,7 @@ fn a_time_budget_ends_the_run_with_a_validation_point_and_a_checkpoint() {
     assert!(last["seconds"].as_f64().unwrap() >= 1.2);
     assert!(run.join("checkpoint.safetensors").is_file() && run.join("model.safetensors").is_file());
     // Resuming a finished budget trains nothing more and logs nothing twice.
-    ok(&handtree(&[
-        "train",
-        "--preset",
-        "tiny",
-        "--steps",
-        "1000000",
-        "--minutes",
-        "0.02",
-        "--out",
-        run.to_str().unwrap(),
-        "--resume",
-    ]));
+    ok(&handtree(&args(true)));
     assert_eq!(std::fs::read_to_string(run.join("metrics.jsonl")).unwrap(), lines);
 }
 

@@ -11,9 +11,9 @@ use clap::Args;
 use handtree_core::{Dataset, JOINT_COUNT, Skeleton, write_atomic};
 use handtree_eval::plot::{Series, success_chart};
 use handtree_eval::{Evaluation, JointErrors, MethodScore, default_thresholds, success_rate};
-use handtree_model::{DataConfig, RunConfig};
 use handtree_model::network::parameter_count;
 use handtree_model::train::{Model, RunDir, held_out, train};
+use handtree_model::{DataConfig, RunConfig};
 
 use crate::commands::device::DeviceArg;
 use crate::commands::train::Progress;
