@@ -429,6 +429,9 @@ impl RunConfig {
         if t.batch == 0 || t.steps == 0 || t.lr.is_nan() || t.lr <= 0.0 {
             return bad("batch, steps and lr must be positive".into());
         }
+        if !t.minutes.is_finite() || t.minutes < 0.0 {
+            return bad(format!("minutes {} must be 0 (no limit) or positive", t.minutes));
+        }
         if !(0.0..1.0).contains(&m.dropout) {
             return bad(format!("dropout {} must be in [0, 1)", m.dropout));
         }

@@ -81,3 +81,30 @@ fn steps_of(dir: &std::path::Path) -> Vec<u64> {
         serde_json::from_str(&std::fs::read_to_string(dir.join("ablation.json")).unwrap()).unwrap();
     rows.as_array().unwrap().iter().map(|r| r["steps"].as_u64().unwrap()).collect()
 }
+
+#[test]
+fn bad_arguments_are_refused_before_anything_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("study");
+    let o = out.to_str().unwrap();
+    for (args, needle) in [
+        (vec!["--methods", "m9_magic"], "m9_magic"),
+        (vec!["--budget", "0"], "--budget"),
+        (vec!["--budget", "NaN"], "--budget"),
+        (vec!["--train-frames", "0"], "--train-frames"),
+        (vec!["--steps", "0"], "--steps"),
+        (vec!["--frames", "0"], "--frames"),
+        (vec!["--preset", "huge"], "huge"),
+    ] {
+        let mut a = vec!["ablation", "--out", o];
+        if !args.contains(&"--preset") {
+            a.extend(["--preset", "tiny"]);
+        }
+        a.extend(args);
+        let r = handtree(&a);
+        assert_eq!(r.status.code(), Some(2), "{a:?}");
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(err.contains(needle), "{a:?}: {err}");
+        assert!(!out.exists(), "{a:?} wrote {}", out.display());
+    }
+}

@@ -224,3 +224,26 @@ fn a_cuda_device_trains_where_there_is_one_and_is_a_clear_error_where_not() {
         assert!(!run.join("model.safetensors").exists());
     }
 }
+
+#[test]
+fn bad_run_arguments_are_refused_before_anything_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = out.to_str().unwrap();
+    for (args, needle) in [
+        (vec!["demo", "--minutes", "0"], "--minutes"),
+        (vec!["demo", "--minutes", "NaN"], "--minutes"),
+        (vec!["demo", "--frames", "0"], "--frames"),
+        (vec!["train", "--preset", "tiny", "--minutes=-1"], "minutes -1"),
+        (vec!["train", "--preset", "tiny", "--minutes", "inf"], "minutes inf"),
+        (vec!["train", "--preset", "tiny", "--steps", "0"], "steps"),
+    ] {
+        let mut a = args.clone();
+        a.extend(["--out", o]);
+        let r = handtree(&a);
+        assert_eq!(r.status.code(), Some(2), "{a:?}");
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(err.contains(needle), "{a:?}: {err}");
+        assert!(!out.exists(), "{a:?} wrote {}", out.display());
+    }
+}

@@ -118,6 +118,9 @@ pub fn run(args: AblationArgs) -> Result<()> {
     if args.budget.is_nan() || args.budget <= 0.0 {
         bail!("--budget must be positive");
     }
+    if args.train_frames == Some(0) || args.steps == Some(0) || args.frames == 0 {
+        bail!("--train-frames, --steps and --frames must be at least 1");
+    }
     let base = RunConfig::preset(&args.preset)?;
     let tree = handtree_model::network::TreeLayout::new(&base.model).expect("a valid preset");
     let tree_flops = tree.conv_flops(base.model.input_size, base.model.feature);

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use clap::Args;
 use handtree_data::SynthConfig;
 use handtree_model::RunConfig;
@@ -34,6 +34,9 @@ pub struct DemoArgs {
 /// Runs `handtree demo`.
 pub fn run(args: DemoArgs) -> Result<()> {
     let device = args.device.device()?;
+    if !args.minutes.is_finite() || args.minutes <= 0.0 || args.frames == 0 {
+        bail!("--minutes must be positive and --frames at least 1");
+    }
     let mut config = RunConfig::preset("cpu")?;
     let steps = ((args.minutes * 60.0 * 200.0 / config.train.batch as f64) as usize).max(10);
     config.train.steps = steps;

@@ -25,6 +25,9 @@ pub struct RunReport {
 
 /// Scores the run in `run_dir` on `frames` held-out samples and writes `run_dir/report/`.
 pub fn write_run_report(run_dir: &Path, device: Device, frames: usize) -> Result<RunReport> {
+    if frames == 0 {
+        anyhow::bail!("--frames must be at least 1 (held-out frames to score)");
+    }
     let run = RunDir::new(run_dir);
     let model =
         Model::load(&run, device).with_context(|| format!("{}: cannot load the run", run_dir.display()))?;
