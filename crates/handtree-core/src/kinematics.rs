@@ -6,9 +6,7 @@
 
 use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
 
-use crate::skeleton::{Finger, JOINT_COUNT, Skeleton};
-
-type Joints = [[f64; 3]; JOINT_COUNT];
+use crate::skeleton::{Finger, JOINT_COUNT, Joints, Skeleton};
 
 fn v(p: [f64; 3]) -> Vector3<f64> {
     Vector3::new(p[0], p[1], p[2])

@@ -31,5 +31,5 @@ pub use kinematics::{HandFrame, Kinematics};
 pub use normals::{depth_slope, surface_normals};
 pub use palm::{Palm, PalmTemplate, palm_centre, palm_of};
 pub use random::Rng;
-pub use skeleton::{Finger, JOINT_COUNT, JointMap, Skeleton};
+pub use skeleton::{Finger, JOINT_COUNT, JointMap, Joints, Skeleton};
 pub use tps::{Points, ThinPlateSpline};

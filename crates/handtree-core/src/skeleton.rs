@@ -6,6 +6,9 @@
 /// Number of joints of the canonical hand.
 pub const JOINT_COUNT: usize = 21;
 
+/// One hand's canonical joints, as 3D points (camera mm unless a function says otherwise).
+pub type Joints = [[f64; 3]; JOINT_COUNT];
+
 /// A finger of the hand.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Finger {

@@ -9,7 +9,7 @@
 use std::cell::RefCell;
 
 use handtree_core::kinematics::{HandFrame, Kinematics};
-use handtree_core::{Crop, Finger, JOINT_COUNT, Points, Rng, ThinPlateSpline, cone_background};
+use handtree_core::{Crop, Finger, Joints, Points, Rng, ThinPlateSpline, cone_background};
 use nalgebra::{Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -77,8 +77,6 @@ thread_local! {
     static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
 }
 
-type Joints = [[f64; 3]; JOINT_COUNT];
-
 /// What one augmentation did (for tests and pictures).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Deformation {
@@ -121,8 +119,13 @@ fn in_plane_rotation(centre: Vector3<f64>, angle: f64) -> Rotation3<f64> {
     Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(centre), angle)
 }
 
-fn in_plane(p: Vector3<f64>, centre: Vector3<f64>, angle: f64, scale: f64) -> Vector3<f64> {
-    centre + in_plane_rotation(centre, angle) * (p - centre) * scale
+/// The joints moved as [`warp`] moves the crop's points by the in-plane part.
+fn in_plane_joints(joints: &Joints, centre: Vector3<f64>, angle: f64, scale: f64) -> Joints {
+    let r = in_plane_rotation(centre, angle);
+    joints.map(|p| {
+        let q = centre + r * (Vector3::from(p) - centre) * scale;
+        [q.x, q.y, q.z]
+    })
 }
 
 /// Augments one sample in place: its crop (`crop`'s transform is kept: the same centre and
@@ -135,12 +138,8 @@ pub fn augment(config: &AugmentConfig, crop: &mut Crop, joints: &mut Joints, rng
         AugmentMode::Off => return d,
         AugmentMode::Standard => {
             d.scale = rng.uniform(config.scale[0], config.scale[1]);
-            let new = joints.map(|p| {
-                let q = in_plane(Vector3::from(p), centre, d.rotation, d.scale);
-                [q.x, q.y, q.z]
-            });
             warp(crop, None, centre, d.rotation, d.scale);
-            *joints = new;
+            *joints = in_plane_joints(joints, centre, d.rotation, d.scale);
         }
         AugmentMode::NonRigid => {
             let mut kin = Kinematics::of(joints);
@@ -162,19 +161,12 @@ pub fn augment(config: &AugmentConfig, crop: &mut Crop, joints: &mut Joints, rng
                 // A degenerate hand (e.g. collapsed labels): keep only the rigid part.
                 d.palm = (0, 1.0);
                 d.fingers = [1.0; 5];
-                let new = joints.map(|p| {
-                    let q = in_plane(Vector3::from(p), centre, d.rotation, 1.0);
-                    [q.x, q.y, q.z]
-                });
                 warp(crop, None, centre, d.rotation, 1.0);
-                *joints = new;
+                *joints = in_plane_joints(joints, centre, d.rotation, 1.0);
                 return d;
             };
             warp(crop, Some(&tps), centre, d.rotation, 1.0);
-            *joints = moved.map(|p| {
-                let q = in_plane(Vector3::from(p), centre, d.rotation, 1.0);
-                [q.x, q.y, q.z]
-            });
+            *joints = in_plane_joints(&moved, centre, d.rotation, 1.0);
         }
     }
     d

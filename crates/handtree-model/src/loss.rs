@@ -52,6 +52,33 @@ impl LossValues {
             ("L_view", self.viewpoint),
         ]
     }
+
+    fn fields_mut(&mut self) -> [&mut f64; 6] {
+        [
+            &mut self.total,
+            &mut self.local,
+            &mut self.global,
+            &mut self.appearance,
+            &mut self.dynamics,
+            &mut self.viewpoint,
+        ]
+    }
+
+    /// Adds `w` times `other` to every term (a weighted running sum over batches).
+    pub fn add_scaled(&mut self, other: &LossValues, w: f64) {
+        let mut other = *other;
+        for (acc, v) in self.fields_mut().into_iter().zip(other.fields_mut()) {
+            *acc += *v * w;
+        }
+    }
+
+    /// Every term divided by `k` (a running sum made a mean).
+    pub fn divided(mut self, k: f64) -> Self {
+        for v in self.fields_mut() {
+            *v /= k;
+        }
+        self
+    }
 }
 
 /// The loss of one forward pass: the objective to back-propagate and the scalar terms.

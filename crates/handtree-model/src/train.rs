@@ -57,6 +57,32 @@ impl RunDir {
     pub fn template(&self) -> PathBuf {
         self.dir.join("palm_template.json")
     }
+    /// The validation points of the metrics log, in order (none if there is no log yet; a line
+    /// that does not parse, as one cut by a kill, is skipped).
+    pub fn metrics_points(&self) -> Vec<MetricsPoint> {
+        std::fs::read_to_string(self.metrics())
+            .map(|text| text.lines().filter_map(MetricsPoint::parse).collect())
+            .unwrap_or_default()
+    }
+}
+
+/// The fields of a metrics-log line that its readers use (the loss terms are in the log too).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+pub struct MetricsPoint {
+    /// Steps done.
+    pub step: usize,
+    /// Training images seen.
+    pub images: usize,
+    /// Training seconds so far, over all sessions of the run.
+    pub seconds: f64,
+    /// Held-out mean 3D error (mm); `None` if it was not finite.
+    pub val_mean_mm: Option<f64>,
+}
+
+impl MetricsPoint {
+    fn parse(line: &str) -> Option<Self> {
+        serde_json::from_str(line).ok()
+    }
 }
 
 /// Why training stopped with an error.
@@ -248,32 +274,11 @@ impl Model {
                 errors.push((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt());
                 predicted.push([p[0] as f64, p[1] as f64, p[2] as f64]);
             }
-            let w = b.size as f64;
-            for (acc, v) in [
-                (&mut sum.total, l.total),
-                (&mut sum.local, l.local),
-                (&mut sum.global, l.global),
-                (&mut sum.appearance, l.appearance),
-                (&mut sum.dynamics, l.dynamics),
-                (&mut sum.viewpoint, l.viewpoint),
-            ] {
-                *acc += v * w;
-            }
+            sum.add_scaled(&l, b.size as f64);
             n += b.size;
         }
-        let k = n.max(1) as f64;
-        for v in [
-            &mut sum.total,
-            &mut sum.local,
-            &mut sum.global,
-            &mut sum.appearance,
-            &mut sum.dynamics,
-            &mut sum.viewpoint,
-        ] {
-            *v /= k;
-        }
         let mean_mm = errors.iter().sum::<f64>() / errors.len().max(1) as f64;
-        Scores { mean_mm, loss: sum, errors_mm: errors, predicted }
+        Scores { mean_mm, loss: sum.divided(n.max(1) as f64), errors_mm: errors, predicted }
     }
 
     /// Writes the weights alone (PyTorch names), atomically.
@@ -396,12 +401,7 @@ fn truncate_log(path: &Path, step: usize) -> Result<(), TrainError> {
     let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
     let kept: String = text
         .lines()
-        .filter(|l| {
-            serde_json::from_str::<serde_json::Value>(l)
-                .ok()
-                .and_then(|v| v["step"].as_u64())
-                .is_some_and(|s| s as usize <= step)
-        })
+        .filter(|l| MetricsPoint::parse(l).is_some_and(|p| p.step <= step))
         .map(|l| format!("{l}\n"))
         .collect();
     write_atomic(path, kept.as_bytes()).map_err(|e| run_err(path, e))
@@ -501,13 +501,11 @@ pub fn train(
     observer.started(start, c.steps);
     let t0 = Instant::now();
     let mut step = start;
-    let mut stopped_by_budget = false;
+    let out_of_time = |seconds: f64| c.minutes > 0.0 && seconds >= c.minutes * 60.0;
+    // A resumed run whose budget was already spent trains no further.
+    let mut stopped_by_budget = step < c.steps && out_of_time(elapsed_before);
     let mut window = (LossValues::default(), 0usize);
-    while step < c.steps {
-        if c.minutes > 0.0 && elapsed_before + t0.elapsed().as_secs_f64() >= c.minutes * 60.0 {
-            stopped_by_budget = true;
-            break;
-        }
+    while step < c.steps && !stopped_by_budget {
         let lr = learning_rate(c, step);
         tch::manual_seed(step_seed(c.seed, step));
         let data = pipeline.next_batch().map_err(TrainError::Run)?;
@@ -531,29 +529,14 @@ pub fn train(
         sgd.step(&params, lr, scale);
         step += 1;
         observer.stepped(step, &values);
-        let (acc, k) = &mut window;
-        acc.total += values.total;
-        acc.local += values.local;
-        acc.global += values.global;
-        acc.appearance += values.appearance;
-        acc.dynamics += values.dynamics;
-        acc.viewpoint += values.viewpoint;
-        *k += 1;
+        window.0.add_scaled(&values, 1.0);
+        window.1 += 1;
         let seconds = elapsed_before + t0.elapsed().as_secs_f64();
         // The time budget ends the run after this step: it still gets its validation point
         // (the curve ends where training ended) and its checkpoint.
-        let out_of_time = c.minutes > 0.0 && seconds >= c.minutes * 60.0;
-        if step.is_multiple_of(c.eval_every) || step == c.steps || out_of_time {
-            let k = window.1.max(1) as f64;
-            let a = window.0;
-            let train = LossValues {
-                total: a.total / k,
-                local: a.local / k,
-                global: a.global / k,
-                appearance: a.appearance / k,
-                dynamics: a.dynamics / k,
-                viewpoint: a.viewpoint / k,
-            };
+        stopped_by_budget = step < c.steps && out_of_time(seconds);
+        if step.is_multiple_of(c.eval_every) || step == c.steps || stopped_by_budget {
+            let train = window.0.divided(window.1.max(1) as f64);
             window = (LossValues::default(), 0);
             let scores = model.score(&val);
             observer.validated(step, scores.mean_mm);
@@ -565,12 +548,8 @@ pub fn train(
                 }),
             )?;
         }
-        if step.is_multiple_of(c.checkpoint_every) || step == c.steps || out_of_time {
+        if step.is_multiple_of(c.checkpoint_every) || step == c.steps || stopped_by_budget {
             save_checkpoint(step, seconds, &sgd)?;
-        }
-        if out_of_time {
-            stopped_by_budget = true;
-            break;
         }
     }
     model.save_weights(&run.model())?;

@@ -122,33 +122,10 @@ pub fn run(args: AblationArgs) -> Result<()> {
         bail!("--train-frames, --steps and --frames must be at least 1");
     }
     let base = RunConfig::preset(&args.preset)?;
-    let tree = handtree_model::network::TreeLayout::new(&base.model).expect("a valid preset");
-    let tree_flops = tree.conv_flops(base.model.input_size, base.model.feature);
-    let mut costs = Vec::new();
+    // Every method's configuration, checked before anything is written.
+    let mut configs = Vec::new();
     for (variant, _) in &methods {
-        costs.push(relative_cost(&RunConfig::preset(&args.preset)?.with_variant(variant)?, tree_flops));
-    }
-    // 85 % of the budget trains, shared so that every method runs the same steps.
-    let tree_minutes = args.budget * 0.85 / costs.iter().sum::<f64>();
-    let steps = args
-        .steps
-        .unwrap_or(((tree_minutes * 60.0 * PLANNED_IMAGES_PER_S / base.train.batch as f64) as usize).max(20));
-    println!(
-        "ablation: {} methods x {steps} steps of {} (planned {:.1} min for the tree at {PLANNED_IMAGES_PER_S} images/s), scored on {} held-out frames",
-        methods.len(),
-        base.train.batch,
-        tree_minutes,
-        args.frames
-    );
-    std::fs::create_dir_all(&args.out)?;
-    let start = std::time::Instant::now();
-    let thresholds = default_thresholds();
-    let (mut scores, mut rows, mut palm_curves) = (Vec::new(), Vec::new(), Vec::new());
-    let mut val = None;
-    let mut train_total = 0.0;
-    for ((variant, label), cost) in methods.iter().zip(&costs) {
-        let mut config = RunConfig::preset(&args.preset)?.with_variant(variant)?;
-        config.train.steps = steps;
+        let mut config = base.clone().with_variant(variant)?;
         if let Some(seed) = args.seed {
             config.train.seed = seed;
         }
@@ -158,9 +135,37 @@ pub fn run(args: AblationArgs) -> Result<()> {
                 _ => bail!("--train-frames: the preset {} does not train on synthetic data", args.preset),
             }
         }
+        configs.push(config);
+    }
+    let tree = handtree_model::network::TreeLayout::new(&base.model).expect("a valid preset");
+    let tree_flops = tree.conv_flops(base.model.input_size, base.model.feature);
+    let costs: Vec<f64> = configs.iter().map(|c| relative_cost(c, tree_flops)).collect();
+    // 85 % of the budget trains, shared so that every method runs the same steps.
+    let tree_minutes = args.budget * 0.85 / costs.iter().sum::<f64>();
+    let steps = args
+        .steps
+        .unwrap_or(((tree_minutes * 60.0 * PLANNED_IMAGES_PER_S / base.train.batch as f64) as usize).max(20));
+    // The tree's planned minutes for the steps actually run (they differ from the budget's
+    // share when --steps is given).
+    let tree_minutes_for_steps = (steps * base.train.batch) as f64 / PLANNED_IMAGES_PER_S / 60.0;
+    println!(
+        "ablation: {} methods x {steps} steps of {} (planned {:.1} min for the tree at {PLANNED_IMAGES_PER_S} images/s), scored on {} held-out frames",
+        methods.len(),
+        base.train.batch,
+        tree_minutes_for_steps,
+        args.frames
+    );
+    std::fs::create_dir_all(&args.out)?;
+    let start = std::time::Instant::now();
+    let thresholds = default_thresholds();
+    let (mut scores, mut rows, mut palm_curves) = (Vec::new(), Vec::new(), Vec::new());
+    let mut val = None;
+    let mut train_total = 0.0;
+    for (((variant, label), mut config), cost) in methods.iter().zip(configs).zip(&costs) {
+        config.train.steps = steps;
         config.train.lr_steps = vec![steps * 3 / 4];
         // A safety cap for slow machines; the step count stays the plan.
-        config.train.minutes = tree_minutes * cost * 3.0;
+        config.train.minutes = tree_minutes_for_steps * cost * 3.0;
         let dir = args.out.join(variant);
         let run = RunDir::new(&dir);
         if !run.model().is_file() {
@@ -181,11 +186,10 @@ pub fn run(args: AblationArgs) -> Result<()> {
                 val.insert(held_out(&c, &model.template, args.frames)?)
             }
         };
-        let last = std::fs::read_to_string(run.metrics())
-            .ok()
-            .and_then(|t| t.lines().last().and_then(|l| serde_json::from_str::<serde_json::Value>(l).ok()));
-        let field = |k: &str| last.as_ref().and_then(|v| v[k].as_f64()).unwrap_or(f64::NAN);
-        let (images_per_s, train_minutes) = (field("images") / field("seconds"), field("seconds") / 60.0);
+        let (images_per_s, train_minutes) = match run.metrics_points().last() {
+            Some(p) => (p.images as f64 / p.seconds, p.seconds / 60.0),
+            None => (f64::NAN, f64::NAN),
+        };
         train_total += train_minutes;
         // Method 7's network is method 6's: score it with the palm from the fused pose first.
         let mut model = model;

@@ -59,21 +59,16 @@ pub fn write_run_report(run_dir: &Path, device: Device, frames: usize) -> Result
     PoseTable::new(JOINT_COUNT, gt_uvd).write(&gt_label)?;
 
     // The training curve.
-    if let Ok(text) = std::fs::read_to_string(run.metrics()) {
-        let points: Vec<(f64, f64)> = text
-            .lines()
-            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-            .filter_map(|v| Some((v["seconds"].as_f64()? / 60.0, v["val_mean_mm"].as_f64()?)))
-            .collect();
-        if !points.is_empty() {
-            let png = line_chart(
-                &format!("{name}: held-out mean error"),
-                "Training time (minutes)",
-                "Mean 3D error (mm)",
-                &[(&name, &points)],
-            )?;
-            write_atomic(&dir.join("training_curve.png"), &png)?;
-        }
+    let points: Vec<(f64, f64)> =
+        run.metrics_points().iter().filter_map(|p| Some((p.seconds / 60.0, p.val_mean_mm?))).collect();
+    if !points.is_empty() {
+        let png = line_chart(
+            &format!("{name}: held-out mean error"),
+            "Training time (minutes)",
+            "Mean 3D error (mm)",
+            &[(&name, &points)],
+        )?;
+        write_atomic(&dir.join("training_curve.png"), &png)?;
     }
 
     // Held-out crops with both skeletons.
