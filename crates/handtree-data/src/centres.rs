@@ -1,4 +1,4 @@
-//! Hand centres files, one line per frame as in `../shared/data/*/centers`: `u v d` (px, px, mm)
+//! Hand centres files, one line per frame as in `data/*/centers`: `u v d` (px, px, mm)
 //! like REN's, or `x y z` (mm) like V2V-PoseNet's refined centres. A line reading `invalid`
 //! (V2V's marker for frames without a centre) gives `None`.
 

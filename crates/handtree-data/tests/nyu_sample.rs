@@ -1,4 +1,4 @@
-//! The data path on the one real NYU frame we have (`../shared/data/nyu/samples/depth_1_0000001.png`,
+//! The data path on the one real NYU frame we have (`data/nyu/samples/depth_1_0000001.png`,
 //! ground truth = line 1 of `nyu_test_groundtruth_label.txt`): centre estimate, cube crop, joints.
 
 use std::path::{Path, PathBuf};
@@ -6,13 +6,13 @@ use std::path::{Path, PathBuf};
 use handtree_core::{CentreParams, Crop, CropSpec, CropTransform, Dataset, estimate_centre};
 use handtree_data::{CentreFormat, nyu, read_centres};
 
-fn shared() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/nyu")
+fn data() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/nyu")
 }
 
 /// Line 1 of the ground truth: 14 joints, uvd.
 fn ground_truth_uvd() -> Vec<[f64; 3]> {
-    let text = std::fs::read_to_string(shared().join("nyu_test_groundtruth_label.txt")).unwrap();
+    let text = std::fs::read_to_string(data().join("nyu_test_groundtruth_label.txt")).unwrap();
     let v: Vec<f64> = text.lines().next().unwrap().split_whitespace().map(|t| t.parse().unwrap()).collect();
     v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
 }
@@ -24,12 +24,12 @@ fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
 #[test]
 fn estimated_centre_is_near_the_published_centres() {
     let cam = Dataset::Nyu.camera();
-    let depth = nyu::read_depth(&shared().join("samples/depth_1_0000001.png")).unwrap();
+    let depth = nyu::read_depth(&data().join("samples/depth_1_0000001.png")).unwrap();
     let est = estimate_centre(&depth, &cam, &CentreParams::default()).unwrap();
-    let ren = read_centres(&shared().join("centers/ren_center_uvd.txt"), CentreFormat::Uvd, &cam).unwrap()[0]
+    let ren = read_centres(&data().join("centers/ren_center_uvd.txt"), CentreFormat::Uvd, &cam).unwrap()[0]
         .unwrap();
     let v2v =
-        read_centres(&shared().join("centers/v2v_center_test_refined_xyz.txt"), CentreFormat::Xyz, &cam)
+        read_centres(&data().join("centers/v2v_center_test_refined_xyz.txt"), CentreFormat::Xyz, &cam)
             .unwrap()[0]
             .unwrap();
     let (d_ren, d_v2v) = (dist(est, ren), dist(est, v2v));
@@ -40,7 +40,7 @@ fn estimated_centre_is_near_the_published_centres() {
 #[test]
 fn crop_holds_every_joint_behind_the_surface() {
     let cam = Dataset::Nyu.camera();
-    let depth = nyu::read_depth(&shared().join("samples/depth_1_0000001.png")).unwrap();
+    let depth = nyu::read_depth(&data().join("samples/depth_1_0000001.png")).unwrap();
     let centre = estimate_centre(&depth, &cam, &CentreParams::default()).unwrap();
     let t = CropTransform::new(cam, centre, CropSpec::default()).unwrap();
     let crop = Crop::new(&depth, t);

@@ -9,7 +9,7 @@ use handtree_core::Dataset;
 use handtree_eval::{JointSubset, Prediction, evaluate};
 
 fn nyu_inputs() -> (std::path::PathBuf, Vec<Prediction>) {
-    let nyu = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/nyu");
+    let nyu = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/nyu");
     let mut files: Vec<_> =
         std::fs::read_dir(nyu.join("results")).unwrap().map(|e| e.unwrap().path()).collect();
     files.sort();

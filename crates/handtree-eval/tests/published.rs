@@ -1,5 +1,5 @@
 //! The evaluator reproduces the published numbers of peer methods on NYU, from the files in
-//! `../shared/data/nyu` (expected values: the papers' and the field's evaluation scripts).
+//! `data/nyu` (expected values: the papers' and the field's evaluation scripts).
 
 use std::path::{Path, PathBuf};
 
@@ -7,7 +7,7 @@ use handtree_core::Dataset;
 use handtree_eval::{JointSubset, Prediction, evaluate};
 
 fn nyu() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/nyu")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/nyu")
 }
 
 fn pred(name: &str, file: &str) -> Prediction {
@@ -63,7 +63,7 @@ fn the_ground_truth_scores_zero() {
 
 #[test]
 fn icvl_results_are_scored_with_sixteen_joints() {
-    let icvl = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/icvl");
+    let icvl = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/icvl");
     let preds = [Prediction { name: "V2V".into(), path: icvl.join("results/CVPR18_ICVL_V2V_PoseNet.txt") }];
     let eval =
         evaluate(Dataset::Icvl, &icvl.join("icvl_test_groundtruth_label.txt"), &preds, JointSubset::All)

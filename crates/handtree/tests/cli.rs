@@ -6,12 +6,12 @@ use std::path::{Path, PathBuf};
 
 use common::{handtree, stderr};
 
-fn shared_nyu() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/nyu")
+fn data_nyu() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/nyu")
 }
 
 fn gt() -> PathBuf {
-    shared_nyu().join("nyu_test_groundtruth_label.txt")
+    data_nyu().join("nyu_test_groundtruth_label.txt")
 }
 
 /// The ground truth with line `line` (1-based) replaced by `f(line)`, or removed if `None`.
@@ -59,8 +59,8 @@ fn expect_rejected(pred: &Path, needles: &[&str]) {
 fn eval_writes_table_json_and_figures() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("report");
-    let dpp = shared_nyu().join("results/ICCVW17_NYU_DeepPrior++.txt");
-    let pose_ren = shared_nyu().join("results/NEUCOM18_NYU_Pose_REN.txt");
+    let dpp = data_nyu().join("results/ICCVW17_NYU_DeepPrior++.txt");
+    let pose_ren = data_nyu().join("results/NEUCOM18_NYU_Pose_REN.txt");
     let o = handtree(&[
         "eval",
         "--dataset",
@@ -91,7 +91,7 @@ fn eval_writes_table_json_and_figures() {
 }
 
 #[test]
-fn eval_defaults_to_the_shared_results() {
+fn eval_defaults_to_the_shipped_results() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("report");
     let o = handtree(&["eval", "--dataset", "nyu", "--out", out.to_str().unwrap()]);
@@ -162,7 +162,7 @@ fn unknown_dataset_is_rejected() {
 fn crop_draws_the_real_nyu_frame() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("crop.png");
-    let frame = shared_nyu().join("samples/depth_1_0000001.png");
+    let frame = data_nyu().join("samples/depth_1_0000001.png");
     let o = handtree(&[
         "crop",
         "--dataset",
@@ -179,7 +179,7 @@ fn crop_draws_the_real_nyu_frame() {
     let bytes = std::fs::read(&out).unwrap();
     assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
     // With REN's centres file instead of the estimate.
-    let centres = shared_nyu().join("centers/ren_center_uvd.txt");
+    let centres = data_nyu().join("centers/ren_center_uvd.txt");
     let o = handtree(&[
         "crop",
         "--dataset",
@@ -202,7 +202,7 @@ fn crop_rejects_a_frame_of_the_wrong_kind() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("crop.png");
     // An NYU RGB PNG read as an ICVL 16-bit frame.
-    let frame = shared_nyu().join("samples/depth_1_0000001.png");
+    let frame = data_nyu().join("samples/depth_1_0000001.png");
     let o = handtree(&[
         "crop",
         "--dataset",
@@ -215,7 +215,7 @@ fn crop_rejects_a_frame_of_the_wrong_kind() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("depth_1_0000001.png: expected a 16-bit grey"), "{}", stderr(&o));
     // A 128x128 preprocessed crop (8-bit values in RGB) holds no depth readings in range.
-    let crop = shared_nyu().join("samples/crop128_0.png");
+    let crop = data_nyu().join("samples/crop128_0.png");
     let o = handtree(&[
         "crop",
         "--dataset",

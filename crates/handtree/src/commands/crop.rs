@@ -10,7 +10,7 @@ use handtree_data::{CentreFormat, read_centres, read_depth};
 use handtree_eval::PoseTable;
 use handtree_eval::overlay::{crop_picture, crop_with_skeleton, png_bytes};
 
-use crate::shared_data::shared_data_dir;
+use crate::project_data::project_data_dir;
 
 /// Arguments of `handtree crop`.
 #[derive(Args, Debug)]
@@ -24,7 +24,7 @@ pub struct CropArgs {
     /// 1-based line of the labels file holding this frame's joints (and of the centres file).
     #[arg(long)]
     label: Option<usize>,
-    /// Labels in the field's uvd format. Default: the dataset's test ground truth in ../shared/data.
+    /// Labels in the field's uvd format. Default: the dataset's test ground truth in the project's data/.
     #[arg(long)]
     labels: Option<PathBuf>,
     /// Hand centres file (one line per frame); default: estimate the centre from the frame.
@@ -72,8 +72,8 @@ pub fn run(args: CropArgs) -> Result<()> {
     if let Some(line) = line {
         let labels = match args.labels {
             Some(p) => p,
-            None => shared_data_dir()
-                .context("no --labels given and no ../shared/data found")?
+            None => project_data_dir()
+                .context("no --labels given and no data/ folder of the project found (set HANDTREE_DATA)")?
                 .join(dataset.name())
                 .join(format!("{dataset}_test_groundtruth_label.txt")),
         };
