@@ -56,32 +56,6 @@ impl BatchData {
     pub fn sample_joints(&self, b: usize) -> &[f32] {
         &self.joints[b * JOINT_COUNT * 3..(b + 1) * JOINT_COUNT * 3]
     }
-
-    fn proj_of(&self, b: usize) -> [f64; PROJ] {
-        std::array::from_fn(|k| self.proj[b * PROJ + k] as f64)
-    }
-
-    /// A point given relative to sample `b`'s centre (mm) in camera mm.
-    pub fn camera_point(&self, b: usize, rel: [f64; 3]) -> [f64; 3] {
-        let p = self.proj_of(b);
-        [p[0] + rel[0], p[1] + rel[1], p[2] + rel[2]]
-    }
-
-    /// A point relative to sample `b`'s centre (mm) in uvd (pixels, pixels, mm).
-    pub fn uvd(&self, b: usize, rel: [f64; 3]) -> [f64; 3] {
-        let p = self.proj_of(b);
-        let [x, y, z] = self.camera_point(b, rel);
-        [p[3] * x / z + p[5], p[4] * y / z + p[6], z]
-    }
-
-    /// A point relative to sample `b`'s centre (mm) in crop pixels (as `CropTransform::forward`).
-    pub fn crop_uv(&self, b: usize, rel: [f64; 3]) -> [f64; 2] {
-        let p = self.proj_of(b);
-        let [u, v, _] = self.uvd(b, rel);
-        let (mu, mv) = (p[3] * p[0] / p[2] + p[5], p[4] * p[1] / p[2] + p[6]);
-        let h = self.input_size as f64 / 2.0;
-        [(u - mu) * p[7] + h, (v - mv) * p[8] + h]
-    }
 }
 
 /// Per-worker scratch of [`write_sample`], so that filling a batch allocates nothing.

@@ -13,20 +13,25 @@ use crate::config::{DataConfig, RunConfig};
 use crate::loss::loss;
 use crate::network::TreeNet;
 use crate::optimizer::Sgd;
-use crate::pipeline::{
-    Augment, Augmentation, BatchSpec, Pipeline, SampleSource, SynthSource, blank_sample, make_batch,
-};
+use crate::pipeline::{Augment, Augmentation, BatchSpec, Pipeline, make_batch};
+use handtree_data::{CentreSource, LabelledFrames, Sample, SynthFrames};
 
 fn template() -> PalmTemplate {
     PalmTemplate::mean_of(&[[[0.0, 0.0, 0.0], [24.0, 22.0, 8.0], [26.0, 82.0, 0.0], [-27.0, 70.0, 0.0]]])
 }
 
-fn synth_source(config: &RunConfig) -> SynthSource {
+fn synth_frames(config: &RunConfig) -> SynthFrames {
     let synth = match &config.data {
         DataConfig::Synth { synth, .. } => synth.clone(),
         DataConfig::NyuDir { .. } => handtree_data::SynthConfig::default(),
     };
-    SynthSource::train(synth, config.train.seed, config.model.crop_spec(), 0)
+    SynthFrames::train(synth, config.train.seed, 0)
+}
+
+/// The training crops' centres in the benchmarks: the palm centre jittered by a typical
+/// refined-centre error (the cost of the draw is what matters here, not the offsets).
+fn bench_centres() -> CentreSource {
+    CentreSource::Jittered { residuals: Arc::new(vec![[4.0, -3.0, 6.0], [-5.0, 2.0, -4.0]]), seed: 1 }
 }
 
 fn spec(config: &RunConfig) -> BatchSpec {
@@ -40,14 +45,16 @@ fn spec(config: &RunConfig) -> BatchSpec {
 
 /// Real batches of synthetic hands, made once (so that step timings exclude the data).
 pub fn sample_batches(config: &RunConfig, n: usize) -> Vec<BatchData> {
-    let source = synth_source(config);
+    let frames = synth_frames(config);
     let spec = spec(config);
-    let (mut w, mut s, mut sc) = (source.worker(), blank_sample(spec.crop), SampleScratch::default());
+    let centres = bench_centres();
+    let (mut r, mut s, mut sc) = (frames.reader(), Sample::blank(spec.crop), SampleScratch::default());
     (0..n as u64)
         .map(|k| {
             make_batch(
-                &source,
-                &mut w,
+                &frames,
+                &mut *r,
+                &centres,
                 &crate::pipeline::NoAugment,
                 &spec,
                 k * spec.batch as u64,
@@ -97,7 +104,7 @@ pub fn train_steps(config: &RunConfig, device: Device, repeats: usize, simple_lo
 pub fn pipeline_images_per_second(config: &RunConfig, device: Device, steps: usize) -> f64 {
     let augment: Arc<dyn Augment> = Arc::new(Augmentation(config.augment));
     let mut pipeline =
-        Pipeline::start(Arc::new(synth_source(config)), augment, spec(config), 0, config.train.workers, 2);
+        Pipeline::start(Arc::new(synth_frames(config)), bench_centres(), augment, spec(config), 0, config.train.workers, 2);
     let vs = nn::VarStore::new(device);
     let net = TreeNet::new(&vs.root(), &config.model).expect("a valid model");
     let params = vs.trainable_variables();

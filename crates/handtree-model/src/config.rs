@@ -5,6 +5,8 @@
 use std::path::PathBuf;
 
 use handtree_core::{CropSpec, DynamicsParams};
+
+use crate::centre_net::CentreConfig;
 use handtree_data::SynthConfig;
 use handtree_data::augment::{AugmentConfig, AugmentMode};
 use serde::{Deserialize, Serialize};
@@ -130,6 +132,24 @@ pub struct TrainConfig {
     pub threads: usize,
     /// Stop after this many minutes of training even if steps remain (0: no limit).
     pub minutes: f64,
+    /// Plan `steps` from `minutes`: after a few steps the run measures its speed and fixes its
+    /// step count (and scales `lr_steps` with it) so that training fills the budget on this
+    /// machine, as loaded as it is. The plan is written back into the run's config.toml.
+    #[serde(default)]
+    pub plan_from_minutes: bool,
+}
+
+impl TrainConfig {
+    /// Fixes the plan at `step`: `seconds_left` of budget at `seconds_per_step` (5 % kept for
+    /// validation and checkpoints); `lr_steps` keep their fractions of the total.
+    pub fn plan_steps(&mut self, step: usize, seconds_left: f64, seconds_per_step: f64) {
+        let more = (0.95 * seconds_left.max(0.0) / seconds_per_step.max(1e-6)) as usize;
+        let total = (step + more).max(step + 1);
+        let old = self.steps.max(1) as f64;
+        self.lr_steps = self.lr_steps.iter().map(|&s| ((s as f64 / old) * total as f64).round() as usize).collect();
+        self.steps = total;
+        self.plan_from_minutes = false;
+    }
 }
 
 /// Where training samples come from.
@@ -172,6 +192,9 @@ pub struct RunConfig {
     /// Augmentation of the training samples (validation samples are never augmented).
     #[serde(default)]
     pub augment: AugmentConfig,
+    /// The centre network (stage 1) that gives test-time crops their centres.
+    #[serde(default)]
+    pub centre: CentreConfig,
 }
 
 /// A configuration that cannot be used.
@@ -295,9 +318,11 @@ impl RunConfig {
                     workers: 4,
                     threads: 0,
                     minutes: 0.0,
+                    plan_from_minutes: false,
                 },
                 data,
                 augment: AugmentConfig::default(),
+                centre: CentreConfig::default(),
             }),
             "cpu" => Ok(RunConfig {
                 name: "cpu/full".into(),
@@ -334,9 +359,11 @@ impl RunConfig {
                     workers: 1,
                     threads: 2,
                     minutes: 0.0,
+                    plan_from_minutes: false,
                 },
                 data,
                 augment: AugmentConfig::default(),
+                centre: CentreConfig::default(),
             }),
             "tiny" => {
                 // A minimal network for tests and smoke runs: seconds, one thread, deterministic.
@@ -348,6 +375,9 @@ impl RunConfig {
                 let t = &mut c.train;
                 (t.batch, t.steps, t.lr_steps, t.checkpoint_every, t.eval_every, t.val_samples, t.threads) =
                     (8, 200, vec![150], 20, 50, 16, 1);
+                let k = &mut c.centre;
+                (k.input_size, k.channels, k.hidden, k.steps, k.batch, k.train_frames, k.calibration_frames) =
+                    (32, vec![8, 8], 32, 40, 16, 64, 32);
                 Ok(c)
             }
             _ => Err(ConfigError::Unknown { kind: "preset", name: name.into(), known: PRESETS.join(", ") }),
@@ -450,6 +480,7 @@ impl RunConfig {
         if [l.local, l.global, l.appearance, l.dynamics, l.viewpoint].iter().any(|w| w.is_nan() || *w < 0.0) {
             return bad("loss weights must be non-negative".into());
         }
+        self.centre.validate().map_err(ConfigError::Invalid)?;
         crate::network::TreeLayout::new(m).map(|_| ()).map_err(ConfigError::Invalid)
     }
 }

@@ -1,11 +1,26 @@
-//! Inference: a trained run predicts the 21 canonical joints (camera mm) of hand crops.
+//! Inference on depth frames, as a user runs it: each frame's hand centre from the run's
+//! [`Localiser`] (depth-only and refined, or a centres file), the cube crop made where every
+//! sample is made (`handtree_data::Sample`), the pose network, joints in camera mm.
 
 use std::path::Path;
 
-use handtree_core::{Crop, CropSpec, JOINT_COUNT};
-use tch::{Device, Kind, Tensor};
+use handtree_core::{CameraIntrinsics, Crop, CropSpec, DepthImage, JOINT_COUNT, Joints};
+use handtree_data::{Sample, SampleError};
+use tch::Device;
 
-use crate::train::{Model, RunDir, TrainError};
+use crate::error::TrainError;
+use crate::localiser::Localiser;
+use crate::model::Model;
+use crate::run_dir::RunDir;
+
+/// One frame's prediction: its crop (with the transform back to camera mm) and its joints.
+#[derive(Debug, Clone)]
+pub struct Prediction {
+    /// The crop the network read.
+    pub crop: Crop,
+    /// The 21 canonical joints (camera mm).
+    pub joints: Joints,
+}
 
 /// A trained model ready to predict.
 pub struct Predictor {
@@ -23,41 +38,43 @@ impl Predictor {
         Self { model }
     }
 
+    /// The model.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
     /// The crop the network expects.
     pub fn crop_spec(&self) -> CropSpec {
         self.model.config.model.crop_spec()
     }
 
-    /// The run's configuration.
-    pub fn config(&self) -> &crate::config::RunConfig {
-        &self.model.config
+    /// The run's test-time centres (depth-only, refined by its centre network).
+    pub fn localiser(&self) -> Localiser<'_> {
+        self.model.localiser()
     }
 
-    /// Predicts the joints (camera mm, canonical order) of each crop, in one batch.
-    pub fn predict(&self, crops: &[&Crop]) -> Vec<[[f64; 3]; JOINT_COUNT]> {
-        if crops.is_empty() {
-            return Vec::new();
-        }
+    /// Predicts frames `first ..` (`depths`, seen by `camera`) with centres from `localiser`.
+    /// On failure, the position of the first frame without a centre and why; nothing is
+    /// predicted then.
+    pub fn predict_frames(
+        &self,
+        first: u64,
+        depths: &[&DepthImage],
+        camera: &CameraIntrinsics,
+        localiser: &Localiser<'_>,
+    ) -> Result<Vec<Prediction>, (usize, SampleError)> {
+        let unlabelled = [[0.0; 3]; JOINT_COUNT];
+        let pairs: Vec<(&DepthImage, &Joints)> = depths.iter().map(|d| (*d, &unlabelled)).collect();
+        let centres = localiser.centres(first, &pairs, camera)?;
         let spec = self.crop_spec();
-        let s = spec.size;
-        let half = (spec.cube_mm / 2.0) as f32;
-        let mut input = Vec::with_capacity(crops.len() * s * s);
-        for c in crops {
-            assert_eq!(c.size(), s, "crop size must be the model's");
-            input.extend(c.depth().iter().map(|d| d / half));
+        let mut crops = Vec::with_capacity(depths.len());
+        for (k, (depth, c)) in depths.iter().zip(&centres).enumerate() {
+            let mut s = Sample::blank(spec);
+            s.fill_at(depth, camera, &unlabelled, *c, spec).map_err(|e| (k, e))?;
+            crops.push(s.crop);
         }
-        let device = self.model.vs.device();
-        let x =
-            Tensor::from_slice(&input).view([crops.len() as i64, 1, s as i64, s as i64]).to_device(device);
-        let pose = self.model.predict(&x).to_device(Device::Cpu).to_kind(Kind::Double);
-        let flat: Vec<f64> = Vec::try_from(pose.flatten(0, -1)).expect("f64 poses");
-        crops
-            .iter()
-            .zip(flat.chunks_exact(3 * JOINT_COUNT))
-            .map(|(c, p)| {
-                let m = c.transform().centre();
-                std::array::from_fn(|j| [p[3 * j] + m[0], p[3 * j + 1] + m[1], p[3 * j + 2] + m[2]])
-            })
-            .collect()
+        let refs: Vec<&Crop> = crops.iter().collect();
+        let joints = self.model.predict_crops(&refs);
+        Ok(crops.into_iter().zip(joints).map(|(crop, joints)| Prediction { crop, joints }).collect())
     }
 }

@@ -4,15 +4,24 @@
 
 pub mod batch;
 pub mod benchmark;
+pub mod centre_net;
+pub mod centre_training;
 pub mod config;
 pub mod cuda;
+pub mod error;
+pub mod held_out;
 pub mod inference;
+pub mod localiser;
 pub mod loss;
+pub mod model;
 pub mod network;
 pub mod optimizer;
 pub mod pipeline;
+pub mod run_dir;
+pub mod sources;
 pub mod train;
 
+pub use error::TrainError;
 pub use config::{Architecture, DataConfig, LossConfig, ModelConfig, RunConfig, TrainConfig};
 pub use cuda::{cuda_available, load_cuda_backend};
 pub use tch::Device;

@@ -8,29 +8,17 @@ use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
 use handtree_core::finger_dynamics::DynamicsParams;
-use handtree_core::{
-    Crop, CropSpec, CropTransform, DepthImage, JOINT_COUNT, JointMap, PalmTemplate, palm_centre,
-};
+use handtree_core::{CropSpec, PalmTemplate};
 use handtree_data::augment::AugmentConfig;
-use handtree_data::synth::TEST_STREAM_SALT;
-use handtree_data::{FrameSource, NyuDir, PngScratch, SynthConfig, Synthesizer};
+use handtree_data::{CentreSource, FrameReader, LabelledFrames, Sample, SourceError};
 
 use crate::batch::{BatchData, SampleScratch, write_sample};
-
-/// One training sample before batching: its crop and canonical joints (camera mm).
-#[derive(Debug, Clone)]
-pub struct TrainSample {
-    /// The crop around the hand centre.
-    pub crop: Crop,
-    /// The 21 canonical joints, camera mm.
-    pub joints: [[f64; 3]; JOINT_COUNT],
-}
 
 /// A transformation of training samples (augmentation), applied on the workers. `index` is the
 /// sample's position in the stream, for deterministic randomness.
 pub trait Augment: Send + Sync {
     /// Changes `sample` in place.
-    fn apply(&self, sample: &mut TrainSample, index: u64);
+    fn apply(&self, sample: &mut Sample, index: u64);
 }
 
 /// No augmentation.
@@ -38,7 +26,7 @@ pub trait Augment: Send + Sync {
 pub struct NoAugment;
 
 impl Augment for NoAugment {
-    fn apply(&self, _: &mut TrainSample, _: u64) {}
+    fn apply(&self, _: &mut Sample, _: u64) {}
 }
 
 /// The configured augmentation of `handtree_data::augment`, with randomness drawn from
@@ -47,7 +35,7 @@ impl Augment for NoAugment {
 pub struct Augmentation(pub AugmentConfig);
 
 impl Augment for Augmentation {
-    fn apply(&self, sample: &mut TrainSample, index: u64) {
+    fn apply(&self, sample: &mut Sample, index: u64) {
         if self.0.mode != handtree_data::augment::AugmentMode::Off {
             let mut rng = handtree_core::Rng::stream(self.0.seed, index);
             handtree_data::augment::augment(&self.0, &mut sample.crop, &mut sample.joints, &mut rng);
@@ -55,99 +43,15 @@ impl Augment for Augmentation {
     }
 }
 
-/// Where samples come from. Implementations hold the shared, read-only part; each worker keeps
-/// its own mutable state (renderer, decode buffers).
-pub trait SampleSource: Send + Sync + 'static {
-    /// Per-worker state.
-    type Worker: Send;
-    /// A new worker state.
-    fn worker(&self) -> Self::Worker;
-    /// Fills `out` with sample `index`.
-    fn sample(&self, worker: &mut Self::Worker, index: u64, out: &mut TrainSample) -> Result<(), String>;
-}
-
-/// The synthetic stream of `seed` (training) or the fixed test stream (`test = true`), cropped
-/// around the palm centre.
-#[derive(Debug, Clone)]
-pub struct SynthSource {
-    /// The distribution.
-    pub config: SynthConfig,
-    /// The stream's seed.
-    pub seed: u64,
-    /// The crop.
-    pub spec: CropSpec,
-    /// Cycle the first `repeat` samples (0: endless).
-    pub repeat: u64,
-}
-
-impl SynthSource {
-    /// The training stream of `seed` (cycling its first `repeat` samples unless 0).
-    pub fn train(config: SynthConfig, seed: u64, spec: CropSpec, repeat: usize) -> Self {
-        Self { config, seed, spec, repeat: repeat as u64 }
-    }
-
-    /// The fixed held-out stream of `seed` (the same frames `handtree synth` writes to test/).
-    pub fn test(config: SynthConfig, seed: u64, spec: CropSpec) -> Self {
-        Self { config, seed: seed ^ TEST_STREAM_SALT, spec, repeat: 0 }
-    }
-}
-
-impl SampleSource for SynthSource {
-    type Worker = Synthesizer;
-    fn worker(&self) -> Synthesizer {
-        Synthesizer::new(self.config.clone())
-    }
-    fn sample(&self, synth: &mut Synthesizer, index: u64, out: &mut TrainSample) -> Result<(), String> {
-        let index = if self.repeat > 0 { index % self.repeat } else { index };
-        let s = synth.generate(self.seed, index);
-        let t = CropTransform::new(self.config.camera, palm_centre(&s.joints), self.spec)
-            .map_err(|e| e.to_string())?;
-        out.crop.fill(synth.depth(), t);
-        out.joints = s.joints;
-        Ok(())
-    }
-}
-
-/// Frames of an NYU-format folder (NYU's 36 joints or the canonical 21), cycled, cropped around
-/// the palm centre of their labels.
-#[derive(Debug, Clone)]
-pub struct NyuDirSource {
-    /// The folder.
-    pub dir: NyuDir,
-    /// The crop.
-    pub spec: CropSpec,
-}
-
-impl SampleSource for NyuDirSource {
-    type Worker = (PngScratch, DepthImage);
-    fn worker(&self) -> Self::Worker {
-        (PngScratch::default(), DepthImage::zeros(0, 0))
-    }
-    fn sample(
-        &self,
-        (scratch, depth): &mut Self::Worker,
-        index: u64,
-        out: &mut TrainSample,
-    ) -> Result<(), String> {
-        let i = (index % self.dir.len() as u64) as usize;
-        let path = self.dir.depth_path(i);
-        let bytes = std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-        handtree_data::decode_depth_png(&bytes, handtree_data::DepthPng::NyuRgb8, &path, depth, scratch)
-            .map_err(|e| e.to_string())?;
-        let map: JointMap = self.dir.layout();
-        let labelled = map.to_canonical(&self.dir.joints(i));
-        let mut joints = [[0.0; 3]; JOINT_COUNT];
-        for (j, p) in labelled.into_iter().enumerate() {
-            joints[j] = p.ok_or_else(|| {
-                format!("{}: layout {} lacks canonical joint {j}", path.display(), map.name)
-            })?;
-        }
-        let t = CropTransform::new(self.dir.camera(), palm_centre(&joints), self.spec)
-            .map_err(|e| e.to_string())?;
-        out.crop.fill(depth, t);
-        out.joints = joints;
-        Ok(())
-    }
+/// Why the pipeline produced no batch.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// A frame could not be read or turned into a sample.
+    #[error(transparent)]
+    Source(#[from] SourceError),
+    /// A worker thread ended without handing over a batch.
+    #[error("a data worker stopped")]
+    Stopped,
 }
 
 /// What the workers need to turn samples into batches.
@@ -163,38 +67,37 @@ pub struct BatchSpec {
     pub template: PalmTemplate,
 }
 
-/// Fills a batch with samples `first .. first + size` of a source, on the calling thread.
+/// Fills a batch with samples `first .. first + size` of `frames` (read with `reader`, centred by
+/// `centre`, augmented), on the calling thread.
 #[allow(clippy::too_many_arguments)]
-pub fn make_batch<S: SampleSource>(
-    source: &S,
-    worker: &mut S::Worker,
+pub fn make_batch(
+    frames: &dyn LabelledFrames,
+    reader: &mut dyn FrameReader,
+    centre: &CentreSource,
     augment: &dyn Augment,
     spec: &BatchSpec,
     first: u64,
     size: usize,
-    sample: &mut TrainSample,
+    sample: &mut Sample,
     scratch: &mut SampleScratch,
-) -> Result<BatchData, String> {
+) -> Result<BatchData, SourceError> {
+    let camera = frames.camera();
     let mut batch = BatchData::new(size, spec.crop.size, spec.crop.cube_mm);
     for b in 0..size {
         let index = first + b as u64;
-        source.sample(worker, index, sample)?;
+        let frame = reader.read(index)?;
+        sample
+            .fill_from_frame(index, frame.depth, &camera, &frame.joints, centre, spec.crop)
+            .map_err(|error| SourceError::Sample { frame: frames.frame_name(index), error })?;
         augment.apply(sample, index);
         write_sample(&mut batch, b, &sample.crop, &sample.joints, &spec.dynamics, &spec.template, scratch);
     }
     Ok(batch)
 }
 
-/// An empty sample of the right crop size, to be filled by a source.
-pub fn blank_sample(spec: CropSpec) -> TrainSample {
-    let t = CropTransform::new(handtree_core::CameraIntrinsics::NYU, [0.0, 0.0, 500.0], spec)
-        .expect("a valid centre");
-    TrainSample { crop: Crop::new(&DepthImage::zeros(1, 1), t), joints: [[0.0; 3]; JOINT_COUNT] }
-}
-
 /// Worker threads producing batches `start, start + 1, ...` in order.
 pub struct Pipeline {
-    receivers: Vec<Receiver<Result<BatchData, String>>>,
+    receivers: Vec<Receiver<Result<BatchData, SourceError>>>,
     handles: Vec<JoinHandle<()>>,
     next: u64,
 }
@@ -202,8 +105,9 @@ pub struct Pipeline {
 impl Pipeline {
     /// Starts `workers` threads (at least one) that fill batches from `start` on, each keeping at
     /// most `prefetch` batches ready.
-    pub fn start<S: SampleSource>(
-        source: Arc<S>,
+    pub fn start(
+        frames: Arc<dyn LabelledFrames>,
+        centre: CentreSource,
         augment: Arc<dyn Augment>,
         spec: BatchSpec,
         start: u64,
@@ -215,17 +119,18 @@ impl Pipeline {
         let mut handles = Vec::new();
         for w in 0..workers {
             let (tx, rx): (SyncSender<_>, _) = sync_channel(prefetch.max(1));
-            let (source, augment, spec) = (source.clone(), augment.clone(), spec.clone());
+            let (frames, centre, augment, spec) = (frames.clone(), centre.clone(), augment.clone(), spec.clone());
             handles.push(std::thread::spawn(move || {
-                let mut worker = source.worker();
-                let mut sample = blank_sample(spec.crop);
+                let mut reader = frames.reader();
+                let mut sample = Sample::blank(spec.crop);
                 let mut scratch = SampleScratch::default();
                 let mut k = start + w;
                 loop {
                     let first = k * spec.batch as u64;
                     let batch = make_batch(
-                        &*source,
-                        &mut worker,
+                        &*frames,
+                        &mut *reader,
+                        &centre,
                         &*augment,
                         &spec,
                         first,
@@ -246,10 +151,10 @@ impl Pipeline {
     }
 
     /// The next batch, in order.
-    pub fn next_batch(&mut self) -> Result<BatchData, String> {
+    pub fn next_batch(&mut self) -> Result<BatchData, PipelineError> {
         let w = (self.next % self.receivers.len() as u64) as usize;
         self.next += 1;
-        self.receivers[w].recv().map_err(|_| "a data worker stopped".to_string())?
+        Ok(self.receivers[w].recv().map_err(|_| PipelineError::Stopped)??)
     }
 }
 
@@ -266,6 +171,7 @@ impl Drop for Pipeline {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use handtree_data::{SynthConfig, SynthFrames};
 
     fn spec() -> BatchSpec {
         let crop = CropSpec { cube_mm: 300.0, size: 32 };
@@ -281,9 +187,11 @@ mod tests {
     /// Batches are the same for any number of workers and any start.
     #[test]
     fn batches_do_not_depend_on_workers_or_start() {
-        let source = Arc::new(SynthSource::train(SynthConfig::default(), 5, spec().crop, 0));
+        let frames: Arc<dyn LabelledFrames> = Arc::new(SynthFrames::train(SynthConfig::default(), 5, 0));
+        let centre = CentreSource::Jittered { residuals: Arc::new(vec![[5.0, -3.0, 8.0], [0.0; 3]]), seed: 2 };
         let take = |workers: usize, start: u64, n: usize| {
-            let mut p = Pipeline::start(source.clone(), Arc::new(NoAugment), spec(), start, workers, 2);
+            let mut p =
+                Pipeline::start(frames.clone(), centre.clone(), Arc::new(NoAugment), spec(), start, workers, 2);
             (0..n).map(|_| p.next_batch().unwrap()).collect::<Vec<_>>()
         };
         let one = take(1, 0, 4);

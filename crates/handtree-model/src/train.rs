@@ -1,5 +1,8 @@
-//! Training: the run directory, atomic checkpoints (weights, momentum buffers, step), the metrics
-//! log, validation, the learning-rate schedule, a stop on non-finite losses, and `--resume`.
+//! Training, stage by stage: the run folder is laid out (config, palm template); stage 1 trains
+//! the centre network and measures the test-time centre's error (`centre_training`); the
+//! held-out set is built on the test-time centres (`held_out`); stage 2 trains the pose network
+//! with SGD on crops jittered by that measured error, logging held-out scores and writing
+//! checkpoints; the final weights are written last.
 //!
 //! Determinism: weights are initialised from the seed, batch k holds samples k*B.., and dropout
 //! draws from libtorch's generator re-seeded from (seed, step) at every step, so a run resumed
@@ -7,114 +10,32 @@
 
 use std::collections::HashMap;
 use std::io::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
 use handtree_core::{PalmTemplate, write_atomic};
-use handtree_data::{FrameSource, NyuDir};
-use tch::{Device, Kind, Tensor, nn};
+use handtree_data::{CentreSource, LabelledFrames};
+use tch::{Device, Kind, Tensor};
 
-use crate::batch::{BatchData, BatchTensors, SampleScratch};
-use crate::config::{DataConfig, RunConfig};
-use crate::loss::{LossValues, final_pose, loss};
-use crate::network::TreeNet;
+use crate::batch::BatchTensors;
+use crate::centre_net::CentreNet;
+use crate::centre_training::train_centre_net;
+use crate::config::RunConfig;
+use crate::error::{TrainError, run_err};
+use crate::held_out::HeldOut;
+use crate::loss::{LossValues, loss};
+use crate::model::{Model, read_template, step_seed};
 use crate::optimizer::Sgd;
-use crate::pipeline::{
-    Augment, Augmentation, BatchSpec, NoAugment, NyuDirSource, Pipeline, SampleSource, SynthSource,
-    TrainSample, blank_sample, make_batch,
-};
-
-/// Files of a run directory.
-#[derive(Debug, Clone)]
-pub struct RunDir {
-    /// The folder.
-    pub dir: PathBuf,
-}
-
-impl RunDir {
-    /// The run in `dir`.
-    pub fn new(dir: &Path) -> Self {
-        Self { dir: dir.to_path_buf() }
-    }
-    /// The resolved configuration.
-    pub fn config(&self) -> PathBuf {
-        self.dir.join("config.toml")
-    }
-    /// The last checkpoint (weights, momentum, step).
-    pub fn checkpoint(&self) -> PathBuf {
-        self.dir.join("checkpoint.safetensors")
-    }
-    /// The final weights (PyTorch names, no optimiser state).
-    pub fn model(&self) -> PathBuf {
-        self.dir.join("model.safetensors")
-    }
-    /// The metrics log, one JSON object per line.
-    pub fn metrics(&self) -> PathBuf {
-        self.dir.join("metrics.jsonl")
-    }
-    /// The palm template the quaternions are relative to.
-    pub fn template(&self) -> PathBuf {
-        self.dir.join("palm_template.json")
-    }
-    /// The validation points of the metrics log, in order (none if there is no log yet; a line
-    /// that does not parse, as one cut by a kill, is skipped).
-    pub fn metrics_points(&self) -> Vec<MetricsPoint> {
-        std::fs::read_to_string(self.metrics())
-            .map(|text| text.lines().filter_map(MetricsPoint::parse).collect())
-            .unwrap_or_default()
-    }
-}
-
-/// The fields of a metrics-log line that its readers use (the loss terms are in the log too).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
-pub struct MetricsPoint {
-    /// Steps done.
-    pub step: usize,
-    /// Training images seen.
-    pub images: usize,
-    /// Training seconds so far, over all sessions of the run.
-    pub seconds: f64,
-    /// Held-out mean 3D error (mm); `None` if it was not finite.
-    pub val_mean_mm: Option<f64>,
-}
-
-impl MetricsPoint {
-    fn parse(line: &str) -> Option<Self> {
-        serde_json::from_str(line).ok()
-    }
-}
-
-/// Why training stopped with an error.
-#[derive(Debug, thiserror::Error)]
-pub enum TrainError {
-    /// A loss term became NaN or infinite.
-    #[error(
-        "step {step}: loss term {term} is {value} (not finite); training stopped, the last checkpoint is kept"
-    )]
-    NotFinite {
-        /// The step.
-        step: usize,
-        /// The term's name.
-        term: &'static str,
-        /// Its value.
-        value: f64,
-    },
-    /// The run directory or its files are unusable.
-    #[error("{0}")]
-    Run(String),
-    /// libtorch failed.
-    #[error("libtorch: {0}")]
-    Torch(#[from] tch::TchError),
-}
-
-fn run_err(path: &Path, what: impl std::fmt::Display) -> TrainError {
-    TrainError::Run(format!("{}: {what}", path.display()))
-}
+use crate::pipeline::{Augment, Augmentation, BatchSpec, Pipeline};
+use crate::run_dir::{Checkpoint, CentreReport, MetricsPoint, RunDir};
+use crate::sources::RunFrames;
 
 /// Progress reports during training (the command line draws a progress bar from them).
 pub trait Observer {
-    /// Training starts at `step` of `total`.
+    /// Stage 1 ended: the centre network is trained (or kept) and its error measured.
+    fn centred(&mut self, _report: &CentreReport) {}
+    /// Training starts at `step` of `total` (again when a budget-planned run fixes its steps).
     fn started(&mut self, _step: usize, _total: usize) {}
     /// A step finished.
     fn stepped(&mut self, _step: usize, _values: &LossValues) {}
@@ -141,6 +62,8 @@ pub struct TrainSummary {
     pub val_mean_mm: f64,
     /// Whether the time budget ended the run before its steps.
     pub stopped_by_budget: bool,
+    /// The centre stage's report (its errors on calibration and held-out frames).
+    pub centre: CentreReport,
 }
 
 /// The learning rate at `step`.
@@ -148,243 +71,40 @@ pub fn learning_rate(c: &crate::config::TrainConfig, step: usize) -> f64 {
     c.lr * c.lr_gamma.powi(c.lr_steps.iter().filter(|&&s| step >= s).count() as i32)
 }
 
-/// The per-step seed of libtorch's generator (dropout).
-fn step_seed(seed: u64, step: usize) -> i64 {
-    let mut r = handtree_core::Rng::stream(seed ^ 0xD80F_0D80, step as u64);
-    (r.next_u64() >> 1) as i64
-}
-
-/// The held-out set in memory, in batches, with the ground truth.
-pub struct Validation {
-    /// The batches.
-    pub batches: Vec<BatchData>,
-}
-
-/// Scores of a model on a held-out set.
-#[derive(Debug, Clone)]
-pub struct Scores {
-    /// Mean 3D error (mm).
-    pub mean_mm: f64,
-    /// Loss terms averaged over the set.
-    pub loss: LossValues,
-    /// Per sample, per joint, the 3D error (mm), sample-major.
-    pub errors_mm: Vec<f64>,
-    /// Per sample, the predicted joints relative to the centre (mm), sample-major.
-    pub predicted: Vec<[f64; 3]>,
-}
-
-/// The model being trained, with everything needed to save and restore it.
-pub struct Model {
-    /// Parameters.
-    pub vs: nn::VarStore,
-    /// The network.
-    pub net: TreeNet,
-    /// The configuration.
-    pub config: RunConfig,
-    /// The palm template (mm) and its normalised tensor `[4, 3]`.
-    pub template: PalmTemplate,
-    template_tensor: Tensor,
-}
-
-impl Model {
-    /// A freshly initialised model (weights from the seed).
-    pub fn new(config: &RunConfig, template: PalmTemplate, device: Device) -> Result<Self, TrainError> {
-        tch::manual_seed(step_seed(config.train.seed, usize::MAX) ^ 0x5EED);
-        let vs = nn::VarStore::new(device);
-        let net = TreeNet::new(&vs.root(), &config.model).map_err(TrainError::Run)?;
-        let half = config.model.cube_mm / 2.0;
-        let flat: Vec<f64> = template.points.iter().flat_map(|p| p.map(|x| x / half)).collect();
-        let template_tensor = Tensor::from_slice(&flat).view([4, 3]).to_kind(Kind::Float).to_device(device);
-        Ok(Self { vs, net, config: config.clone(), template, template_tensor })
-    }
-
-    /// Loads a trained run (its config, template and final or last-checkpoint weights).
-    pub fn load(run: &RunDir, device: Device) -> Result<Self, TrainError> {
-        let text = std::fs::read_to_string(run.config()).map_err(|e| run_err(&run.config(), e))?;
-        let config = RunConfig::from_toml(&text, &run.config().display().to_string())
-            .map_err(|e| TrainError::Run(e.to_string()))?;
-        let template = read_template(&run.template())?;
-        let model = Self::new(&config, template, device)?;
-        let weights = if run.model().is_file() { run.model() } else { run.checkpoint() };
-        let tensors: HashMap<String, Tensor> =
-            Tensor::read_safetensors(&weights).map_err(|e| run_err(&weights, e))?.into_iter().collect();
-        let prefix = if weights == run.model() { "" } else { "model." };
-        model.copy_in(&tensors, prefix, &weights)?;
-        Ok(model)
-    }
-
-    fn named_params(&self) -> Vec<(String, Tensor)> {
-        let mut v: Vec<(String, Tensor)> = self.vs.variables().into_iter().collect();
-        v.sort_by(|a, b| a.0.cmp(&b.0));
-        v
-    }
-
-    fn copy_in(
-        &self,
-        tensors: &HashMap<String, Tensor>,
-        prefix: &str,
-        path: &Path,
-    ) -> Result<(), TrainError> {
-        tch::no_grad(|| {
-            for (name, mut p) in self.named_params() {
-                let t = tensors
-                    .get(&format!("{prefix}{name}"))
-                    .ok_or_else(|| run_err(path, format!("no tensor {prefix}{name}")))?;
-                if t.size() != p.size() {
-                    return Err(run_err(
-                        path,
-                        format!("{name}: shape {:?}, the model has {:?}", t.size(), p.size()),
-                    ));
-                }
-                p.copy_(t);
-            }
-            Ok(())
-        })
-    }
-
-    /// Predicted poses `[B, 21, 3]` (mm relative to the centre) and the loss, without gradients.
-    pub fn evaluate(&self, batch: &BatchTensors) -> (Tensor, LossValues) {
-        tch::no_grad(|| {
-            let out = self.net.forward(&batch.input, false);
-            let l = loss(&out, batch, &self.config.model, &self.config.loss);
-            (final_pose(&out, &self.config.model, &self.template_tensor) * batch.half_cube, l.values())
-        })
-    }
-
-    /// Predicted poses `[B, 21, 3]` (mm relative to the crop centre) for inputs `[B, 1, S, S]`.
-    pub fn predict(&self, input: &Tensor) -> Tensor {
-        tch::no_grad(|| {
-            let out = self.net.forward(input, false);
-            final_pose(&out, &self.config.model, &self.template_tensor) * (self.config.model.cube_mm / 2.0)
-        })
-    }
-
-    /// Scores the model on a held-out set.
-    pub fn score(&self, val: &Validation) -> Scores {
-        let device = self.vs.device();
-        let (mut errors, mut predicted, mut sum, mut n) =
-            (Vec::new(), Vec::new(), LossValues::default(), 0usize);
-        for b in &val.batches {
-            let bt = BatchTensors::new(b, device, Kind::Float);
-            let (pose, l) = self.evaluate(&bt);
-            let pose: Vec<f32> =
-                Vec::try_from(pose.to_device(Device::Cpu).flatten(0, -1)).expect("f32 poses");
-            for (p, g) in pose.chunks_exact(3).zip(b.joints.chunks_exact(3)) {
-                let d = [p[0] - g[0], p[1] - g[1], p[2] - g[2]].map(|x| x as f64);
-                errors.push((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt());
-                predicted.push([p[0] as f64, p[1] as f64, p[2] as f64]);
-            }
-            sum.add_scaled(&l, b.size as f64);
-            n += b.size;
-        }
-        let mean_mm = errors.iter().sum::<f64>() / errors.len().max(1) as f64;
-        Scores { mean_mm, loss: sum.divided(n.max(1) as f64), errors_mm: errors, predicted }
-    }
-
-    /// Writes the weights alone (PyTorch names), atomically.
-    pub fn save_weights(&self, path: &Path) -> Result<(), TrainError> {
-        let params = self.named_params();
-        write_tensors_atomic(path, &params)
-    }
-}
-
-fn read_template(path: &Path) -> Result<PalmTemplate, TrainError> {
-    let text = std::fs::read_to_string(path).map_err(|e| run_err(path, e))?;
-    serde_json::from_str(&text).map_err(|e| run_err(path, e))
-}
-
-fn write_tensors_atomic(path: &Path, tensors: &[(String, Tensor)]) -> Result<(), TrainError> {
-    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
-    Tensor::write_safetensors(tensors, &tmp).map_err(|e| run_err(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| run_err(path, e))
-}
-
-/// Everything a run reads samples from.
-enum Sources {
-    Synth { train: Arc<SynthSource>, val: Arc<SynthSource> },
-    Nyu { train: Arc<NyuDirSource>, val: Arc<NyuDirSource> },
-}
-
-impl Sources {
-    fn new(config: &RunConfig) -> Result<Self, TrainError> {
-        let spec = config.model.crop_spec();
-        Ok(match &config.data {
-            DataConfig::Synth { synth, repeat } => Sources::Synth {
-                train: Arc::new(SynthSource::train(synth.clone(), config.train.seed, spec, *repeat)),
-                val: Arc::new(SynthSource::test(synth.clone(), config.train.seed, spec)),
-            },
-            DataConfig::NyuDir { train, val } => {
-                let open = |p: &Path| NyuDir::open(p, 0).map_err(|e| TrainError::Run(e.to_string()));
-                Sources::Nyu {
-                    train: Arc::new(NyuDirSource { dir: open(train)?, spec }),
-                    val: Arc::new(NyuDirSource { dir: open(val)?, spec }),
-                }
-            }
-        })
-    }
-}
-
-/// The palm template from the first samples of a source.
-fn template_from<S: SampleSource>(
-    source: &S,
-    spec: handtree_core::CropSpec,
-    n: usize,
-) -> Result<PalmTemplate, TrainError> {
-    let mut worker = source.worker();
-    let mut sample: TrainSample = blank_sample(spec);
-    let mut palms = Vec::with_capacity(n);
-    for i in 0..n as u64 {
-        source.sample(&mut worker, i, &mut sample).map_err(TrainError::Run)?;
-        palms.push(handtree_core::palm_of(&sample.joints));
-    }
-    Ok(PalmTemplate::mean_of(&palms))
-}
-
-/// The held-out set of a source: its first `n` samples, in batches of up to 64.
-fn validation_of<S: SampleSource>(source: &S, spec: &BatchSpec, n: usize) -> Result<Validation, TrainError> {
-    let mut worker = source.worker();
-    let mut sample = blank_sample(spec.crop);
-    let mut scratch = SampleScratch::default();
-    let batches = (0..n)
-        .step_by(64)
-        .map(|first| {
-            let size = 64.min(n - first);
-            make_batch(source, &mut worker, &NoAugment, spec, first as u64, size, &mut sample, &mut scratch)
-        })
-        .collect::<Result<Vec<_>, String>>()
-        .map_err(TrainError::Run)?;
-    Ok(Validation { batches })
-}
-
-/// The held-out set a run is validated on (the synthetic test stream, or the val folder).
-pub fn held_out(config: &RunConfig, template: &PalmTemplate, n: usize) -> Result<Validation, TrainError> {
-    let spec = batch_spec(config, *template);
-    match Sources::new(config)? {
-        Sources::Synth { val, .. } => validation_of(&*val, &spec, n),
-        Sources::Nyu { val, .. } => validation_of(&*val, &spec, n),
-    }
-}
-
-/// The first `n` training samples (no augmentation), e.g. to measure how well a run fits them.
-pub fn training_samples(
-    config: &RunConfig,
-    template: &PalmTemplate,
-    n: usize,
-) -> Result<Validation, TrainError> {
-    let spec = batch_spec(config, *template);
-    match Sources::new(config)? {
-        Sources::Synth { train, .. } => validation_of(&*train, &spec, n),
-        Sources::Nyu { train, .. } => validation_of(&*train, &spec, n),
-    }
-}
-
-fn batch_spec(config: &RunConfig, template: PalmTemplate) -> BatchSpec {
+/// What the workers need to make a run's batches.
+pub fn batch_spec(config: &RunConfig, template: PalmTemplate) -> BatchSpec {
     BatchSpec {
         batch: config.train.batch,
         crop: config.model.crop_spec(),
         dynamics: config.loss.dynamics_params,
         template,
     }
+}
+
+/// The palm template: the mean palm of the first `n` training frames.
+fn template_from(frames: &dyn LabelledFrames, n: usize) -> Result<PalmTemplate, TrainError> {
+    let n = frames.len().map_or(n, |len| n.min(len));
+    let mut reader = frames.reader();
+    let mut palms = Vec::with_capacity(n);
+    for i in 0..n as u64 {
+        palms.push(handtree_core::palm_of(&reader.read(i)?.joints));
+    }
+    Ok(PalmTemplate::mean_of(&palms))
+}
+
+/// The held-out set of a run on its own test-time centres (what the training log and
+/// `eval --model` score), the first `n` frames.
+pub fn held_out(model: &Model, n: usize) -> Result<HeldOut, TrainError> {
+    let frames = RunFrames::open(&model.config)?;
+    HeldOut::build(&*frames.held_out, n, &model.localiser(), &batch_spec(&model.config, model.template))
+}
+
+/// The first `n` training frames, centred on their labels, unaugmented (how well a run fits
+/// what it trained on; a diagnostic).
+pub fn training_samples(model: &Model, n: usize) -> Result<HeldOut, TrainError> {
+    let frames = RunFrames::open(&model.config)?;
+    let spec = batch_spec(&model.config, model.template);
+    HeldOut::build(&*frames.train, n, &crate::localiser::Localiser::ground_truth(), &spec)
 }
 
 /// Appends one JSON line to the metrics log.
@@ -407,6 +127,51 @@ fn truncate_log(path: &Path, step: usize) -> Result<(), TrainError> {
     write_atomic(path, kept.as_bytes()).map_err(|e| run_err(path, e))
 }
 
+/// What identifies the centre network a run needs: its configuration, data and seed. A run
+/// folder whose `centre.json` carries the same key keeps its centre network (resume, or an
+/// ablation that trains it once for every method).
+fn centre_key(config: &RunConfig) -> String {
+    let data = toml::to_string(&config.data).unwrap_or_default();
+    let centre = toml::to_string(&config.centre).unwrap_or_default();
+    format!("seed {}\n{centre}\n{data}", config.train.seed)
+}
+
+/// Stage 1: the run's centre network and its report, trained now or kept from the folder.
+/// Returns them with the seconds spent in this call.
+fn centre_stage(
+    run: &RunDir,
+    config: &RunConfig,
+    frames: &dyn LabelledFrames,
+    device: Device,
+) -> Result<(Option<CentreNet>, CentreReport, f64), TrainError> {
+    let key = centre_key(config);
+    if let Some(report) = run.read_centre_report()?.filter(|r| r.key == key) {
+        let net = if report.refined {
+            Some(CentreNet::load(&config.centre, &run.centre_net(), device).map_err(TrainError::Run)?)
+        } else {
+            None
+        };
+        return Ok((net, report, 0.0));
+    }
+    let (net, mut report) = train_centre_net(frames, &config.centre, config.train.seed, device)?;
+    report.key = key;
+    if let Some(net) = &net {
+        net.save(&run.centre_net())?;
+    }
+    write_centre_report(run, &report)?;
+    let seconds = report.seconds;
+    Ok((net, report, seconds))
+}
+
+fn write_centre_report(run: &RunDir, report: &CentreReport) -> Result<(), TrainError> {
+    let text = serde_json::to_string_pretty(report).expect("JSON");
+    write_atomic(&run.centre_report(), text.as_bytes()).map_err(|e| run_err(&run.centre_report(), e))
+}
+
+/// Steps measured to plan a run from its time budget (after a few warm-up steps).
+const PLAN_WARMUP: usize = 5;
+const PLAN_STEPS: usize = 20;
+
 /// Trains (or, with `resume`, continues) the run in `dir` with `config` (its augmentation
 /// applies to the training samples).
 pub fn train(
@@ -417,14 +182,11 @@ pub fn train(
     observer: &mut dyn Observer,
 ) -> Result<TrainSummary, TrainError> {
     let run = RunDir::new(dir);
-    let c = &config.train;
-    if c.threads > 0 {
-        tch::set_num_threads(c.threads as i32);
+    if config.train.threads > 0 {
+        tch::set_num_threads(config.train.threads as i32);
     }
     std::fs::create_dir_all(dir).map_err(|e| run_err(dir, e))?;
-    let sources = Sources::new(config)?;
-    let spec_crop = config.model.crop_spec();
-    let (config, template) = if resume {
+    let (mut config, template) = if resume {
         let text = std::fs::read_to_string(run.config())
             .map_err(|e| run_err(&run.config(), format!("cannot resume: {e}")))?;
         let saved = RunConfig::from_toml(&text, &run.config().display().to_string())
@@ -437,78 +199,72 @@ pub fn train(
                 "already holds a run; pass --resume to continue it or choose another folder",
             ));
         }
-        let template = match &sources {
-            Sources::Synth { train, .. } => template_from(&**train, spec_crop, 256)?,
-            Sources::Nyu { train, .. } => template_from(&**train, spec_crop, 256.min(train.dir.len()))?,
-        };
+        let frames = RunFrames::open(config)?;
+        let template = template_from(&*frames.train, 256)?;
         write_atomic(&run.config(), config.to_toml().as_bytes()).map_err(|e| run_err(&run.config(), e))?;
         let t = serde_json::to_string_pretty(&template).expect("JSON");
         write_atomic(&run.template(), t.as_bytes()).map_err(|e| run_err(&run.template(), e))?;
         let _ = std::fs::remove_file(run.metrics());
         (config.clone(), template)
     };
-    let c = &config.train;
-    let model = Model::new(&config, template, device)?;
+    let frames = RunFrames::open(&config)?;
+
+    // Stage 1: the centre network, and the centre error the pose network will meet.
+    let (centre_net, mut centre_report, centre_seconds) = centre_stage(&run, &config, &*frames.train, device)?;
+    observer.centred(&centre_report);
+
+    // Stage 2: the pose network.
+    let mut model = Model::new(&config, template, device)?;
+    model.centre = centre_net;
     let params: Vec<Tensor> = model.named_params().into_iter().map(|(_, t)| t).collect();
-    let mut sgd = Sgd::new(&params, c.momentum, c.weight_decay);
+    let names: Vec<String> = model.named_params().into_iter().map(|(n, _)| n).collect();
+    let mut sgd = Sgd::new(&params, config.train.momentum, config.train.weight_decay);
     let mut start = 0usize;
-    let mut elapsed_before = 0.0f64;
+    let mut elapsed_before = centre_seconds;
     if resume && run.checkpoint().exists() {
-        let path = run.checkpoint();
-        let tensors: HashMap<String, Tensor> =
-            Tensor::read_safetensors(&path).map_err(|e| run_err(&path, e))?.into_iter().collect();
-        model.copy_in(&tensors, "model.", &path)?;
-        tch::no_grad(|| -> Result<(), TrainError> {
-            for ((name, _), b) in model.named_params().iter().zip(&mut sgd.buffers) {
-                let t = tensors
-                    .get(&format!("sgd.{name}"))
-                    .ok_or_else(|| run_err(&path, format!("no momentum for {name}")))?;
-                b.copy_(t);
+        let ck = Checkpoint::read(&run.checkpoint(), &names)?;
+        let tensors: HashMap<String, Tensor> = ck.params.into_iter().collect();
+        model.copy_in(&tensors, "", &run.checkpoint())?;
+        tch::no_grad(|| {
+            for ((_, m), b) in ck.momentum.iter().zip(&mut sgd.buffers) {
+                b.copy_(m);
             }
-            Ok(())
-        })?;
-        let meta = |k: &str| {
-            tensors.get(k).map(|t| t.double_value(&[0])).ok_or_else(|| run_err(&path, format!("no {k}")))
-        };
-        start = meta("meta.step")? as usize;
-        elapsed_before = meta("meta.seconds")?;
+        });
+        start = ck.step;
+        elapsed_before = ck.seconds;
         truncate_log(&run.metrics(), start)?;
     }
     let spec = batch_spec(&config, template);
+    let val = HeldOut::build(&*frames.held_out, config.train.val_samples, &model.localiser(), &spec)?;
+    centre_report.held_out_error = val.centre_error();
+    write_centre_report(&run, &centre_report)?;
     let augment: Arc<dyn Augment> = Arc::new(Augmentation(config.augment));
-    let val = match &sources {
-        Sources::Synth { val, .. } => validation_of(&**val, &spec, c.val_samples)?,
-        Sources::Nyu { val, .. } => validation_of(&**val, &spec, c.val_samples.min(val.dir.len()))?,
+    let jitter = if config.centre.jitter {
+        CentreSource::Jittered { residuals: Arc::new(centre_report.residuals_mm.clone()), seed: config.train.seed }
+    } else {
+        CentreSource::GroundTruth
     };
-    let mut pipeline = match &sources {
-        Sources::Synth { train, .. } => {
-            Pipeline::start(train.clone(), augment, spec, start as u64, c.workers, 2)
-        }
-        Sources::Nyu { train, .. } => {
-            Pipeline::start(train.clone(), augment, spec, start as u64, c.workers, 2)
-        }
+    let mut pipeline =
+        Pipeline::start(frames.train.clone(), jitter, augment, spec, start as u64, config.train.workers, 2);
+    let save_checkpoint = |model: &Model, step: usize, seconds: f64, sgd: &Sgd| -> Result<(), TrainError> {
+        let params = model.named_params();
+        let momentum = params.iter().zip(&sgd.buffers).map(|((n, _), b)| (n.clone(), b.shallow_clone())).collect();
+        Checkpoint { step, seconds, params, momentum }.write(&run.checkpoint())
     };
-    let save_checkpoint = |step: usize, seconds: f64, sgd: &Sgd| -> Result<(), TrainError> {
-        let mut tensors: Vec<(String, Tensor)> =
-            model.named_params().into_iter().map(|(n, t)| (format!("model.{n}"), t)).collect();
-        for ((name, _), b) in model.named_params().iter().zip(&sgd.buffers) {
-            tensors.push((format!("sgd.{name}"), b.shallow_clone()));
-        }
-        tensors.push(("meta.step".into(), Tensor::from_slice(&[step as f64])));
-        tensors.push(("meta.seconds".into(), Tensor::from_slice(&[seconds])));
-        write_tensors_atomic(&run.checkpoint(), &tensors)
-    };
-    observer.started(start, c.steps);
+    observer.started(start, config.train.steps);
     let t0 = Instant::now();
     let mut step = start;
-    let out_of_time = |seconds: f64| c.minutes > 0.0 && seconds >= c.minutes * 60.0;
-    // A resumed run whose budget was already spent trains no further.
-    let mut stopped_by_budget = step < c.steps && out_of_time(elapsed_before);
+    let out_of_time = |c: &crate::config::TrainConfig, seconds: f64| c.minutes > 0.0 && seconds >= c.minutes * 60.0;
+    // A resumed run whose budget was already spent trains no further; a fresh run trains at
+    // least one step (its centre stage may have taken a small budget whole).
+    let mut stopped_by_budget = start > 0 && step < config.train.steps && out_of_time(&config.train, elapsed_before);
     let mut window = (LossValues::default(), 0usize);
-    while step < c.steps && !stopped_by_budget {
+    let mut plan_clock: Option<Instant> = None;
+    while step < config.train.steps && !stopped_by_budget {
+        let c = &config.train;
         let lr = learning_rate(c, step);
         tch::manual_seed(step_seed(c.seed, step));
-        let data = pipeline.next_batch().map_err(TrainError::Run)?;
+        let data = pipeline.next_batch()?;
         let batch = BatchTensors::new(&data, device, Kind::Float);
         let out = model.net.forward(&batch.input, true);
         let l = loss(&out, &batch, &config.model, &config.loss);
@@ -532,9 +288,21 @@ pub fn train(
         window.0.add_scaled(&values, 1.0);
         window.1 += 1;
         let seconds = elapsed_before + t0.elapsed().as_secs_f64();
+        // A run planned from its budget measures its speed, then fixes its steps and lr drops.
+        if config.train.plan_from_minutes && config.train.minutes > 0.0 {
+            if step == start + PLAN_WARMUP {
+                plan_clock = Some(Instant::now());
+            } else if step == start + PLAN_WARMUP + PLAN_STEPS {
+                let per_step = plan_clock.map_or(1.0, |t| t.elapsed().as_secs_f64()) / PLAN_STEPS as f64;
+                config.train.plan_steps(step, config.train.minutes * 60.0 - seconds, per_step);
+                write_atomic(&run.config(), config.to_toml().as_bytes()).map_err(|e| run_err(&run.config(), e))?;
+                observer.started(step, config.train.steps);
+            }
+        }
+        let c = &config.train;
         // The time budget ends the run after this step: it still gets its validation point
         // (the curve ends where training ended) and its checkpoint.
-        stopped_by_budget = step < c.steps && out_of_time(seconds);
+        stopped_by_budget = step < c.steps && out_of_time(c, seconds);
         if step.is_multiple_of(c.eval_every) || step == c.steps || stopped_by_budget {
             let train = window.0.divided(window.1.max(1) as f64);
             window = (LossValues::default(), 0);
@@ -545,11 +313,12 @@ pub fn train(
                 &serde_json::json!({
                     "step": step, "images": step * c.batch, "seconds": seconds, "lr": lr,
                     "train": train, "val": scores.loss, "val_mean_mm": scores.mean_mm,
+                    "centres": val.strategy.name(),
                 }),
             )?;
         }
         if step.is_multiple_of(c.checkpoint_every) || step == c.steps || stopped_by_budget {
-            save_checkpoint(step, seconds, &sgd)?;
+            save_checkpoint(&model, step, seconds, &sgd)?;
         }
     }
     model.save_weights(&run.model())?;
@@ -560,8 +329,9 @@ pub fn train(
         steps: step,
         session_steps,
         session_seconds,
-        images_per_second: (session_steps * c.batch) as f64 / session_seconds.max(1e-9),
+        images_per_second: (session_steps * config.train.batch) as f64 / session_seconds.max(1e-9),
         val_mean_mm,
         stopped_by_budget,
+        centre: centre_report,
     })
 }

@@ -3,7 +3,9 @@
 
 use handtree_model::Device;
 use handtree_model::config::{DataConfig, RunConfig};
-use handtree_model::train::{Model, RunDir, Silent, train, training_samples};
+use handtree_model::model::Model;
+use handtree_model::run_dir::RunDir;
+use handtree_model::train::{Silent, train, training_samples};
 
 #[test]
 fn sixty_four_samples_are_memorised_to_under_2_mm() {
@@ -11,6 +13,8 @@ fn sixty_four_samples_are_memorised_to_under_2_mm() {
     c.model.hidden = 256;
     c.model.fusion_hidden = 256;
     c.model.feature = 64;
+    // Pure fitting capacity: crops centred on the labels, no centre network.
+    (c.centre.refine, c.centre.jitter) = (false, false);
     if let DataConfig::Synth { repeat, .. } = &mut c.data {
         *repeat = 64;
     }
@@ -26,7 +30,7 @@ fn sixty_four_samples_are_memorised_to_under_2_mm() {
     let dir = tempfile::tempdir().unwrap();
     train(dir.path(), &c, false, Device::Cpu, &mut Silent).unwrap();
     let model = Model::load(&RunDir::new(dir.path()), Device::Cpu).unwrap();
-    let fit = model.score(&training_samples(&model.config, &model.template, 64).unwrap());
+    let fit = model.score(&training_samples(&model, 64).unwrap());
     println!("mean error on the 64 training samples after {steps} steps: {:.2} mm", fit.mean_mm);
     assert!(fit.mean_mm < 2.0, "{:.2} mm", fit.mean_mm);
 }

@@ -2,7 +2,7 @@
 //! chain and exit with code 2.
 
 mod commands;
-mod shared_data;
+mod project_data;
 
 use std::process::ExitCode;
 

@@ -7,7 +7,7 @@ mod common;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{handtree, ok};
+use common::{handtree, ok, stderr};
 
 const STEPS: &str = "400";
 
@@ -246,4 +246,89 @@ fn bad_run_arguments_are_refused_before_anything_is_written() {
         assert!(err.contains(needle), "{a:?}: {err}");
         assert!(!out.exists(), "{a:?} wrote {}", out.display());
     }
+}
+
+/// One path from a frame to a score: `predict` (no centres given) on the run's held-out frames
+/// as `handtree synth` writes them, scored by `handtree eval`, equals `eval --model`.
+#[test]
+fn predict_on_held_out_frames_and_eval_model_agree() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    ok(&handtree(&["train", "--preset", "tiny", "--steps", "40", "--seed", "9", "--out", run.to_str().unwrap()]));
+    for f in ["centre.safetensors", "centre.json"] {
+        assert!(run.join(f).is_file(), "{f}");
+    }
+    let n = 24;
+    let synth = dir.path().join("synth");
+    ok(&handtree(&["synth", "--seed", "9", "--count", "0", "--test", &n.to_string(), "--out", synth.to_str().unwrap()]));
+    let frames: Vec<String> =
+        (0..n).map(|i| synth.join(format!("test/depth_1_{:07}.png", i + 1)).display().to_string()).collect();
+    let pred = dir.path().join("pred");
+    let mut args = vec!["predict", "--model", run.to_str().unwrap(), "--out", pred.to_str().unwrap(), "--input"];
+    args.extend(frames.iter().map(String::as_str));
+    let o = handtree(&args);
+    ok(&o);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("centres: depth, refined"));
+    let e = dir.path().join("e");
+    ok(&handtree(&[
+        "eval", "--dataset", "synth",
+        "--gt", synth.join("test/labels_uvd.txt").to_str().unwrap(),
+        "--pred", pred.join("predictions_uvd.txt").to_str().unwrap(),
+        "--out", e.to_str().unwrap(),
+    ]));
+    ok(&handtree(&["eval", "--model", run.to_str().unwrap(), "--frames", &n.to_string()]));
+    let mean = |p: &std::path::Path| -> f64 {
+        let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
+        json["methods"][0]["mean_error_mm"].as_f64().unwrap()
+    };
+    let (files, model) = (mean(&e.join("evaluation.json")), mean(&run.join("report/evaluation.json")));
+    assert!((files - model).abs() < 0.01, "predict + eval {files} vs eval --model {model}");
+
+    // The ground-truth diagnostic is labelled and kept apart; it differs from the user's path.
+    let o = handtree(&["eval", "--model", run.to_str().unwrap(), "--frames", &n.to_string(), "--centre", "ground-truth"]);
+    ok(&o);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("diagnostic: ground-truth centres"));
+    let gt = mean(&run.join("report-ground-truth-centres/evaluation.json"));
+    assert_ne!(gt, model);
+
+    // A centres file with too few lines, or a non-finite value, names the file (and line).
+    let short = dir.path().join("short.txt");
+    std::fs::write(&short, "320 240 700\n").unwrap();
+    let p2 = dir.path().join("p2");
+    let mut args = vec!["predict", "--model", run.to_str().unwrap(), "--out", p2.to_str().unwrap()];
+    args.extend(["--centres", short.to_str().unwrap(), "--input", &frames[0], &frames[1]]);
+    let o = handtree(&args);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("short.txt: 1 centres for 2 frames"), "{}", stderr(&o));
+    std::fs::write(&short, "320 240 700\n320 NaN 700\n").unwrap();
+    let o = handtree(&args);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("short.txt:2"), "{}", stderr(&o));
+    assert!(!p2.exists());
+    // Given centres are used: the same frames through a centres file of the refined centres'
+    // neighbourhood still predict.
+    std::fs::write(&short, "320 240 700\n320 240 700\n").unwrap();
+    ok(&handtree(&args));
+
+    // A run folder from before the centre network still loads: depth-only centres, said once.
+    std::fs::remove_file(run.join("centre.safetensors")).unwrap();
+    let o = handtree(&["eval", "--model", run.to_str().unwrap(), "--frames", "8"]);
+    ok(&o);
+    assert_eq!(stderr(&o).matches("has no centre network").count(), 1, "{}", stderr(&o));
+}
+
+/// A frame with no hand in it is an error naming the frame, exit 2, nothing written.
+#[test]
+fn a_frame_without_a_hand_is_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    ok(&handtree(&["train", "--preset", "tiny", "--steps", "10", "--out", run.to_str().unwrap()]));
+    let empty = dir.path().join("empty.png");
+    // An NYU frame with no reading anywhere.
+    handtree_data::nyu::write_depth(&empty, &handtree_core::DepthImage::zeros(640, 480)).unwrap();
+    let out = dir.path().join("p");
+    let o = handtree(&["predict", "--model", run.to_str().unwrap(), "--out", out.to_str().unwrap(), "--input", empty.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("empty.png") && stderr(&o).contains("hand centre"), "{}", stderr(&o));
+    assert!(!out.exists());
 }

@@ -8,11 +8,15 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use handtree_core::{Dataset, JOINT_COUNT, Skeleton, write_atomic};
+use handtree_core::{Dataset, Skeleton, write_atomic};
 use handtree_eval::plot::{Series, success_chart};
-use handtree_eval::{Evaluation, JointErrors, MethodScore, default_thresholds, success_rate};
+use handtree_eval::{Evaluation, MethodScore, default_thresholds, success_rate};
 use handtree_model::network::parameter_count;
-use handtree_model::train::{Model, RunDir, held_out, train};
+use handtree_model::held_out::HeldOut;
+use handtree_model::model::Model;
+use handtree_model::run_dir::RunDir;
+use handtree_model::sources::RunFrames;
+use handtree_model::train::{batch_spec, train};
 use handtree_model::{DataConfig, RunConfig};
 
 use crate::commands::device::DeviceArg;
@@ -159,8 +163,16 @@ pub fn run(args: AblationArgs) -> Result<()> {
     let start = std::time::Instant::now();
     let thresholds = default_thresholds();
     let (mut scores, mut rows, mut palm_curves) = (Vec::new(), Vec::new(), Vec::new());
-    let mut val = None;
+    // Every method, of every seed, is scored on the same frames (the preset seed's held-out
+    // stream; a training stream of another seed is independent of it), each centred by its own
+    // run's test-time centres, as a user would run it.
+    let held_out_frames = {
+        let mut c = configs[0].clone();
+        c.train.seed = base.train.seed;
+        RunFrames::open(&c)?.held_out
+    };
     let mut train_total = 0.0;
+    let mut centre_from: Option<RunDir> = None;
     for (((variant, label), mut config), cost) in methods.iter().zip(configs).zip(&costs) {
         config.train.steps = steps;
         config.train.lr_steps = vec![steps * 3 / 4];
@@ -169,23 +181,30 @@ pub fn run(args: AblationArgs) -> Result<()> {
         let dir = args.out.join(variant);
         let run = RunDir::new(&dir);
         if !run.model().is_file() {
+            // Every method of a study trains on the same data with the same seed: the centre
+            // network is trained once and copied (train() keeps it only if its key matches).
+            if let Some(from) = centre_from.as_ref().filter(|_| !run.centre_report().is_file()) {
+                std::fs::create_dir_all(&dir)?;
+                for (a, b) in [(from.centre_net(), run.centre_net()), (from.centre_report(), run.centre_report())] {
+                    if a.is_file() {
+                        std::fs::copy(&a, &b).with_context(|| format!("{} -> {}", a.display(), b.display()))?;
+                    }
+                }
+            }
             let resume = run.checkpoint().is_file();
             println!("{label}: training{}", if resume { " (resuming)" } else { "" });
             train(&dir, &config, resume, device, &mut Progress::new())?;
         } else {
             println!("{label}: trained earlier, kept");
         }
+        centre_from.get_or_insert_with(|| run.clone());
         let model = Model::load(&run, device)?;
-        // Every method, of every seed, is scored on the same frames: the preset seed's held-out
-        // stream (a training stream of another seed is independent of it).
-        let set = match &val {
-            Some(v) => v,
-            None => {
-                let mut c = model.config.clone();
-                c.train.seed = base.train.seed;
-                val.insert(held_out(&c, &model.template, args.frames)?)
-            }
-        };
+        let set = &HeldOut::build(
+            &*held_out_frames,
+            args.frames,
+            &model.localiser(),
+            &batch_spec(&model.config, model.template),
+        )?;
         let (images_per_s, train_minutes) = match run.metrics_points().last() {
             Some(p) => (p.images as f64 / p.seconds, p.seconds / 60.0),
             None => (f64::NAN, f64::NAN),
@@ -199,8 +218,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
         }
         for (label, palm_from_viewpoint) in ways {
             model.config.model.palm_from_viewpoint = palm_from_viewpoint;
-            let s = model.score(set);
-            let errors = JointErrors::from_mm(JOINT_COUNT, s.errors_mm.clone());
+            let errors = model.score(set).errors;
             let score = MethodScore::from_errors(&label, &dir, &errors, &thresholds);
             let palm = errors.select(&Skeleton::PALM);
             palm_curves.push((label.clone(), success_rate(palm.frame_max(), &thresholds)));

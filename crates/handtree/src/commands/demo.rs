@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use clap::Args;
-use handtree_data::SynthConfig;
+use handtree_data::{CentreStrategy, SynthConfig};
 use handtree_model::RunConfig;
 use handtree_model::train::train;
 
@@ -38,10 +38,19 @@ pub fn run(args: DemoArgs) -> Result<()> {
         bail!("--minutes must be positive and --frames at least 1");
     }
     let mut config = RunConfig::preset("cpu")?;
+    // A first plan at ~200 images/s; after its first steps the run measures its speed on this
+    // machine and fixes the steps (and the lr drop at 3/4) to fill the budget.
     let steps = ((args.minutes * 60.0 * 200.0 / config.train.batch as f64) as usize).max(10);
     config.train.steps = steps;
     config.train.lr_steps = vec![steps * 3 / 4];
-    config.train.minutes = args.minutes * 1.5;
+    config.train.minutes = args.minutes;
+    config.train.plan_from_minutes = true;
+    // The centre network's stage scales with the budget: ~15 % of a 5-minute demo here.
+    let share = (args.minutes / 5.0).min(1.0);
+    let k = &mut config.centre;
+    let scaled = |full: usize, least: usize| ((full as f64 * share) as usize).max(least);
+    (k.steps, k.train_frames, k.calibration_frames) =
+        (scaled(k.steps, 20), scaled(k.train_frames, 64), scaled(k.calibration_frames, 32));
     config.name = "cpu/demo".into();
     if args.out.join("checkpoint.safetensors").exists() {
         std::fs::remove_dir_all(&args.out)?;
@@ -54,15 +63,21 @@ pub fn run(args: DemoArgs) -> Result<()> {
         args.out.join("synthetic_hands.png").display()
     );
     println!(
-        "2/3 training the cpu preset for ~{:.0} min ({steps} steps of {})",
+        "2/3 training for ~{:.0} min: the centre network, then the cpu preset (steps planned from the measured speed, batch {})",
         args.minutes, config.train.batch
     );
     let mut progress = Progress::new();
     let summary = train(&args.out, &config, false, device, &mut progress)?;
     println!("    {} steps at {:.0} images/s", summary.steps, summary.images_per_second);
-    let report = write_run_report(&args.out, device, args.frames)?;
-    println!("3/3 held-out synthetic test set ({} frames):", args.frames);
+    let report = write_run_report(&args.out, device, args.frames, CentreStrategy::Depth, None)?;
+    println!(
+        "3/3 held-out synthetic test set ({} frames), centres from the depth as a user has them:",
+        args.frames
+    );
     print!("{}", report.evaluation.table());
+    if let Some(e) = report.centre_error {
+        println!("    hand centres: {:.1} mm median, {:.1} mm p90 from the palm centre", e.median_mm, e.p90_mm);
+    }
     println!(
         "report: {} (table.txt, success_max.png, per_joint.png, training_curve.png, predictions.png)",
         report.dir.display()

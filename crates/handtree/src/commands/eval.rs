@@ -7,9 +7,10 @@ use clap::Args;
 use handtree_core::Dataset;
 use handtree_eval::{JointSubset, Prediction, evaluate};
 
+use crate::commands::centres::CentreArgs;
 use crate::commands::device::DeviceArg;
 use crate::commands::run_report::write_run_report;
-use crate::shared_data::shared_data_dir;
+use crate::project_data::project_data_dir;
 
 /// Arguments of `handtree eval`.
 #[derive(Args, Debug)]
@@ -26,11 +27,14 @@ pub struct EvalArgs {
     /// Device for --model.
     #[command(flatten)]
     device: DeviceArg,
-    /// Ground-truth file (uvd). Default: the dataset's test ground truth in ../shared/data.
+    /// Hand centres of the held-out frames for --model (default: the run's own, from the depth).
+    #[command(flatten)]
+    centres: CentreArgs,
+    /// Ground-truth file (uvd). Default: the dataset's test ground truth in the project's data/.
     #[arg(long)]
     gt: Option<PathBuf>,
     /// A prediction file, `FILE` or `NAME=FILE`; repeat for several methods.
-    /// Default: every published result file in ../shared/data/<dataset>/results.
+    /// Default: every published result file in the project's data//<dataset>/results.
     #[arg(long = "pred", value_name = "[NAME=]FILE")]
     preds: Vec<String>,
     /// Joints to score: all, or paper11 (the paper's 11 NYU joints).
@@ -44,8 +48,16 @@ pub struct EvalArgs {
 /// Runs `handtree eval`.
 pub fn run(args: EvalArgs) -> Result<()> {
     if let Some(run) = &args.model {
-        let report = write_run_report(run, args.device.device()?, args.frames)?;
+        let model_dataset = Dataset::Synth;
+        let c = args.centres.resolve(&model_dataset.camera(), Some(args.frames))?;
+        let report = write_run_report(run, args.device.device()?, args.frames, c.strategy, c.given)?;
         print!("{}", report.evaluation.table());
+        if let Some(e) = report.centre_error {
+            println!(
+                "centres ({}): {:.1} mm median, {:.1} mm p90 from the labels' palm centres",
+                c.strategy, e.median_mm, e.p90_mm
+            );
+        }
         println!("wrote {}", report.dir.display());
         return Ok(());
     }
@@ -68,9 +80,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
 }
 
 fn dataset_dir(dataset: Dataset) -> Result<PathBuf> {
-    let shared = shared_data_dir()
-        .context("no --gt/--pred given and no ../shared/data found (set HANDTREE_SHARED_DATA)")?;
-    Ok(shared.join(dataset.name()))
+    let data = project_data_dir()
+        .context("no --gt/--pred given and no data/ folder of the project found (set HANDTREE_DATA)")?;
+    Ok(data.join(dataset.name()))
 }
 
 fn default_ground_truth(dataset: Dataset) -> Result<PathBuf> {

@@ -3,6 +3,7 @@
 pub mod ablation;
 pub mod augment;
 pub mod bench;
+pub mod centres;
 pub mod crop;
 pub mod dedup;
 pub mod demo;

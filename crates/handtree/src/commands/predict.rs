@@ -5,12 +5,14 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use handtree_core::{CentreParams, Crop, CropTransform, Dataset, JOINT_COUNT, estimate_centre, write_atomic};
-use handtree_data::{CentreFormat, read_centres, read_depth};
+use handtree_core::{Dataset, JOINT_COUNT, write_atomic};
+use handtree_data::{CentreStrategy, read_depth};
 use handtree_eval::PoseTable;
 use handtree_eval::overlay::{crop_with_skeleton, png_bytes};
 use handtree_model::inference::Predictor;
+use handtree_model::localiser::Localiser;
 
+use crate::commands::centres::CentreArgs;
 use crate::commands::device::DeviceArg;
 
 /// Arguments of `handtree predict`.
@@ -25,12 +27,10 @@ pub struct PredictArgs {
     /// File format and camera of the frames.
     #[arg(long, default_value = "synth")]
     dataset: Dataset,
-    /// Hand centres, one line per input frame in order; default: estimated from each frame.
-    #[arg(long)]
-    centres: Option<PathBuf>,
-    /// Coordinates of the centres file.
-    #[arg(long, default_value = "uvd", value_parser = ["uvd", "xyz"])]
-    centres_format: String,
+    /// Hand centres: from the depth (default) or a file; no labels are read, so there is no
+    /// ground-truth choice here.
+    #[command(flatten)]
+    centres: CentreArgs,
     /// Output folder: predictions_uvd.txt and one overlay PNG per frame.
     #[arg(long, default_value = "out/predict")]
     out: PathBuf,
@@ -39,48 +39,45 @@ pub struct PredictArgs {
     device: DeviceArg,
 }
 
+/// Frames read and predicted at once.
+const CHUNK: usize = 64;
+
 /// Runs `handtree predict`.
 pub fn run(args: PredictArgs) -> Result<()> {
-    let predictor = Predictor::load(&args.model, args.device.device()?)?;
-    let spec = predictor.crop_spec();
     let camera = args.dataset.camera();
-    let centres = match &args.centres {
-        Some(p) => {
-            let format = if args.centres_format == "xyz" { CentreFormat::Xyz } else { CentreFormat::Uvd };
-            let c = read_centres(p, format, &camera)?;
-            if c.len() < args.input.len() {
-                bail!("{}: {} centres for {} frames", p.display(), c.len(), args.input.len());
-            }
-            Some(c)
-        }
-        None => None,
+    let centres = args.centres.resolve(&camera, Some(args.input.len()))?;
+    let predictor = Predictor::load(&args.model, args.device.device()?)?;
+    let localiser = match centres.strategy {
+        CentreStrategy::Depth => predictor.localiser(),
+        CentreStrategy::File => Localiser::file(centres.given.expect("resolved with the file")),
+        CentreStrategy::GroundTruth => bail!("predict reads no labels: --centre ground-truth is for eval --model"),
     };
-    // Read and crop every frame first, so that bad input stops before anything is written.
-    let mut crops = Vec::with_capacity(args.input.len());
-    for (i, path) in args.input.iter().enumerate() {
-        let depth = read_depth(args.dataset, path)?;
-        let centre = match &centres {
-            Some(c) => c[i].with_context(|| format!("no centre for frame {} ({})", i + 1, path.display()))?,
-            None => estimate_centre(&depth, &camera, &CentreParams::default())
-                .with_context(|| format!("{}: cannot estimate the hand centre", path.display()))?,
-        };
-        crops.push(Crop::new(&depth, CropTransform::new(camera, centre, spec)?));
+    // Predict everything first, so that bad input stops before anything is written.
+    let mut predictions = Vec::with_capacity(args.input.len());
+    for (c, paths) in args.input.chunks(CHUNK).enumerate() {
+        let depths = paths.iter().map(|p| read_depth(args.dataset, p)).collect::<Result<Vec<_>, _>>()?;
+        let refs: Vec<_> = depths.iter().collect();
+        let first = c * CHUNK;
+        let p = predictor.predict_frames(first as u64, &refs, &camera, &localiser).map_err(|(k, e)| {
+            anyhow::anyhow!("{}: {e}", paths[k].display())
+        })?;
+        predictions.extend(p);
     }
-    let refs: Vec<&Crop> = crops.iter().collect();
-    let joints = predictor.predict(&refs);
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
-    let mut uvd = Vec::with_capacity(joints.len() * JOINT_COUNT);
-    for ((path, crop), j) in args.input.iter().zip(&crops).zip(&joints) {
-        uvd.extend(j.iter().map(|&p| camera.xyz_to_uvd(p)));
+    let mut uvd = Vec::with_capacity(predictions.len() * JOINT_COUNT);
+    for (path, p) in args.input.iter().zip(&predictions) {
+        uvd.extend(p.joints.iter().map(|&q| camera.xyz_to_uvd(q)));
         let name =
             path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "frame".into());
-        let img = crop_with_skeleton(crop, j, Dataset::Synth, 3, &name);
+        let img = crop_with_skeleton(&p.crop, &p.joints, Dataset::Synth, 3, &name);
         write_atomic(&args.out.join(format!("{name}_overlay.png")), &png_bytes(&img))?;
     }
     PoseTable::new(JOINT_COUNT, uvd).write(&args.out.join("predictions_uvd.txt"))?;
     println!(
-        "predicted {} frames; wrote {}/predictions_uvd.txt and overlays",
-        joints.len(),
+        "predicted {} frames (centres: {}{}); wrote {}/predictions_uvd.txt and overlays",
+        predictions.len(),
+        centres.strategy,
+        if centres.strategy == CentreStrategy::Depth && localiser.refines() { ", refined" } else { "" },
         args.out.display()
     );
     Ok(())

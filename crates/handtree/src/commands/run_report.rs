@@ -7,13 +7,19 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use handtree_core::{Dataset, JOINT_COUNT, write_atomic};
+use handtree_data::{CentreErrorStats, CentreStrategy};
 use handtree_eval::overlay::{
     Skeleton2d, Style, caption, contact_sheet, crop_picture, draw_skeleton, png_bytes,
 };
 use handtree_eval::plot::line_chart;
-use handtree_eval::{Evaluation, JointErrors, MethodScore, PoseTable, default_thresholds};
+use handtree_eval::{Evaluation, MethodScore, PoseTable, default_thresholds};
 use handtree_model::Device;
-use handtree_model::train::{Model, RunDir, held_out};
+use handtree_model::held_out::HeldOut;
+use handtree_model::localiser::Localiser;
+use handtree_model::model::Model;
+use handtree_model::run_dir::RunDir;
+use handtree_model::sources::RunFrames;
+use handtree_model::train::batch_spec;
 
 /// What the report found.
 pub struct RunReport {
@@ -21,95 +27,99 @@ pub struct RunReport {
     pub evaluation: Evaluation,
     /// The report folder.
     pub dir: PathBuf,
+    /// How far the centres used lie from the labels' palm centres.
+    pub centre_error: Option<CentreErrorStats>,
 }
 
-/// Scores the run in `run_dir` on `frames` held-out samples and writes `run_dir/report/`.
-pub fn write_run_report(run_dir: &Path, device: Device, frames: usize) -> Result<RunReport> {
+/// The report folder of a run scored with `strategy`: `report/` on the user's path,
+/// `report-ground-truth-centres/` for the diagnostic, so that neither overwrites the other.
+pub fn report_dir(run_dir: &Path, strategy: CentreStrategy) -> PathBuf {
+    match strategy {
+        CentreStrategy::GroundTruth => run_dir.join("report-ground-truth-centres"),
+        _ => run_dir.join("report"),
+    }
+}
+
+/// Scores the run in `run_dir` on `frames` held-out frames, centred as `strategy` says (the
+/// run's own test-time centres for `depth`; a centres file's, one line per held-out frame, for
+/// `file`), and writes the report folder ([`report_dir`]).
+pub fn write_run_report(
+    run_dir: &Path,
+    device: Device,
+    frames: usize,
+    strategy: CentreStrategy,
+    centres_file: Option<Vec<Option<[f64; 3]>>>,
+) -> Result<RunReport> {
     if frames == 0 {
         anyhow::bail!("--frames must be at least 1 (held-out frames to score)");
     }
     let run = RunDir::new(run_dir);
     let model =
         Model::load(&run, device).with_context(|| format!("{}: cannot load the run", run_dir.display()))?;
-    let val = held_out(&model.config, &model.template, frames)?;
+    let localiser = match strategy {
+        CentreStrategy::Depth => model.localiser(),
+        CentreStrategy::File => Localiser::file(centres_file.context("--centre file needs --centres FILE")?),
+        CentreStrategy::GroundTruth => Localiser::ground_truth(),
+    };
+    let sources = RunFrames::open(&model.config)?;
+    let val = HeldOut::build(&*sources.held_out, frames, &localiser, &batch_spec(&model.config, model.template))?;
     let scores = model.score(&val);
     let dataset = Dataset::Synth;
-    let errors = JointErrors::from_mm(JOINT_COUNT, scores.errors_mm.clone());
-    let name = model.config.name.clone();
-    let method = MethodScore::from_errors(&name, run_dir, &errors, &default_thresholds());
-    let gt_label = run_dir.join("report/labels_uvd.txt");
+    let name = format!("{}{}", model.config.name, strategy.diagnostic_label());
+    let method = MethodScore::from_errors(&name, run_dir, &scores.errors, &default_thresholds());
+    let dir = report_dir(run_dir, strategy);
+    let gt_label = dir.join("labels_uvd.txt");
     let evaluation = Evaluation::from_scores(dataset, &gt_label, vec![method]);
-    let dir = run_dir.join("report");
     evaluation.write_report(&dir)?;
 
-    // Predictions and ground truth in the field's format.
-    let (mut pred_uvd, mut gt_uvd) = (Vec::new(), Vec::new());
-    let mut k = 0;
-    for b in &val.batches {
-        for i in 0..b.size {
-            let gt = b.sample_joints(i);
-            for j in 0..JOINT_COUNT {
-                pred_uvd.push(b.uvd(i, scores.predicted[k]));
-                gt_uvd.push(b.uvd(i, [gt[3 * j] as f64, gt[3 * j + 1] as f64, gt[3 * j + 2] as f64]));
-                k += 1;
-            }
-        }
-    }
-    PoseTable::new(JOINT_COUNT, pred_uvd).write(&dir.join("predictions_uvd.txt"))?;
-    PoseTable::new(JOINT_COUNT, gt_uvd).write(&gt_label)?;
+    // Predictions and ground truth in the field's format (uvd through the frames' camera).
+    let camera = sources.held_out.camera();
+    let uvd = |joints: &[[[f64; 3]; JOINT_COUNT]]| -> Vec<[f64; 3]> {
+        joints.iter().flatten().map(|&p| camera.xyz_to_uvd(p)).collect()
+    };
+    PoseTable::new(JOINT_COUNT, uvd(&scores.predicted)).write(&dir.join("predictions_uvd.txt"))?;
+    PoseTable::new(JOINT_COUNT, uvd(&val.truth)).write(&gt_label)?;
 
     // The training curve.
     let points: Vec<(f64, f64)> =
         run.metrics_points().iter().filter_map(|p| Some((p.seconds / 60.0, p.val_mean_mm?))).collect();
     if !points.is_empty() {
         let png = line_chart(
-            &format!("{name}: held-out mean error"),
+            &format!("{}: held-out mean error (depth-only centres)", model.config.name),
             "Training time (minutes)",
             "Mean 3D error (mm)",
-            &[(&name, &points)],
+            &[(&model.config.name, &points)],
         )?;
         write_atomic(&dir.join("training_curve.png"), &png)?;
     }
 
-    // Held-out crops with both skeletons.
+    // Held-out crops with both skeletons, through each crop's own transform.
     let fingers: Vec<_> = dataset.eval_joints().iter().map(|j| j.finger).collect();
+    let scale = 2.0;
     let mut tiles = Vec::new();
-    let (mut k, scale) = (0usize, 2.0);
-    'outer: for b in &val.batches {
-        let s = b.input_size;
-        let s2 = s * s;
-        for i in 0..b.size {
-            if tiles.len() == 24 {
-                break 'outer;
-            }
-            let input = &b.input[i * s2..(i + 1) * s2];
-            let depth: Vec<f32> = input.iter().map(|x| x * b.half_cube).collect();
-            let hand: Vec<bool> = depth.iter().map(|d| d.abs() <= b.half_cube).collect();
-            let mut img = crop_picture(&depth, &hand, s, b.half_cube, scale as u32);
-            let gt = b.sample_joints(i);
-            let gt_pts: Vec<[f64; 2]> = (0..JOINT_COUNT)
-                .map(|j| b.crop_uv(i, [gt[3 * j] as f64, gt[3 * j + 1] as f64, gt[3 * j + 2] as f64]))
-                .collect();
-            let pred_pts: Vec<[f64; 2]> =
-                (0..JOINT_COUNT).map(|j| b.crop_uv(i, scores.predicted[k + j])).collect();
-            let err: f64 = scores.errors_mm[k..k + JOINT_COUNT].iter().sum::<f64>() / JOINT_COUNT as f64;
-            draw_skeleton(
-                &mut img,
-                &Skeleton2d { points: &gt_pts, bones: dataset.eval_bones(), fingers: &fingers },
-                scale,
-                Style::Solid,
-            );
-            draw_skeleton(
-                &mut img,
-                &Skeleton2d { points: &pred_pts, bones: dataset.eval_bones(), fingers: &fingers },
-                scale,
-                Style::Hollow,
-            );
-            caption(&mut img, &format!("{err:.1} mm"));
-            tiles.push(img);
-            k += JOINT_COUNT;
-        }
+    for (i, crop) in val.pictures.iter().enumerate() {
+        let t = crop.transform();
+        let half = (t.spec().cube_mm / 2.0) as f32;
+        let mut img = crop_picture(crop.depth(), crop.hand_mask(), crop.size(), half, scale as u32);
+        let project = |joints: &[[f64; 3]; JOINT_COUNT]| -> Vec<[f64; 2]> {
+            joints.iter().map(|&p| { let c = t.forward(p); [c[0], c[1]] }).collect()
+        };
+        let (gt_pts, pred_pts) = (project(&val.truth[i]), project(&scores.predicted[i]));
+        draw_skeleton(&mut img, &Skeleton2d { points: &gt_pts, bones: dataset.eval_bones(), fingers: &fingers }, scale, Style::Solid);
+        draw_skeleton(&mut img, &Skeleton2d { points: &pred_pts, bones: dataset.eval_bones(), fingers: &fingers }, scale, Style::Hollow);
+        let err: f64 = scores.errors.frame(i).iter().sum::<f64>() / JOINT_COUNT as f64;
+        caption(&mut img, &format!("{err:.1} mm"));
+        tiles.push(img);
     }
     write_atomic(&dir.join("predictions.png"), &png_bytes(&contact_sheet(&tiles, 6)))?;
-    Ok(RunReport { evaluation, dir })
+    let centre_error = val.centre_error();
+    if let Some(c) = &centre_error {
+        let text = serde_json::to_string_pretty(&serde_json::json!({
+            "centres": strategy.name(),
+            "refined": strategy == CentreStrategy::Depth && localiser.refines(),
+            "centre_error": c,
+        }))?;
+        write_atomic(&dir.join("centres.json"), text.as_bytes())?;
+    }
+    Ok(RunReport { evaluation, dir, centre_error })
 }

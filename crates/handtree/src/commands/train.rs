@@ -6,6 +6,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use handtree_model::RunConfig;
 use handtree_model::loss::LossValues;
+use handtree_model::run_dir::CentreReport;
 use handtree_model::train::{Observer, train};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -95,6 +96,18 @@ impl Progress {
 }
 
 impl Observer for Progress {
+    fn centred(&mut self, r: &CentreReport) {
+        let show = |e: &Option<handtree_data::CentreErrorStats>| {
+            e.map(|e| format!("{:.1} mm median, {:.1} mm p90", e.median_mm, e.p90_mm)).unwrap_or_else(|| "-".into())
+        };
+        self.bar.println(format!(
+            "centres ({:.0} s): depth estimate {}; test-time centre{} {} (calibration frames)",
+            r.seconds,
+            show(&r.estimate_error),
+            if r.refined { ", refined by the centre network," } else { "" },
+            show(&r.calibration_error)
+        ));
+    }
     fn started(&mut self, step: usize, total: usize) {
         self.bar.set_length(total as u64);
         self.bar.set_position(step as u64);

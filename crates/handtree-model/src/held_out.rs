@@ -1,0 +1,105 @@
+//! Held-out sets on the user's path: each frame is centred by a [`Localiser`] (the run's
+//! test-time centres, a centres file, or the ground-truth diagnostic), cropped where every
+//! sample is made (`handtree_data::Sample`), and kept with its crop transform and its labels in
+//! camera mm, so that scores and pictures need no second projection.
+
+use handtree_core::{Crop, CropTransform, DepthImage, Joints, palm_centre};
+use handtree_data::{CentreErrorStats, CentreStrategy, LabelledFrames, Sample, SourceError};
+
+use crate::batch::{BatchData, SampleScratch, write_sample};
+use crate::error::TrainError;
+use crate::localiser::Localiser;
+use crate::pipeline::BatchSpec;
+
+/// Frames localised and read per chunk (the chunk's depth images are held at once).
+const CHUNK: usize = 64;
+/// Crops kept whole for pictures.
+const PICTURES: usize = 24;
+
+/// A held-out set in memory, in batches, with everything its scores and pictures need.
+pub struct HeldOut {
+    /// The network inputs and loss targets, in batches of up to 64.
+    pub batches: Vec<BatchData>,
+    /// Per frame, the crop transform (camera mm <-> crop pixels).
+    pub transforms: Vec<CropTransform>,
+    /// Per frame, the canonical joints (camera mm).
+    pub truth: Vec<Joints>,
+    /// Per frame, the centre used minus the labels' palm centre (mm).
+    pub centre_offsets: Vec<[f64; 3]>,
+    /// The first frames' crops, for pictures.
+    pub pictures: Vec<Crop>,
+    /// How the centres were found.
+    pub strategy: CentreStrategy,
+}
+
+impl HeldOut {
+    /// The first `n` frames of `frames` (all of a smaller finite set), centred by `localiser`.
+    pub fn build(
+        frames: &dyn LabelledFrames,
+        n: usize,
+        localiser: &Localiser<'_>,
+        spec: &BatchSpec,
+    ) -> Result<Self, TrainError> {
+        let n = frames.len().map_or(n, |len| n.min(len));
+        let camera = frames.camera();
+        let mut reader = frames.reader();
+        let mut set = HeldOut {
+            batches: Vec::new(),
+            transforms: Vec::with_capacity(n),
+            truth: Vec::with_capacity(n),
+            centre_offsets: Vec::with_capacity(n),
+            pictures: Vec::new(),
+            strategy: localiser.strategy(),
+        };
+        let mut sample = Sample::blank(spec.crop);
+        let mut scratch = SampleScratch::default();
+        let mut depths: Vec<DepthImage> = Vec::new();
+        let mut joints: Vec<Joints> = Vec::new();
+        for first in (0..n).step_by(CHUNK) {
+            let size = CHUNK.min(n - first);
+            depths.truncate(0);
+            joints.truncate(0);
+            for i in first..first + size {
+                let f = reader.read(i as u64)?;
+                depths.push(f.depth.clone());
+                joints.push(f.joints);
+            }
+            let pairs: Vec<(&DepthImage, &Joints)> = depths.iter().zip(&joints).collect();
+            let centres = localiser.centres(first as u64, &pairs, &camera).map_err(|(k, error)| {
+                SourceError::Sample { frame: frames.frame_name((first + k) as u64), error }
+            })?;
+            let mut batch = BatchData::new(size, spec.crop.size, spec.crop.cube_mm);
+            for (b, ((depth, j), c)) in depths.iter().zip(&joints).zip(&centres).enumerate() {
+                sample.fill_at(depth, &camera, j, *c, spec.crop).map_err(|error| SourceError::Sample {
+                    frame: frames.frame_name((first + b) as u64),
+                    error,
+                })?;
+                write_sample(&mut batch, b, &sample.crop, j, &spec.dynamics, &spec.template, &mut scratch);
+                let p = palm_centre(j);
+                set.centre_offsets.push([c[0] - p[0], c[1] - p[1], c[2] - p[2]]);
+                set.transforms.push(*sample.crop.transform());
+                set.truth.push(*j);
+                if set.pictures.len() < PICTURES {
+                    set.pictures.push(sample.crop.clone());
+                }
+            }
+            set.batches.push(batch);
+        }
+        Ok(set)
+    }
+
+    /// Frames.
+    pub fn len(&self) -> usize {
+        self.truth.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.truth.is_empty()
+    }
+
+    /// How far the centres lie from the labels' palm centres.
+    pub fn centre_error(&self) -> Option<CentreErrorStats> {
+        CentreErrorStats::of(&self.centre_offsets)
+    }
+}

@@ -1,0 +1,93 @@
+//! Test-time hand centres: one [`Localiser`] for every consumer (the training loop's held-out
+//! set, `eval --model`, `predict`, the ablation), so that a score is made on the path a user
+//! runs. `depth` is the nearest-blob estimate refined by the run's centre network; `file` reads
+//! a centres file; `ground-truth` is the labelled diagnostic.
+
+use std::sync::Arc;
+
+use handtree_core::{CameraIntrinsics, CentreParams, DepthImage, Joints, estimate_centre};
+use handtree_data::{CentreSource, CentreStrategy, SampleError};
+use rayon::prelude::*;
+
+use crate::centre_net::CentreNet;
+
+/// How a set of frames gets its centres.
+#[derive(Debug, Clone)]
+pub struct Localiser<'a> {
+    strategy: CentreStrategy,
+    params: CentreParams,
+    net: Option<&'a CentreNet>,
+    given: Option<Arc<Vec<Option<[f64; 3]>>>>,
+}
+
+impl<'a> Localiser<'a> {
+    /// From the depth alone: the estimate, refined by `net` where the run has one.
+    pub fn depth(net: Option<&'a CentreNet>) -> Self {
+        Self { strategy: CentreStrategy::Depth, params: CentreParams::default(), net, given: None }
+    }
+
+    /// From a centres file (camera mm per frame, in frame order; `None`: no centre for it).
+    pub fn file(centres: Vec<Option<[f64; 3]>>) -> Self {
+        Self {
+            strategy: CentreStrategy::File,
+            params: CentreParams::default(),
+            net: None,
+            given: Some(Arc::new(centres)),
+        }
+    }
+
+    /// The labels' palm centre: a diagnostic.
+    pub fn ground_truth() -> Self {
+        Self { strategy: CentreStrategy::GroundTruth, params: CentreParams::default(), net: None, given: None }
+    }
+
+    /// The strategy.
+    pub fn strategy(&self) -> CentreStrategy {
+        self.strategy
+    }
+
+    /// Whether the depth path refines its estimates with a network.
+    pub fn refines(&self) -> bool {
+        self.net.is_some()
+    }
+
+    /// The centres (camera mm) of frames `first .. first + frames.len()`; each frame is its depth
+    /// and its canonical joints (read only by `ground-truth`). On failure, the position in
+    /// `frames` of the first frame without a centre, and why.
+    pub fn centres(
+        &self,
+        first: u64,
+        frames: &[(&DepthImage, &Joints)],
+        camera: &CameraIntrinsics,
+    ) -> Result<Vec<[f64; 3]>, (usize, SampleError)> {
+        let source = match self.strategy {
+            CentreStrategy::GroundTruth => CentreSource::GroundTruth,
+            CentreStrategy::File => CentreSource::Given(self.given.clone().unwrap_or_default()),
+            CentreStrategy::Depth => CentreSource::Estimated(self.params),
+        };
+        // Estimating is per frame and independent: in parallel.
+        let coarse: Vec<_> = frames
+            .par_iter()
+            .enumerate()
+            .map(|(k, (depth, joints))| source.centre(first + k as u64, depth, camera, joints).map_err(|e| (k, e)))
+            .collect::<Result<_, _>>()?;
+        match (self.strategy, self.net) {
+            (CentreStrategy::Depth, Some(net)) => {
+                let pairs: Vec<(&DepthImage, [f64; 3])> =
+                    frames.iter().zip(&coarse).map(|((d, _), c)| (*d, *c)).collect();
+                Ok(net.refine(&pairs, camera))
+            }
+            _ => Ok(coarse),
+        }
+    }
+
+    /// The centre of one frame.
+    pub fn centre(&self, index: u64, depth: &DepthImage, joints: &Joints, camera: &CameraIntrinsics) -> Result<[f64; 3], SampleError> {
+        self.centres(index, &[(depth, joints)], camera).map(|c| c[0]).map_err(|(_, e)| e)
+    }
+
+    /// The unrefined nearest-blob estimate of a frame (to measure what refinement gains).
+    pub fn estimate(&self, depth: &DepthImage, camera: &CameraIntrinsics) -> Result<[f64; 3], SampleError> {
+        Ok(estimate_centre(depth, camera, &self.params)?)
+    }
+}

@@ -1,0 +1,215 @@
+//! A run's trained model: the pose network with its palm template, and the centre network that
+//! finds the crops it reads. Loaded from a run folder, it predicts joints in camera mm; scoring
+//! them is handtree-eval's job.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use handtree_core::{Crop, JOINT_COUNT, Joints, PalmTemplate};
+use handtree_eval::JointErrors;
+use tch::{Device, Kind, Tensor, nn};
+
+use crate::batch::BatchTensors;
+use crate::centre_net::CentreNet;
+use crate::config::RunConfig;
+use crate::error::{TrainError, run_err};
+use crate::held_out::HeldOut;
+use crate::localiser::Localiser;
+use crate::loss::{LossValues, final_pose, loss};
+use crate::network::TreeNet;
+use crate::run_dir::{RunDir, write_tensors_atomic};
+
+/// The per-run seed of libtorch's generator for a purpose (`step` = a training step, or a
+/// reserved value for initialisation).
+pub(crate) fn step_seed(seed: u64, step: usize) -> i64 {
+    let mut r = handtree_core::Rng::stream(seed ^ 0xD80F_0D80, step as u64);
+    (r.next_u64() >> 1) as i64
+}
+
+/// Scores of a model on a held-out set.
+#[derive(Debug, Clone)]
+pub struct Scores {
+    /// Mean 3D error (mm).
+    pub mean_mm: f64,
+    /// Loss terms averaged over the set.
+    pub loss: LossValues,
+    /// Per frame and joint, the 3D error (mm), computed by handtree-eval.
+    pub errors: JointErrors,
+    /// Per frame, the predicted canonical joints (camera mm).
+    pub predicted: Vec<Joints>,
+}
+
+/// The model of a run, with everything needed to save and restore it.
+pub struct Model {
+    /// Parameters of the pose network.
+    pub vs: nn::VarStore,
+    /// The pose network.
+    pub net: TreeNet,
+    /// The configuration.
+    pub config: RunConfig,
+    /// The palm template (mm) and its normalised tensor `[4, 3]`.
+    pub template: PalmTemplate,
+    template_tensor: Tensor,
+    /// The centre network, where the run has one.
+    pub centre: Option<CentreNet>,
+}
+
+impl Model {
+    /// A freshly initialised pose network (weights from the seed), without a centre network.
+    pub fn new(config: &RunConfig, template: PalmTemplate, device: Device) -> Result<Self, TrainError> {
+        tch::manual_seed(step_seed(config.train.seed, usize::MAX) ^ 0x5EED);
+        let vs = nn::VarStore::new(device);
+        let net = TreeNet::new(&vs.root(), &config.model).map_err(TrainError::Run)?;
+        let half = config.model.cube_mm / 2.0;
+        let flat: Vec<f64> = template.points.iter().flat_map(|p| p.map(|x| x / half)).collect();
+        let template_tensor = Tensor::from_slice(&flat).view([4, 3]).to_kind(Kind::Float).to_device(device);
+        Ok(Self { vs, net, config: config.clone(), template, template_tensor, centre: None })
+    }
+
+    /// Loads a trained run: its config, template, final (or last-checkpoint) weights and its
+    /// centre network. A run folder from before the centre network loads with depth-only,
+    /// unrefined centres, said once on stderr.
+    pub fn load(run: &RunDir, device: Device) -> Result<Self, TrainError> {
+        let text = std::fs::read_to_string(run.config()).map_err(|e| run_err(&run.config(), e))?;
+        let config = RunConfig::from_toml(&text, &run.config().display().to_string())
+            .map_err(|e| TrainError::Run(e.to_string()))?;
+        let template = read_template(&run.template())?;
+        let mut model = Self::new(&config, template, device)?;
+        let weights = if run.model().is_file() { run.model() } else { run.checkpoint() };
+        let tensors: HashMap<String, Tensor> =
+            Tensor::read_safetensors(&weights).map_err(|e| run_err(&weights, e))?.into_iter().collect();
+        let prefix = if weights == run.model() { "" } else { "model." };
+        model.copy_in(&tensors, prefix, &weights)?;
+        model.centre = load_centre_net(run, &config, device)?;
+        Ok(model)
+    }
+
+    /// The parameters by name, sorted.
+    pub fn named_params(&self) -> Vec<(String, Tensor)> {
+        let mut v: Vec<(String, Tensor)> = self.vs.variables().into_iter().collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+
+    /// Copies `tensors` (named `prefix` + parameter name) into the parameters.
+    pub fn copy_in(
+        &self,
+        tensors: &HashMap<String, Tensor>,
+        prefix: &str,
+        path: &Path,
+    ) -> Result<(), TrainError> {
+        tch::no_grad(|| {
+            for (name, mut p) in self.named_params() {
+                let t = tensors
+                    .get(&format!("{prefix}{name}"))
+                    .ok_or_else(|| run_err(path, format!("no tensor {prefix}{name}")))?;
+                if t.size() != p.size() {
+                    return Err(run_err(
+                        path,
+                        format!("{name}: shape {:?}, the model has {:?}", t.size(), p.size()),
+                    ));
+                }
+                p.copy_(t);
+            }
+            Ok(())
+        })
+    }
+
+    /// The test-time centres of this run: depth-only, refined by its centre network.
+    pub fn localiser(&self) -> Localiser<'_> {
+        Localiser::depth(self.centre.as_ref())
+    }
+
+    /// Predicted poses `[B, 21, 3]` (mm relative to the centre) and the loss, without gradients.
+    pub fn evaluate(&self, batch: &BatchTensors) -> (Tensor, LossValues) {
+        tch::no_grad(|| {
+            let out = self.net.forward(&batch.input, false);
+            let l = loss(&out, batch, &self.config.model, &self.config.loss);
+            (final_pose(&out, &self.config.model, &self.template_tensor) * batch.half_cube, l.values())
+        })
+    }
+
+    /// Predicted joints (camera mm, canonical order) of each crop, in one batch.
+    pub fn predict_crops(&self, crops: &[&Crop]) -> Vec<Joints> {
+        if crops.is_empty() {
+            return Vec::new();
+        }
+        let spec = self.config.model.crop_spec();
+        let (s, half) = (spec.size, (spec.cube_mm / 2.0) as f32);
+        let mut input = vec![0.0f32; crops.len() * s * s];
+        for (k, c) in crops.iter().enumerate() {
+            assert_eq!(c.size(), s, "crop size must be the model's");
+            crate::centre_net::normalise_into(c, half, &mut input[k * s * s..(k + 1) * s * s]);
+        }
+        let x = Tensor::from_slice(&input).view([crops.len() as i64, 1, s as i64, s as i64]);
+        let pose = tch::no_grad(|| {
+            let out = self.net.forward(&x.to_device(self.vs.device()), false);
+            final_pose(&out, &self.config.model, &self.template_tensor) * (spec.cube_mm / 2.0)
+        });
+        let flat: Vec<f64> =
+            Vec::try_from(pose.to_device(Device::Cpu).to_kind(Kind::Double).flatten(0, -1)).expect("f64 poses");
+        crops
+            .iter()
+            .zip(flat.chunks_exact(3 * JOINT_COUNT))
+            .map(|(c, p)| {
+                let m = c.transform().centre();
+                std::array::from_fn(|j| [p[3 * j] + m[0], p[3 * j + 1] + m[1], p[3 * j + 2] + m[2]])
+            })
+            .collect()
+    }
+
+    /// Scores the model on a held-out set: predictions in camera mm against the labels, the
+    /// errors computed by handtree-eval.
+    pub fn score(&self, set: &HeldOut) -> Scores {
+        let device = self.vs.device();
+        let (mut predicted, mut sum, mut n) = (Vec::with_capacity(set.len()), LossValues::default(), 0usize);
+        for b in &set.batches {
+            let bt = BatchTensors::new(b, device, Kind::Float);
+            let (pose, l) = self.evaluate(&bt);
+            let pose: Vec<f64> =
+                Vec::try_from(pose.to_device(Device::Cpu).to_kind(Kind::Double).flatten(0, -1)).expect("f64 poses");
+            for p in pose.chunks_exact(3 * JOINT_COUNT) {
+                let m = set.transforms[predicted.len()].centre();
+                predicted.push(std::array::from_fn(|j| [p[3 * j] + m[0], p[3 * j + 1] + m[1], p[3 * j + 2] + m[2]]));
+            }
+            sum.add_scaled(&l, b.size as f64);
+            n += b.size;
+        }
+        let flat = |v: &[Joints]| v.iter().flatten().copied().collect::<Vec<[f64; 3]>>();
+        let errors = JointErrors::between(JOINT_COUNT, &flat(&set.truth), &flat(&predicted));
+        Scores { mean_mm: errors.mean(), loss: sum.divided(n.max(1) as f64), errors, predicted }
+    }
+
+    /// Writes the weights alone (PyTorch names), atomically.
+    pub fn save_weights(&self, path: &Path) -> Result<(), TrainError> {
+        write_tensors_atomic(path, &self.named_params())
+    }
+}
+
+/// The centre network of a run, if its configuration asks for one and it was trained.
+fn load_centre_net(
+    run: &RunDir,
+    config: &RunConfig,
+    device: Device,
+) -> Result<Option<CentreNet>, TrainError> {
+    if !config.centre.refine {
+        return Ok(None);
+    }
+    let path = run.centre_net();
+    if !path.is_file() {
+        eprintln!(
+            "note: {} has no centre network (a run from before centre refinement): its test-time centres are \
+             the depth-only estimate, unrefined, and its pose network was trained on ground-truth-centred \
+             crops; retrain it (handtree train) for the user-path accuracy",
+            run.dir.display()
+        );
+        return Ok(None);
+    }
+    CentreNet::load(&config.centre, &path, device).map(Some).map_err(TrainError::Run)
+}
+
+/// Reads a palm template written by training.
+pub fn read_template(path: &Path) -> Result<PalmTemplate, TrainError> {
+    let text = std::fs::read_to_string(path).map_err(|e| run_err(path, e))?;
+    serde_json::from_str(&text).map_err(|e| run_err(path, e))
+}

@@ -1,0 +1,157 @@
+//! A run folder and the one checkpoint type: what `handtree train` writes and every other verb
+//! reads. Files: `config.toml` (the resolved configuration), `palm_template.json`,
+//! `centre.safetensors` + `centre.json` (the centre network and its measured errors),
+//! `checkpoint.safetensors` (weights, momentum, step, seconds), `model.safetensors` (final
+//! weights, PyTorch names), `metrics.jsonl`, `report/`. Every file is written atomically.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use handtree_data::CentreErrorStats;
+use tch::Tensor;
+
+use crate::error::{TrainError, run_err};
+
+/// Files of a run directory.
+#[derive(Debug, Clone)]
+pub struct RunDir {
+    /// The folder.
+    pub dir: PathBuf,
+}
+
+impl RunDir {
+    /// The run in `dir`.
+    pub fn new(dir: &Path) -> Self {
+        Self { dir: dir.to_path_buf() }
+    }
+    /// The resolved configuration.
+    pub fn config(&self) -> PathBuf {
+        self.dir.join("config.toml")
+    }
+    /// The last checkpoint (weights, momentum, step).
+    pub fn checkpoint(&self) -> PathBuf {
+        self.dir.join("checkpoint.safetensors")
+    }
+    /// The final weights (PyTorch names, no optimiser state).
+    pub fn model(&self) -> PathBuf {
+        self.dir.join("model.safetensors")
+    }
+    /// The centre network's weights.
+    pub fn centre_net(&self) -> PathBuf {
+        self.dir.join("centre.safetensors")
+    }
+    /// The centre network's report: its errors and the offsets the training crops are jittered by.
+    pub fn centre_report(&self) -> PathBuf {
+        self.dir.join("centre.json")
+    }
+    /// The metrics log, one JSON object per line.
+    pub fn metrics(&self) -> PathBuf {
+        self.dir.join("metrics.jsonl")
+    }
+    /// The palm template the quaternions are relative to.
+    pub fn template(&self) -> PathBuf {
+        self.dir.join("palm_template.json")
+    }
+    /// The validation points of the metrics log, in order (none if there is no log yet; a line
+    /// that does not parse, as one cut by a kill, is skipped).
+    pub fn metrics_points(&self) -> Vec<MetricsPoint> {
+        std::fs::read_to_string(self.metrics())
+            .map(|text| text.lines().filter_map(MetricsPoint::parse).collect())
+            .unwrap_or_default()
+    }
+    /// The centre report, if the run has one.
+    pub fn read_centre_report(&self) -> Result<Option<CentreReport>, TrainError> {
+        let path = self.centre_report();
+        if !path.is_file() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&path).map_err(|e| run_err(&path, e))?;
+        serde_json::from_str(&text).map(Some).map_err(|e| run_err(&path, e))
+    }
+}
+
+/// The fields of a metrics-log line that its readers use (the loss terms are in the log too).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+pub struct MetricsPoint {
+    /// Steps done.
+    pub step: usize,
+    /// Training images seen.
+    pub images: usize,
+    /// Training seconds so far, over all sessions of the run (the centre stage included).
+    pub seconds: f64,
+    /// Held-out mean 3D error (mm), on the run's test-time centres; `None` if not finite.
+    pub val_mean_mm: Option<f64>,
+}
+
+impl MetricsPoint {
+    pub(crate) fn parse(line: &str) -> Option<Self> {
+        serde_json::from_str(line).ok()
+    }
+}
+
+/// What stage 1 (the centre network) measured, kept in `centre.json`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CentreReport {
+    /// What the centre network was made for (centre config, data, seed): a run whose key
+    /// matches keeps it.
+    #[serde(default)]
+    pub key: String,
+    /// Seconds stage 1 took.
+    pub seconds: f64,
+    /// Whether test-time centres are refined by the network (false: the estimate alone).
+    pub refined: bool,
+    /// Error of the unrefined depth estimate on the calibration frames.
+    pub estimate_error: Option<CentreErrorStats>,
+    /// Error of the test-time centre (refined, if `refined`) on the calibration frames.
+    pub calibration_error: Option<CentreErrorStats>,
+    /// Error of the test-time centre on the held-out frames (written after the held-out set is
+    /// built).
+    pub held_out_error: Option<CentreErrorStats>,
+    /// The measured (test-time centre - palm centre) offsets on the calibration frames (mm):
+    /// the jitter of the pose network's training crops.
+    pub residuals_mm: Vec<[f64; 3]>,
+}
+
+/// A training checkpoint: weights (`model.` names), SGD momentum (`sgd.` names), the step and
+/// the training seconds so far. The one type written and read for `--resume`.
+pub struct Checkpoint {
+    /// Steps done.
+    pub step: usize,
+    /// Training seconds so far (all sessions, the centre stage included).
+    pub seconds: f64,
+    /// Parameters by name.
+    pub params: Vec<(String, Tensor)>,
+    /// Momentum buffers by parameter name.
+    pub momentum: Vec<(String, Tensor)>,
+}
+
+impl Checkpoint {
+    /// Writes the checkpoint atomically.
+    pub fn write(&self, path: &Path) -> Result<(), TrainError> {
+        let mut tensors: Vec<(String, Tensor)> =
+            self.params.iter().map(|(n, t)| (format!("model.{n}"), t.shallow_clone())).collect();
+        tensors.extend(self.momentum.iter().map(|(n, t)| (format!("sgd.{n}"), t.shallow_clone())));
+        tensors.push(("meta.step".into(), Tensor::from_slice(&[self.step as f64])));
+        tensors.push(("meta.seconds".into(), Tensor::from_slice(&[self.seconds])));
+        write_tensors_atomic(path, &tensors)
+    }
+
+    /// Reads a checkpoint; `names` are the parameters expected (in order).
+    pub fn read(path: &Path, names: &[String]) -> Result<Self, TrainError> {
+        let mut tensors: HashMap<String, Tensor> =
+            Tensor::read_safetensors(path).map_err(|e| run_err(path, e))?.into_iter().collect();
+        let mut take = |k: String| tensors.remove(&k).ok_or_else(|| run_err(path, format!("no tensor {k}")));
+        let params = names.iter().map(|n| Ok((n.clone(), take(format!("model.{n}"))?))).collect::<Result<_, TrainError>>()?;
+        let momentum = names.iter().map(|n| Ok((n.clone(), take(format!("sgd.{n}"))?))).collect::<Result<_, TrainError>>()?;
+        let step = take("meta.step".into())?.double_value(&[0]) as usize;
+        let seconds = take("meta.seconds".into())?.double_value(&[0]);
+        Ok(Self { step, seconds, params, momentum })
+    }
+}
+
+/// Writes named tensors as safetensors, atomically (temp file + rename).
+pub fn write_tensors_atomic(path: &Path, tensors: &[(String, Tensor)]) -> Result<(), TrainError> {
+    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+    Tensor::write_safetensors(tensors, &tmp).map_err(|e| run_err(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| run_err(path, e))
+}
