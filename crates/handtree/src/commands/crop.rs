@@ -11,6 +11,9 @@ use handtree_eval::PoseTable;
 use handtree_eval::overlay::{crop_picture, crop_with_skeleton, png_bytes};
 
 use crate::project_data::project_data_dir;
+use handtree_model::Device;
+use handtree_model::model::Model;
+use handtree_model::run_dir::RunDir;
 
 /// Arguments of `handtree crop`.
 #[derive(Args, Debug)]
@@ -33,6 +36,10 @@ pub struct CropArgs {
     /// Coordinates of the centres file: uvd (REN's) or xyz (V2V's).
     #[arg(long, default_value = "uvd", value_parser = ["uvd", "xyz"])]
     centres_format: String,
+    /// A trained run: without --centres, its depth-only centre refined by its centre network
+    /// (what predict uses) instead of the bare estimate.
+    #[arg(long)]
+    model: Option<PathBuf>,
     /// Cube edge in mm (default: the dataset's usual cube).
     #[arg(long)]
     cube: Option<f64>,
@@ -58,8 +65,22 @@ pub fn run(args: CropArgs) -> Result<()> {
             c.with_context(|| format!("{}:{line}: no centre for this frame", path.display()))?
         }
         (Some(_), None) => bail!("--centres needs --label to pick the frame's line"),
-        (None, _) => estimate_centre(&depth, &camera, &CentreParams::default())
-            .with_context(|| format!("{}: cannot estimate the hand centre", args.frame.display()))?,
+        (None, _) => {
+            let estimate = estimate_centre(&depth, &camera, &CentreParams::default())
+                .with_context(|| format!("{}: cannot estimate the hand centre", args.frame.display()))?;
+            match &args.model {
+                Some(run) => {
+                    let model = Model::load(&RunDir::new(run), Device::Cpu)
+                        .with_context(|| format!("{}: cannot load the run", run.display()))?;
+                    println!("estimate: x {:.1} y {:.1} z {:.1} mm", estimate[0], estimate[1], estimate[2]);
+                    let joints = [[0.0; 3]; handtree_core::JOINT_COUNT];
+                    model.localiser().centre(0, &depth, &joints, &camera).with_context(|| {
+                        format!("{}: cannot estimate the hand centre", args.frame.display())
+                    })?
+                }
+                None => estimate,
+            }
+        }
     };
     let spec = CropSpec { cube_mm: args.cube.unwrap_or(dataset.default_cube_mm()), size: args.size };
     if !(spec.cube_mm > 0.0 && spec.size >= 8) {
