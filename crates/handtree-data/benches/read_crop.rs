@@ -10,8 +10,7 @@ use handtree_core::{Crop, CropSpec, CropTransform, Dataset, DepthImage, surface_
 use handtree_data::{DepthPng, PngScratch, decode_depth_png};
 
 fn bench(c: &mut Criterion) {
-    let path =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/nyu/samples/depth_1_0000001.png");
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/nyu/samples/depth_1_0000001.png");
     let cam = Dataset::Nyu.camera();
     let centre = cam.uvd_to_xyz([209.73, 269.557, 756.371]); // REN's centre of this frame
     let t = CropTransform::new(cam, centre, CropSpec::default()).unwrap();

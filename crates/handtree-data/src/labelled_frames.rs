@@ -7,7 +7,7 @@
 
 use std::path::PathBuf;
 
-use handtree_core::{CameraIntrinsics, DepthImage, Joints, JointMap};
+use handtree_core::{CameraIntrinsics, DepthImage, JointMap, Joints};
 
 use crate::error::DataError;
 use crate::nyu::NyuDir;

@@ -364,8 +364,7 @@ mod tests {
 
     #[test]
     fn reads_the_real_nyu_frame() {
-        let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../data/nyu/samples/depth_1_0000001.png");
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/nyu/samples/depth_1_0000001.png");
         let d = read_depth_png(&p, DepthPng::NyuRgb8).unwrap();
         assert_eq!((d.width(), d.height()), (640, 480));
         // The labelled palm point (line 1 of the ground truth: u 210.2, v 268.6, d 778.3 mm) lies

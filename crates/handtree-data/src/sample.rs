@@ -138,11 +138,9 @@ impl CentreSource {
                 Ok([c[0] + r[0], c[1] + r[1], c[2] + r[2]])
             }
             CentreSource::Estimated(p) => Ok(estimate_centre(depth, camera, p)?),
-            CentreSource::Given(centres) => centres
-                .get(index as usize)
-                .copied()
-                .flatten()
-                .ok_or(SampleError::NoCentre { index }),
+            CentreSource::Given(centres) => {
+                centres.get(index as usize).copied().flatten().ok_or(SampleError::NoCentre { index })
+            }
         }
     }
 }
@@ -240,7 +238,8 @@ impl CentreErrorStats {
         if offsets.is_empty() {
             return None;
         }
-        let mut d: Vec<f64> = offsets.iter().map(|o| (o[0] * o[0] + o[1] * o[1] + o[2] * o[2]).sqrt()).collect();
+        let mut d: Vec<f64> =
+            offsets.iter().map(|o| (o[0] * o[0] + o[1] * o[1] + o[2] * o[2]).sqrt()).collect();
         d.sort_by(f64::total_cmp);
         let q = |p: f64| d[((d.len() - 1) as f64 * p).round() as usize];
         Some(Self {

@@ -28,10 +28,9 @@ fn estimated_centre_is_near_the_published_centres() {
     let est = estimate_centre(&depth, &cam, &CentreParams::default()).unwrap();
     let ren = read_centres(&data().join("centers/ren_center_uvd.txt"), CentreFormat::Uvd, &cam).unwrap()[0]
         .unwrap();
-    let v2v =
-        read_centres(&data().join("centers/v2v_center_test_refined_xyz.txt"), CentreFormat::Xyz, &cam)
-            .unwrap()[0]
-            .unwrap();
+    let v2v = read_centres(&data().join("centers/v2v_center_test_refined_xyz.txt"), CentreFormat::Xyz, &cam)
+        .unwrap()[0]
+        .unwrap();
     let (d_ren, d_v2v) = (dist(est, ren), dist(est, v2v));
     println!("estimated {est:?}: {d_ren:.1} mm from REN's centre, {d_v2v:.1} mm from V2V's");
     assert!(d_ren < 30.0 && d_v2v < 30.0, "{d_ren} {d_v2v}");

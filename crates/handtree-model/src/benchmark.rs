@@ -103,8 +103,15 @@ pub fn train_steps(config: &RunConfig, device: Device, repeats: usize, simple_lo
 /// augmenting on their threads), after 3 warm-up steps.
 pub fn pipeline_images_per_second(config: &RunConfig, device: Device, steps: usize) -> f64 {
     let augment: Arc<dyn Augment> = Arc::new(Augmentation(config.augment));
-    let mut pipeline =
-        Pipeline::start(Arc::new(synth_frames(config)), bench_centres(), augment, spec(config), 0, config.train.workers, 2);
+    let mut pipeline = Pipeline::start(
+        Arc::new(synth_frames(config)),
+        bench_centres(),
+        augment,
+        spec(config),
+        0,
+        config.train.workers,
+        2,
+    );
     let vs = nn::VarStore::new(device);
     let net = TreeNet::new(&vs.root(), &config.model).expect("a valid model");
     let params = vs.trainable_variables();

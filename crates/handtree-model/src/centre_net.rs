@@ -122,8 +122,11 @@ impl CentreNet {
             .collect();
         let side = (config.input_size >> config.channels.len()) as i64;
         let fc = nn::linear(&root / "fc", c * side * side, config.hidden, Default::default());
-        let zero =
-            nn::LinearConfig { ws_init: nn::Init::Const(0.0), bs_init: Some(nn::Init::Const(0.0)), bias: true };
+        let zero = nn::LinearConfig {
+            ws_init: nn::Init::Const(0.0),
+            bs_init: Some(nn::Init::Const(0.0)),
+            bias: true,
+        };
         let out = nn::linear(&root / "out", config.hidden, 3, zero);
         Self { vs, convs, fc, out, config: config.clone() }
     }
@@ -195,7 +198,8 @@ impl CentreNet {
             }
             let xt = Tensor::from_slice(&x).view([c.batch as i64, 1, s, s]).to_device(device);
             let yt = Tensor::from_slice(&y).view([c.batch as i64, 3]).to_device(device);
-            let loss = (self.forward(&xt) - yt).square().sum_dim_intlist(1, false, Kind::Float).mean(Kind::Float);
+            let loss =
+                (self.forward(&xt) - yt).square().sum_dim_intlist(1, false, Kind::Float).mean(Kind::Float);
             opt.backward_step(&loss);
             if step + 50 >= c.steps {
                 window += loss.double_value(&[]);
@@ -225,7 +229,12 @@ impl CentreNet {
             for (name, mut p) in net.vs.variables() {
                 let t = tensors.get(&name).ok_or_else(|| format!("{}: no tensor {name}", path.display()))?;
                 if t.size() != p.size() {
-                    return Err(format!("{}: {name} has shape {:?}, expected {:?}", path.display(), t.size(), p.size()));
+                    return Err(format!(
+                        "{}: {name} has shape {:?}, expected {:?}",
+                        path.display(),
+                        t.size(),
+                        p.size()
+                    ));
                 }
                 p.copy_(t);
             }
@@ -289,7 +298,15 @@ mod tests {
     #[test]
     fn learns_an_offset_and_refine_applies_it_in_mm() {
         tch::manual_seed(3);
-        let config = CentreConfig { input_size: 16, channels: vec![4], hidden: 8, steps: 300, batch: 8, lr: 1e-2, ..Default::default() };
+        let config = CentreConfig {
+            input_size: 16,
+            channels: vec![4],
+            hidden: 8,
+            steps: 300,
+            batch: 8,
+            lr: 1e-2,
+            ..Default::default()
+        };
         let mut net = CentreNet::new(&config, Device::Cpu);
         let img = DepthImage::from_mm(64, 48, vec![500.0; 64 * 48]);
         let cam = CameraIntrinsics::MSRA;
@@ -302,6 +319,9 @@ mod tests {
         let mse = net.train(&set, 1).unwrap();
         assert!(mse < 1e-4, "{mse}");
         let r = net.refine(&[(&img, coarse)], &cam)[0];
-        assert!((r[0] - 20.0).abs() < 2.0 && (r[1] + 10.0).abs() < 2.0 && (r[2] - 540.0).abs() < 2.0, "{r:?}");
+        assert!(
+            (r[0] - 20.0).abs() < 2.0 && (r[1] + 10.0).abs() < 2.0 && (r[2] - 540.0).abs() < 2.0,
+            "{r:?}"
+        );
     }
 }

@@ -146,7 +146,8 @@ impl TrainConfig {
         let more = (0.95 * seconds_left.max(0.0) / seconds_per_step.max(1e-6)) as usize;
         let total = (step + more).max(step + 1);
         let old = self.steps.max(1) as f64;
-        self.lr_steps = self.lr_steps.iter().map(|&s| ((s as f64 / old) * total as f64).round() as usize).collect();
+        self.lr_steps =
+            self.lr_steps.iter().map(|&s| ((s as f64 / old) * total as f64).round() as usize).collect();
         self.steps = total;
         self.plan_from_minutes = false;
     }
@@ -257,13 +258,16 @@ fn paper_tree(root: &[i64], level1: &[i64], leaf: &[i64]) -> Vec<TreeNode> {
 /// The preset names.
 pub const PRESETS: [&str; 3] = ["paper", "cpu", "tiny"];
 
-/// The variant names: the paper's ablation methods and baselines.
-pub const VARIANTS: [&str; 8] = [
+/// The variant names: the paper's ablation methods and baselines; the one list
+/// [`RunConfig::with_variant`] accepts (a test checks every name of it).
+pub const VARIANTS: [&str; 10] = [
     "full",
     "m1_local",
     "m2_palm",
     "m3_constraint",
     "m4_fusion",
+    "m5_aug",
+    "m6_aug",
     "m7_palm",
     "single_channel",
     "fc_branching",
@@ -376,8 +380,15 @@ impl RunConfig {
                 (t.batch, t.steps, t.lr_steps, t.checkpoint_every, t.eval_every, t.val_samples, t.threads) =
                     (8, 200, vec![150], 20, 50, 16, 1);
                 let k = &mut c.centre;
-                (k.input_size, k.channels, k.hidden, k.steps, k.batch, k.train_frames, k.calibration_frames) =
-                    (32, vec![8, 8], 32, 40, 16, 64, 32);
+                (
+                    k.input_size,
+                    k.channels,
+                    k.hidden,
+                    k.steps,
+                    k.batch,
+                    k.train_frames,
+                    k.calibration_frames,
+                ) = (32, vec![8, 8], 32, 40, 16, 64, 32);
                 Ok(c)
             }
             _ => Err(ConfigError::Unknown { kind: "preset", name: name.into(), known: PRESETS.join(", ") }),
@@ -500,6 +511,17 @@ mod tests {
         }
         assert!(RunConfig::preset("gpu").is_err());
         assert!(RunConfig::preset("cpu").unwrap().with_variant("m9").is_err());
+    }
+
+    /// 95 % of the remaining budget at the measured speed; the lr drops keep their fractions.
+    #[test]
+    fn a_budget_plan_fills_the_time_left_and_scales_the_lr_drops() {
+        let mut t = RunConfig::preset("cpu").unwrap().train;
+        (t.steps, t.lr_steps, t.plan_from_minutes) = (1000, vec![750], true);
+        t.plan_steps(25, 200.0, 0.1);
+        assert_eq!((t.steps, t.lr_steps.clone(), t.plan_from_minutes), (25 + 1900, vec![1444], false));
+        t.plan_steps(30, -5.0, 0.1);
+        assert_eq!(t.steps, 31, "a spent budget still ends after the current step");
     }
 
     #[test]

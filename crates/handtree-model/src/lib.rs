@@ -21,7 +21,7 @@ pub mod run_dir;
 pub mod sources;
 pub mod train;
 
-pub use error::TrainError;
 pub use config::{Architecture, DataConfig, LossConfig, ModelConfig, RunConfig, TrainConfig};
 pub use cuda::{cuda_available, load_cuda_backend};
+pub use error::TrainError;
 pub use tch::Device;

@@ -38,7 +38,12 @@ impl<'a> Localiser<'a> {
 
     /// The labels' palm centre: a diagnostic.
     pub fn ground_truth() -> Self {
-        Self { strategy: CentreStrategy::GroundTruth, params: CentreParams::default(), net: None, given: None }
+        Self {
+            strategy: CentreStrategy::GroundTruth,
+            params: CentreParams::default(),
+            net: None,
+            given: None,
+        }
     }
 
     /// The strategy.
@@ -69,7 +74,9 @@ impl<'a> Localiser<'a> {
         let coarse: Vec<_> = frames
             .par_iter()
             .enumerate()
-            .map(|(k, (depth, joints))| source.centre(first + k as u64, depth, camera, joints).map_err(|e| (k, e)))
+            .map(|(k, (depth, joints))| {
+                source.centre(first + k as u64, depth, camera, joints).map_err(|e| (k, e))
+            })
             .collect::<Result<_, _>>()?;
         match (self.strategy, self.net) {
             (CentreStrategy::Depth, Some(net)) => {
@@ -82,12 +89,47 @@ impl<'a> Localiser<'a> {
     }
 
     /// The centre of one frame.
-    pub fn centre(&self, index: u64, depth: &DepthImage, joints: &Joints, camera: &CameraIntrinsics) -> Result<[f64; 3], SampleError> {
+    pub fn centre(
+        &self,
+        index: u64,
+        depth: &DepthImage,
+        joints: &Joints,
+        camera: &CameraIntrinsics,
+    ) -> Result<[f64; 3], SampleError> {
         self.centres(index, &[(depth, joints)], camera).map(|c| c[0]).map_err(|(_, e)| e)
     }
 
     /// The unrefined nearest-blob estimate of a frame (to measure what refinement gains).
     pub fn estimate(&self, depth: &DepthImage, camera: &CameraIntrinsics) -> Result<[f64; 3], SampleError> {
         Ok(estimate_centre(depth, camera, &self.params)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use handtree_core::palm_centre;
+    use handtree_data::{LabelledFrames, SynthConfig, SynthFrames};
+
+    /// On synthetic frames: `depth` without a network is the estimate, `ground-truth` the palm
+    /// centre, `file` the given centres, and a missing line is the frame's error.
+    #[test]
+    fn each_strategy_gives_its_own_centre() {
+        let frames = SynthFrames::test(SynthConfig::default(), 1);
+        let cam = frames.camera();
+        let mut r = frames.reader();
+        let f = r.read(0).unwrap();
+        let (depth, joints) = (f.depth.clone(), f.joints);
+        let depth_only = Localiser::depth(None);
+        assert!(!depth_only.refines());
+        let c = depth_only.centre(0, &depth, &joints, &cam).unwrap();
+        assert_eq!(c, depth_only.estimate(&depth, &cam).unwrap());
+        assert_eq!(Localiser::ground_truth().centre(0, &depth, &joints, &cam).unwrap(), palm_centre(&joints));
+        let file = Localiser::file(vec![Some([1.0, 2.0, 600.0]), None]);
+        assert_eq!(file.centre(0, &depth, &joints, &cam).unwrap(), [1.0, 2.0, 600.0]);
+        let pairs = [(&depth, &joints), (&depth, &joints)];
+        let (k, e) = file.centres(0, &pairs, &cam).unwrap_err();
+        assert_eq!(k, 1);
+        assert!(e.to_string().contains("line 2"), "{e}");
     }
 }

@@ -146,8 +146,8 @@ impl Model {
             let out = self.net.forward(&x.to_device(self.vs.device()), false);
             final_pose(&out, &self.config.model, &self.template_tensor) * (spec.cube_mm / 2.0)
         });
-        let flat: Vec<f64> =
-            Vec::try_from(pose.to_device(Device::Cpu).to_kind(Kind::Double).flatten(0, -1)).expect("f64 poses");
+        let flat: Vec<f64> = Vec::try_from(pose.to_device(Device::Cpu).to_kind(Kind::Double).flatten(0, -1))
+            .expect("f64 poses");
         crops
             .iter()
             .zip(flat.chunks_exact(3 * JOINT_COUNT))
@@ -167,10 +167,13 @@ impl Model {
             let bt = BatchTensors::new(b, device, Kind::Float);
             let (pose, l) = self.evaluate(&bt);
             let pose: Vec<f64> =
-                Vec::try_from(pose.to_device(Device::Cpu).to_kind(Kind::Double).flatten(0, -1)).expect("f64 poses");
+                Vec::try_from(pose.to_device(Device::Cpu).to_kind(Kind::Double).flatten(0, -1))
+                    .expect("f64 poses");
             for p in pose.chunks_exact(3 * JOINT_COUNT) {
                 let m = set.transforms[predicted.len()].centre();
-                predicted.push(std::array::from_fn(|j| [p[3 * j] + m[0], p[3 * j + 1] + m[1], p[3 * j + 2] + m[2]]));
+                predicted.push(std::array::from_fn(|j| {
+                    [p[3 * j] + m[0], p[3 * j + 1] + m[1], p[3 * j + 2] + m[2]]
+                }));
             }
             sum.add_scaled(&l, b.size as f64);
             n += b.size;

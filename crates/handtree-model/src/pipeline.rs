@@ -119,7 +119,8 @@ impl Pipeline {
         let mut handles = Vec::new();
         for w in 0..workers {
             let (tx, rx): (SyncSender<_>, _) = sync_channel(prefetch.max(1));
-            let (frames, centre, augment, spec) = (frames.clone(), centre.clone(), augment.clone(), spec.clone());
+            let (frames, centre, augment, spec) =
+                (frames.clone(), centre.clone(), augment.clone(), spec.clone());
             handles.push(std::thread::spawn(move || {
                 let mut reader = frames.reader();
                 let mut sample = Sample::blank(spec.crop);
@@ -188,10 +189,18 @@ mod tests {
     #[test]
     fn batches_do_not_depend_on_workers_or_start() {
         let frames: Arc<dyn LabelledFrames> = Arc::new(SynthFrames::train(SynthConfig::default(), 5, 0));
-        let centre = CentreSource::Jittered { residuals: Arc::new(vec![[5.0, -3.0, 8.0], [0.0; 3]]), seed: 2 };
+        let centre =
+            CentreSource::Jittered { residuals: Arc::new(vec![[5.0, -3.0, 8.0], [0.0; 3]]), seed: 2 };
         let take = |workers: usize, start: u64, n: usize| {
-            let mut p =
-                Pipeline::start(frames.clone(), centre.clone(), Arc::new(NoAugment), spec(), start, workers, 2);
+            let mut p = Pipeline::start(
+                frames.clone(),
+                centre.clone(),
+                Arc::new(NoAugment),
+                spec(),
+                start,
+                workers,
+                2,
+            );
             (0..n).map(|_| p.next_batch().unwrap()).collect::<Vec<_>>()
         };
         let one = take(1, 0, 4);

@@ -141,8 +141,14 @@ impl Checkpoint {
         let mut tensors: HashMap<String, Tensor> =
             Tensor::read_safetensors(path).map_err(|e| run_err(path, e))?.into_iter().collect();
         let mut take = |k: String| tensors.remove(&k).ok_or_else(|| run_err(path, format!("no tensor {k}")));
-        let params = names.iter().map(|n| Ok((n.clone(), take(format!("model.{n}"))?))).collect::<Result<_, TrainError>>()?;
-        let momentum = names.iter().map(|n| Ok((n.clone(), take(format!("sgd.{n}"))?))).collect::<Result<_, TrainError>>()?;
+        let params = names
+            .iter()
+            .map(|n| Ok((n.clone(), take(format!("model.{n}"))?)))
+            .collect::<Result<_, TrainError>>()?;
+        let momentum = names
+            .iter()
+            .map(|n| Ok((n.clone(), take(format!("sgd.{n}"))?)))
+            .collect::<Result<_, TrainError>>()?;
         let step = take("meta.step".into())?.double_value(&[0]) as usize;
         let seconds = take("meta.seconds".into())?.double_value(&[0]);
         Ok(Self { step, seconds, params, momentum })

@@ -28,7 +28,7 @@ use crate::loss::{LossValues, loss};
 use crate::model::{Model, read_template, step_seed};
 use crate::optimizer::Sgd;
 use crate::pipeline::{Augment, Augmentation, BatchSpec, Pipeline};
-use crate::run_dir::{Checkpoint, CentreReport, MetricsPoint, RunDir};
+use crate::run_dir::{CentreReport, Checkpoint, MetricsPoint, RunDir};
 use crate::sources::RunFrames;
 
 /// Progress reports during training (the command line draws a progress bar from them).
@@ -210,7 +210,8 @@ pub fn train(
     let frames = RunFrames::open(&config)?;
 
     // Stage 1: the centre network, and the centre error the pose network will meet.
-    let (centre_net, mut centre_report, centre_seconds) = centre_stage(&run, &config, &*frames.train, device)?;
+    let (centre_net, mut centre_report, centre_seconds) =
+        centre_stage(&run, &config, &*frames.train, device)?;
     observer.centred(&centre_report);
 
     // Stage 2: the pose network.
@@ -240,7 +241,10 @@ pub fn train(
     write_centre_report(&run, &centre_report)?;
     let augment: Arc<dyn Augment> = Arc::new(Augmentation(config.augment));
     let jitter = if config.centre.jitter {
-        CentreSource::Jittered { residuals: Arc::new(centre_report.residuals_mm.clone()), seed: config.train.seed }
+        CentreSource::Jittered {
+            residuals: Arc::new(centre_report.residuals_mm.clone()),
+            seed: config.train.seed,
+        }
     } else {
         CentreSource::GroundTruth
     };
@@ -248,16 +252,19 @@ pub fn train(
         Pipeline::start(frames.train.clone(), jitter, augment, spec, start as u64, config.train.workers, 2);
     let save_checkpoint = |model: &Model, step: usize, seconds: f64, sgd: &Sgd| -> Result<(), TrainError> {
         let params = model.named_params();
-        let momentum = params.iter().zip(&sgd.buffers).map(|((n, _), b)| (n.clone(), b.shallow_clone())).collect();
+        let momentum =
+            params.iter().zip(&sgd.buffers).map(|((n, _), b)| (n.clone(), b.shallow_clone())).collect();
         Checkpoint { step, seconds, params, momentum }.write(&run.checkpoint())
     };
     observer.started(start, config.train.steps);
     let t0 = Instant::now();
     let mut step = start;
-    let out_of_time = |c: &crate::config::TrainConfig, seconds: f64| c.minutes > 0.0 && seconds >= c.minutes * 60.0;
+    let out_of_time =
+        |c: &crate::config::TrainConfig, seconds: f64| c.minutes > 0.0 && seconds >= c.minutes * 60.0;
     // A resumed run whose budget was already spent trains no further; a fresh run trains at
     // least one step (its centre stage may have taken a small budget whole).
-    let mut stopped_by_budget = start > 0 && step < config.train.steps && out_of_time(&config.train, elapsed_before);
+    let mut stopped_by_budget =
+        start > 0 && step < config.train.steps && out_of_time(&config.train, elapsed_before);
     let mut window = (LossValues::default(), 0usize);
     let mut plan_clock: Option<Instant> = None;
     while step < config.train.steps && !stopped_by_budget {
@@ -295,7 +302,8 @@ pub fn train(
             } else if step == start + PLAN_WARMUP + PLAN_STEPS {
                 let per_step = plan_clock.map_or(1.0, |t| t.elapsed().as_secs_f64()) / PLAN_STEPS as f64;
                 config.train.plan_steps(step, config.train.minutes * 60.0 - seconds, per_step);
-                write_atomic(&run.config(), config.to_toml().as_bytes()).map_err(|e| run_err(&run.config(), e))?;
+                write_atomic(&run.config(), config.to_toml().as_bytes())
+                    .map_err(|e| run_err(&run.config(), e))?;
                 observer.started(step, config.train.steps);
             }
         }

@@ -254,27 +254,53 @@ fn bad_run_arguments_are_refused_before_anything_is_written() {
 fn predict_on_held_out_frames_and_eval_model_agree() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    ok(&handtree(&["train", "--preset", "tiny", "--steps", "40", "--seed", "9", "--out", run.to_str().unwrap()]));
+    ok(&handtree(&[
+        "train",
+        "--preset",
+        "tiny",
+        "--steps",
+        "40",
+        "--seed",
+        "9",
+        "--out",
+        run.to_str().unwrap(),
+    ]));
     for f in ["centre.safetensors", "centre.json"] {
         assert!(run.join(f).is_file(), "{f}");
     }
     let n = 24;
     let synth = dir.path().join("synth");
-    ok(&handtree(&["synth", "--seed", "9", "--count", "0", "--test", &n.to_string(), "--out", synth.to_str().unwrap()]));
+    ok(&handtree(&[
+        "synth",
+        "--seed",
+        "9",
+        "--count",
+        "0",
+        "--test",
+        &n.to_string(),
+        "--out",
+        synth.to_str().unwrap(),
+    ]));
     let frames: Vec<String> =
         (0..n).map(|i| synth.join(format!("test/depth_1_{:07}.png", i + 1)).display().to_string()).collect();
     let pred = dir.path().join("pred");
-    let mut args = vec!["predict", "--model", run.to_str().unwrap(), "--out", pred.to_str().unwrap(), "--input"];
+    let mut args =
+        vec!["predict", "--model", run.to_str().unwrap(), "--out", pred.to_str().unwrap(), "--input"];
     args.extend(frames.iter().map(String::as_str));
     let o = handtree(&args);
     ok(&o);
     assert!(String::from_utf8_lossy(&o.stdout).contains("centres: depth, refined"));
     let e = dir.path().join("e");
     ok(&handtree(&[
-        "eval", "--dataset", "synth",
-        "--gt", synth.join("test/labels_uvd.txt").to_str().unwrap(),
-        "--pred", pred.join("predictions_uvd.txt").to_str().unwrap(),
-        "--out", e.to_str().unwrap(),
+        "eval",
+        "--dataset",
+        "synth",
+        "--gt",
+        synth.join("test/labels_uvd.txt").to_str().unwrap(),
+        "--pred",
+        pred.join("predictions_uvd.txt").to_str().unwrap(),
+        "--out",
+        e.to_str().unwrap(),
     ]));
     ok(&handtree(&["eval", "--model", run.to_str().unwrap(), "--frames", &n.to_string()]));
     let mean = |p: &std::path::Path| -> f64 {
@@ -285,7 +311,15 @@ fn predict_on_held_out_frames_and_eval_model_agree() {
     assert!((files - model).abs() < 0.01, "predict + eval {files} vs eval --model {model}");
 
     // The ground-truth diagnostic is labelled and kept apart; it differs from the user's path.
-    let o = handtree(&["eval", "--model", run.to_str().unwrap(), "--frames", &n.to_string(), "--centre", "ground-truth"]);
+    let o = handtree(&[
+        "eval",
+        "--model",
+        run.to_str().unwrap(),
+        "--frames",
+        &n.to_string(),
+        "--centre",
+        "ground-truth",
+    ]);
     ok(&o);
     assert!(String::from_utf8_lossy(&o.stdout).contains("diagnostic: ground-truth centres"));
     let gt = mean(&run.join("report-ground-truth-centres/evaluation.json"));
@@ -327,7 +361,15 @@ fn a_frame_without_a_hand_is_refused_by_name() {
     // An NYU frame with no reading anywhere.
     handtree_data::nyu::write_depth(&empty, &handtree_core::DepthImage::zeros(640, 480)).unwrap();
     let out = dir.path().join("p");
-    let o = handtree(&["predict", "--model", run.to_str().unwrap(), "--out", out.to_str().unwrap(), "--input", empty.to_str().unwrap()]);
+    let o = handtree(&[
+        "predict",
+        "--model",
+        run.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--input",
+        empty.to_str().unwrap(),
+    ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("empty.png") && stderr(&o).contains("hand centre"), "{}", stderr(&o));
     assert!(!out.exists());

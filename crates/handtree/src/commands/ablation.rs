@@ -11,9 +11,9 @@ use clap::Args;
 use handtree_core::{Dataset, Skeleton, write_atomic};
 use handtree_eval::plot::{Series, success_chart};
 use handtree_eval::{Evaluation, MethodScore, default_thresholds, success_rate};
-use handtree_model::network::parameter_count;
 use handtree_model::held_out::HeldOut;
 use handtree_model::model::Model;
+use handtree_model::network::parameter_count;
 use handtree_model::run_dir::RunDir;
 use handtree_model::sources::RunFrames;
 use handtree_model::train::{batch_spec, train};
@@ -185,9 +185,12 @@ pub fn run(args: AblationArgs) -> Result<()> {
             // network is trained once and copied (train() keeps it only if its key matches).
             if let Some(from) = centre_from.as_ref().filter(|_| !run.centre_report().is_file()) {
                 std::fs::create_dir_all(&dir)?;
-                for (a, b) in [(from.centre_net(), run.centre_net()), (from.centre_report(), run.centre_report())] {
+                for (a, b) in
+                    [(from.centre_net(), run.centre_net()), (from.centre_report(), run.centre_report())]
+                {
                     if a.is_file() {
-                        std::fs::copy(&a, &b).with_context(|| format!("{} -> {}", a.display(), b.display()))?;
+                        std::fs::copy(&a, &b)
+                            .with_context(|| format!("{} -> {}", a.display(), b.display()))?;
                     }
                 }
             }

@@ -76,7 +76,10 @@ pub fn run(args: DemoArgs) -> Result<()> {
     );
     print!("{}", report.evaluation.table());
     if let Some(e) = report.centre_error {
-        println!("    hand centres: {:.1} mm median, {:.1} mm p90 from the palm centre", e.median_mm, e.p90_mm);
+        println!(
+            "    hand centres: {:.1} mm median, {:.1} mm p90 from the palm centre",
+            e.median_mm, e.p90_mm
+        );
     }
     println!(
         "report: {} (table.txt, success_max.png, per_joint.png, training_curve.png, predictions.png)",

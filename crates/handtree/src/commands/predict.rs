@@ -50,7 +50,9 @@ pub fn run(args: PredictArgs) -> Result<()> {
     let localiser = match centres.strategy {
         CentreStrategy::Depth => predictor.localiser(),
         CentreStrategy::File => Localiser::file(centres.given.expect("resolved with the file")),
-        CentreStrategy::GroundTruth => bail!("predict reads no labels: --centre ground-truth is for eval --model"),
+        CentreStrategy::GroundTruth => {
+            bail!("predict reads no labels: --centre ground-truth is for eval --model")
+        }
     };
     // Predict everything first, so that bad input stops before anything is written.
     let mut predictions = Vec::with_capacity(args.input.len());
@@ -58,9 +60,9 @@ pub fn run(args: PredictArgs) -> Result<()> {
         let depths = paths.iter().map(|p| read_depth(args.dataset, p)).collect::<Result<Vec<_>, _>>()?;
         let refs: Vec<_> = depths.iter().collect();
         let first = c * CHUNK;
-        let p = predictor.predict_frames(first as u64, &refs, &camera, &localiser).map_err(|(k, e)| {
-            anyhow::anyhow!("{}: {e}", paths[k].display())
-        })?;
+        let p = predictor
+            .predict_frames(first as u64, &refs, &camera, &localiser)
+            .map_err(|(k, e)| anyhow::anyhow!("{}: {e}", paths[k].display()))?;
         predictions.extend(p);
     }
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;

@@ -62,7 +62,8 @@ pub fn write_run_report(
         CentreStrategy::GroundTruth => Localiser::ground_truth(),
     };
     let sources = RunFrames::open(&model.config)?;
-    let val = HeldOut::build(&*sources.held_out, frames, &localiser, &batch_spec(&model.config, model.template))?;
+    let val =
+        HeldOut::build(&*sources.held_out, frames, &localiser, &batch_spec(&model.config, model.template))?;
     let scores = model.score(&val);
     let dataset = Dataset::Synth;
     let name = format!("{}{}", model.config.name, strategy.diagnostic_label());
@@ -102,11 +103,27 @@ pub fn write_run_report(
         let half = (t.spec().cube_mm / 2.0) as f32;
         let mut img = crop_picture(crop.depth(), crop.hand_mask(), crop.size(), half, scale as u32);
         let project = |joints: &[[f64; 3]; JOINT_COUNT]| -> Vec<[f64; 2]> {
-            joints.iter().map(|&p| { let c = t.forward(p); [c[0], c[1]] }).collect()
+            joints
+                .iter()
+                .map(|&p| {
+                    let c = t.forward(p);
+                    [c[0], c[1]]
+                })
+                .collect()
         };
         let (gt_pts, pred_pts) = (project(&val.truth[i]), project(&scores.predicted[i]));
-        draw_skeleton(&mut img, &Skeleton2d { points: &gt_pts, bones: dataset.eval_bones(), fingers: &fingers }, scale, Style::Solid);
-        draw_skeleton(&mut img, &Skeleton2d { points: &pred_pts, bones: dataset.eval_bones(), fingers: &fingers }, scale, Style::Hollow);
+        draw_skeleton(
+            &mut img,
+            &Skeleton2d { points: &gt_pts, bones: dataset.eval_bones(), fingers: &fingers },
+            scale,
+            Style::Solid,
+        );
+        draw_skeleton(
+            &mut img,
+            &Skeleton2d { points: &pred_pts, bones: dataset.eval_bones(), fingers: &fingers },
+            scale,
+            Style::Hollow,
+        );
         let err: f64 = scores.errors.frame(i).iter().sum::<f64>() / JOINT_COUNT as f64;
         caption(&mut img, &format!("{err:.1} mm"));
         tiles.push(img);

@@ -19,7 +19,7 @@ pub struct TrainArgs {
     #[arg(long, default_value = "cpu")]
     pub preset: String,
     /// The paper's ablation methods and baselines: full, m1_local, m2_palm, m3_constraint,
-    /// m4_fusion, m7_palm, single_channel, fc_branching.
+    /// m4_fusion, m5_aug, m6_aug, m7_palm, single_channel, fc_branching.
     #[arg(long, default_value = "full")]
     pub variant: String,
     /// A TOML configuration (instead of --preset/--variant); see a run's config.toml.
@@ -98,7 +98,8 @@ impl Progress {
 impl Observer for Progress {
     fn centred(&mut self, r: &CentreReport) {
         let show = |e: &Option<handtree_data::CentreErrorStats>| {
-            e.map(|e| format!("{:.1} mm median, {:.1} mm p90", e.median_mm, e.p90_mm)).unwrap_or_else(|| "-".into())
+            e.map(|e| format!("{:.1} mm median, {:.1} mm p90", e.median_mm, e.p90_mm))
+                .unwrap_or_else(|| "-".into())
         };
         self.bar.println(format!(
             "centres ({:.0} s): depth estimate {}; test-time centre{} {} (calibration frames)",
