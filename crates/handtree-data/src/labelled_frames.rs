@@ -10,6 +10,7 @@ use std::path::PathBuf;
 use handtree_core::{CameraIntrinsics, DepthImage, JointMap, Joints};
 
 use crate::error::DataError;
+use crate::frames::FrameSource as _;
 use crate::nyu::NyuDir;
 use crate::png_depth::{DepthPng, PngScratch, decode_depth_png};
 use crate::sample::{SampleError, canonical_joints};
@@ -126,7 +127,6 @@ struct NyuReader<'a> {
 
 impl FrameReader for NyuReader<'_> {
     fn read(&mut self, index: u64) -> Result<LabelledFrame<'_>, SourceError> {
-        use crate::frames::FrameSource as _;
         let i = (index % self.dir.len().max(1) as u64) as usize;
         let path: PathBuf = self.dir.depth_path(i);
         let bytes = crate::error::read_file(&path)?;
@@ -139,19 +139,15 @@ impl FrameReader for NyuReader<'_> {
 
 impl LabelledFrames for NyuFrames {
     fn len(&self) -> Option<usize> {
-        use crate::frames::FrameSource as _;
         Some(self.dir.len())
     }
     fn camera(&self) -> CameraIntrinsics {
-        use crate::frames::FrameSource as _;
         self.dir.camera()
     }
     fn frame_name(&self, index: u64) -> String {
-        use crate::frames::FrameSource as _;
         self.dir.depth_path((index % self.dir.len().max(1) as u64) as usize).display().to_string()
     }
     fn reader(&self) -> Box<dyn FrameReader + '_> {
-        use crate::frames::FrameSource as _;
         Box::new(NyuReader {
             dir: &self.dir,
             layout: self.dir.layout(),

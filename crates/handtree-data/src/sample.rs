@@ -156,27 +156,14 @@ pub struct Sample {
 }
 
 impl Sample {
-    /// An empty sample of crop size `spec`, to be filled by [`Sample::fill_from_frame`].
+    /// An empty sample of crop size `spec`, to be filled by [`Sample::fill_from_frame`] or [`Sample::fill_at`].
     pub fn blank(spec: CropSpec) -> Self {
         let t = CropTransform::new(CameraIntrinsics::NYU, [0.0, 0.0, 500.0], spec).expect("a valid centre");
         Self { crop: Crop::new(&DepthImage::zeros(1, 1), t), joints: [[0.0; 3]; JOINT_COUNT] }
     }
 
-    /// Sample `index` of a frame: the centre from `centre`, the crop `spec` around it.
-    pub fn from_frame(
-        index: u64,
-        depth: &DepthImage,
-        camera: &CameraIntrinsics,
-        joints: &Joints,
-        centre: &CentreSource,
-        spec: CropSpec,
-    ) -> Result<Self, SampleError> {
-        let mut s = Self::blank(spec);
-        s.fill_from_frame(index, depth, camera, joints, centre, spec)?;
-        Ok(s)
-    }
-
-    /// As [`Sample::from_frame`], into this sample's buffers (no allocation once sized).
+    /// Sample `index` of a frame, into this sample's buffers (no allocation once sized): the
+    /// centre from `centre`, the crop `spec` around it.
     pub fn fill_from_frame(
         &mut self,
         index: u64,

@@ -58,6 +58,16 @@ impl BatchData {
     }
 }
 
+/// Writes the network input of `crop` into `out` (`S * S` values): its depth relative to the
+/// centre divided by half its cube (mm / mm), cone background included. The one normalisation
+/// of every network that reads crops (the pose network, the centre network).
+pub fn network_input(crop: &Crop, out: &mut [f32]) {
+    let half = (crop.transform().spec().cube_mm / 2.0) as f32;
+    for (o, &d) in out.iter_mut().zip(crop.depth()) {
+        *o = d / half;
+    }
+}
+
 /// Per-worker scratch of [`write_sample`], so that filling a batch allocates nothing.
 #[derive(Debug, Default)]
 pub struct SampleScratch {
@@ -77,10 +87,7 @@ pub fn write_sample(
     let s = batch.input_size;
     assert_eq!(crop.size(), s, "crop size must match the batch");
     let s2 = s * s;
-    let half = batch.half_cube;
-    for (o, &d) in batch.input[b * s2..(b + 1) * s2].iter_mut().zip(crop.depth()) {
-        *o = d / half;
-    }
+    network_input(crop, &mut batch.input[b * s2..(b + 1) * s2]);
     surface_normals(crop, &mut scratch.normals);
     let t = crop.transform();
     let bg_px = t.mm_per_pixel(0.0) as f32;

@@ -11,6 +11,7 @@
 
 use std::path::Path;
 
+use crate::batch::network_input;
 use handtree_core::{CameraIntrinsics, Crop, CropSpec, CropTransform, DepthImage, Rng};
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig as _};
@@ -154,12 +155,13 @@ impl CentreNet {
         let half = spec.cube_mm / 2.0;
         let s = spec.size;
         let mut input = vec![0.0f32; frames.len() * s * s];
-        let mut crop: Option<Crop> = None;
+        let mut crop = handtree_data::Sample::blank(spec).crop;
         for (k, (depth, coarse)) in frames.iter().enumerate() {
-            let t = CropTransform::new(*camera, *coarse, spec).expect("an estimated centre has depth");
-            let c = crop.get_or_insert_with(|| Crop::new(depth, t));
-            c.fill(depth, t);
-            normalise_into(c, half as f32, &mut input[k * s * s..(k + 1) * s * s]);
+            crop.fill(
+                depth,
+                CropTransform::new(*camera, *coarse, spec).expect("an estimated centre has depth"),
+            );
+            network_input(&crop, &mut input[k * s * s..(k + 1) * s * s]);
         }
         let x = Tensor::from_slice(&input).view([frames.len() as i64, 1, s as i64, s as i64]);
         let off = tch::no_grad(|| self.forward(&x.to_device(self.vs.device())))
@@ -244,14 +246,6 @@ impl CentreNet {
     }
 }
 
-/// Writes `crop`'s depth / `half` (mm / half cube) into `out`: the network input of one crop,
-/// the same normalisation as the pose network's.
-pub fn normalise_into(crop: &Crop, half: f32, out: &mut [f32]) {
-    for (o, &d) in out.iter_mut().zip(crop.depth()) {
-        *o = d / half;
-    }
-}
-
 /// Coarse crops and their target offsets, in memory.
 #[derive(Debug, Clone, Default)]
 pub struct CentreTrainingSet {
@@ -278,7 +272,7 @@ impl CentreTrainingSet {
         let s2 = crop.size() * crop.size();
         let start = self.inputs.len();
         self.inputs.resize(start + s2, 0.0);
-        normalise_into(crop, half as f32, &mut self.inputs[start..]);
+        network_input(crop, &mut self.inputs[start..]);
         self.targets.push(std::array::from_fn(|k| ((palm[k] - coarse[k]) / half) as f32));
     }
 }

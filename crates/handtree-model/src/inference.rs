@@ -48,11 +48,6 @@ impl Predictor {
         self.model.config.model.crop_spec()
     }
 
-    /// The run's test-time centres (depth-only, refined by its centre network).
-    pub fn localiser(&self) -> Localiser<'_> {
-        self.model.localiser()
-    }
-
     /// Predicts frames `first ..` (`depths`, seen by `camera`) with centres from `localiser`.
     /// On failure, the position of the first frame without a centre and why; nothing is
     /// predicted then.

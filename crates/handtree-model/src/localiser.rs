@@ -5,7 +5,7 @@
 
 use std::sync::Arc;
 
-use handtree_core::{CameraIntrinsics, CentreParams, DepthImage, Joints, estimate_centre};
+use handtree_core::{CameraIntrinsics, CentreParams, DepthImage, Joints};
 use handtree_data::{CentreSource, CentreStrategy, SampleError};
 use rayon::prelude::*;
 
@@ -15,7 +15,6 @@ use crate::centre_net::CentreNet;
 #[derive(Debug, Clone)]
 pub struct Localiser<'a> {
     strategy: CentreStrategy,
-    params: CentreParams,
     net: Option<&'a CentreNet>,
     given: Option<Arc<Vec<Option<[f64; 3]>>>>,
 }
@@ -23,27 +22,17 @@ pub struct Localiser<'a> {
 impl<'a> Localiser<'a> {
     /// From the depth alone: the estimate, refined by `net` where the run has one.
     pub fn depth(net: Option<&'a CentreNet>) -> Self {
-        Self { strategy: CentreStrategy::Depth, params: CentreParams::default(), net, given: None }
+        Self { strategy: CentreStrategy::Depth, net, given: None }
     }
 
     /// From a centres file (camera mm per frame, in frame order; `None`: no centre for it).
     pub fn file(centres: Vec<Option<[f64; 3]>>) -> Self {
-        Self {
-            strategy: CentreStrategy::File,
-            params: CentreParams::default(),
-            net: None,
-            given: Some(Arc::new(centres)),
-        }
+        Self { strategy: CentreStrategy::File, net: None, given: Some(Arc::new(centres)) }
     }
 
     /// The labels' palm centre: a diagnostic.
     pub fn ground_truth() -> Self {
-        Self {
-            strategy: CentreStrategy::GroundTruth,
-            params: CentreParams::default(),
-            net: None,
-            given: None,
-        }
+        Self { strategy: CentreStrategy::GroundTruth, net: None, given: None }
     }
 
     /// The strategy.
@@ -68,7 +57,7 @@ impl<'a> Localiser<'a> {
         let source = match self.strategy {
             CentreStrategy::GroundTruth => CentreSource::GroundTruth,
             CentreStrategy::File => CentreSource::Given(self.given.clone().unwrap_or_default()),
-            CentreStrategy::Depth => CentreSource::Estimated(self.params),
+            CentreStrategy::Depth => CentreSource::Estimated(CentreParams::default()),
         };
         // Estimating is per frame and independent: in parallel.
         let coarse: Vec<_> = frames
@@ -98,17 +87,12 @@ impl<'a> Localiser<'a> {
     ) -> Result<[f64; 3], SampleError> {
         self.centres(index, &[(depth, joints)], camera).map(|c| c[0]).map_err(|(_, e)| e)
     }
-
-    /// The unrefined nearest-blob estimate of a frame (to measure what refinement gains).
-    pub fn estimate(&self, depth: &DepthImage, camera: &CameraIntrinsics) -> Result<[f64; 3], SampleError> {
-        Ok(estimate_centre(depth, camera, &self.params)?)
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use handtree_core::palm_centre;
+    use handtree_core::{estimate_centre, palm_centre};
     use handtree_data::{LabelledFrames, SynthConfig, SynthFrames};
 
     /// On synthetic frames: `depth` without a network is the estimate, `ground-truth` the palm
@@ -123,7 +107,7 @@ mod tests {
         let depth_only = Localiser::depth(None);
         assert!(!depth_only.refines());
         let c = depth_only.centre(0, &depth, &joints, &cam).unwrap();
-        assert_eq!(c, depth_only.estimate(&depth, &cam).unwrap());
+        assert_eq!(c, estimate_centre(&depth, &cam, &CentreParams::default()).unwrap());
         assert_eq!(Localiser::ground_truth().centre(0, &depth, &joints, &cam).unwrap(), palm_centre(&joints));
         let file = Localiser::file(vec![Some([1.0, 2.0, 600.0]), None]);
         assert_eq!(file.centre(0, &depth, &joints, &cam).unwrap(), [1.0, 2.0, 600.0]);

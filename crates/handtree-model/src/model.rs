@@ -6,6 +6,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use handtree_core::{Crop, JOINT_COUNT, Joints, PalmTemplate};
+use handtree_data::CentreStrategy;
 use handtree_eval::JointErrors;
 use tch::{Device, Kind, Tensor, nn};
 
@@ -120,6 +121,22 @@ impl Model {
         Localiser::depth(self.centre.as_ref())
     }
 
+    /// The centres `strategy` names for this run: its own test-time centres (`depth`), the
+    /// `given` centres of a file (`file`), or the labels' (`ground-truth`, a diagnostic).
+    pub fn localiser_for(
+        &self,
+        strategy: CentreStrategy,
+        given: Option<Vec<Option<[f64; 3]>>>,
+    ) -> Result<Localiser<'_>, TrainError> {
+        Ok(match strategy {
+            CentreStrategy::Depth => self.localiser(),
+            CentreStrategy::File => Localiser::file(
+                given.ok_or_else(|| TrainError::Run("centres from a file need the file's centres".into()))?,
+            ),
+            CentreStrategy::GroundTruth => Localiser::ground_truth(),
+        })
+    }
+
     /// Predicted poses `[B, 21, 3]` (mm relative to the centre) and the loss, without gradients.
     pub fn evaluate(&self, batch: &BatchTensors) -> (Tensor, LossValues) {
         tch::no_grad(|| {
@@ -135,11 +152,11 @@ impl Model {
             return Vec::new();
         }
         let spec = self.config.model.crop_spec();
-        let (s, half) = (spec.size, (spec.cube_mm / 2.0) as f32);
+        let s = spec.size;
         let mut input = vec![0.0f32; crops.len() * s * s];
         for (k, c) in crops.iter().enumerate() {
-            assert_eq!(c.size(), s, "crop size must be the model's");
-            crate::centre_net::normalise_into(c, half, &mut input[k * s * s..(k + 1) * s * s]);
+            assert_eq!(c.transform().spec(), spec, "crops must be cut as the model's");
+            crate::batch::network_input(c, &mut input[k * s * s..(k + 1) * s * s]);
         }
         let x = Tensor::from_slice(&input).view([crops.len() as i64, 1, s as i64, s as i64]);
         let pose = tch::no_grad(|| {

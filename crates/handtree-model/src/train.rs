@@ -24,6 +24,7 @@ use crate::centre_training::train_centre_net;
 use crate::config::RunConfig;
 use crate::error::{TrainError, run_err};
 use crate::held_out::HeldOut;
+use crate::localiser::Localiser;
 use crate::loss::{LossValues, loss};
 use crate::model::{Model, read_template, step_seed};
 use crate::optimizer::Sgd;
@@ -92,11 +93,11 @@ fn template_from(frames: &dyn LabelledFrames, n: usize) -> Result<PalmTemplate, 
     Ok(PalmTemplate::mean_of(&palms))
 }
 
-/// The held-out set of a run on its own test-time centres (what the training log and
-/// `eval --model` score), the first `n` frames.
-pub fn held_out(model: &Model, n: usize) -> Result<HeldOut, TrainError> {
+/// The first `n` held-out frames of a run, centred by `localiser` (`model.localiser()`: the
+/// run's own test-time centres, what the training log and `eval --model` score).
+pub fn held_out(model: &Model, n: usize, localiser: &Localiser<'_>) -> Result<HeldOut, TrainError> {
     let frames = RunFrames::open(&model.config)?;
-    HeldOut::build(&*frames.held_out, n, &model.localiser(), &batch_spec(&model.config, model.template))
+    HeldOut::build(&*frames.held_out, n, localiser, &batch_spec(&model.config, model.template))
 }
 
 /// The first `n` training frames, centred on their labels, unaugmented (how well a run fits
@@ -104,7 +105,7 @@ pub fn held_out(model: &Model, n: usize) -> Result<HeldOut, TrainError> {
 pub fn training_samples(model: &Model, n: usize) -> Result<HeldOut, TrainError> {
     let frames = RunFrames::open(&model.config)?;
     let spec = batch_spec(&model.config, model.template);
-    HeldOut::build(&*frames.train, n, &crate::localiser::Localiser::ground_truth(), &spec)
+    HeldOut::build(&*frames.train, n, &Localiser::ground_truth(), &spec)
 }
 
 /// Appends one JSON line to the metrics log.
@@ -186,12 +187,11 @@ pub fn train(
         tch::set_num_threads(config.train.threads as i32);
     }
     std::fs::create_dir_all(dir).map_err(|e| run_err(dir, e))?;
-    let (mut config, template) = if resume {
+    let mut config = if resume {
         let text = std::fs::read_to_string(run.config())
             .map_err(|e| run_err(&run.config(), format!("cannot resume: {e}")))?;
-        let saved = RunConfig::from_toml(&text, &run.config().display().to_string())
-            .map_err(|e| TrainError::Run(e.to_string()))?;
-        (saved, read_template(&run.template())?)
+        RunConfig::from_toml(&text, &run.config().display().to_string())
+            .map_err(|e| TrainError::Run(e.to_string()))?
     } else {
         if run.checkpoint().exists() {
             return Err(run_err(
@@ -199,15 +199,19 @@ pub fn train(
                 "already holds a run; pass --resume to continue it or choose another folder",
             ));
         }
-        let frames = RunFrames::open(config)?;
+        config.clone()
+    };
+    let frames = RunFrames::open(&config)?;
+    let template = if resume {
+        read_template(&run.template())?
+    } else {
         let template = template_from(&*frames.train, 256)?;
         write_atomic(&run.config(), config.to_toml().as_bytes()).map_err(|e| run_err(&run.config(), e))?;
         let t = serde_json::to_string_pretty(&template).expect("JSON");
         write_atomic(&run.template(), t.as_bytes()).map_err(|e| run_err(&run.template(), e))?;
         let _ = std::fs::remove_file(run.metrics());
-        (config.clone(), template)
+        template
     };
-    let frames = RunFrames::open(&config)?;
 
     // Stage 1: the centre network, and the centre error the pose network will meet.
     let (centre_net, mut centre_report, centre_seconds) =

@@ -4,12 +4,22 @@
 
 mod common;
 
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::{handtree, ok, stderr};
 
 const STEPS: &str = "400";
+
+/// `handtree predict --model RUN --out OUT [options] --input FRAMES...`.
+fn predict(run: &Path, out: &Path, options: &[&str], frames: &[&str]) -> std::process::Output {
+    let mut args = vec!["predict", "--model", run.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    args.extend(options);
+    args.push("--input");
+    args.extend(frames);
+    handtree(&args)
+}
 
 #[test]
 fn kill_minus_9_then_resume_ends_with_the_uninterrupted_weights() {
@@ -130,25 +140,15 @@ fn a_trained_run_predicts_and_is_scored() {
     let frames: Vec<String> =
         (1..=3).map(|i| synth.join(format!("test/depth_1_{i:07}.png")).display().to_string()).collect();
     let out = dir.path().join("pred");
-    let mut args =
-        vec!["predict", "--model", run.to_str().unwrap(), "--out", out.to_str().unwrap(), "--input"];
-    args.extend(frames.iter().map(String::as_str));
-    ok(&handtree(&args));
+    let frames: Vec<&str> = frames.iter().map(String::as_str).collect();
+    ok(&predict(&run, &out, &[], &frames));
     let text = std::fs::read_to_string(out.join("predictions_uvd.txt")).unwrap();
     assert_eq!(text.lines().count(), 3);
     assert!(text.lines().all(|l| l.split_whitespace().count() == 63));
     assert!(out.join("depth_1_0000002_overlay.png").is_file());
     // A missing frame is an error naming it, and nothing is written.
     let out2 = dir.path().join("pred2");
-    let o = handtree(&[
-        "predict",
-        "--model",
-        run.to_str().unwrap(),
-        "--out",
-        out2.to_str().unwrap(),
-        "--input",
-        "/nonexistent.png",
-    ]);
+    let o = predict(&run, &out2, &[], &["/nonexistent.png"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent.png"));
     assert!(!out2.exists());
@@ -284,10 +284,8 @@ fn predict_on_held_out_frames_and_eval_model_agree() {
     let frames: Vec<String> =
         (0..n).map(|i| synth.join(format!("test/depth_1_{:07}.png", i + 1)).display().to_string()).collect();
     let pred = dir.path().join("pred");
-    let mut args =
-        vec!["predict", "--model", run.to_str().unwrap(), "--out", pred.to_str().unwrap(), "--input"];
-    args.extend(frames.iter().map(String::as_str));
-    let o = handtree(&args);
+    let frames: Vec<&str> = frames.iter().map(String::as_str).collect();
+    let o = predict(&run, &pred, &[], &frames);
     ok(&o);
     assert!(String::from_utf8_lossy(&o.stdout).contains("centres: depth, refined"));
     let e = dir.path().join("e");
@@ -329,20 +327,18 @@ fn predict_on_held_out_frames_and_eval_model_agree() {
     let short = dir.path().join("short.txt");
     std::fs::write(&short, "320 240 700\n").unwrap();
     let p2 = dir.path().join("p2");
-    let mut args = vec!["predict", "--model", run.to_str().unwrap(), "--out", p2.to_str().unwrap()];
-    args.extend(["--centres", short.to_str().unwrap(), "--input", &frames[0], &frames[1]]);
-    let o = handtree(&args);
+    let with_centres = || predict(&run, &p2, &["--centres", short.to_str().unwrap()], &frames[..2]);
+    let o = with_centres();
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("short.txt: 1 centres for 2 frames"), "{}", stderr(&o));
     std::fs::write(&short, "320 240 700\n320 NaN 700\n").unwrap();
-    let o = handtree(&args);
+    let o = with_centres();
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("short.txt:2"), "{}", stderr(&o));
     assert!(!p2.exists());
-    // Given centres are used: the same frames through a centres file of the refined centres'
-    // neighbourhood still predict.
+    // A complete centres file is accepted.
     std::fs::write(&short, "320 240 700\n320 240 700\n").unwrap();
-    ok(&handtree(&args));
+    ok(&with_centres());
 
     // A run folder from before the centre network still loads: depth-only centres, said once.
     std::fs::remove_file(run.join("centre.safetensors")).unwrap();
@@ -361,15 +357,7 @@ fn a_frame_without_a_hand_is_refused_by_name() {
     // An NYU frame with no reading anywhere.
     handtree_data::nyu::write_depth(&empty, &handtree_core::DepthImage::zeros(640, 480)).unwrap();
     let out = dir.path().join("p");
-    let o = handtree(&[
-        "predict",
-        "--model",
-        run.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--input",
-        empty.to_str().unwrap(),
-    ]);
+    let o = predict(&run, &out, &[], &[empty.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("empty.png") && stderr(&o).contains("hand centre"), "{}", stderr(&o));
     assert!(!out.exists());

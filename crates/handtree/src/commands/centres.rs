@@ -26,6 +26,13 @@ pub struct CentreArgs {
     pub centres_format: String,
 }
 
+impl CentreArgs {
+    /// The run's own depth-only centres (what `--centre` defaults to).
+    pub fn depth() -> Self {
+        Self { centre: CentreStrategy::Depth, centres: None, centres_format: "uvd".into() }
+    }
+}
+
 fn parse_strategy(s: &str) -> Result<CentreStrategy, String> {
     s.parse()
 }

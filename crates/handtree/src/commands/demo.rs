@@ -5,10 +5,11 @@ use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use clap::Args;
-use handtree_data::{CentreStrategy, SynthConfig};
+use handtree_data::SynthConfig;
 use handtree_model::RunConfig;
 use handtree_model::train::train;
 
+use crate::commands::centres::CentreArgs;
 use crate::commands::device::DeviceArg;
 use crate::commands::run_report::write_run_report;
 use crate::commands::synth::write_contact_sheet;
@@ -69,7 +70,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let mut progress = Progress::new();
     let summary = train(&args.out, &config, false, device, &mut progress)?;
     println!("    {} steps at {:.0} images/s", summary.steps, summary.images_per_second);
-    let report = write_run_report(&args.out, device, args.frames, CentreStrategy::Depth, None)?;
+    let report = write_run_report(&args.out, device, args.frames, &CentreArgs::depth())?;
     println!(
         "3/3 held-out synthetic test set ({} frames), centres from the depth as a user has them:",
         args.frames

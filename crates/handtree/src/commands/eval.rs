@@ -48,14 +48,12 @@ pub struct EvalArgs {
 /// Runs `handtree eval`.
 pub fn run(args: EvalArgs) -> Result<()> {
     if let Some(run) = &args.model {
-        let model_dataset = Dataset::Synth;
-        let c = args.centres.resolve(&model_dataset.camera(), Some(args.frames))?;
-        let report = write_run_report(run, args.device.device()?, args.frames, c.strategy, c.given)?;
+        let report = write_run_report(run, args.device.device()?, args.frames, &args.centres)?;
         print!("{}", report.evaluation.table());
         if let Some(e) = report.centre_error {
             println!(
                 "centres ({}): {:.1} mm median, {:.1} mm p90 from the labels' palm centres",
-                c.strategy, e.median_mm, e.p90_mm
+                report.strategy, e.median_mm, e.p90_mm
             );
         }
         println!("wrote {}", report.dir.display());

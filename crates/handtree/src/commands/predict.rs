@@ -10,7 +10,6 @@ use handtree_data::{CentreStrategy, read_depth};
 use handtree_eval::PoseTable;
 use handtree_eval::overlay::{crop_with_skeleton, png_bytes};
 use handtree_model::inference::Predictor;
-use handtree_model::localiser::Localiser;
 
 use crate::commands::centres::CentreArgs;
 use crate::commands::device::DeviceArg;
@@ -47,13 +46,10 @@ pub fn run(args: PredictArgs) -> Result<()> {
     let camera = args.dataset.camera();
     let centres = args.centres.resolve(&camera, Some(args.input.len()))?;
     let predictor = Predictor::load(&args.model, args.device.device()?)?;
-    let localiser = match centres.strategy {
-        CentreStrategy::Depth => predictor.localiser(),
-        CentreStrategy::File => Localiser::file(centres.given.expect("resolved with the file")),
-        CentreStrategy::GroundTruth => {
-            bail!("predict reads no labels: --centre ground-truth is for eval --model")
-        }
-    };
+    if centres.strategy == CentreStrategy::GroundTruth {
+        bail!("predict reads no labels: --centre ground-truth is for eval --model");
+    }
+    let localiser = predictor.model().localiser_for(centres.strategy, centres.given)?;
     // Predict everything first, so that bad input stops before anything is written.
     let mut predictions = Vec::with_capacity(args.input.len());
     for (c, paths) in args.input.chunks(CHUNK).enumerate() {

@@ -14,12 +14,12 @@ use handtree_eval::overlay::{
 use handtree_eval::plot::line_chart;
 use handtree_eval::{Evaluation, MethodScore, PoseTable, default_thresholds};
 use handtree_model::Device;
-use handtree_model::held_out::HeldOut;
-use handtree_model::localiser::Localiser;
 use handtree_model::model::Model;
 use handtree_model::run_dir::RunDir;
 use handtree_model::sources::RunFrames;
-use handtree_model::train::batch_spec;
+use handtree_model::train::held_out;
+
+use crate::commands::centres::{CentreArgs, Centres};
 
 /// What the report found.
 pub struct RunReport {
@@ -29,6 +29,8 @@ pub struct RunReport {
     pub dir: PathBuf,
     /// How far the centres used lie from the labels' palm centres.
     pub centre_error: Option<CentreErrorStats>,
+    /// How the centres were found.
+    pub strategy: CentreStrategy,
 }
 
 /// The report folder of a run scored with `strategy`: `report/` on the user's path,
@@ -40,15 +42,14 @@ pub fn report_dir(run_dir: &Path, strategy: CentreStrategy) -> PathBuf {
     }
 }
 
-/// Scores the run in `run_dir` on `frames` held-out frames, centred as `strategy` says (the
-/// run's own test-time centres for `depth`; a centres file's, one line per held-out frame, for
-/// `file`), and writes the report folder ([`report_dir`]).
+/// Scores the run in `run_dir` on `frames` held-out frames, centred as `centres` says (the
+/// run's own test-time centres for `depth`; a centres file's, one line per held-out frame and in
+/// the held-out frames' camera, for `file`), and writes the report folder ([`report_dir`]).
 pub fn write_run_report(
     run_dir: &Path,
     device: Device,
     frames: usize,
-    strategy: CentreStrategy,
-    centres_file: Option<Vec<Option<[f64; 3]>>>,
+    centres: &CentreArgs,
 ) -> Result<RunReport> {
     if frames == 0 {
         anyhow::bail!("--frames must be at least 1 (held-out frames to score)");
@@ -56,14 +57,10 @@ pub fn write_run_report(
     let run = RunDir::new(run_dir);
     let model =
         Model::load(&run, device).with_context(|| format!("{}: cannot load the run", run_dir.display()))?;
-    let localiser = match strategy {
-        CentreStrategy::Depth => model.localiser(),
-        CentreStrategy::File => Localiser::file(centres_file.context("--centre file needs --centres FILE")?),
-        CentreStrategy::GroundTruth => Localiser::ground_truth(),
-    };
-    let sources = RunFrames::open(&model.config)?;
-    let val =
-        HeldOut::build(&*sources.held_out, frames, &localiser, &batch_spec(&model.config, model.template))?;
+    let camera = RunFrames::open(&model.config)?.held_out.camera();
+    let Centres { strategy, given } = centres.resolve(&camera, Some(frames))?;
+    let localiser = model.localiser_for(strategy, given)?;
+    let val = held_out(&model, frames, &localiser)?;
     let scores = model.score(&val);
     let dataset = Dataset::Synth;
     let name = format!("{}{}", model.config.name, strategy.diagnostic_label());
@@ -74,7 +71,6 @@ pub fn write_run_report(
     evaluation.write_report(&dir)?;
 
     // Predictions and ground truth in the field's format (uvd through the frames' camera).
-    let camera = sources.held_out.camera();
     let uvd = |joints: &[[[f64; 3]; JOINT_COUNT]]| -> Vec<[f64; 3]> {
         joints.iter().flatten().map(|&p| camera.xyz_to_uvd(p)).collect()
     };
@@ -138,5 +134,5 @@ pub fn write_run_report(
         }))?;
         write_atomic(&dir.join("centres.json"), text.as_bytes())?;
     }
-    Ok(RunReport { evaluation, dir, centre_error })
+    Ok(RunReport { evaluation, dir, centre_error, strategy })
 }
