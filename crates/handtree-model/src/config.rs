@@ -255,28 +255,149 @@ fn paper_tree(root: &[i64], level1: &[i64], leaf: &[i64]) -> Vec<TreeNode> {
     t
 }
 
-/// The preset names.
-pub const PRESETS: [&str; 3] = ["paper", "cpu", "tiny"];
+/// The presets a run starts from. One list: [`Preset::ALL`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Preset {
+    /// The paper's network: S = 192, FC 1024, its optimiser (a GPU job).
+    Paper,
+    /// Small enough to train in minutes on 2 cores: S = 96.
+    Cpu,
+    /// A minimal network for tests and smoke runs: seconds, one thread.
+    Tiny,
+}
 
-/// The variant names: the paper's ablation methods and baselines; the one list
-/// [`RunConfig::with_variant`] accepts (a test checks every name of it).
-pub const VARIANTS: [&str; 10] = [
-    "full",
-    "m1_local",
-    "m2_palm",
-    "m3_constraint",
-    "m4_fusion",
-    "m5_aug",
-    "m6_aug",
-    "m7_palm",
-    "single_channel",
-    "fc_branching",
-];
+impl Preset {
+    /// Every preset.
+    pub const ALL: [Preset; 3] = [Preset::Paper, Preset::Cpu, Preset::Tiny];
+
+    /// The name on the command line and in a run's `name`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::Cpu => "cpu",
+            Preset::Tiny => "tiny",
+        }
+    }
+}
+
+/// The paper's ablation methods (section "Ablation study") and baselines, as variants of a
+/// preset. One list: [`Variant::ALL`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Variant {
+    /// The full model, 4:3+viewpoint+fusion.
+    Full,
+    /// 1:local: finger branches with their own joints only.
+    M1Local,
+    /// 2:1+palm: local poses include the palm joints.
+    M2Palm,
+    /// 3:2+constraint: L_app and L_dyn added.
+    M3Constraint,
+    /// 4:3+viewpoint+fusion (= full).
+    M4Fusion,
+    /// 5:4+aug: non-rigid augmentation, in-plane rotation +-30 deg.
+    M5Aug,
+    /// 6:4+aug: rotation +-90 deg.
+    M6Aug,
+    /// 7:6+palm: the final pose's palm joints from the viewpoint quaternion.
+    M7Palm,
+    /// Baseline: one chain of convs with the tree's conv parameters.
+    SingleChannel,
+    /// Baseline: one conv trunk, branches only in the FC layers.
+    FcBranching,
+}
+
+impl Variant {
+    /// Every variant.
+    pub const ALL: [Variant; 10] = [
+        Variant::Full,
+        Variant::M1Local,
+        Variant::M2Palm,
+        Variant::M3Constraint,
+        Variant::M4Fusion,
+        Variant::M5Aug,
+        Variant::M6Aug,
+        Variant::M7Palm,
+        Variant::SingleChannel,
+        Variant::FcBranching,
+    ];
+
+    /// The name on the command line, in run names and folder names.
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::Full => "full",
+            Variant::M1Local => "m1_local",
+            Variant::M2Palm => "m2_palm",
+            Variant::M3Constraint => "m3_constraint",
+            Variant::M4Fusion => "m4_fusion",
+            Variant::M5Aug => "m5_aug",
+            Variant::M6Aug => "m6_aug",
+            Variant::M7Palm => "m7_palm",
+            Variant::SingleChannel => "single_channel",
+            Variant::FcBranching => "fc_branching",
+        }
+    }
+
+    /// The label of the paper's ablation table.
+    pub fn label(self) -> &'static str {
+        match self {
+            Variant::Full => "full",
+            Variant::M1Local => "1:local",
+            Variant::M2Palm => "2:1+palm",
+            Variant::M3Constraint => "3:2+constraint",
+            Variant::M4Fusion => "4:3+viewpoint+fusion",
+            Variant::M5Aug => "5:4+aug (±30°)",
+            Variant::M6Aug => "6:4+aug (±90°)",
+            Variant::M7Palm => "7:6+palm",
+            Variant::SingleChannel => "single-channel",
+            Variant::FcBranching => "FC-branching",
+        }
+    }
+}
+
+/// Parses `s` as one of `all` by `name`, or names the known ones.
+fn parse_named<T: Copy>(
+    s: &str,
+    all: &[T],
+    name: fn(T) -> &'static str,
+    kind: &'static str,
+) -> Result<T, ConfigError> {
+    all.iter().copied().find(|&x| name(x) == s).ok_or_else(|| ConfigError::Unknown {
+        kind,
+        name: s.into(),
+        known: all.iter().map(|&x| name(x)).collect::<Vec<_>>().join(", "),
+    })
+}
+
+impl std::fmt::Display for Preset {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::fmt::Display for Variant {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Preset {
+    type Err = ConfigError;
+    fn from_str(s: &str) -> Result<Self, ConfigError> {
+        parse_named(s, &Preset::ALL, Preset::name, "preset")
+    }
+}
+
+impl std::str::FromStr for Variant {
+    type Err = ConfigError;
+    fn from_str(s: &str) -> Result<Self, ConfigError> {
+        parse_named(s, &Variant::ALL, Variant::name, "variant")
+    }
+}
 
 impl RunConfig {
     /// A preset: `paper` (S = 192, FC 1024, the paper's optimiser) or `cpu` (small enough to
     /// train in minutes on 2 cores), with the full model (4:3+viewpoint+fusion).
-    pub fn preset(name: &str) -> Result<Self, ConfigError> {
+    pub fn preset(preset: Preset) -> Self {
         let loss = LossConfig {
             local: 4.0,
             global: 4.0,
@@ -286,8 +407,8 @@ impl RunConfig {
             dynamics_params: DynamicsParams::default(),
         };
         let data = DataConfig::Synth { synth: SynthConfig::default(), repeat: 0 };
-        match name {
-            "paper" => Ok(RunConfig {
+        match preset {
+            Preset::Paper => RunConfig {
                 name: "paper/full".into(),
                 model: ModelConfig {
                     architecture: Architecture::Tree,
@@ -327,8 +448,8 @@ impl RunConfig {
                 data,
                 augment: AugmentConfig::default(),
                 centre: CentreConfig::default(),
-            }),
-            "cpu" => Ok(RunConfig {
+            },
+            Preset::Cpu => RunConfig {
                 name: "cpu/full".into(),
                 model: ModelConfig {
                     architecture: Architecture::Tree,
@@ -368,10 +489,10 @@ impl RunConfig {
                 data,
                 augment: AugmentConfig::default(),
                 centre: CentreConfig::default(),
-            }),
-            "tiny" => {
+            },
+            Preset::Tiny => {
                 // A minimal network for tests and smoke runs: seconds, one thread, deterministic.
-                let mut c = Self::preset("cpu")?;
+                let mut c = Self::preset(Preset::Cpu);
                 c.name = "tiny/full".into();
                 let m = &mut c.model;
                 (m.input_size, m.tree, m.feature, m.hidden, m.fusion_hidden, m.dropout) =
@@ -389,9 +510,8 @@ impl RunConfig {
                     k.train_frames,
                     k.calibration_frames,
                 ) = (32, vec![8, 8], 32, 40, 16, 64, 32);
-                Ok(c)
+                c
             }
-            _ => Err(ConfigError::Unknown { kind: "preset", name: name.into(), known: PRESETS.join(", ") }),
         }
     }
 
@@ -399,49 +519,42 @@ impl RunConfig {
     /// 1:local, 2:1+palm, 3:2+constraint, 4:3+viewpoint+fusion (= full), 5:4+aug (non-rigid,
     /// rotation ±30), 6:4+aug (±90), 7:6+palm (palm joints from the quaternion), and the
     /// single-channel and FC-branching baselines.
-    pub fn with_variant(mut self, variant: &str) -> Result<Self, ConfigError> {
+    pub fn with_variant(mut self, variant: Variant) -> Result<Self, ConfigError> {
         let m = &mut self.model;
         let l = &mut self.loss;
         match variant {
-            "full" | "m4_fusion" => {}
-            "m1_local" => {
+            Variant::Full | Variant::M4Fusion => {}
+            Variant::M1Local => {
                 (m.local_palm, m.viewpoint, m.fusion) = (false, false, false);
                 (l.global, l.appearance, l.dynamics, l.viewpoint) = (0.0, 0.0, 0.0, 0.0);
             }
-            "m2_palm" => {
+            Variant::M2Palm => {
                 (m.viewpoint, m.fusion) = (false, false);
                 (l.global, l.appearance, l.dynamics, l.viewpoint) = (0.0, 0.0, 0.0, 0.0);
             }
-            "m3_constraint" => {
+            Variant::M3Constraint => {
                 (m.viewpoint, m.fusion) = (false, false);
                 (l.global, l.viewpoint) = (0.0, 0.0);
             }
-            "m5_aug" => (self.augment.mode, self.augment.rotation_deg) = (AugmentMode::NonRigid, 30.0),
-            "m6_aug" => (self.augment.mode, self.augment.rotation_deg) = (AugmentMode::NonRigid, 90.0),
-            "m7_palm" => {
+            Variant::M5Aug => (self.augment.mode, self.augment.rotation_deg) = (AugmentMode::NonRigid, 30.0),
+            Variant::M6Aug => (self.augment.mode, self.augment.rotation_deg) = (AugmentMode::NonRigid, 90.0),
+            Variant::M7Palm => {
                 m.palm_from_viewpoint = true;
                 (self.augment.mode, self.augment.rotation_deg) = (AugmentMode::NonRigid, 90.0);
             }
-            "single_channel" => {
+            Variant::SingleChannel => {
                 m.architecture = Architecture::SingleChannel;
                 (m.viewpoint, m.fusion) = (false, true);
                 (l.local, l.viewpoint) = (0.0, 0.0);
             }
-            "fc_branching" => {
+            Variant::FcBranching => {
                 m.architecture = Architecture::FcBranching;
                 (m.viewpoint, m.fusion) = (false, false);
                 (l.global, l.viewpoint) = (0.0, 0.0);
             }
-            _ => {
-                return Err(ConfigError::Unknown {
-                    kind: "variant",
-                    name: variant.into(),
-                    known: VARIANTS.join(", "),
-                });
-            }
         }
         let preset = self.name.split('/').next().unwrap_or("").to_string();
-        self.name = format!("{preset}/{variant}");
+        self.name = format!("{preset}/{}", variant.name());
         self.validate()?;
         Ok(self)
     }
@@ -502,21 +615,25 @@ mod tests {
 
     #[test]
     fn presets_and_variants_validate_and_round_trip_through_toml() {
-        for p in PRESETS {
-            for v in VARIANTS {
-                let c = RunConfig::preset(p).unwrap().with_variant(v).unwrap();
+        for p in Preset::ALL {
+            for v in Variant::ALL {
+                let c = RunConfig::preset(p).with_variant(v).unwrap();
                 let back = RunConfig::from_toml(&c.to_toml(), "x.toml").unwrap();
                 assert_eq!(back, c, "{p}/{v}");
+                assert_eq!(c.name, format!("{}/{}", p.name(), v.name()));
+                assert_eq!(p.name().parse::<Preset>().unwrap(), p);
+                assert_eq!(v.name().parse::<Variant>().unwrap(), v);
             }
         }
-        assert!(RunConfig::preset("gpu").is_err());
-        assert!(RunConfig::preset("cpu").unwrap().with_variant("m9").is_err());
+        let e = "gpu".parse::<Preset>().unwrap_err().to_string();
+        assert!(e.contains("paper, cpu, tiny"), "{e}");
+        assert!("m9".parse::<Variant>().is_err());
     }
 
     /// 95 % of the remaining budget at the measured speed; the lr drops keep their fractions.
     #[test]
     fn a_budget_plan_fills_the_time_left_and_scales_the_lr_drops() {
-        let mut t = RunConfig::preset("cpu").unwrap().train;
+        let mut t = RunConfig::preset(Preset::Cpu).train;
         (t.steps, t.lr_steps, t.plan_from_minutes) = (1000, vec![750], true);
         t.plan_steps(25, 200.0, 0.1);
         assert_eq!((t.steps, t.lr_steps.clone(), t.plan_from_minutes), (25 + 1900, vec![1444], false));
@@ -528,7 +645,7 @@ mod tests {
     fn bad_toml_names_the_file() {
         let e = RunConfig::from_toml("name = 3", "run.toml").unwrap_err().to_string();
         assert!(e.starts_with("run.toml:"), "{e}");
-        let mut c = RunConfig::preset("cpu").unwrap();
+        let mut c = RunConfig::preset(Preset::Cpu);
         c.model.dropout = 1.5;
         assert!(RunConfig::from_toml(&c.to_toml(), "r.toml").unwrap_err().to_string().contains("dropout"));
     }

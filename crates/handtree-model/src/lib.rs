@@ -21,7 +21,9 @@ pub mod run_dir;
 pub mod sources;
 pub mod train;
 
-pub use config::{Architecture, DataConfig, LossConfig, ModelConfig, RunConfig, TrainConfig};
+pub use config::{
+    Architecture, DataConfig, LossConfig, ModelConfig, Preset, RunConfig, TrainConfig, Variant,
+};
 pub use cuda::{cuda_available, load_cuda_backend};
 pub use error::TrainError;
 pub use tch::Device;

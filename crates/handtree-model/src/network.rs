@@ -499,13 +499,13 @@ pub const KIND: Kind = Kind::Float;
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::RunConfig;
+    use crate::config::{Preset, RunConfig, Variant};
     use tch::Device;
 
     #[test]
     fn every_variant_builds_and_outputs_the_right_shapes() {
-        for v in crate::config::VARIANTS {
-            let c = RunConfig::preset("cpu").unwrap().with_variant(v).unwrap();
+        for v in Variant::ALL {
+            let c = RunConfig::preset(Preset::Cpu).with_variant(v).unwrap();
             let vs = nn::VarStore::new(Device::Cpu);
             let net = TreeNet::new(&vs.root(), &c.model).unwrap();
             let s = c.model.input_size as i64;
@@ -521,7 +521,7 @@ mod tests {
                     assert_eq!(l.size(), [2, want], "{v} {}", PARTS[slot].name());
                 }
             }
-            if v == "single_channel" {
+            if v == Variant::SingleChannel {
                 assert!(out.local.iter().all(Option::is_none));
             }
         }
@@ -529,22 +529,22 @@ mod tests {
 
     #[test]
     fn single_channel_matches_the_trees_conv_capacity() {
-        let c = RunConfig::preset("cpu").unwrap();
+        let c = RunConfig::preset(Preset::Cpu);
         let tree = TreeLayout::new(&c.model).unwrap().conv_parameters(c.model.feature);
-        let single = RunConfig::preset("cpu").unwrap().with_variant("single_channel").unwrap();
+        let single = RunConfig::preset(Preset::Cpu).with_variant(Variant::SingleChannel).unwrap();
         let chain = TreeLayout::new(&single.model).unwrap().conv_parameters(single.model.feature);
         assert!((chain as f64 / tree as f64 - 1.0).abs() < 0.05, "{chain} vs {tree}");
     }
 
     #[test]
     fn bad_trees_are_explained() {
-        let mut c = RunConfig::preset("cpu").unwrap();
+        let mut c = RunConfig::preset(Preset::Cpu);
         c.model.tree.retain(|n| n.name != "pinky");
         assert!(TreeLayout::new(&c.model).unwrap_err().contains("no leaf serves pinky"));
-        let mut c = RunConfig::preset("cpu").unwrap();
+        let mut c = RunConfig::preset(Preset::Cpu);
         c.model.tree[3].parent = "nowhere".into();
         assert!(TreeLayout::new(&c.model).unwrap_err().contains("does not exist"));
-        let mut c = RunConfig::preset("cpu").unwrap();
+        let mut c = RunConfig::preset(Preset::Cpu);
         c.model.input_size = 16;
         assert!(TreeLayout::new(&c.model).unwrap_err().contains("pooled away"));
     }

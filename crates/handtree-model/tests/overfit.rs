@@ -2,14 +2,14 @@
 //! which shows that the network, the loss and the optimiser fit what they are shown.
 
 use handtree_model::Device;
-use handtree_model::config::{DataConfig, RunConfig};
+use handtree_model::config::{DataConfig, Preset, RunConfig};
 use handtree_model::model::Model;
 use handtree_model::run_dir::RunDir;
 use handtree_model::train::{Silent, train, training_samples};
 
 #[test]
 fn sixty_four_samples_are_memorised_to_under_2_mm() {
-    let mut c = RunConfig::preset("tiny").unwrap();
+    let mut c = RunConfig::preset(Preset::Tiny);
     c.model.hidden = 256;
     c.model.fusion_hidden = 256;
     c.model.feature = 64;

@@ -11,6 +11,7 @@ use clap::Args;
 use handtree_core::{Dataset, Skeleton, write_atomic};
 use handtree_eval::plot::{Series, success_chart};
 use handtree_eval::{Evaluation, MethodScore, default_thresholds, success_rate};
+use handtree_model::config::{Preset, Variant};
 use handtree_model::held_out::HeldOut;
 use handtree_model::model::Model;
 use handtree_model::network::parameter_count;
@@ -20,20 +21,20 @@ use handtree_model::train::{batch_spec, train};
 use handtree_model::{DataConfig, RunConfig};
 
 use crate::commands::device::DeviceArg;
-use crate::commands::train::Progress;
+use crate::commands::train::{Progress, preset_arg};
 
-/// The methods of the paper's ablation that this command trains, with their table labels.
+/// The methods of the paper's ablation that this command trains (labels: [`Variant::label`]).
 /// Method 7 is method 6 with the palm joints taken from the viewpoint: one trained network,
 /// scored both ways (rows 6 and 7).
-pub const METHODS: [(&str, &str); 8] = [
-    ("m1_local", "1:local"),
-    ("m2_palm", "2:1+palm"),
-    ("m3_constraint", "3:2+constraint"),
-    ("m4_fusion", "4:3+viewpoint+fusion"),
-    ("m5_aug", "5:4+aug (±30°)"),
-    ("m7_palm", "7:6+palm"),
-    ("single_channel", "single-channel"),
-    ("fc_branching", "FC-branching"),
+pub const METHODS: [Variant; 8] = [
+    Variant::M1Local,
+    Variant::M2Palm,
+    Variant::M3Constraint,
+    Variant::M4Fusion,
+    Variant::M5Aug,
+    Variant::M7Palm,
+    Variant::SingleChannel,
+    Variant::FcBranching,
 ];
 
 /// Images per second of the `cpu` tree that the budget is planned with (measured by
@@ -53,8 +54,8 @@ fn relative_cost(config: &RunConfig, tree_flops: f64) -> f64 {
 #[derive(Args, Debug)]
 pub struct AblationArgs {
     /// Preset every method starts from.
-    #[arg(long, default_value = "cpu")]
-    preset: String,
+    #[arg(long, default_value = "cpu", value_parser = preset_arg())]
+    preset: Preset,
     /// Total minutes for all methods (training is planned at 200 images/s; 15 % is kept for
     /// the evaluation). Each method gets the same number of steps.
     #[arg(long, default_value_t = 40.0)]
@@ -106,16 +107,17 @@ struct Row {
 /// Runs `handtree ablation`.
 pub fn run(args: AblationArgs) -> Result<()> {
     let device = args.device.device()?;
-    let methods: Vec<(&str, &str)> = if args.methods.is_empty() {
+    let methods: Vec<Variant> = if args.methods.is_empty() {
         METHODS.to_vec()
     } else {
         let mut m = Vec::new();
         for name in &args.methods {
+            let known = || METHODS.map(Variant::name).join(", ");
             let found = METHODS
-                .iter()
-                .find(|(v, _)| v == name)
-                .with_context(|| format!("unknown method {name:?}"))?;
-            m.push(*found);
+                .into_iter()
+                .find(|v| v.name() == name)
+                .with_context(|| format!("unknown method {name:?} (known: {})", known()))?;
+            m.push(found);
         }
         m
     };
@@ -125,10 +127,10 @@ pub fn run(args: AblationArgs) -> Result<()> {
     if args.train_frames == Some(0) || args.steps == Some(0) || args.frames == 0 {
         bail!("--train-frames, --steps and --frames must be at least 1");
     }
-    let base = RunConfig::preset(&args.preset)?;
+    let base = RunConfig::preset(args.preset);
     // Every method's configuration, checked before anything is written.
     let mut configs = Vec::new();
-    for (variant, _) in &methods {
+    for &variant in &methods {
         let mut config = base.clone().with_variant(variant)?;
         if let Some(seed) = args.seed {
             config.train.seed = seed;
@@ -136,7 +138,10 @@ pub fn run(args: AblationArgs) -> Result<()> {
         if let Some(n) = args.train_frames {
             match &mut config.data {
                 DataConfig::Synth { repeat, .. } => *repeat = n,
-                _ => bail!("--train-frames: the preset {} does not train on synthetic data", args.preset),
+                _ => bail!(
+                    "--train-frames: the preset {} does not train on synthetic data",
+                    args.preset.name()
+                ),
             }
         }
         configs.push(config);
@@ -173,12 +178,13 @@ pub fn run(args: AblationArgs) -> Result<()> {
     };
     let mut train_total = 0.0;
     let mut centre_from: Option<RunDir> = None;
-    for (((variant, label), mut config), cost) in methods.iter().zip(configs).zip(&costs) {
+    for ((&variant, mut config), cost) in methods.iter().zip(configs).zip(&costs) {
+        let label = variant.label();
         config.train.steps = steps;
         config.train.lr_steps = vec![steps * 3 / 4];
         // A safety cap for slow machines; the step count stays the plan.
         config.train.minutes = tree_minutes_for_steps * cost * 3.0;
-        let dir = args.out.join(variant);
+        let dir = args.out.join(variant.name());
         let run = RunDir::new(&dir);
         if !run.model().is_file() {
             // Every method of a study trains on the same data with the same seed: the centre
@@ -217,7 +223,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
         let mut model = model;
         let mut ways = vec![(label.to_string(), model.config.model.palm_from_viewpoint)];
         if model.config.model.palm_from_viewpoint {
-            ways.insert(0, ("6:4+aug (±90°)".to_string(), false));
+            ways.insert(0, (Variant::M6Aug.label().to_string(), false));
         }
         for (label, palm_from_viewpoint) in ways {
             model.config.model.palm_from_viewpoint = palm_from_viewpoint;
@@ -226,7 +232,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
             let palm = errors.select(&Skeleton::PALM);
             palm_curves.push((label.clone(), success_rate(palm.frame_max(), &thresholds)));
             rows.push(Row {
-                method: variant.to_string(),
+                method: variant.name().to_string(),
                 label: label.clone(),
                 seed: model.config.train.seed,
                 steps: model.config.train.steps,

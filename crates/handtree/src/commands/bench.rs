@@ -14,6 +14,7 @@ use handtree_model::RunConfig;
 use handtree_model::benchmark::{
     inference_latency, median, pipeline_images_per_second, set_threads, train_steps,
 };
+use handtree_model::config::Preset;
 use handtree_model::network::TreeNet;
 
 use crate::commands::device::DeviceArg;
@@ -44,8 +45,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let device = args.device.device()?;
     set_threads(args.threads);
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
-    let cpu = RunConfig::preset("cpu")?;
-    let paper = RunConfig::preset("paper")?;
+    let cpu = RunConfig::preset(Preset::Cpu);
+    let paper = RunConfig::preset(Preset::Paper);
     let mut results = serde_json::Map::new();
     let say =
         |results: &mut serde_json::Map<String, serde_json::Value>, key: &str, value: f64, text: String| {

@@ -7,6 +7,7 @@ use anyhow::{Result, bail};
 use clap::Args;
 use handtree_data::SynthConfig;
 use handtree_model::RunConfig;
+use handtree_model::config::Preset;
 use handtree_model::train::train;
 
 use crate::commands::centres::CentreArgs;
@@ -38,7 +39,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     if !args.minutes.is_finite() || args.minutes <= 0.0 || args.frames == 0 {
         bail!("--minutes must be positive and --frames at least 1");
     }
-    let mut config = RunConfig::preset("cpu")?;
+    let mut config = RunConfig::preset(Preset::Cpu);
     // A first plan at ~200 images/s; after its first steps the run measures its speed on this
     // machine and fixes the steps (and the lr drop at 3/4) to fill the budget.
     let steps = ((args.minutes * 60.0 * 200.0 / config.train.batch as f64) as usize).max(10);

@@ -4,7 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
+use clap::builder::{PossibleValuesParser, TypedValueParser};
 use handtree_model::RunConfig;
+use handtree_model::config::{Preset, Variant};
 use handtree_model::loss::LossValues;
 use handtree_model::run_dir::CentreReport;
 use handtree_model::train::{Observer, train};
@@ -15,13 +17,12 @@ use crate::commands::device::DeviceArg;
 /// Arguments of `handtree train`.
 #[derive(Args, Debug)]
 pub struct TrainArgs {
-    /// Preset: `cpu` (minutes on a laptop) or `paper` (S = 192, FC 1024; for a GPU).
-    #[arg(long, default_value = "cpu")]
-    pub preset: String,
-    /// The paper's ablation methods and baselines: full, m1_local, m2_palm, m3_constraint,
-    /// m4_fusion, m5_aug, m6_aug, m7_palm, single_channel, fc_branching.
-    #[arg(long, default_value = "full")]
-    pub variant: String,
+    /// Preset: `cpu` (minutes on a laptop), `paper` (S = 192, FC 1024; for a GPU), `tiny` (tests).
+    #[arg(long, default_value = "cpu", value_parser = preset_arg())]
+    pub preset: Preset,
+    /// The paper's ablation methods and baselines.
+    #[arg(long, default_value = "full", value_parser = variant_arg())]
+    pub variant: Variant,
     /// A TOML configuration (instead of --preset/--variant); see a run's config.toml.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -57,7 +58,7 @@ impl TrainArgs {
                     .with_context(|| format!("{}: cannot read", path.display()))?;
                 RunConfig::from_toml(&text, &path.display().to_string())?
             }
-            None => RunConfig::preset(&self.preset)?.with_variant(&self.variant)?,
+            None => RunConfig::preset(self.preset).with_variant(self.variant)?,
         };
         if let Some(s) = self.steps {
             c.train.steps = s;
@@ -75,6 +76,16 @@ impl TrainArgs {
         c.validate()?;
         Ok(c)
     }
+}
+
+/// `--preset`: the names of [`Preset::ALL`], listed in `--help` and in errors.
+pub fn preset_arg() -> impl TypedValueParser<Value = Preset> {
+    PossibleValuesParser::new(Preset::ALL.map(Preset::name)).map(|s| s.parse().expect("a listed name"))
+}
+
+/// A variant name: the names of [`Variant::ALL`], listed in `--help` and in errors.
+pub fn variant_arg() -> impl TypedValueParser<Value = Variant> {
+    PossibleValuesParser::new(Variant::ALL.map(Variant::name)).map(|s| s.parse().expect("a listed name"))
 }
 
 /// A progress bar with ETA and the latest losses.
