@@ -12,6 +12,18 @@ use common::{handtree, ok, stderr};
 
 const STEPS: &str = "400";
 
+/// `handtree eval --dataset synth --gt GT --pred PRED --out OUT`.
+fn eval_files(gt: &Path, pred: &Path, out: &Path) -> std::process::Output {
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    handtree(&["eval", "--dataset", "synth", "--gt", &s(gt), "--pred", &s(pred), "--out", &s(out)])
+}
+
+/// The first method's mean error (mm) in an `evaluation.json`.
+fn mean_error(path: &Path) -> f64 {
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    json["methods"][0]["mean_error_mm"].as_f64().unwrap()
+}
+
 /// `handtree predict --model RUN --out OUT [options] --input FRAMES...`.
 fn predict(run: &Path, out: &Path, options: &[&str], frames: &[&str]) -> std::process::Output {
     let mut args = vec!["predict", "--model", run.to_str().unwrap(), "--out", out.to_str().unwrap()];
@@ -113,25 +125,13 @@ fn a_trained_run_predicts_and_is_scored() {
     }
     // The written predictions score the same through the file-based evaluator.
     let report = run.join("report");
-    let o = handtree(&[
-        "eval",
-        "--dataset",
-        "synth",
-        "--gt",
-        report.join("labels_uvd.txt").to_str().unwrap(),
-        "--pred",
-        report.join("predictions_uvd.txt").to_str().unwrap(),
-        "--out",
-        dir.path().join("e").to_str().unwrap(),
-    ]);
-    ok(&o);
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(report.join("evaluation.json")).unwrap()).unwrap();
-    let from_model = json["methods"][0]["mean_error_mm"].as_f64().unwrap();
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("e/evaluation.json")).unwrap())
-            .unwrap();
-    let from_files = json["methods"][0]["mean_error_mm"].as_f64().unwrap();
+    ok(&eval_files(
+        &report.join("labels_uvd.txt"),
+        &report.join("predictions_uvd.txt"),
+        &dir.path().join("e"),
+    ));
+    let from_model = mean_error(&report.join("evaluation.json"));
+    let from_files = mean_error(&dir.path().join("e/evaluation.json"));
     assert!((from_model - from_files).abs() < 0.01, "{from_model} vs {from_files}");
 
     // predict on frames written by `handtree synth`.
@@ -289,23 +289,10 @@ fn predict_on_held_out_frames_and_eval_model_agree() {
     ok(&o);
     assert!(String::from_utf8_lossy(&o.stdout).contains("centres: depth, refined"));
     let e = dir.path().join("e");
-    ok(&handtree(&[
-        "eval",
-        "--dataset",
-        "synth",
-        "--gt",
-        synth.join("test/labels_uvd.txt").to_str().unwrap(),
-        "--pred",
-        pred.join("predictions_uvd.txt").to_str().unwrap(),
-        "--out",
-        e.to_str().unwrap(),
-    ]));
+    ok(&eval_files(&synth.join("test/labels_uvd.txt"), &pred.join("predictions_uvd.txt"), &e));
     ok(&handtree(&["eval", "--model", run.to_str().unwrap(), "--frames", &n.to_string()]));
-    let mean = |p: &std::path::Path| -> f64 {
-        let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
-        json["methods"][0]["mean_error_mm"].as_f64().unwrap()
-    };
-    let (files, model) = (mean(&e.join("evaluation.json")), mean(&run.join("report/evaluation.json")));
+    let (files, model) =
+        (mean_error(&e.join("evaluation.json")), mean_error(&run.join("report/evaluation.json")));
     assert!((files - model).abs() < 0.01, "predict + eval {files} vs eval --model {model}");
 
     // The ground-truth diagnostic is labelled and kept apart; it differs from the user's path.
@@ -320,7 +307,7 @@ fn predict_on_held_out_frames_and_eval_model_agree() {
     ]);
     ok(&o);
     assert!(String::from_utf8_lossy(&o.stdout).contains("diagnostic: ground-truth centres"));
-    let gt = mean(&run.join("report-ground-truth-centres/evaluation.json"));
+    let gt = mean_error(&run.join("report-ground-truth-centres/evaluation.json"));
     assert_ne!(gt, model);
 
     // A centres file with too few lines, or a non-finite value, names the file (and line).
