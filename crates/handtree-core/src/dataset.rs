@@ -7,10 +7,12 @@ use std::fmt;
 use std::str::FromStr;
 
 use crate::camera::CameraIntrinsics;
+use crate::joint_layout::JointLayout;
 use crate::skeleton::Finger;
 
 /// A public depth hand-pose dataset.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Dataset {
     /// NYU hand pose (Tompson et al. 2014): Kinect, 640x480, 14 evaluation joints.
     Nyu,
@@ -111,61 +113,6 @@ const MSRA_21: [EvalJoint; 21] = [
     j("thumb_tip", "T4"),
 ];
 
-/// NYU-14 bones: tip-PIP per finger, the thumb chain, every finger to the palm point, the
-/// wrist sides to the palm point.
-const NYU_14_BONES: [(usize, usize); 13] = [
-    (0, 1),
-    (2, 3),
-    (4, 5),
-    (6, 7),
-    (8, 9),
-    (9, 10),
-    (1, 13),
-    (3, 13),
-    (5, 13),
-    (7, 13),
-    (10, 13),
-    (11, 13),
-    (12, 13),
-];
-
-/// ICVL-16 bones: palm to each root, root-mid-tip per finger.
-const ICVL_16_BONES: [(usize, usize); 15] = [
-    (0, 1),
-    (1, 2),
-    (2, 3),
-    (0, 4),
-    (4, 5),
-    (5, 6),
-    (0, 7),
-    (7, 8),
-    (8, 9),
-    (0, 10),
-    (10, 11),
-    (11, 12),
-    (0, 13),
-    (13, 14),
-    (14, 15),
-];
-
-/// Bones of a 21-joint hand listed as the wrist then five 4-joint chains (MSRA's order and the
-/// canonical one share this topology): wrist to each chain's first joint, then along the chain.
-const WRIST_AND_FIVE_CHAINS_BONES: [(usize, usize); 20] = {
-    let mut bones = [(0, 0); 20];
-    let mut chain = 0;
-    while chain < 5 {
-        let first = 1 + 4 * chain;
-        bones[4 * chain] = (0, first);
-        let mut k = 1;
-        while k < 4 {
-            bones[4 * chain + k] = (first + k - 1, first + k);
-            k += 1;
-        }
-        chain += 1;
-    }
-    bones
-};
-
 /// The canonical 21 joints (see `Skeleton`), as the synthetic dataset labels them.
 const SYNTH_21: [EvalJoint; 21] = [
     j("wrist", "W"),
@@ -247,12 +194,24 @@ impl Dataset {
         }
     }
 
-    /// The bones of the evaluation layout as (joint, joint) pairs, for drawing skeletons.
-    pub fn eval_bones(self) -> &'static [(usize, usize)] {
+    /// The joint layout of the dataset's label files (what a run trains on by default):
+    /// NYU's 36, ICVL's 16, MSRA's 21, the canonical 21.
+    pub fn label_layout(self) -> JointLayout {
         match self {
-            Dataset::Nyu => &NYU_14_BONES,
-            Dataset::Icvl => &ICVL_16_BONES,
-            Dataset::Msra | Dataset::Synth => &WRIST_AND_FIVE_CHAINS_BONES,
+            Dataset::Nyu => JointLayout::Nyu36,
+            Dataset::Icvl => JointLayout::Icvl16,
+            Dataset::Msra => JointLayout::Msra21,
+            Dataset::Synth => JointLayout::Canonical21,
+        }
+    }
+
+    /// The joint layout of the dataset's result files (the evaluated joints).
+    pub fn eval_layout(self) -> JointLayout {
+        match self {
+            Dataset::Nyu => JointLayout::Nyu14,
+            Dataset::Icvl => JointLayout::Icvl16,
+            Dataset::Msra => JointLayout::Msra21,
+            Dataset::Synth => JointLayout::Canonical21,
         }
     }
 
@@ -316,15 +275,13 @@ mod tests {
         // The synthetic layout is the canonical skeleton itself.
         let names: Vec<&str> = SYNTH_21.iter().map(|j| j.name).collect();
         assert_eq!(names, crate::skeleton::Skeleton::names().to_vec());
-        assert_eq!(
-            WRIST_AND_FIVE_CHAINS_BONES.to_vec(),
-            crate::skeleton::Skeleton::bones().collect::<Vec<_>>()
-        );
         for d in Dataset::ALL {
-            let n = d.eval_joints().len();
-            assert!(d.eval_bones().iter().all(|&(a, b)| a < n && b < n && a != b));
-            // Every joint is on some bone.
-            assert!((0..n).all(|j| d.eval_bones().iter().any(|&(a, b)| a == j || b == j)));
+            // The result files' joints are the evaluation layout's, finger by finger.
+            let layout = d.eval_layout().hand();
+            assert_eq!(d.eval_joints().len(), layout.len(), "{d}");
+            for (j, e) in d.eval_joints().iter().enumerate() {
+                assert_eq!(e.finger, layout.finger_of(j), "{d}: {}", e.name);
+            }
         }
     }
 }

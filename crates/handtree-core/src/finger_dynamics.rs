@@ -5,7 +5,7 @@
 //!
 //! A finger's joints are A (MCP, root) .. D (tip), in mm.
 
-use crate::skeleton::{Finger, JOINT_COUNT};
+use crate::skeleton::Finger;
 
 /// A finger's ground-truth state (the cases of Algorithm 1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -70,6 +70,13 @@ pub struct FingerDynamics {
     pub second_bend: bool,
 }
 
+impl FingerDynamics {
+    /// A finger without constraints (case 4; also every finger of a layout without four-joint
+    /// fingers, where L_dyn does not apply).
+    pub const FREE: FingerDynamics =
+        FingerDynamics { state: FingerState::Free, axis: [0.0; 3], first_bend: false, second_bend: false };
+}
+
 type V = [f64; 3];
 
 fn sub(a: V, b: V) -> V {
@@ -95,8 +102,7 @@ fn cosine(a: V, b: V) -> f64 {
 /// Classifies a ground-truth finger (joints A..D, mm).
 pub fn finger_dynamics([a, b, c, d]: [V; 4], p: &DynamicsParams) -> FingerDynamics {
     let (ab, bc, cd, ad, ac) = (sub(b, a), sub(c, b), sub(d, c), sub(d, a), sub(c, a));
-    let free =
-        FingerDynamics { state: FingerState::Free, axis: [0.0; 3], first_bend: false, second_bend: false };
+    let free = FingerDynamics::FREE;
     if norm(ad) < 1e-9 {
         return free;
     }
@@ -164,14 +170,24 @@ pub fn finger_loss([a, b, c, d]: [V; 4], g: &FingerDynamics, p: &DynamicsParams)
 /// The four non-thumb fingers, in the order of the dynamics targets.
 pub const DYNAMICS_FINGERS: [Finger; 4] = [Finger::Index, Finger::Middle, Finger::Ring, Finger::Pinky];
 
-/// The ground-truth dynamics of a canonical hand's four non-thumb fingers.
-pub fn hand_dynamics(joints: &[[f64; 3]; JOINT_COUNT], p: &DynamicsParams) -> [FingerDynamics; 4] {
-    DYNAMICS_FINGERS.map(|f| finger_dynamics(f.chain().map(|j| joints[j]), p))
+/// The ground-truth dynamics of a hand's four non-thumb fingers: `chains` are their
+/// (MCP, PIP, DIP, tip) joints in the labels' layout (`HandLayout::dynamics`).
+pub fn hand_dynamics(
+    joints: &[[f64; 3]],
+    chains: &[[usize; 4]; 4],
+    p: &DynamicsParams,
+) -> [FingerDynamics; 4] {
+    chains.map(|c| finger_dynamics(c.map(|j| joints[j]), p))
 }
 
-/// L_dyn of a predicted canonical hand (reference implementation).
-pub fn hand_loss(pred: &[[f64; 3]; JOINT_COUNT], gt: &[FingerDynamics; 4], p: &DynamicsParams) -> f64 {
-    DYNAMICS_FINGERS.iter().zip(gt).map(|(f, g)| finger_loss(f.chain().map(|j| pred[j]), g, p)).sum()
+/// L_dyn of a predicted hand (reference implementation), `chains` as in [`hand_dynamics`].
+pub fn hand_loss(
+    pred: &[[f64; 3]],
+    chains: &[[usize; 4]; 4],
+    gt: &[FingerDynamics; 4],
+    p: &DynamicsParams,
+) -> f64 {
+    chains.iter().zip(gt).map(|(c, g)| finger_loss(c.map(|j| pred[j]), g, p)).sum()
 }
 
 #[cfg(test)]

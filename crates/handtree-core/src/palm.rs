@@ -4,41 +4,37 @@
 
 use nalgebra::{Matrix3, Quaternion, Rotation3, UnitQuaternion, Vector3};
 
-use crate::skeleton::{JOINT_COUNT, Skeleton};
+use crate::joint_layout::JointLayout;
+use crate::skeleton::{JOINT_COUNT, Joints};
 
-/// Palm joints of one hand (the canonical `Skeleton::PALM` joints), mm.
-pub type Palm = [[f64; 3]; 4];
+/// Palm joints of one hand (a layout's `HandLayout::palm` joints, in that order), mm.
+pub type Palm = Vec<[f64; 3]>;
 
-/// The palm joints of a canonical hand.
+/// The palm joints of a canonical hand (`Skeleton::PALM`).
 pub fn palm_of(joints: &[[f64; 3]; JOINT_COUNT]) -> Palm {
-    Skeleton::PALM.map(|j| joints[j])
+    JointLayout::Canonical21.hand().palm_of(joints)
 }
 
-/// The hand centre used for crops when the ground truth is known (training, synthetic test
-/// sets): the centroid of the palm joints, near the middle of the palm for every pose.
-pub fn palm_centre(joints: &[[f64; 3]; JOINT_COUNT]) -> [f64; 3] {
-    let c = centroid(&palm_of(joints));
-    [c.x, c.y, c.z]
+/// The crop centre of a canonical hand when its labels are known: the centroid of its palm
+/// joints (see `HandLayout::palm_centre`, which every layout shares).
+pub fn palm_centre(joints: &Joints) -> [f64; 3] {
+    JointLayout::Canonical21.hand().palm_centre(joints)
 }
 
 /// A centred reference palm (mm), in the frame of the labels it was built from.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PalmTemplate {
-    /// The four palm joints relative to their centroid.
+    /// The palm joints relative to their centroid.
     pub points: Palm,
 }
 
-fn centroid(p: &Palm) -> Vector3<f64> {
-    p.iter().map(|q| Vector3::from(*q)).sum::<Vector3<f64>>() / 4.0
-}
-
-fn centred(p: &Palm) -> [Vector3<f64>; 4] {
-    let c = centroid(p);
-    p.map(|q| Vector3::from(q) - c)
+fn centred(p: &[[f64; 3]]) -> Vec<Vector3<f64>> {
+    let c = p.iter().map(|q| Vector3::from(*q)).sum::<Vector3<f64>>() / p.len() as f64;
+    p.iter().map(|&q| Vector3::from(q) - c).collect()
 }
 
 /// The rotation R minimising sum |R a_i - b_i|^2 over centred point sets (Kabsch).
-fn kabsch(a: &[Vector3<f64>; 4], b: &[Vector3<f64>; 4]) -> Rotation3<f64> {
+fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Rotation3<f64> {
     let h: Matrix3<f64> = a.iter().zip(b).map(|(x, y)| y * x.transpose()).sum();
     let svd = h.svd(true, true);
     let (u, vt) = (svd.u.expect("requested"), svd.v_t.expect("requested"));
@@ -48,29 +44,31 @@ fn kabsch(a: &[Vector3<f64>; 4], b: &[Vector3<f64>; 4]) -> Rotation3<f64> {
 }
 
 impl PalmTemplate {
-    /// The generalised Procrustes mean (rotations only) of `palms`: the first palm is the
-    /// initial reference, every palm is rotated onto the current mean, the mean is recomputed.
-    /// Panics on an empty slice (a programming error).
+    /// The generalised Procrustes mean (rotations only) of `palms` (each with the same number
+    /// of joints): the first palm is the initial reference, every palm is rotated onto the
+    /// current mean, the mean is recomputed. Panics on an empty slice (a programming error).
     pub fn mean_of(palms: &[Palm]) -> Self {
         assert!(!palms.is_empty(), "a template needs palms");
+        let n = palms[0].len();
         let mut mean = centred(&palms[0]);
         for _ in 0..4 {
-            let mut acc = [Vector3::zeros(); 4];
+            let mut acc = vec![Vector3::zeros(); n];
             for p in palms {
                 let c = centred(p);
                 let r = kabsch(&c, &mean);
-                for k in 0..4 {
+                for k in 0..n {
                     acc[k] += r * c[k];
                 }
             }
-            mean = acc.map(|v| v / palms.len() as f64);
+            mean = acc.into_iter().map(|v| v / palms.len() as f64).collect();
         }
-        Self { points: mean.map(|v| [v.x, v.y, v.z]) }
+        Self { points: mean.iter().map(|v| [v.x, v.y, v.z]).collect() }
     }
 
-    /// The unit quaternion (w, x, y, z), w >= 0, of the rotation from this template to `palm`.
-    pub fn quaternion_to(&self, palm: &Palm) -> [f64; 4] {
-        let t = self.points.map(Vector3::from);
+    /// The unit quaternion (w, x, y, z), w >= 0, of the rotation from this template to `palm`
+    /// (the same joints, camera mm).
+    pub fn quaternion_to(&self, palm: &[[f64; 3]]) -> [f64; 4] {
+        let t: Vec<Vector3<f64>> = self.points.iter().map(|&p| Vector3::from(p)).collect();
         let r = kabsch(&t, &centred(palm));
         let q = UnitQuaternion::from_rotation_matrix(&r);
         let s = if q.w < 0.0 { -1.0 } else { 1.0 };
@@ -82,10 +80,13 @@ impl PalmTemplate {
     pub fn posed(&self, q: [f64; 4], centroid: [f64; 3]) -> Palm {
         let q = UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]));
         let c = Vector3::from(centroid);
-        self.points.map(|p| {
-            let v = q * Vector3::from(p) + c;
-            [v.x, v.y, v.z]
-        })
+        self.points
+            .iter()
+            .map(|&p| {
+                let v = q * Vector3::from(p) + c;
+                [v.x, v.y, v.z]
+            })
+            .collect()
     }
 }
 
@@ -94,7 +95,12 @@ mod tests {
     use super::*;
 
     fn template() -> PalmTemplate {
-        PalmTemplate::mean_of(&[[[0.0, 0.0, 0.0], [24.0, 22.0, 8.0], [26.0, 82.0, 0.0], [-27.0, 70.0, 0.0]]])
+        PalmTemplate::mean_of(&[vec![
+            [0.0, 0.0, 0.0],
+            [24.0, 22.0, 8.0],
+            [26.0, 82.0, 0.0],
+            [-27.0, 70.0, 0.0],
+        ]])
     }
 
     #[test]
@@ -102,10 +108,14 @@ mod tests {
         let t = template();
         let r = UnitQuaternion::from_euler_angles(0.4, -1.1, 2.5);
         let shift = Vector3::new(10.0, -30.0, 700.0);
-        let observed: Palm = t.points.map(|p| {
-            let v = r * Vector3::from(p) + shift;
-            [v.x, v.y, v.z]
-        });
+        let observed: Palm = t
+            .points
+            .iter()
+            .map(|&p| {
+                let v = r * Vector3::from(p) + shift;
+                [v.x, v.y, v.z]
+            })
+            .collect();
         let q = t.quaternion_to(&observed);
         assert!(q[0] >= 0.0);
         let back = t.posed(q, [shift.x, shift.y, shift.z]);
@@ -122,10 +132,13 @@ mod tests {
         let palms: Vec<Palm> = (0..5)
             .map(|i| {
                 let r = UnitQuaternion::from_euler_angles(0.3 * i as f64, 0.2, -0.1 * i as f64);
-                t.points.map(|p| {
-                    let v = r * Vector3::from(p);
-                    [v.x, v.y, v.z + 500.0]
-                })
+                t.points
+                    .iter()
+                    .map(|&p| {
+                        let v = r * Vector3::from(p);
+                        [v.x, v.y, v.z + 500.0]
+                    })
+                    .collect()
             })
             .collect();
         let m = PalmTemplate::mean_of(&palms);

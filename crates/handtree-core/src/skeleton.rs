@@ -45,7 +45,7 @@ impl Finger {
 pub struct Skeleton;
 
 /// Joint names of the canonical hand.
-const NAMES: [&str; JOINT_COUNT] = [
+pub(crate) const NAMES: [&str; JOINT_COUNT] = [
     "wrist",
     "thumb_cmc",
     "thumb_mcp",

@@ -5,7 +5,7 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use handtree_core::{Crop, CropSpec, CropTransform, Rng, palm_centre};
+use handtree_core::{Crop, CropSpec, CropTransform, JointLayout, Rng, palm_centre};
 use handtree_data::augment::{AugmentConfig, AugmentMode, augment};
 use handtree_data::{SynthConfig, Synthesizer};
 
@@ -31,7 +31,13 @@ fn bench(c: &mut Criterion) {
                 work.clone_from(&crop);
                 joints = g0.joints;
                 i += 1;
-                black_box(augment(&config, &mut work, &mut joints, &mut Rng::stream(3, i)))
+                black_box(augment(
+                    &config,
+                    &mut work,
+                    JointLayout::Canonical21.hand(),
+                    &mut joints,
+                    &mut Rng::stream(3, i),
+                ))
             })
         });
     }

@@ -9,7 +9,7 @@
 use std::cell::RefCell;
 
 use handtree_core::kinematics::{HandFrame, Kinematics};
-use handtree_core::{Crop, Finger, Joints, Points, Rng, ThinPlateSpline, cone_background};
+use handtree_core::{Crop, Finger, HandLayout, Points, Rng, ThinPlateSpline, cone_background};
 use nalgebra::{Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -119,18 +119,27 @@ fn in_plane_rotation(centre: Vector3<f64>, angle: f64) -> Rotation3<f64> {
     Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(centre), angle)
 }
 
-/// The joints moved as [`warp`] moves the crop's points by the in-plane part.
-fn in_plane_joints(joints: &Joints, centre: Vector3<f64>, angle: f64, scale: f64) -> Joints {
+/// The joints moved in place as [`warp`] moves the crop's points by the in-plane part.
+fn in_plane_joints(joints: &mut [[f64; 3]], centre: Vector3<f64>, angle: f64, scale: f64) {
     let r = in_plane_rotation(centre, angle);
-    joints.map(|p| {
-        let q = centre + r * (Vector3::from(p) - centre) * scale;
-        [q.x, q.y, q.z]
-    })
+    for p in joints {
+        let q = centre + r * (Vector3::from(*p) - centre) * scale;
+        *p = [q.x, q.y, q.z];
+    }
 }
 
 /// Augments one sample in place: its crop (`crop`'s transform is kept: the same centre and
-/// cube) and its canonical joints (camera mm). Randomness from `rng`. Returns what was done.
-pub fn augment(config: &AugmentConfig, crop: &mut Crop, joints: &mut Joints, rng: &mut Rng) -> Deformation {
+/// cube) and its labels `joints` in `layout` (camera mm). Randomness from `rng`. Returns what
+/// was done. The non-rigid deformation needs the canonical hand's kinematic tree: layouts that
+/// label all of it (canonical, NYU 36, MSRA 21) get it, the other joints of the layout follow
+/// the spline; layouts that do not (NYU 14, ICVL 16) get the in-plane rotation only.
+pub fn augment(
+    config: &AugmentConfig,
+    crop: &mut Crop,
+    layout: &HandLayout,
+    joints: &mut [[f64; 3]],
+    rng: &mut Rng,
+) -> Deformation {
     let rotation = rng.uniform(-config.rotation_deg, config.rotation_deg).to_radians();
     let mut d = Deformation { palm: (0, 1.0), fingers: [1.0; 5], rotation, scale: 1.0 };
     let centre = Vector3::from(crop.transform().centre());
@@ -139,10 +148,20 @@ pub fn augment(config: &AugmentConfig, crop: &mut Crop, joints: &mut Joints, rng
         AugmentMode::Standard => {
             d.scale = rng.uniform(config.scale[0], config.scale[1]);
             warp(crop, None, centre, d.rotation, d.scale);
-            *joints = in_plane_joints(joints, centre, d.rotation, d.scale);
+            in_plane_joints(joints, centre, d.rotation, d.scale);
         }
         AugmentMode::NonRigid => {
-            let mut kin = Kinematics::of(joints);
+            let rigid_only = |crop: &mut Crop, joints: &mut [[f64; 3]], d: &mut Deformation| {
+                d.palm = (0, 1.0);
+                d.fingers = [1.0; 5];
+                warp(crop, None, centre, d.rotation, 1.0);
+                in_plane_joints(joints, centre, d.rotation, 1.0);
+            };
+            let Some(hand) = layout.canonical_hand(joints) else {
+                rigid_only(crop, joints, &mut d);
+                return d;
+            };
+            let mut kin = Kinematics::of(&hand);
             d.palm = (rng.below(2), rng.uniform(config.palm_scale[0], config.palm_scale[1]));
             kin.stretch_palm(d.palm.0, d.palm.1);
             for f in Finger::ALL {
@@ -155,18 +174,23 @@ pub fn augment(config: &AugmentConfig, crop: &mut Crop, joints: &mut Joints, rng
             }
             let moved = kin.joints();
             let (aux_src, aux_dst) = auxiliary(&kin.frame, d.palm);
-            let src: Vec<[f64; 3]> = joints.iter().chain(&aux_src).copied().collect();
+            let src: Vec<[f64; 3]> = hand.iter().chain(&aux_src).copied().collect();
             let dst: Vec<[f64; 3]> = moved.iter().chain(&aux_dst).copied().collect();
             let Ok(tps) = ThinPlateSpline::fit(&src, &dst) else {
                 // A degenerate hand (e.g. collapsed labels): keep only the rigid part.
-                d.palm = (0, 1.0);
-                d.fingers = [1.0; 5];
-                warp(crop, None, centre, d.rotation, 1.0);
-                *joints = in_plane_joints(joints, centre, d.rotation, 1.0);
+                rigid_only(crop, joints, &mut d);
                 return d;
             };
             warp(crop, Some(&tps), centre, d.rotation, 1.0);
-            *joints = in_plane_joints(&moved, centre, d.rotation, 1.0);
+            // The canonical joints move exactly as the kinematics say; the layout's others
+            // (NYU's extra knuckle and palm points) as the spline moves the depth around them.
+            for (j, p) in joints.iter_mut().enumerate() {
+                *p = match layout.canonical.canonical.iter().position(|&c| c == Some(j)) {
+                    Some(c) => moved[c],
+                    None => tps.map(*p),
+                };
+            }
+            in_plane_joints(joints, centre, d.rotation, 1.0);
         }
     }
     d
@@ -352,7 +376,11 @@ mod tests {
     use super::*;
     use crate::synth::render::SensorEffects;
     use crate::synth::{SynthConfig, Synthesizer};
-    use handtree_core::{CropSpec, CropTransform, Skeleton, palm_centre};
+    use handtree_core::{CropSpec, CropTransform, JointLayout, Joints, Skeleton, palm_centre};
+
+    fn canonical() -> &'static HandLayout {
+        JointLayout::Canonical21.hand()
+    }
 
     fn sample(i: u64, sensor: SensorEffects) -> (Crop, Joints, Vec<bool>) {
         let mut s = Synthesizer::new(SynthConfig { sensor, ..SynthConfig::default() });
@@ -365,7 +393,7 @@ mod tests {
     fn off_changes_nothing() {
         let (mut crop, mut joints, _) = sample(0, SensorEffects::default());
         let before = (crop.clone(), joints);
-        augment(&AugmentConfig::default(), &mut crop, &mut joints, &mut Rng::new(1));
+        augment(&AugmentConfig::default(), &mut crop, canonical(), &mut joints, &mut Rng::new(1));
         assert_eq!((crop, joints), before);
     }
 
@@ -375,7 +403,7 @@ mod tests {
         for i in 0..20 {
             let (mut crop, mut joints, _) = sample(i, SensorEffects::NONE);
             let before = joints;
-            let d = augment(&config, &mut crop, &mut joints, &mut Rng::stream(2, i));
+            let d = augment(&config, &mut crop, canonical(), &mut joints, &mut Rng::stream(2, i));
             let len = |j: &Joints, a: usize, b: usize| {
                 ((j[a][0] - j[b][0]).powi(2) + (j[a][1] - j[b][1]).powi(2) + (j[a][2] - j[b][2]).powi(2))
                     .sqrt()
@@ -408,7 +436,7 @@ mod tests {
             let (mut checked, mut failed) = (0, 0);
             for i in 0..40 {
                 let (mut crop, mut joints, visible) = sample(i, SensorEffects::NONE);
-                augment(&config, &mut crop, &mut joints, &mut Rng::stream(3, i));
+                augment(&config, &mut crop, canonical(), &mut joints, &mut Rng::stream(3, i));
                 let t = *crop.transform();
                 for (j, p) in joints.iter().enumerate() {
                     if !visible[j] {
@@ -427,6 +455,60 @@ mod tests {
                 failed * 100 <= checked,
                 "{mode:?}: {failed} of {checked} visible joints behind the surface"
             );
+        }
+    }
+
+    /// A layout with more joints than the canonical hand: its canonical joints move exactly as
+    /// in the canonical layout, its others by the same spline (a point midway along a bone stays
+    /// near the middle of the moved bone); a layout without the kinematic tree is turned only.
+    #[test]
+    fn other_layouts_follow_the_same_deformation() {
+        let config = AugmentConfig { mode: AugmentMode::NonRigid, ..AugmentConfig::default() };
+        let nyu = JointLayout::Nyu36.hand();
+        for i in 0..5 {
+            let (crop0, hand, _) = sample(i, SensorEffects::NONE);
+            // An NYU-36 labelling of the canonical hand: canonical joints where NYU has them,
+            // the extra points midway along the bones.
+            let mut labels = vec![[0.0; 3]; 36];
+            for (c, j) in nyu.canonical.canonical.iter().enumerate() {
+                labels[j.unwrap()] = hand[c];
+            }
+            for f in nyu.fingers {
+                for k in [1, 3] {
+                    labels[f[k]] = std::array::from_fn(|a| 0.5 * (labels[f[k - 1]][a] + labels[f[k + 1]][a]));
+                }
+            }
+            for p in [30, 31, 32, 33, 34] {
+                labels[p] = std::array::from_fn(|a| 0.5 * (hand[0][a] + hand[9][a]) + p as f64 - 32.0);
+            }
+            let (mut c1, mut j1) = (crop0.clone(), hand);
+            augment(&config, &mut c1, canonical(), &mut j1, &mut Rng::stream(4, i));
+            let (mut c2, mut j2) = (crop0.clone(), labels.clone());
+            augment(&config, &mut c2, nyu, &mut j2, &mut Rng::stream(4, i));
+            assert_eq!(c1, c2, "the same depth warp");
+            for (c, j) in nyu.canonical.canonical.iter().enumerate() {
+                assert_eq!(j2[j.unwrap()], j1[c]);
+            }
+            for f in nyu.fingers {
+                let mid: [f64; 3] = std::array::from_fn(|a| 0.5 * (j2[f[2]][a] + j2[f[4]][a]));
+                let dist =
+                    |p: &[f64; 3], q: &[f64; 3]| (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f64>().sqrt();
+                let (d, bone) = (dist(&mid, &j2[f[3]]), dist(&j2[f[2]], &j2[f[4]]));
+                assert!(
+                    d < 0.15 * bone,
+                    "sample {i}: a mid-bone point {d:.2} mm off the moved {bone:.1} mm bone"
+                );
+            }
+            let mut j3: Vec<[f64; 3]> = labels.iter().take(14).copied().collect();
+            let before = j3.clone();
+            let (mut c3, nyu14) = (crop0.clone(), JointLayout::Nyu14.hand());
+            let d = augment(&config, &mut c3, nyu14, &mut j3, &mut Rng::stream(4, i));
+            assert_eq!((d.palm, d.fingers), ((0, 1.0), [1.0; 5]), "rigid only");
+            let centre = Vector3::from(c3.transform().centre());
+            for (a, b) in before.iter().zip(&j3) {
+                let r = |p: &[f64; 3]| (Vector3::from(*p) - centre).norm();
+                assert!((r(a) - r(b)).abs() < 1e-9, "a rotation about the centre");
+            }
         }
     }
 }

@@ -3,13 +3,14 @@
 
 use std::path::{Path, PathBuf};
 
-use handtree_core::{CameraIntrinsics, Dataset, DepthImage, JointMap};
+use handtree_core::{CameraIntrinsics, Dataset, DepthImage, JointLayout};
 use rayon::prelude::*;
 
 use crate::error::DataError;
 use crate::icvl::{self, IcvlLabel};
 use crate::msra::{self, MsraFrame};
 use crate::nyu::{self, NyuDir};
+use crate::png_depth::{DepthPng, PngScratch, decode_depth_png};
 
 /// One labelled frame: the depth image, its camera and its joints.
 #[derive(Debug, Clone, PartialEq)]
@@ -23,7 +24,7 @@ pub struct Frame {
     /// Labelled joints in camera mm, in `layout` order.
     pub joints: Vec<[f64; 3]>,
     /// The joint layout of `joints`.
-    pub layout: JointMap,
+    pub layout: JointLayout,
 }
 
 /// A dataset whose frames are read on demand. Implementations are cheap to share between threads.
@@ -37,13 +38,26 @@ pub trait FrameSource: Sync {
     /// The camera of every frame.
     fn camera(&self) -> CameraIntrinsics;
     /// The joint layout of the labels.
-    fn layout(&self) -> JointMap;
+    fn layout(&self) -> JointLayout;
     /// The labelled joints of frame `i` in camera mm (no image is read).
     fn joints(&self, i: usize) -> Vec<[f64; 3]>;
     /// The depth file of frame `i`.
     fn depth_path(&self, i: usize) -> PathBuf;
     /// Reads the depth image of frame `i`.
     fn read_depth(&self, i: usize) -> Result<DepthImage, DataError>;
+
+    /// Reads the depth image of frame `i` into `out`, reusing its buffer and `scratch` where
+    /// the format allows (NYU's PNGs): what the training readers call.
+    fn read_depth_into(
+        &self,
+        i: usize,
+        out: &mut DepthImage,
+        scratch: &mut PngScratch,
+    ) -> Result<(), DataError> {
+        let _ = scratch;
+        *out = self.read_depth(i)?;
+        Ok(())
+    }
 
     /// Reads frame `i` whole.
     fn load(&self, i: usize) -> Result<Frame, DataError> {
@@ -64,22 +78,33 @@ pub trait FrameSource: Sync {
 
 impl FrameSource for NyuDir {
     fn len(&self) -> usize {
-        self.labels.frames()
+        NyuDir::len(self)
     }
     fn camera(&self) -> CameraIntrinsics {
         Dataset::Nyu.camera()
     }
-    fn layout(&self) -> JointMap {
-        self.labels.joint_map()
+    fn layout(&self) -> JointLayout {
+        self.labels.layout()
     }
     fn joints(&self, i: usize) -> Vec<[f64; 3]> {
-        self.labels.xyz(self.kinect, i).to_vec()
+        let (k, f) = self.kinect_frame(i);
+        self.labels.xyz(k, f).to_vec()
     }
     fn depth_path(&self, i: usize) -> PathBuf {
         NyuDir::depth_path(self, i)
     }
     fn read_depth(&self, i: usize) -> Result<DepthImage, DataError> {
         nyu::read_depth(&self.depth_path(i))
+    }
+    fn read_depth_into(
+        &self,
+        i: usize,
+        out: &mut DepthImage,
+        scratch: &mut PngScratch,
+    ) -> Result<(), DataError> {
+        let path = self.depth_path(i);
+        let bytes = crate::error::read_file(&path)?;
+        decode_depth_png(&bytes, DepthPng::NyuRgb8, &path, out, scratch)
     }
 }
 
@@ -106,8 +131,8 @@ impl FrameSource for IcvlSet {
     fn camera(&self) -> CameraIntrinsics {
         Dataset::Icvl.camera()
     }
-    fn layout(&self) -> JointMap {
-        JointMap::ICVL_16
+    fn layout(&self) -> JointLayout {
+        JointLayout::Icvl16
     }
     fn joints(&self, i: usize) -> Vec<[f64; 3]> {
         let cam = self.camera();
@@ -150,8 +175,8 @@ impl FrameSource for MsraSet {
     fn camera(&self) -> CameraIntrinsics {
         Dataset::Msra.camera()
     }
-    fn layout(&self) -> JointMap {
-        JointMap::MSRA_21
+    fn layout(&self) -> JointLayout {
+        JointLayout::Msra21
     }
     fn joints(&self, i: usize) -> Vec<[f64; 3]> {
         self.frames[i].joints.to_vec()

@@ -5,15 +5,14 @@
 //! A source is shared between threads; each thread takes its own [`FrameReader`] (decode
 //! buffers, a renderer), so reading allocates nothing once warm.
 
-use std::path::PathBuf;
+use std::sync::Arc;
 
-use handtree_core::{CameraIntrinsics, DepthImage, JointMap, Joints};
+use handtree_core::{CameraIntrinsics, DepthImage, JointLayout, remove_redundant};
 
 use crate::error::DataError;
-use crate::frames::FrameSource as _;
-use crate::nyu::NyuDir;
-use crate::png_depth::{DepthPng, PngScratch, decode_depth_png};
-use crate::sample::{SampleError, canonical_joints};
+use crate::frames::FrameSource;
+use crate::png_depth::PngScratch;
+use crate::sample::SampleError;
 use crate::synth::{SynthConfig, Synthesizer, TEST_STREAM_SALT};
 
 /// Why a labelled frame could not be read or turned into a sample.
@@ -30,15 +29,29 @@ pub enum SourceError {
         /// What went wrong.
         error: SampleError,
     },
+    /// The labels lack joints the run's layout needs.
+    #[error("{source_name}: labels in {labels} cannot give the joints of {wanted}")]
+    Layout {
+        /// The data (a folder or a stream).
+        source_name: String,
+        /// The labels' layout.
+        labels: JointLayout,
+        /// The layout asked for.
+        wanted: JointLayout,
+    },
+    /// The data has no frames.
+    #[error("{0}: no frames")]
+    Empty(String),
 }
 
-/// One frame as read: the depth (borrowed from the reader's buffer) and the canonical joints.
+/// One frame as read: the depth and the labels (in the source's [`LabelledFrames::layout`]),
+/// both borrowed from the reader's buffers.
 #[derive(Debug)]
 pub struct LabelledFrame<'a> {
     /// Depth in mm (0 = no reading).
     pub depth: &'a DepthImage,
-    /// The 21 canonical joints, camera mm.
-    pub joints: Joints,
+    /// The joints, camera mm.
+    pub joints: &'a [[f64; 3]],
 }
 
 /// A per-thread reader of a [`LabelledFrames`] source.
@@ -51,8 +64,14 @@ pub trait FrameReader {
 pub trait LabelledFrames: Send + Sync {
     /// Distinct frames; `None` for an endless stream.
     fn len(&self) -> Option<usize>;
+    /// Whether the set is finite and empty.
+    fn is_empty(&self) -> bool {
+        self.len() == Some(0)
+    }
     /// The camera of every frame (the labels' convention).
     fn camera(&self) -> CameraIntrinsics;
+    /// The joint layout of every frame's labels.
+    fn layout(&self) -> JointLayout;
     /// What frame `index` is called in messages (a file path, or stream and index).
     fn frame_name(&self, index: u64) -> String;
     /// A reader for the calling thread.
@@ -86,13 +105,16 @@ impl SynthFrames {
 struct SynthReader<'a> {
     source: &'a SynthFrames,
     synth: Synthesizer,
+    joints: Vec<[f64; 3]>,
 }
 
 impl FrameReader for SynthReader<'_> {
     fn read(&mut self, index: u64) -> Result<LabelledFrame<'_>, SourceError> {
         let index = if self.source.repeat > 0 { index % self.source.repeat } else { index };
         let s = self.synth.generate(self.source.seed, index);
-        Ok(LabelledFrame { depth: self.synth.depth(), joints: s.joints })
+        self.joints.clear();
+        self.joints.extend_from_slice(&s.joints);
+        Ok(LabelledFrame { depth: self.synth.depth(), joints: &self.joints })
     }
 }
 
@@ -103,56 +125,122 @@ impl LabelledFrames for SynthFrames {
     fn camera(&self) -> CameraIntrinsics {
         self.config.camera
     }
+    fn layout(&self) -> JointLayout {
+        JointLayout::Canonical21
+    }
     fn frame_name(&self, index: u64) -> String {
         format!("synthetic stream {:#x}, frame {index}", self.seed)
     }
     fn reader(&self) -> Box<dyn FrameReader + '_> {
-        Box::new(SynthReader { source: self, synth: Synthesizer::new(self.config.clone()) })
+        Box::new(SynthReader {
+            source: self,
+            synth: Synthesizer::new(self.config.clone()),
+            joints: Vec::new(),
+        })
     }
 }
 
-/// The frames of an NYU-format folder (kinect 1), cycled.
-#[derive(Debug, Clone)]
-pub struct NyuFrames {
-    /// The folder.
-    pub dir: NyuDir,
+/// The frames of a dataset on disk (any [`FrameSource`]: an NYU folder, an ICVL label file, an
+/// MSRA subject set), labelled in a chosen joint layout, optionally thinned by the paper's
+/// redundancy removal, cycled.
+#[derive(Clone)]
+pub struct DatasetFrames {
+    source: Arc<dyn FrameSource + Send>,
+    name: String,
+    layout: JointLayout,
+    /// For each joint of `layout`, its index in the source's labels.
+    selection: Vec<usize>,
+    /// The source frames in the set, in order.
+    frames: Vec<usize>,
 }
 
-struct NyuReader<'a> {
-    dir: &'a NyuDir,
-    layout: JointMap,
+impl std::fmt::Debug for DatasetFrames {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "DatasetFrames({}, {}, {} frames)", self.name, self.layout, self.frames.len())
+    }
+}
+
+impl DatasetFrames {
+    /// Every frame of `source` (called `name` in messages), labelled in `layout`.
+    pub fn new(
+        source: Arc<dyn FrameSource + Send>,
+        name: &str,
+        layout: JointLayout,
+    ) -> Result<Self, SourceError> {
+        let labels = source.layout();
+        let selection = layout.selection_from(labels).ok_or_else(|| SourceError::Layout {
+            source_name: name.to_string(),
+            labels,
+            wanted: layout,
+        })?;
+        if source.is_empty() {
+            return Err(SourceError::Empty(name.to_string()));
+        }
+        let frames = (0..source.len()).collect();
+        Ok(Self { source, name: name.to_string(), layout, selection, frames })
+    }
+
+    /// The paper's redundancy removal ("Data augmentation"): drops every frame whose labels lie
+    /// within `threshold_mm` (largest joint distance, camera mm, the run's joints) of a frame
+    /// kept before it. Returns (frames before, frames kept).
+    pub fn remove_redundant(&mut self, threshold_mm: f64) -> (usize, usize) {
+        let before = self.frames.len();
+        let poses: Vec<[f64; 3]> = self
+            .frames
+            .iter()
+            .flat_map(|&i| {
+                let all = self.source.joints(i);
+                self.selection.iter().map(move |&j| all[j]).collect::<Vec<_>>()
+            })
+            .collect();
+        let kept = remove_redundant(&poses, self.selection.len(), threshold_mm);
+        self.frames = kept.into_iter().map(|k| self.frames[k]).collect();
+        (before, self.frames.len())
+    }
+
+    /// The source frame of set frame `index`.
+    pub fn source_frame(&self, index: u64) -> usize {
+        self.frames[(index % self.frames.len() as u64) as usize]
+    }
+}
+
+struct DatasetReader<'a> {
+    set: &'a DatasetFrames,
     scratch: PngScratch,
     depth: DepthImage,
+    joints: Vec<[f64; 3]>,
 }
 
-impl FrameReader for NyuReader<'_> {
+impl FrameReader for DatasetReader<'_> {
     fn read(&mut self, index: u64) -> Result<LabelledFrame<'_>, SourceError> {
-        let i = (index % self.dir.len().max(1) as u64) as usize;
-        let path: PathBuf = self.dir.depth_path(i);
-        let bytes = crate::error::read_file(&path)?;
-        decode_depth_png(&bytes, DepthPng::NyuRgb8, &path, &mut self.depth, &mut self.scratch)?;
-        let joints = canonical_joints(&self.layout, &self.dir.joints(i))
-            .map_err(|error| SourceError::Sample { frame: path.display().to_string(), error })?;
-        Ok(LabelledFrame { depth: &self.depth, joints })
+        let i = self.set.source_frame(index);
+        self.set.source.read_depth_into(i, &mut self.depth, &mut self.scratch)?;
+        let all = self.set.source.joints(i);
+        self.joints.clear();
+        self.joints.extend(self.set.selection.iter().map(|&j| all[j]));
+        Ok(LabelledFrame { depth: &self.depth, joints: &self.joints })
     }
 }
 
-impl LabelledFrames for NyuFrames {
+impl LabelledFrames for DatasetFrames {
     fn len(&self) -> Option<usize> {
-        Some(self.dir.len())
+        Some(self.frames.len())
     }
     fn camera(&self) -> CameraIntrinsics {
-        self.dir.camera()
+        self.source.camera()
+    }
+    fn layout(&self) -> JointLayout {
+        self.layout
     }
     fn frame_name(&self, index: u64) -> String {
-        self.dir.depth_path((index % self.dir.len().max(1) as u64) as usize).display().to_string()
+        self.source.depth_path(self.source_frame(index)).display().to_string()
     }
     fn reader(&self) -> Box<dyn FrameReader + '_> {
-        Box::new(NyuReader {
-            dir: &self.dir,
-            layout: self.dir.layout(),
+        Box::new(DatasetReader {
+            set: self,
             scratch: PngScratch::default(),
             depth: DepthImage::zeros(0, 0),
+            joints: Vec::new(),
         })
     }
 }
@@ -168,7 +256,7 @@ mod tests {
         assert_eq!(train.len(), Some(2));
         assert_eq!(test.len(), None);
         let mut r = train.reader();
-        let a = r.read(0).unwrap().joints;
+        let a = r.read(0).unwrap().joints.to_vec();
         assert_eq!(r.read(2).unwrap().joints, a);
         assert_ne!(r.read(1).unwrap().joints, a);
         assert_ne!(test.reader().read(0).unwrap().joints, a);

@@ -6,6 +6,7 @@
 
 pub mod augment;
 pub mod centres;
+pub mod dataset_root;
 pub mod error;
 pub mod frames;
 pub mod icvl;
@@ -18,10 +19,13 @@ pub mod sample;
 pub mod synth;
 
 pub use centres::{CentreFormat, read_centres};
+pub use dataset_root::{Split, Splits, open_splits, test_frames};
 pub use error::DataError;
 pub use frames::{Frame, FrameSource, IcvlSet, MsraSet, read_depth};
-pub use labelled_frames::{FrameReader, LabelledFrame, LabelledFrames, NyuFrames, SourceError, SynthFrames};
+pub use labelled_frames::{
+    DatasetFrames, FrameReader, LabelledFrame, LabelledFrames, SourceError, SynthFrames,
+};
 pub use nyu::{NyuDir, NyuLabels};
 pub use png_depth::{DepthPng, PngScratch, decode_depth_png, read_depth_png, write_depth_png};
-pub use sample::{CentreErrorStats, CentreSource, CentreStrategy, Sample, SampleError, canonical_joints};
+pub use sample::{CentreErrorStats, CentreSource, CentreStrategy, Sample, SampleError};
 pub use synth::{SynthConfig, SynthSample, SynthSet, Synthesizer};

@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use handtree_core::{DepthImage, JointMap};
+use handtree_core::{DepthImage, JointLayout};
 
 use crate::error::DataError;
 use crate::mat_v5::{MatArray, parse_mat, write_mat};
@@ -46,9 +46,9 @@ impl NyuLabels {
         self.joints
     }
 
-    /// The layout of the joints: NYU's 36 or the canonical 21.
-    pub fn joint_map(&self) -> JointMap {
-        if self.joints == 36 { JointMap::NYU_36 } else { JointMap::CANONICAL }
+    /// The layout of the joints: NYU's 36 or the canonical 21 (synthetic folders).
+    pub fn layout(&self) -> JointLayout {
+        if self.joints == 36 { JointLayout::Nyu36 } else { JointLayout::Canonical21 }
     }
 
     fn range(&self, kinect: usize, frame: usize) -> std::ops::Range<usize> {
@@ -91,6 +91,14 @@ impl NyuLabels {
             ));
         }
         let [k, n, j] = dims;
+        if j != 36 && j != 21 {
+            return Err(DataError::format(
+                path,
+                format!(
+                    "joint_uvd has {j} joints per frame; NYU labels 36 (handtree's synthetic folders 21)"
+                ),
+            ));
+        }
         let unpack = |a: &MatArray, name: &str| -> Result<Vec<[f64; 3]>, DataError> {
             let mut out = Vec::with_capacity(k * n * j);
             for ki in 0..k {
@@ -155,19 +163,21 @@ pub fn write_depth(path: &Path, depth: &DepthImage) -> Result<(), DataError> {
     write_depth_png(path, depth, DepthPng::NyuRgb8)
 }
 
-/// An NYU-format folder: `joint_data.mat` and the depth frames of one kinect.
+/// An NYU-format folder: `joint_data.mat` and the depth frames of one kinect or of all
+/// (frame `i` of the view is frame `i % frames` of kinect `kinects[i / frames]`).
 #[derive(Debug, Clone)]
 pub struct NyuDir {
     /// The folder.
     pub dir: PathBuf,
     /// The labels of every kinect.
     pub labels: NyuLabels,
-    /// The kinect used (0-based; NYU evaluates kinect 1, i.e. 0).
-    pub kinect: usize,
+    /// The kinects in the view (0-based; NYU evaluates kinect 1, i.e. 0; the paper trains on all).
+    pub kinects: Vec<usize>,
 }
 
 impl NyuDir {
-    /// Opens `dir` (reads its `joint_data.mat`; frames are read when needed).
+    /// Opens `dir` with the frames of `kinect` (reads its `joint_data.mat`; frames are read
+    /// when needed).
     pub fn open(dir: &Path, kinect: usize) -> Result<Self, DataError> {
         let labels = NyuLabels::read(&dir.join("joint_data.mat"))?;
         if kinect >= labels.kinects() {
@@ -176,11 +186,49 @@ impl NyuDir {
                 format!("kinect {} requested, labels have {}", kinect + 1, labels.kinects()),
             ));
         }
-        Ok(Self { dir: dir.to_path_buf(), labels, kinect })
+        Ok(Self { dir: dir.to_path_buf(), labels, kinects: vec![kinect] })
     }
 
-    /// The depth file of frame `frame` (0-based).
-    pub fn depth_path(&self, frame: usize) -> PathBuf {
-        self.dir.join(depth_file_name(self.kinect, frame))
+    /// Opens `dir` with the frames of every kinect its labels have, after checking that every
+    /// depth file is there (a missing one is named).
+    pub fn open_all_kinects(dir: &Path) -> Result<Self, DataError> {
+        let mut d = Self::open(dir, 0)?;
+        d.kinects = (0..d.labels.kinects()).collect();
+        for i in 0..d.len() {
+            let p = d.depth_path(i);
+            if !p.is_file() {
+                return Err(DataError::format(
+                    &p,
+                    format!(
+                        "missing: joint_data.mat labels {} frames for each of {} kinects",
+                        d.labels.frames(),
+                        d.labels.kinects()
+                    ),
+                ));
+            }
+        }
+        Ok(d)
+    }
+
+    /// Frames in the view.
+    pub fn len(&self) -> usize {
+        self.labels.frames() * self.kinects.len()
+    }
+
+    /// Whether the view has no frames.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The (kinect, frame) of view frame `i`, both 0-based.
+    pub fn kinect_frame(&self, i: usize) -> (usize, usize) {
+        let n = self.labels.frames();
+        (self.kinects[i / n], i % n)
+    }
+
+    /// The depth file of view frame `i` (0-based).
+    pub fn depth_path(&self, i: usize) -> PathBuf {
+        let (k, f) = self.kinect_frame(i);
+        self.dir.join(depth_file_name(k, f))
     }
 }

@@ -1,6 +1,6 @@
 //! Where a labelled frame becomes a sample: its hand centre is chosen the way the run says
-//! ([`CentreSource`]), the cube crop is cut around it, and the canonical joints are kept in
-//! camera mm beside the crop and its transform. Every consumer (the training pipeline, the
+//! ([`CentreSource`]), the cube crop is cut around it, and the labels (in the run's joint
+//! layout) are kept in camera mm beside the crop and its transform. Every consumer (the training pipeline, the
 //! held-out sets, `predict`, `eval --model`) makes its crops here.
 //!
 //! The test-time centre comes from the depth alone (the estimator of `hand_centre`, refined by
@@ -14,8 +14,8 @@ use std::str::FromStr;
 use std::sync::Arc;
 
 use handtree_core::{
-    BadCentre, CameraIntrinsics, CentreParams, Crop, CropSpec, CropTransform, DepthImage, JOINT_COUNT,
-    Joints, NoHand, Rng, estimate_centre, palm_centre,
+    BadCentre, CameraIntrinsics, CentreParams, Crop, CropSpec, CropTransform, DepthImage, HandLayout, NoHand,
+    Rng, estimate_centre,
 };
 
 /// How a run, or a command, finds the hand centre of a frame. One list: [`CentreStrategy::ALL`].
@@ -75,7 +75,7 @@ impl FromStr for CentreStrategy {
 /// refinement network runs in the model crate and hands its centres in as [`Self::Given`]).
 #[derive(Debug, Clone, PartialEq)]
 pub enum CentreSource {
-    /// The palm centre of the labels (diagnostic).
+    /// The palm centre of the labels (`HandLayout::palm_centre`; diagnostic).
     GroundTruth,
     /// The palm centre of the labels plus offset `residuals[k]` (camera mm), `k` drawn from
     /// (seed, sample index): the measured error distribution of the test-time estimator.
@@ -106,30 +106,45 @@ pub enum SampleError {
     /// The centre cannot define a crop.
     #[error(transparent)]
     BadCentre(#[from] BadCentre),
-    /// The labels lack a canonical joint the sample needs.
-    #[error("the labels' layout {layout} has no canonical joint {joint}")]
-    MissingJoint {
+    /// A label-based centre was asked of a frame without labels in the layout.
+    #[error("centring on the labels needs {wanted} joints ({layout}); the frame has {found}")]
+    Unlabelled {
         /// The layout's name.
         layout: &'static str,
-        /// The canonical joint index.
-        joint: usize,
+        /// Joints the layout has.
+        wanted: usize,
+        /// Joints the frame has.
+        found: usize,
     },
 }
 
 impl CentreSource {
     /// The centre (camera mm) of sample `index`, a frame of `depth` seen by `camera` whose
-    /// canonical joints are `joints` (camera mm; used only by the label-based sources).
+    /// labels are `joints` in `layout` (camera mm; read only by the label-based sources).
     pub fn centre(
         &self,
         index: u64,
         depth: &DepthImage,
         camera: &CameraIntrinsics,
-        joints: &Joints,
+        layout: &HandLayout,
+        joints: &[[f64; 3]],
     ) -> Result<[f64; 3], SampleError> {
+        let labelled = || {
+            if joints.len() == layout.len() {
+                Ok(())
+            } else {
+                Err(SampleError::Unlabelled {
+                    layout: layout.layout.name(),
+                    wanted: layout.len(),
+                    found: joints.len(),
+                })
+            }
+        };
         match self {
-            CentreSource::GroundTruth => Ok(palm_centre(joints)),
+            CentreSource::GroundTruth => labelled().map(|()| layout.palm_centre(joints)),
             CentreSource::Jittered { residuals, seed } => {
-                let c = palm_centre(joints);
+                labelled()?;
+                let c = layout.palm_centre(joints);
                 if residuals.is_empty() {
                     return Ok(c);
                 }
@@ -146,34 +161,36 @@ impl CentreSource {
 }
 
 /// A frame as the network sees it: the cube crop around the chosen centre (with its exact
-/// transform back to camera mm) and the frame's 21 canonical joints in camera mm.
+/// transform back to camera mm) and the frame's labels (the run's joint layout) in camera mm.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Sample {
     /// The crop; `crop.transform()` maps between camera mm and crop pixels.
     pub crop: Crop,
-    /// The 21 canonical joints (camera mm); zeros where the frame is unlabelled.
-    pub joints: Joints,
+    /// The labels in the run's joint layout (camera mm); empty where the frame is unlabelled.
+    pub joints: Vec<[f64; 3]>,
 }
 
 impl Sample {
     /// An empty sample of crop size `spec`, to be filled by [`Sample::fill_from_frame`] or [`Sample::fill_at`].
     pub fn blank(spec: CropSpec) -> Self {
         let t = CropTransform::new(CameraIntrinsics::NYU, [0.0, 0.0, 500.0], spec).expect("a valid centre");
-        Self { crop: Crop::new(&DepthImage::zeros(1, 1), t), joints: [[0.0; 3]; JOINT_COUNT] }
+        Self { crop: Crop::new(&DepthImage::zeros(1, 1), t), joints: Vec::new() }
     }
 
     /// Sample `index` of a frame, into this sample's buffers (no allocation once sized): the
-    /// centre from `centre`, the crop `spec` around it.
+    /// centre from `centre`, the crop `spec` around it; `joints` are the labels in `layout`.
+    #[allow(clippy::too_many_arguments)]
     pub fn fill_from_frame(
         &mut self,
         index: u64,
         depth: &DepthImage,
         camera: &CameraIntrinsics,
-        joints: &Joints,
+        layout: &HandLayout,
+        joints: &[[f64; 3]],
         centre: &CentreSource,
         spec: CropSpec,
     ) -> Result<(), SampleError> {
-        let c = centre.centre(index, depth, camera, joints)?;
+        let c = centre.centre(index, depth, camera, layout, joints)?;
         self.fill_at(depth, camera, joints, c, spec)
     }
 
@@ -182,28 +199,15 @@ impl Sample {
         &mut self,
         depth: &DepthImage,
         camera: &CameraIntrinsics,
-        joints: &Joints,
+        joints: &[[f64; 3]],
         centre: [f64; 3],
         spec: CropSpec,
     ) -> Result<(), SampleError> {
         self.crop.fill(depth, CropTransform::new(*camera, centre, spec)?);
-        self.joints = *joints;
+        self.joints.clear();
+        self.joints.extend_from_slice(joints);
         Ok(())
     }
-}
-
-/// The canonical joints of labels in `layout` (camera mm), or the first canonical joint the
-/// layout lacks.
-pub fn canonical_joints(
-    layout: &handtree_core::JointMap,
-    labels: &[[f64; 3]],
-) -> Result<Joints, SampleError> {
-    let mapped = layout.to_canonical(labels);
-    let mut out = [[0.0; 3]; JOINT_COUNT];
-    for (j, p) in mapped.into_iter().enumerate() {
-        out[j] = p.ok_or(SampleError::MissingJoint { layout: layout.name, joint: j })?;
-    }
-    Ok(out)
 }
 
 /// Summary of centre errors (mm): how far estimated centres lie from the labels' palm centres.
@@ -242,8 +246,14 @@ impl CentreErrorStats {
 mod tests {
     use super::*;
 
-    fn hand() -> Joints {
-        std::array::from_fn(|j| [j as f64, 2.0 * j as f64, 600.0 + j as f64])
+    use handtree_core::JointLayout;
+
+    fn hand() -> Vec<[f64; 3]> {
+        (0..21).map(|j| [j as f64, 2.0 * j as f64, 600.0 + j as f64]).collect()
+    }
+
+    fn canonical() -> &'static HandLayout {
+        JointLayout::Canonical21.hand()
     }
 
     #[test]
@@ -261,11 +271,11 @@ mod tests {
         let src = CentreSource::Jittered { residuals: residuals.clone(), seed: 4 };
         let img = DepthImage::zeros(8, 8);
         let j = hand();
-        let c = palm_centre(&j);
+        let c = canonical().palm_centre(&j);
         let mut seen = [false; 2];
         for i in 0..64 {
-            let a = src.centre(i, &img, &CameraIntrinsics::NYU, &j).unwrap();
-            assert_eq!(a, src.centre(i, &img, &CameraIntrinsics::NYU, &j).unwrap());
+            let a = src.centre(i, &img, &CameraIntrinsics::NYU, canonical(), &j).unwrap();
+            assert_eq!(a, src.centre(i, &img, &CameraIntrinsics::NYU, canonical(), &j).unwrap());
             let off = [a[0] - c[0], a[1] - c[1], a[2] - c[2]];
             let k = residuals.iter().position(|r| r == &off).expect("a residual");
             seen[k] = true;
@@ -277,10 +287,10 @@ mod tests {
     fn given_centres_name_the_missing_line() {
         let src = CentreSource::Given(Arc::new(vec![Some([0.0, 0.0, 500.0]), None]));
         let img = DepthImage::zeros(8, 8);
-        assert!(src.centre(0, &img, &CameraIntrinsics::NYU, &hand()).is_ok());
-        let e = src.centre(1, &img, &CameraIntrinsics::NYU, &hand()).unwrap_err().to_string();
+        assert!(src.centre(0, &img, &CameraIntrinsics::NYU, canonical(), &hand()).is_ok());
+        let e = src.centre(1, &img, &CameraIntrinsics::NYU, canonical(), &hand()).unwrap_err().to_string();
         assert!(e.contains("frame 1") && e.contains("line 2"), "{e}");
-        assert!(src.centre(7, &img, &CameraIntrinsics::NYU, &hand()).is_err());
+        assert!(src.centre(7, &img, &CameraIntrinsics::NYU, canonical(), &hand()).is_err());
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! Dataset views over folders the tests write in each format: labels in memory, frames read on
 //! demand (in parallel), MSRA's directory walk and leave-one-subject-out split.
 
-use handtree_core::{DepthImage, JointMap};
+use handtree_core::DepthImage;
 use handtree_data::icvl::{self, IcvlLabel};
 use handtree_data::{FrameSource, IcvlSet, MsraSet, NyuDir, NyuLabels, msra, nyu};
 
@@ -22,7 +22,7 @@ fn nyu_folder_reads_frames_on_demand() {
     }
     let set = NyuDir::open(dir.path(), 1).unwrap();
     assert_eq!(set.len(), 3);
-    assert_eq!(set.layout(), JointMap::NYU_36);
+    assert_eq!(set.layout(), handtree_core::JointLayout::Nyu36);
     assert!(set.depth_path(2).ends_with("depth_2_0000003.png"));
     let frames = set.load_many(&[2, 0, 1]);
     for (f, frame) in [2, 0, 1].into_iter().zip(frames) {

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 use handtree_core::dataset::NYU_PAPER_11;
-use handtree_core::{Dataset, EvalJoint};
+use handtree_core::{Dataset, EvalJoint, JointLayout};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -190,16 +190,26 @@ pub enum EvalError {
 }
 
 impl Evaluation {
-    /// An evaluation of already scored methods on all of `dataset`'s evaluation joints
-    /// (e.g. a trained model on its held-out set, scored from its joint errors).
-    pub fn from_scores(dataset: Dataset, ground_truth: &Path, methods: Vec<MethodScore>) -> Self {
-        let joints = dataset.eval_joints();
+    /// An evaluation of already scored methods on every joint of `layout` (e.g. a trained
+    /// model on its held-out set of `data`, scored from its joint errors). Joints carry the
+    /// field's short labels where `layout` is a dataset's evaluation layout.
+    pub fn from_scores(
+        data: &str,
+        layout: JointLayout,
+        ground_truth: &Path,
+        methods: Vec<MethodScore>,
+    ) -> Self {
+        let names = layout.hand().names;
+        let labels: Vec<String> = match Dataset::ALL.into_iter().find(|d| d.eval_layout() == layout) {
+            Some(d) => d.eval_joints().iter().map(|j| j.short.to_string()).collect(),
+            None => names.iter().map(|n| n.to_string()).collect(),
+        };
         Evaluation {
-            dataset: dataset.name().to_string(),
+            dataset: data.to_string(),
             joint_subset: JointSubset::All.name().to_string(),
             ground_truth: ground_truth.to_path_buf(),
-            joint_names: joints.iter().map(|j| j.name.to_string()).collect(),
-            joint_labels: joints.iter().map(|j| j.short.to_string()).collect(),
+            joint_names: names.iter().map(|n| n.to_string()).collect(),
+            joint_labels: labels,
             thresholds_mm: default_thresholds(),
             methods,
         }

@@ -2,7 +2,7 @@
 //! and predictions), and contact sheets of many such tiles. Joints are coloured by finger.
 
 use ab_glyph::{FontRef, PxScale};
-use handtree_core::{Crop, Dataset, Finger};
+use handtree_core::{Crop, Finger, JointLayout};
 use image::{Rgb, RgbImage};
 use imageproc::drawing::{
     draw_filled_circle_mut, draw_hollow_circle_mut, draw_line_segment_mut, draw_text_mut,
@@ -85,12 +85,12 @@ pub fn draw_skeleton(img: &mut RgbImage, sk: &Skeleton2d<'_>, scale: f64, style:
     }
 }
 
-/// A crop `scale` times larger with the skeleton of `joints` (camera mm, in `dataset`'s
-/// evaluation layout) drawn on it, and `text` as its caption.
+/// A crop `scale` times larger with the skeleton of `joints` (camera mm, in `layout`) drawn on
+/// it, and `text` as its caption.
 pub fn crop_with_skeleton(
     crop: &Crop,
     joints: &[[f64; 3]],
-    dataset: Dataset,
+    layout: JointLayout,
     scale: u32,
     text: &str,
 ) -> RgbImage {
@@ -103,9 +103,11 @@ pub fn crop_with_skeleton(
             [c[0], c[1]]
         })
         .collect();
-    let fingers: Vec<Option<Finger>> = dataset.eval_joints().iter().map(|j| j.finger).collect();
+    let layout = layout.hand();
+    let fingers: Vec<Option<Finger>> = (0..layout.len()).map(|j| layout.finger_of(j)).collect();
+    let bones = layout.bones();
     let mut img = crop_picture(crop.depth(), crop.hand_mask(), spec.size, (spec.cube_mm / 2.0) as f32, scale);
-    let sk = Skeleton2d { points: &points, bones: dataset.eval_bones(), fingers: &fingers };
+    let sk = Skeleton2d { points: &points, bones: &bones, fingers: &fingers };
     draw_skeleton(&mut img, &sk, scale as f64, Style::Solid);
     caption(&mut img, text);
     img

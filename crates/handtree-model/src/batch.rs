@@ -3,8 +3,8 @@
 //! centre, the projection, the dynamics targets and the palm quaternion. Built on the data
 //! workers, turned into tensors on the training thread.
 
-use handtree_core::finger_dynamics::{DynamicsParams, hand_dynamics};
-use handtree_core::{Crop, JOINT_COUNT, PalmTemplate, depth_slope, palm_of, surface_normals};
+use handtree_core::finger_dynamics::{DynamicsParams, FingerDynamics, hand_dynamics};
+use handtree_core::{Crop, HandLayout, PalmTemplate, depth_slope, surface_normals};
 use tch::{Device, Kind, Tensor};
 
 /// Values of the projection per sample: centre M (mm), fx, fy, cx, cy, and the crop scales.
@@ -21,31 +21,35 @@ pub struct BatchData {
     pub input_size: usize,
     /// Half the cube (mm): the unit of the network's inputs and outputs.
     pub half_cube: f32,
+    /// Joints J per sample (the run's layout).
+    pub joint_count: usize,
     /// `[B, S, S]` depth relative to the centre / half cube (cone background off the hand).
     pub input: Vec<f32>,
     /// `[B, 2, S, S]` dI/du and dI/dv (mm per crop pixel) from the crop's surface normals.
     pub grad: Vec<f32>,
-    /// `[B, 21, 3]` ground-truth joints minus the centre (mm).
+    /// `[B, J, 3]` ground-truth joints minus the centre (mm).
     pub joints: Vec<f32>,
     /// `[B, PROJ]` projection (see [`PROJ`]).
     pub proj: Vec<f32>,
-    /// `[B, 4, DYN]` dynamics targets of index, middle, ring, pinky.
+    /// `[B, 4, DYN]` dynamics targets of index, middle, ring, pinky (all "free", i.e. no
+    /// loss, for layouts without four-joint fingers).
     pub dynamics: Vec<f32>,
     /// `[B, 4]` palm viewpoint quaternion (w, x, y, z).
     pub quaternion: Vec<f32>,
 }
 
 impl BatchData {
-    /// An empty batch of `size` samples of side `input_size`.
-    pub fn new(size: usize, input_size: usize, cube_mm: f64) -> Self {
+    /// An empty batch of `size` samples of side `input_size` with `joint_count` joints each.
+    pub fn new(size: usize, input_size: usize, cube_mm: f64, joint_count: usize) -> Self {
         let s2 = input_size * input_size;
         Self {
             size,
             input_size,
             half_cube: (cube_mm / 2.0) as f32,
+            joint_count,
             input: vec![0.0; size * s2],
             grad: vec![0.0; size * 2 * s2],
-            joints: vec![0.0; size * JOINT_COUNT * 3],
+            joints: vec![0.0; size * joint_count * 3],
             proj: vec![0.0; size * PROJ],
             dynamics: vec![0.0; size * 4 * DYN],
             quaternion: vec![0.0; size * 4],
@@ -54,7 +58,8 @@ impl BatchData {
 
     /// The ground-truth joints of sample `b` relative to the centre (mm).
     pub fn sample_joints(&self, b: usize) -> &[f32] {
-        &self.joints[b * JOINT_COUNT * 3..(b + 1) * JOINT_COUNT * 3]
+        let j = self.joint_count;
+        &self.joints[b * j * 3..(b + 1) * j * 3]
     }
 }
 
@@ -74,12 +79,14 @@ pub struct SampleScratch {
     normals: Vec<[f32; 3]>,
 }
 
-/// Writes one sample (a crop and its canonical joints in camera mm) into slot `b` of `batch`.
+/// Writes one sample (a crop and its labels in `layout`, camera mm) into slot `b` of `batch`.
+#[allow(clippy::too_many_arguments)]
 pub fn write_sample(
     batch: &mut BatchData,
     b: usize,
     crop: &Crop,
-    joints: &[[f64; 3]; JOINT_COUNT],
+    layout: &HandLayout,
+    joints: &[[f64; 3]],
     dynamics: &DynamicsParams,
     template: &PalmTemplate,
     scratch: &mut SampleScratch,
@@ -99,9 +106,11 @@ pub fn write_sample(
         gv[p] = sy * px;
     }
     let m = t.centre();
+    let n = batch.joint_count;
+    assert_eq!(joints.len(), n, "labels must have the batch's joints");
     for (j, p) in joints.iter().enumerate() {
         for k in 0..3 {
-            batch.joints[(b * JOINT_COUNT + j) * 3 + k] = (p[k] - m[k]) as f32;
+            batch.joints[(b * n + j) * 3 + k] = (p[k] - m[k]) as f32;
         }
     }
     let cam = t.camera();
@@ -110,14 +119,22 @@ pub fn write_sample(
     for (o, v) in batch.proj[b * PROJ..(b + 1) * PROJ].iter_mut().zip(proj) {
         *o = v as f32;
     }
-    for (f, g) in hand_dynamics(joints, dynamics).iter().enumerate() {
+    let targets = match &layout.dynamics {
+        Some(chains) => hand_dynamics(joints, chains, dynamics),
+        None => [FingerDynamics::FREE; 4],
+    };
+    for (f, g) in targets.iter().enumerate() {
         let o = &mut batch.dynamics[(b * 4 + f) * DYN..(b * 4 + f + 1) * DYN];
         o[0] = g.state.code() as f32;
         o[1..4].copy_from_slice(&g.axis.map(|x| x as f32));
         o[4] = g.first_bend as u8 as f32;
         o[5] = g.second_bend as u8 as f32;
     }
-    let q = template.quaternion_to(&palm_of(joints));
+    let mut palm = [[0.0; 3]; 8];
+    for (o, &j) in palm.iter_mut().zip(layout.palm) {
+        *o = joints[j];
+    }
+    let q = template.quaternion_to(&palm[..layout.palm.len()]);
     batch.quaternion[b * 4..(b + 1) * 4].copy_from_slice(&q.map(|x| x as f32));
 }
 
@@ -130,7 +147,7 @@ pub struct BatchTensors {
     pub crop_mm: Tensor,
     /// `[B, 2, S*S]` dI/du, dI/dv (mm per crop pixel).
     pub grad: Tensor,
-    /// `[B, 21, 3]` ground truth relative to the centre (mm).
+    /// `[B, J, 3]` ground truth relative to the centre (mm).
     pub joints: Tensor,
     /// `[B, PROJ]` projection.
     pub proj: Tensor,
@@ -154,7 +171,7 @@ impl BatchTensors {
             crop_mm: (&input * b.half_cube as f64).view([n, s * s]),
             input,
             grad: t(&b.grad, &[n, 2, s * s]),
-            joints: t(&b.joints, &[n, JOINT_COUNT as i64, 3]),
+            joints: t(&b.joints, &[n, b.joint_count as i64, 3]),
             proj: t(&b.proj, &[n, PROJ as i64]),
             dynamics: t(&b.dynamics, &[n, 4, DYN as i64]),
             quaternion: t(&b.quaternion, &[n, 4]),

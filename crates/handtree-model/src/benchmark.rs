@@ -17,13 +17,13 @@ use crate::pipeline::{Augment, Augmentation, BatchSpec, Pipeline, make_batch};
 use handtree_data::{CentreSource, LabelledFrames, Sample, SynthFrames};
 
 fn template() -> PalmTemplate {
-    PalmTemplate::mean_of(&[[[0.0, 0.0, 0.0], [24.0, 22.0, 8.0], [26.0, 82.0, 0.0], [-27.0, 70.0, 0.0]]])
+    PalmTemplate::mean_of(&[vec![[0.0, 0.0, 0.0], [24.0, 22.0, 8.0], [26.0, 82.0, 0.0], [-27.0, 70.0, 0.0]]])
 }
 
 fn synth_frames(config: &RunConfig) -> SynthFrames {
     let synth = match &config.data {
         DataConfig::Synth { synth, .. } => synth.clone(),
-        DataConfig::NyuDir { .. } => handtree_data::SynthConfig::default(),
+        DataConfig::Dataset { .. } => handtree_data::SynthConfig::default(),
     };
     SynthFrames::train(synth, config.train.seed, 0)
 }
@@ -40,6 +40,7 @@ fn spec(config: &RunConfig) -> BatchSpec {
         crop: config.model.crop_spec(),
         dynamics: config.loss.dynamics_params,
         template: template(),
+        layout: config.model.joints,
     }
 }
 
@@ -102,7 +103,8 @@ pub fn train_steps(config: &RunConfig, device: Device, repeats: usize, simple_lo
 /// Images per second of `steps` training steps fed by the real pipeline (workers rendering and
 /// augmenting on their threads), after 3 warm-up steps.
 pub fn pipeline_images_per_second(config: &RunConfig, device: Device, steps: usize) -> f64 {
-    let augment: Arc<dyn Augment> = Arc::new(Augmentation(config.augment));
+    let augment: Arc<dyn Augment> =
+        Arc::new(Augmentation { config: config.augment, layout: config.model.joints });
     let mut pipeline = Pipeline::start(
         Arc::new(synth_frames(config)),
         bench_centres(),

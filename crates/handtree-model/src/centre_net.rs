@@ -75,7 +75,7 @@ impl CentreConfig {
     /// Checks the values.
     pub fn validate(&self) -> Result<(), String> {
         let pools = self.channels.len() as u32;
-        if self.input_size < 8 || self.input_size % 2usize.pow(pools) != 0 {
+        if self.input_size < 8 || !self.input_size.is_multiple_of(2usize.pow(pools)) {
             return Err(format!(
                 "centre.input_size {} must be at least 8 and divisible by 2^{pools} (one pool per block)",
                 self.input_size
@@ -217,7 +217,7 @@ impl CentreNet {
         named.sort_by(|a, b| a.0.cmp(&b.0));
         let tmp = path.with_extension(format!("tmp{}", std::process::id()));
         Tensor::write_safetensors(&named, &tmp)?;
-        std::fs::rename(&tmp, path).map_err(|e| tch::TchError::Io(e))
+        std::fs::rename(&tmp, path).map_err(tch::TchError::Io)
     }
 
     /// Reads weights written by [`CentreNet::save`] for `config`.

@@ -6,7 +6,7 @@
 
 use std::time::Instant;
 
-use handtree_core::{CentreParams, Crop, CropTransform, DepthImage, estimate_centre, palm_centre};
+use handtree_core::{CentreParams, Crop, CropTransform, DepthImage, estimate_centre};
 use handtree_data::{CentreErrorStats, LabelledFrames};
 use rayon::prelude::*;
 use tch::Device;
@@ -28,6 +28,7 @@ pub fn train_centre_net(
     let t0 = Instant::now();
     let params = CentreParams::default();
     let camera = frames.camera();
+    let layout = frames.layout().hand();
     let spec = config.crop_spec();
     let net = if config.refine {
         // Coarse crops of the first training frames, in parallel, one reader per job.
@@ -40,7 +41,7 @@ pub fn train_centre_net(
                     // A frame where no hand is found teaches nothing about refining: skipped.
                     let Ok(coarse) = estimate_centre(f.depth, &camera, &params) else { return Ok(None) };
                     let t = CropTransform::new(camera, coarse, spec).expect("an estimate has depth");
-                    Ok(Some((Crop::new(f.depth, t), coarse, palm_centre(&f.joints))))
+                    Ok(Some((Crop::new(f.depth, t), coarse, layout.palm_centre(f.joints))))
                 },
             )
             .collect::<Result<_, _>>()?;
@@ -74,7 +75,7 @@ pub fn train_centre_net(
                     let f = reader.read(i)?;
                     Ok(estimate_centre(f.depth, &camera, &params)
                         .ok()
-                        .map(|c| (f.depth.clone(), c, palm_centre(&f.joints))))
+                        .map(|c| (f.depth.clone(), c, layout.palm_centre(f.joints))))
                 },
             )
             .collect::<Result<_, _>>()?;

@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use handtree_core::{CropSpec, DynamicsParams};
+use handtree_core::{CropSpec, Dataset, DynamicsParams, JointLayout};
 
 use crate::centre_net::CentreConfig;
 use handtree_data::SynthConfig;
@@ -44,6 +44,10 @@ pub struct TreeNode {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelConfig {
+    /// The joints the network predicts (its branches' local poses, the palm viewpoint and the
+    /// constraints follow from the layout): a dataset's own, or the canonical 21.
+    #[serde(default)]
+    pub joints: JointLayout,
     /// Network family.
     pub architecture: Architecture,
     /// Side S of the input crop (pixels).
@@ -167,13 +171,26 @@ pub enum DataConfig {
         #[serde(default)]
         repeat: usize,
     },
-    /// An NYU-format folder (`joint_data.mat` + depth PNGs), e.g. written by `handtree synth`.
-    NyuDir {
-        /// Training folder.
-        train: PathBuf,
-        /// Validation folder.
-        val: PathBuf,
+    /// A dataset in its distributed folder layout (see `handtree_data::dataset_root`):
+    /// training on its protocol's training split, validation on its test split.
+    Dataset {
+        /// Which dataset's layout and protocol (`synth`: an NYU-layout folder `handtree synth`
+        /// wrote).
+        dataset: Dataset,
+        /// The dataset's root folder.
+        root: PathBuf,
+        /// MSRA: the subject held out (0-8).
+        #[serde(default)]
+        test_subject: Option<usize>,
+        /// The paper's redundancy removal on the training frames (mm, largest joint distance;
+        /// the paper: 10; 0: off).
+        #[serde(default = "default_dedup_mm")]
+        dedup_mm: f64,
     },
+}
+
+fn default_dedup_mm() -> f64 {
+    10.0
 }
 
 /// A whole run.
@@ -411,6 +428,7 @@ impl RunConfig {
             Preset::Paper => RunConfig {
                 name: "paper/full".into(),
                 model: ModelConfig {
+                    joints: JointLayout::Canonical21,
                     architecture: Architecture::Tree,
                     input_size: 192,
                     cube_mm: 300.0,
@@ -452,6 +470,7 @@ impl RunConfig {
             Preset::Cpu => RunConfig {
                 name: "cpu/full".into(),
                 model: ModelConfig {
+                    joints: JointLayout::Canonical21,
                     architecture: Architecture::Tree,
                     input_size: 96,
                     cube_mm: 300.0,

@@ -3,7 +3,7 @@
 //! sample is made (`handtree_data::Sample`), and kept with its crop transform and its labels in
 //! camera mm, so that scores and pictures need no second projection.
 
-use handtree_core::{Crop, CropTransform, DepthImage, Joints, palm_centre};
+use handtree_core::{Crop, CropTransform, DepthImage};
 use handtree_data::{CentreErrorStats, CentreStrategy, LabelledFrames, Sample, SourceError};
 
 use crate::batch::{BatchData, SampleScratch, write_sample};
@@ -22,8 +22,8 @@ pub struct HeldOut {
     pub batches: Vec<BatchData>,
     /// Per frame, the crop transform (camera mm <-> crop pixels).
     pub transforms: Vec<CropTransform>,
-    /// Per frame, the canonical joints (camera mm).
-    pub truth: Vec<Joints>,
+    /// Per frame, the labels in the run's joint layout (camera mm).
+    pub truth: Vec<Vec<[f64; 3]>>,
     /// Per frame, the centre used minus the labels' palm centre (mm).
     pub centre_offsets: Vec<[f64; 3]>,
     /// The first frames' crops, for pictures.
@@ -42,6 +42,7 @@ impl HeldOut {
     ) -> Result<Self, TrainError> {
         let n = frames.len().map_or(n, |len| n.min(len));
         let camera = frames.camera();
+        let layout = spec.layout.hand();
         let mut reader = frames.reader();
         let mut set = HeldOut {
             batches: Vec::new(),
@@ -54,7 +55,7 @@ impl HeldOut {
         let mut sample = Sample::blank(spec.crop);
         let mut scratch = SampleScratch::default();
         let mut depths: Vec<DepthImage> = Vec::new();
-        let mut joints: Vec<Joints> = Vec::new();
+        let mut joints: Vec<Vec<[f64; 3]>> = Vec::new();
         for first in (0..n).step_by(CHUNK) {
             let size = CHUNK.min(n - first);
             depths.truncate(0);
@@ -62,23 +63,33 @@ impl HeldOut {
             for i in first..first + size {
                 let f = reader.read(i as u64)?;
                 depths.push(f.depth.clone());
-                joints.push(f.joints);
+                joints.push(f.joints.to_vec());
             }
-            let pairs: Vec<(&DepthImage, &Joints)> = depths.iter().zip(&joints).collect();
+            let pairs: Vec<(&DepthImage, &[[f64; 3]])> =
+                depths.iter().zip(&joints).map(|(d, j)| (d, j.as_slice())).collect();
             let centres = localiser.centres(first as u64, &pairs, &camera).map_err(|(k, error)| {
                 SourceError::Sample { frame: frames.frame_name((first + k) as u64), error }
             })?;
-            let mut batch = BatchData::new(size, spec.crop.size, spec.crop.cube_mm);
+            let mut batch = BatchData::new(size, spec.crop.size, spec.crop.cube_mm, layout.len());
             for (b, ((depth, j), c)) in depths.iter().zip(&joints).zip(&centres).enumerate() {
                 sample.fill_at(depth, &camera, j, *c, spec.crop).map_err(|error| SourceError::Sample {
                     frame: frames.frame_name((first + b) as u64),
                     error,
                 })?;
-                write_sample(&mut batch, b, &sample.crop, j, &spec.dynamics, &spec.template, &mut scratch);
-                let p = palm_centre(j);
+                write_sample(
+                    &mut batch,
+                    b,
+                    &sample.crop,
+                    layout,
+                    j,
+                    &spec.dynamics,
+                    &spec.template,
+                    &mut scratch,
+                );
+                let p = layout.palm_centre(j);
                 set.centre_offsets.push([c[0] - p[0], c[1] - p[1], c[2] - p[2]]);
                 set.transforms.push(*sample.crop.transform());
-                set.truth.push(*j);
+                set.truth.push(j.clone());
                 if set.pictures.len() < PICTURES {
                     set.pictures.push(sample.crop.clone());
                 }

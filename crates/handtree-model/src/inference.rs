@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use handtree_core::{CameraIntrinsics, Crop, CropSpec, DepthImage, JOINT_COUNT, Joints};
+use handtree_core::{CameraIntrinsics, Crop, CropSpec, DepthImage};
 use handtree_data::{Sample, SampleError};
 use tch::Device;
 
@@ -18,8 +18,8 @@ use crate::run_dir::RunDir;
 pub struct Prediction {
     /// The crop the network read.
     pub crop: Crop,
-    /// The 21 canonical joints (camera mm).
-    pub joints: Joints,
+    /// The joints in the run's layout (camera mm).
+    pub joints: Vec<[f64; 3]>,
 }
 
 /// A trained model ready to predict.
@@ -58,14 +58,14 @@ impl Predictor {
         camera: &CameraIntrinsics,
         localiser: &Localiser<'_>,
     ) -> Result<Vec<Prediction>, (usize, SampleError)> {
-        let unlabelled = [[0.0; 3]; JOINT_COUNT];
-        let pairs: Vec<(&DepthImage, &Joints)> = depths.iter().map(|d| (*d, &unlabelled)).collect();
+        let unlabelled: &[[f64; 3]] = &[];
+        let pairs: Vec<(&DepthImage, &[[f64; 3]])> = depths.iter().map(|d| (*d, unlabelled)).collect();
         let centres = localiser.centres(first, &pairs, camera)?;
         let spec = self.crop_spec();
         let mut crops = Vec::with_capacity(depths.len());
         for (k, (depth, c)) in depths.iter().zip(&centres).enumerate() {
             let mut s = Sample::blank(spec);
-            s.fill_at(depth, camera, &unlabelled, *c, spec).map_err(|e| (k, e))?;
+            s.fill_at(depth, camera, unlabelled, *c, spec).map_err(|e| (k, e))?;
             crops.push(s.crop);
         }
         let refs: Vec<&Crop> = crops.iter().collect();

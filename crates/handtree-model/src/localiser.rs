@@ -5,7 +5,7 @@
 
 use std::sync::Arc;
 
-use handtree_core::{CameraIntrinsics, CentreParams, DepthImage, Joints};
+use handtree_core::{CameraIntrinsics, CentreParams, DepthImage, JointLayout};
 use handtree_data::{CentreSource, CentreStrategy, SampleError};
 use rayon::prelude::*;
 
@@ -17,22 +17,29 @@ pub struct Localiser<'a> {
     strategy: CentreStrategy,
     net: Option<&'a CentreNet>,
     given: Option<Arc<Vec<Option<[f64; 3]>>>>,
+    /// The labels' layout (read by `ground-truth` only).
+    layout: JointLayout,
 }
 
 impl<'a> Localiser<'a> {
     /// From the depth alone: the estimate, refined by `net` where the run has one.
     pub fn depth(net: Option<&'a CentreNet>) -> Self {
-        Self { strategy: CentreStrategy::Depth, net, given: None }
+        Self { strategy: CentreStrategy::Depth, net, given: None, layout: JointLayout::default() }
     }
 
     /// From a centres file (camera mm per frame, in frame order; `None`: no centre for it).
     pub fn file(centres: Vec<Option<[f64; 3]>>) -> Self {
-        Self { strategy: CentreStrategy::File, net: None, given: Some(Arc::new(centres)) }
+        Self {
+            strategy: CentreStrategy::File,
+            net: None,
+            given: Some(Arc::new(centres)),
+            layout: JointLayout::default(),
+        }
     }
 
-    /// The labels' palm centre: a diagnostic.
-    pub fn ground_truth() -> Self {
-        Self { strategy: CentreStrategy::GroundTruth, net: None, given: None }
+    /// The palm centre of labels in `layout`: a diagnostic.
+    pub fn ground_truth(layout: JointLayout) -> Self {
+        Self { strategy: CentreStrategy::GroundTruth, net: None, given: None, layout }
     }
 
     /// The strategy.
@@ -46,12 +53,12 @@ impl<'a> Localiser<'a> {
     }
 
     /// The centres (camera mm) of frames `first .. first + frames.len()`; each frame is its depth
-    /// and its canonical joints (read only by `ground-truth`). On failure, the position in
+    /// and its labels (read only by `ground-truth`). On failure, the position in
     /// `frames` of the first frame without a centre, and why.
     pub fn centres(
         &self,
         first: u64,
-        frames: &[(&DepthImage, &Joints)],
+        frames: &[(&DepthImage, &[[f64; 3]])],
         camera: &CameraIntrinsics,
     ) -> Result<Vec<[f64; 3]>, (usize, SampleError)> {
         let source = match self.strategy {
@@ -59,12 +66,13 @@ impl<'a> Localiser<'a> {
             CentreStrategy::File => CentreSource::Given(self.given.clone().unwrap_or_default()),
             CentreStrategy::Depth => CentreSource::Estimated(CentreParams::default()),
         };
+        let layout = self.layout.hand();
         // Estimating is per frame and independent: in parallel.
         let coarse: Vec<_> = frames
             .par_iter()
             .enumerate()
             .map(|(k, (depth, joints))| {
-                source.centre(first + k as u64, depth, camera, joints).map_err(|e| (k, e))
+                source.centre(first + k as u64, depth, camera, layout, joints).map_err(|e| (k, e))
             })
             .collect::<Result<_, _>>()?;
         match (self.strategy, self.net) {
@@ -82,7 +90,7 @@ impl<'a> Localiser<'a> {
         &self,
         index: u64,
         depth: &DepthImage,
-        joints: &Joints,
+        joints: &[[f64; 3]],
         camera: &CameraIntrinsics,
     ) -> Result<[f64; 3], SampleError> {
         self.centres(index, &[(depth, joints)], camera).map(|c| c[0]).map_err(|(_, e)| e)
@@ -103,15 +111,16 @@ mod tests {
         let cam = frames.camera();
         let mut r = frames.reader();
         let f = r.read(0).unwrap();
-        let (depth, joints) = (f.depth.clone(), f.joints);
+        let (depth, joints) = (f.depth.clone(), f.joints.to_vec());
         let depth_only = Localiser::depth(None);
         assert!(!depth_only.refines());
         let c = depth_only.centre(0, &depth, &joints, &cam).unwrap();
         assert_eq!(c, estimate_centre(&depth, &cam, &CentreParams::default()).unwrap());
-        assert_eq!(Localiser::ground_truth().centre(0, &depth, &joints, &cam).unwrap(), palm_centre(&joints));
+        let gt = Localiser::ground_truth(JointLayout::Canonical21).centre(0, &depth, &joints, &cam).unwrap();
+        assert_eq!(gt, palm_centre(&joints.clone().try_into().unwrap()));
         let file = Localiser::file(vec![Some([1.0, 2.0, 600.0]), None]);
         assert_eq!(file.centre(0, &depth, &joints, &cam).unwrap(), [1.0, 2.0, 600.0]);
-        let pairs = [(&depth, &joints), (&depth, &joints)];
+        let pairs = [(&depth, &joints[..]), (&depth, &joints[..])];
         let (k, e) = file.centres(0, &pairs, &cam).unwrap_err();
         assert_eq!(k, 1);
         assert!(e.to_string().contains("line 2"), "{e}");

@@ -15,8 +15,7 @@
 //! joint's crop projection), whose gradient is the chain rule of eqs. 7-10; the true hinge value
 //! is reported separately. Outside the crop the cone background is smooth and differentiated as is.
 
-use handtree_core::finger_dynamics::{DYNAMICS_FINGERS, DynamicsParams};
-use handtree_core::{JOINT_COUNT, Skeleton};
+use handtree_core::finger_dynamics::DynamicsParams;
 use tch::{Kind, Tensor};
 
 use crate::batch::BatchTensors;
@@ -102,34 +101,35 @@ impl Loss {
     }
 }
 
-/// Indices tensor of canonical joints.
+/// Indices tensor of joints.
 fn index(joints: &[usize], device: tch::Device) -> Tensor {
     Tensor::from_slice(&joints.iter().map(|&j| j as i64).collect::<Vec<_>>()).to_device(device)
 }
 
 /// The pose the local heads give: each joint the mean of every local pose that contains it.
-/// `[B, 21, 3]`, normalised units. `None` if the model has no local heads.
+/// `[B, J, 3]`, normalised units. `None` if the model has no local heads.
 pub fn assemble_local(out: &Outputs, model: &ModelConfig) -> Option<Tensor> {
     let first = out.local.iter().flatten().next()?;
     let (b, device, kind) = (first.size()[0], first.device(), first.kind());
-    let mut sum = Tensor::zeros([b, JOINT_COUNT as i64, 3], (kind, device));
-    let mut count = [0.0f64; JOINT_COUNT];
+    let layout = model.joints.hand();
+    let mut sum = Tensor::zeros([b, layout.len() as i64, 3], (kind, device));
+    let mut count = vec![0.0f64; layout.len()];
     for (slot, local) in out.local.iter().enumerate() {
         let Some(local) = local else { continue };
-        let joints = PARTS[slot].local_joints(model.local_palm);
+        let joints = PARTS[slot].local_joints(layout, model.local_palm);
         joints.iter().for_each(|&j| count[j] += 1.0);
         sum = sum.index_add(1, &index(&joints, device), &local.view([b, joints.len() as i64, 3]));
     }
-    let count =
-        Tensor::from_slice(&count.map(|c| 1.0 / c.max(1.0))).to_kind(kind).to_device(device).view([1, -1, 1]);
+    let inverse: Vec<f64> = count.iter().map(|c| 1.0 / c.max(1.0)).collect();
+    let count = Tensor::from_slice(&inverse).to_kind(kind).to_device(device).view([1, -1, 1]);
     Some(sum * count)
 }
 
 /// The pose the constraints act on: the global pose where the model has one, else the
-/// assembled local pose. `[B, 21, 3]`, normalised units.
+/// assembled local pose. `[B, J, 3]`, normalised units.
 pub fn constrained_pose(out: &Outputs, model: &ModelConfig) -> Tensor {
     match &out.global {
-        Some(g) => g.view([-1, JOINT_COUNT as i64, 3]),
+        Some(g) => g.view([-1, model.joints.len() as i64, 3]),
         None => assemble_local(out, model).expect("a model without fusion has local heads"),
     }
 }
@@ -149,22 +149,22 @@ pub fn quaternion_matrix(q: &Tensor) -> Tensor {
 
 /// The final pose: the constrained pose, with its palm joints taken from the viewpoint (the
 /// template rotated by the quaternion, placed at the predicted palm's centroid) when the model
-/// is 7:6+palm. `template`: `[4, 3]` centred palm in normalised units.
+/// is 7:6+palm. `template`: `[P, 3]` centred palm (the layout's P palm joints), normalised units.
 pub fn final_pose(out: &Outputs, model: &ModelConfig, template: &Tensor) -> Tensor {
     let pose = constrained_pose(out, model);
     match (&out.quaternion, model.palm_from_viewpoint) {
         (Some(q), true) => {
-            let palm_idx = index(&Skeleton::PALM, pose.device());
+            let palm_idx = index(model.joints.hand().palm, pose.device());
             let centroid = pose.index_select(1, &palm_idx).mean_dim([1i64].as_slice(), true, None); // [B, 1, 3]
             let r = quaternion_matrix(q); // [B, 3, 3]
-            let palm = template.to_kind(pose.kind()).matmul(&r.transpose(1, 2)) + centroid; // [B, 4, 3]
+            let palm = template.to_kind(pose.kind()).matmul(&r.transpose(1, 2)) + centroid; // [B, P, 3]
             pose.index_copy(1, &palm_idx, &palm)
         }
         _ => pose,
     }
 }
 
-/// L_app of poses `[B, 21, 3]` (mm relative to the centre): (true hinge value, surrogate), each
+/// L_app of poses `[B, J, 3]` (mm relative to the centre): (true hinge value, surrogate), each
 /// summed over the batch.
 pub fn appearance(pose_mm: &Tensor, batch: &BatchTensors) -> (Tensor, Tensor) {
     let s = batch.input_size as f64;
@@ -204,9 +204,10 @@ pub fn appearance(pose_mm: &Tensor, batch: &BatchTensors) -> (Tensor, Tensor) {
     (value, surrogate)
 }
 
-/// L_dyn of poses `[B, 21, 3]` (mm) against the targets `[B, 4, DYN]`, summed over the batch.
-pub fn dynamics(pose_mm: &Tensor, targets: &Tensor, p: &DynamicsParams) -> Tensor {
-    let chains: Vec<usize> = DYNAMICS_FINGERS.iter().flat_map(|f| f.chain()).collect();
+/// L_dyn of poses `[B, J, 3]` (mm) against the targets `[B, 4, DYN]`, summed over the batch;
+/// `chains` are the four fingers' (MCP, PIP, DIP, tip) joints (`HandLayout::dynamics`).
+pub fn dynamics(pose_mm: &Tensor, chains: &[[usize; 4]; 4], targets: &Tensor, p: &DynamicsParams) -> Tensor {
+    let chains: Vec<usize> = chains.iter().flatten().copied().collect();
     let b = pose_mm.size()[0];
     let f = pose_mm.index_select(1, &index(&chains, pose_mm.device())).view([b, 4, 4, 3]);
     let j = |k: i64| f.select(2, k); // [B, 4, 3]
@@ -253,7 +254,7 @@ pub fn loss(out: &Outputs, batch: &BatchTensors, model: &ModelConfig, w: &LossCo
         let mut sum = Tensor::zeros([], (kind, batch.joints.device()));
         for (slot, local) in out.local.iter().enumerate() {
             let Some(local) = local else { continue };
-            let joints = PARTS[slot].local_joints(model.local_palm);
+            let joints = PARTS[slot].local_joints(model.joints.hand(), model.local_palm);
             let gt = batch.joints.index_select(1, &index(&joints, batch.joints.device())).flatten(1, -1);
             sum += (local * half - gt).square().sum(kind);
         }
@@ -267,8 +268,8 @@ pub fn loss(out: &Outputs, batch: &BatchTensors, model: &ModelConfig, w: &LossCo
         let (value, surrogate) = appearance(&pose_mm, batch);
         add(2, value, Some(surrogate));
     }
-    if w.dynamics > 0.0 {
-        add(3, dynamics(&pose_mm, &batch.dynamics, &w.dynamics_params), None);
+    if let (Some(chains), true) = (&model.joints.hand().dynamics, w.dynamics > 0.0) {
+        add(3, dynamics(&pose_mm, chains, &batch.dynamics, &w.dynamics_params), None);
     }
     if let (Some(q), true) = (&out.quaternion, w.viewpoint > 0.0) {
         let minus = (q - &batch.quaternion).square().sum_dim_intlist([1i64].as_slice(), false, None);

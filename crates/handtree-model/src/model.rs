@@ -5,7 +5,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use handtree_core::{Crop, JOINT_COUNT, Joints, PalmTemplate};
+use handtree_core::{Crop, JointLayout, PalmTemplate};
 use handtree_data::CentreStrategy;
 use handtree_eval::JointErrors;
 use tch::{Device, Kind, Tensor, nn};
@@ -36,8 +36,8 @@ pub struct Scores {
     pub loss: LossValues,
     /// Per frame and joint, the 3D error (mm), computed by handtree-eval.
     pub errors: JointErrors,
-    /// Per frame, the predicted canonical joints (camera mm).
-    pub predicted: Vec<Joints>,
+    /// Per frame, the predicted joints in the run's layout (camera mm).
+    pub predicted: Vec<Vec<[f64; 3]>>,
 }
 
 /// The model of a run, with everything needed to save and restore it.
@@ -48,7 +48,7 @@ pub struct Model {
     pub net: TreeNet,
     /// The configuration.
     pub config: RunConfig,
-    /// The palm template (mm) and its normalised tensor `[4, 3]`.
+    /// The palm template (mm) and its normalised tensor `[P, 3]` (P palm joints).
     pub template: PalmTemplate,
     template_tensor: Tensor,
     /// The centre network, where the run has one.
@@ -63,7 +63,15 @@ impl Model {
         let net = TreeNet::new(&vs.root(), &config.model).map_err(TrainError::Run)?;
         let half = config.model.cube_mm / 2.0;
         let flat: Vec<f64> = template.points.iter().flat_map(|p| p.map(|x| x / half)).collect();
-        let template_tensor = Tensor::from_slice(&flat).view([4, 3]).to_kind(Kind::Float).to_device(device);
+        if template.points.len() != config.model.joints.hand().palm.len() {
+            return Err(TrainError::Run(format!(
+                "the palm template has {} joints, the {} layout's palm {}",
+                template.points.len(),
+                config.model.joints,
+                config.model.joints.hand().palm.len()
+            )));
+        }
+        let template_tensor = Tensor::from_slice(&flat).view([-1, 3]).to_kind(Kind::Float).to_device(device);
         Ok(Self { vs, net, config: config.clone(), template, template_tensor, centre: None })
     }
 
@@ -133,11 +141,11 @@ impl Model {
             CentreStrategy::File => Localiser::file(
                 given.ok_or_else(|| TrainError::Run("centres from a file need the file's centres".into()))?,
             ),
-            CentreStrategy::GroundTruth => Localiser::ground_truth(),
+            CentreStrategy::GroundTruth => Localiser::ground_truth(self.config.model.joints),
         })
     }
 
-    /// Predicted poses `[B, 21, 3]` (mm relative to the centre) and the loss, without gradients.
+    /// Predicted poses `[B, J, 3]` (mm relative to the centre) and the loss, without gradients.
     pub fn evaluate(&self, batch: &BatchTensors) -> (Tensor, LossValues) {
         tch::no_grad(|| {
             let out = self.net.forward(&batch.input, false);
@@ -146,8 +154,24 @@ impl Model {
         })
     }
 
-    /// Predicted joints (camera mm, canonical order) of each crop, in one batch.
-    pub fn predict_crops(&self, crops: &[&Crop]) -> Vec<Joints> {
+    /// Joints the model predicts (its layout's).
+    pub fn joint_count(&self) -> usize {
+        self.config.model.joints.len()
+    }
+
+    /// The layout a prediction is written in for a dataset evaluated in `wanted`: `wanted`
+    /// where the run's joints include it (NYU 14 of NYU 36, say), else the run's own; and for
+    /// each of its joints, the index among the run's.
+    pub fn output_layout(&self, wanted: JointLayout) -> (JointLayout, Vec<usize>) {
+        let own = self.config.model.joints;
+        match wanted.selection_from(own) {
+            Some(selection) => (wanted, selection),
+            None => (own, (0..own.len()).collect()),
+        }
+    }
+
+    /// Predicted joints (camera mm, the run's layout) of each crop, in one batch.
+    pub fn predict_crops(&self, crops: &[&Crop]) -> Vec<Vec<[f64; 3]>> {
         if crops.is_empty() {
             return Vec::new();
         }
@@ -167,11 +191,8 @@ impl Model {
             .expect("f64 poses");
         crops
             .iter()
-            .zip(flat.chunks_exact(3 * JOINT_COUNT))
-            .map(|(c, p)| {
-                let m = c.transform().centre();
-                std::array::from_fn(|j| [p[3 * j] + m[0], p[3 * j + 1] + m[1], p[3 * j + 2] + m[2]])
-            })
+            .zip(flat.chunks_exact(3 * self.joint_count()))
+            .map(|(c, p)| camera_joints(p, c.transform().centre()))
             .collect()
     }
 
@@ -186,17 +207,14 @@ impl Model {
             let pose: Vec<f64> =
                 Vec::try_from(pose.to_device(Device::Cpu).to_kind(Kind::Double).flatten(0, -1))
                     .expect("f64 poses");
-            for p in pose.chunks_exact(3 * JOINT_COUNT) {
-                let m = set.transforms[predicted.len()].centre();
-                predicted.push(std::array::from_fn(|j| {
-                    [p[3 * j] + m[0], p[3 * j + 1] + m[1], p[3 * j + 2] + m[2]]
-                }));
+            for p in pose.chunks_exact(3 * self.joint_count()) {
+                predicted.push(camera_joints(p, set.transforms[predicted.len()].centre()));
             }
             sum.add_scaled(&l, b.size as f64);
             n += b.size;
         }
-        let flat = |v: &[Joints]| v.iter().flatten().copied().collect::<Vec<[f64; 3]>>();
-        let errors = JointErrors::between(JOINT_COUNT, &flat(&set.truth), &flat(&predicted));
+        let flat = |v: &[Vec<[f64; 3]>]| v.iter().flatten().copied().collect::<Vec<[f64; 3]>>();
+        let errors = JointErrors::between(self.joint_count(), &flat(&set.truth), &flat(&predicted));
         Scores { mean_mm: errors.mean(), loss: sum.divided(n.max(1) as f64), errors, predicted }
     }
 
@@ -204,6 +222,12 @@ impl Model {
     pub fn save_weights(&self, path: &Path) -> Result<(), TrainError> {
         write_tensors_atomic(path, &self.named_params())
     }
+}
+
+/// Joints in camera mm from a network pose `p` (x y z per joint, mm relative to the crop
+/// centre `centre`).
+fn camera_joints(p: &[f64], centre: [f64; 3]) -> Vec<[f64; 3]> {
+    p.chunks_exact(3).map(|q| [q[0] + centre[0], q[1] + centre[1], q[2] + centre[2]]).collect()
 }
 
 /// The centre network of a run, if its configuration asks for one and it was trained.

@@ -7,7 +7,7 @@
 //! Parameter names follow the PyTorch convention (`tree.root.0.weight`, `heads.index.local1.bias`,
 //! ...) so that the safetensors checkpoints load into an equivalent `nn.Module`.
 
-use handtree_core::{Finger, JOINT_COUNT, Skeleton};
+use handtree_core::{Finger, HandLayout};
 use tch::nn;
 use tch::{Kind, Tensor};
 
@@ -45,12 +45,12 @@ impl Part {
         PARTS.into_iter().find(|p| p.name() == s)
     }
 
-    /// The canonical joints of this part's local pose.
-    pub fn local_joints(self, local_palm: bool) -> Vec<usize> {
+    /// The joints (of `layout`) of this part's local pose: a finger's own, plus the palm
+    /// joints when `local_palm` (methods 2+); the palm's.
+    pub fn local_joints(self, layout: &HandLayout, local_palm: bool) -> Vec<usize> {
         match self {
-            Part::Finger(f) if local_palm => Skeleton::local_pose(f).to_vec(),
-            Part::Finger(f) => f.chain().to_vec(),
-            Part::Palm => Skeleton::PALM.to_vec(),
+            Part::Finger(f) => layout.local_pose(f, local_palm),
+            Part::Palm => layout.palm.to_vec(),
         }
     }
 }
@@ -295,7 +295,7 @@ pub struct Outputs {
     pub local: Vec<Option<Tensor>>,
     /// The viewpoint quaternion `[B, 4]` (w, x, y, z), unit length, where the model has one.
     pub quaternion: Option<Tensor>,
-    /// The global pose `[B, 3 n]`, where the model has the fusion network.
+    /// The global pose `[B, 3 J]` (J the layout's joints), where the model has the fusion network.
     pub global: Option<Tensor>,
 }
 
@@ -361,7 +361,7 @@ impl TreeNet {
                 (nn::linear(&p / "quat1", f, h, Default::default()), q2)
             });
             let local = (local_heads && !(is_palm && config.viewpoint)).then(|| {
-                let out = 3 * part.local_joints(config.local_palm).len() as i64;
+                let out = 3 * part.local_joints(config.joints.hand(), config.local_palm).len() as i64;
                 (Hidden::new(&p / "local", f, h), output_layer(&p / "local_out", h, out))
             });
             let global = (config.fusion && quaternion.is_none()).then(|| Hidden::new(&p / "global", f, h));
@@ -381,7 +381,7 @@ impl TreeNet {
             let p = root / "fusion";
             (
                 nn::linear(&p / "fc", inputs, config.fusion_hidden, Default::default()),
-                output_layer(&p / "out", config.fusion_hidden, 3 * JOINT_COUNT as i64),
+                output_layer(&p / "out", config.fusion_hidden, 3 * config.joints.len() as i64),
             )
         });
         Ok(Self { config: config.clone(), layout, blocks, leaf_convs, heads, fusion })
@@ -417,7 +417,8 @@ impl TreeNet {
             .zip(&self.heads)
             .enumerate()
             .map(|(slot, (part, h))| {
-                let local = h.local.as_ref().map(|_| 3 * part.local_joints(self.config.local_palm).len());
+                let local =
+                    h.local.as_ref().map(|_| 3 * part.local_joints(self.config.joints.hand(), self.config.local_palm).len());
                 serde_json::json!({"part": part.name(), "leaf": l.part_leaf[slot], "local": local, "global": h.global.is_some(), "quaternion": h.quaternion.is_some()})
             })
             .collect();
@@ -433,7 +434,7 @@ impl TreeNet {
             "nodes": nodes,
             "leaves": leaves,
             "heads": heads,
-            "fusion": self.fusion.as_ref().map(|_| serde_json::json!({"in": fused, "hidden": self.config.fusion_hidden, "out": 3 * JOINT_COUNT})),
+            "fusion": self.fusion.as_ref().map(|_| serde_json::json!({"in": fused, "hidden": self.config.fusion_hidden, "out": 3 * self.config.joints.len()})),
         })
     }
 
@@ -517,7 +518,8 @@ mod tests {
             }
             for (slot, l) in out.local.iter().enumerate() {
                 if let Some(l) = l {
-                    let want = 3 * PARTS[slot].local_joints(c.model.local_palm).len() as i64;
+                    let want =
+                        3 * PARTS[slot].local_joints(c.model.joints.hand(), c.model.local_palm).len() as i64;
                     assert_eq!(l.size(), [2, want], "{v} {}", PARTS[slot].name());
                 }
             }

@@ -8,7 +8,7 @@ use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
 use handtree_core::finger_dynamics::DynamicsParams;
-use handtree_core::{CropSpec, PalmTemplate};
+use handtree_core::{CropSpec, JointLayout, PalmTemplate};
 use handtree_data::augment::AugmentConfig;
 use handtree_data::{CentreSource, FrameReader, LabelledFrames, Sample, SourceError};
 
@@ -29,16 +29,28 @@ impl Augment for NoAugment {
     fn apply(&self, _: &mut Sample, _: u64) {}
 }
 
-/// The configured augmentation of `handtree_data::augment`, with randomness drawn from
-/// (its seed, the sample's index).
+/// The configured augmentation of `handtree_data::augment` on labels in `layout`, with
+/// randomness drawn from (its seed, the sample's index).
 #[derive(Debug, Clone, Copy)]
-pub struct Augmentation(pub AugmentConfig);
+pub struct Augmentation {
+    /// What to do.
+    pub config: AugmentConfig,
+    /// The samples' joint layout.
+    pub layout: JointLayout,
+}
 
 impl Augment for Augmentation {
     fn apply(&self, sample: &mut Sample, index: u64) {
-        if self.0.mode != handtree_data::augment::AugmentMode::Off {
-            let mut rng = handtree_core::Rng::stream(self.0.seed, index);
-            handtree_data::augment::augment(&self.0, &mut sample.crop, &mut sample.joints, &mut rng);
+        if self.config.mode != handtree_data::augment::AugmentMode::Off {
+            let mut rng = handtree_core::Rng::stream(self.config.seed, index);
+            let layout = self.layout.hand();
+            handtree_data::augment::augment(
+                &self.config,
+                &mut sample.crop,
+                layout,
+                &mut sample.joints,
+                &mut rng,
+            );
         }
     }
 }
@@ -65,6 +77,8 @@ pub struct BatchSpec {
     pub dynamics: DynamicsParams,
     /// The palm template (quaternion targets).
     pub template: PalmTemplate,
+    /// The joint layout of the labels (the frames' and the network's).
+    pub layout: JointLayout,
 }
 
 /// Fills a batch with samples `first .. first + size` of `frames` (read with `reader`, centred by
@@ -82,15 +96,25 @@ pub fn make_batch(
     scratch: &mut SampleScratch,
 ) -> Result<BatchData, SourceError> {
     let camera = frames.camera();
-    let mut batch = BatchData::new(size, spec.crop.size, spec.crop.cube_mm);
+    let layout = spec.layout.hand();
+    let mut batch = BatchData::new(size, spec.crop.size, spec.crop.cube_mm, layout.len());
     for b in 0..size {
         let index = first + b as u64;
         let frame = reader.read(index)?;
         sample
-            .fill_from_frame(index, frame.depth, &camera, &frame.joints, centre, spec.crop)
+            .fill_from_frame(index, frame.depth, &camera, layout, frame.joints, centre, spec.crop)
             .map_err(|error| SourceError::Sample { frame: frames.frame_name(index), error })?;
         augment.apply(sample, index);
-        write_sample(&mut batch, b, &sample.crop, &sample.joints, &spec.dynamics, &spec.template, scratch);
+        write_sample(
+            &mut batch,
+            b,
+            &sample.crop,
+            layout,
+            &sample.joints,
+            &spec.dynamics,
+            &spec.template,
+            scratch,
+        );
     }
     Ok(batch)
 }
@@ -176,13 +200,19 @@ mod tests {
 
     fn spec() -> BatchSpec {
         let crop = CropSpec { cube_mm: 300.0, size: 32 };
-        let template = PalmTemplate::mean_of(&[[
+        let template = PalmTemplate::mean_of(&[vec![
             [0.0, 0.0, 0.0],
             [24.0, 22.0, 8.0],
             [26.0, 82.0, 0.0],
             [-27.0, 70.0, 0.0],
         ]]);
-        BatchSpec { batch: 3, crop, dynamics: DynamicsParams::default(), template }
+        BatchSpec {
+            batch: 3,
+            crop,
+            dynamics: DynamicsParams::default(),
+            template,
+            layout: JointLayout::Canonical21,
+        }
     }
 
     /// Batches are the same for any number of workers and any start.

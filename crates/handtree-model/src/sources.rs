@@ -1,10 +1,11 @@
 //! The labelled frames a run's configuration names: its training data and its held-out set,
-//! as [`LabelledFrames`] trait objects (a new dataset is one more arm here and one reader in
-//! handtree-data).
+//! as [`LabelledFrames`] trait objects in the run's joint layout (a new dataset is one more
+//! layout in `handtree_data::dataset_root` and one reader in handtree-data).
 
 use std::sync::Arc;
 
-use handtree_data::{LabelledFrames, NyuDir, NyuFrames, SynthFrames};
+use handtree_core::JointLayout;
+use handtree_data::{DatasetFrames, LabelledFrames, SourceError, SynthFrames, open_splits};
 
 use crate::config::{DataConfig, RunConfig};
 use crate::error::TrainError;
@@ -15,25 +16,37 @@ pub struct RunFrames {
     pub train: Arc<dyn LabelledFrames>,
     /// Held-out frames (validation during training, `eval --model`).
     pub held_out: Arc<dyn LabelledFrames>,
+    /// The redundancy removal's (frames before, frames kept), where it ran.
+    pub dedup: Option<(usize, usize)>,
 }
 
 impl RunFrames {
-    /// Opens the data `config` names. A synthetic run's held-out frames are the fixed test
-    /// stream of its seed.
+    /// Opens the data `config` names, labelled in the run's joint layout. A synthetic run's
+    /// held-out frames are the fixed test stream of its seed.
     pub fn open(config: &RunConfig) -> Result<Self, TrainError> {
+        let layout = config.model.joints;
         Ok(match &config.data {
-            DataConfig::Synth { synth, repeat } => Self {
-                train: Arc::new(SynthFrames::train(synth.clone(), config.train.seed, *repeat)),
-                held_out: Arc::new(SynthFrames::test(synth.clone(), config.train.seed)),
-            },
-            DataConfig::NyuDir { train, val } => {
-                let open = |p: &std::path::Path| {
-                    NyuDir::open(p, 0).map(|dir| Arc::new(NyuFrames { dir }) as Arc<dyn LabelledFrames>)
-                };
-                Self {
-                    train: open(train).map_err(handtree_data::SourceError::from)?,
-                    held_out: open(val).map_err(handtree_data::SourceError::from)?,
+            DataConfig::Synth { synth, repeat } => {
+                if layout != JointLayout::Canonical21 {
+                    return Err(SourceError::Layout {
+                        source_name: "the synthetic stream".into(),
+                        labels: JointLayout::Canonical21,
+                        wanted: layout,
+                    }
+                    .into());
                 }
+                Self {
+                    train: Arc::new(SynthFrames::train(synth.clone(), config.train.seed, *repeat)),
+                    held_out: Arc::new(SynthFrames::test(synth.clone(), config.train.seed)),
+                    dedup: None,
+                }
+            }
+            DataConfig::Dataset { dataset, root, test_subject, dedup_mm } => {
+                let splits = open_splits(*dataset, root, *test_subject).map_err(SourceError::from)?;
+                let mut train = DatasetFrames::new(splits.train.frames, &splits.train.name, layout)?;
+                let dedup = (*dedup_mm > 0.0).then(|| train.remove_redundant(*dedup_mm));
+                let held_out = DatasetFrames::new(splits.test.frames, &splits.test.name, layout)?;
+                Self { train: Arc::new(train), held_out: Arc::new(held_out), dedup }
             }
         })
     }

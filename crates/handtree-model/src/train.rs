@@ -34,6 +34,9 @@ use crate::sources::RunFrames;
 
 /// Progress reports during training (the command line draws a progress bar from them).
 pub trait Observer {
+    /// The run's frames are open: training frames (`None`: an endless stream) and the
+    /// redundancy removal's (before, kept), where it ran.
+    fn opened(&mut self, _train_frames: Option<usize>, _dedup: Option<(usize, usize)>) {}
     /// Stage 1 ended: the centre network is trained (or kept) and its error measured.
     fn centred(&mut self, _report: &CentreReport) {}
     /// Training starts at `step` of `total` (again when a budget-planned run fixes its steps).
@@ -79,6 +82,7 @@ pub fn batch_spec(config: &RunConfig, template: PalmTemplate) -> BatchSpec {
         crop: config.model.crop_spec(),
         dynamics: config.loss.dynamics_params,
         template,
+        layout: config.model.joints,
     }
 }
 
@@ -86,9 +90,10 @@ pub fn batch_spec(config: &RunConfig, template: PalmTemplate) -> BatchSpec {
 fn template_from(frames: &dyn LabelledFrames, n: usize) -> Result<PalmTemplate, TrainError> {
     let n = frames.len().map_or(n, |len| n.min(len));
     let mut reader = frames.reader();
+    let layout = frames.layout().hand();
     let mut palms = Vec::with_capacity(n);
     for i in 0..n as u64 {
-        palms.push(handtree_core::palm_of(&reader.read(i)?.joints));
+        palms.push(layout.palm_of(reader.read(i)?.joints));
     }
     Ok(PalmTemplate::mean_of(&palms))
 }
@@ -97,15 +102,15 @@ fn template_from(frames: &dyn LabelledFrames, n: usize) -> Result<PalmTemplate, 
 /// run's own test-time centres, what the training log and `eval --model` score).
 pub fn held_out(model: &Model, n: usize, localiser: &Localiser<'_>) -> Result<HeldOut, TrainError> {
     let frames = RunFrames::open(&model.config)?;
-    HeldOut::build(&*frames.held_out, n, localiser, &batch_spec(&model.config, model.template))
+    HeldOut::build(&*frames.held_out, n, localiser, &batch_spec(&model.config, model.template.clone()))
 }
 
 /// The first `n` training frames, centred on their labels, unaugmented (how well a run fits
 /// what it trained on; a diagnostic).
 pub fn training_samples(model: &Model, n: usize) -> Result<HeldOut, TrainError> {
     let frames = RunFrames::open(&model.config)?;
-    let spec = batch_spec(&model.config, model.template);
-    HeldOut::build(&*frames.train, n, &Localiser::ground_truth(), &spec)
+    let spec = batch_spec(&model.config, model.template.clone());
+    HeldOut::build(&*frames.train, n, &Localiser::ground_truth(model.config.model.joints), &spec)
 }
 
 /// Appends one JSON line to the metrics log.
@@ -186,7 +191,6 @@ pub fn train(
     if config.train.threads > 0 {
         tch::set_num_threads(config.train.threads as i32);
     }
-    std::fs::create_dir_all(dir).map_err(|e| run_err(dir, e))?;
     let mut config = if resume {
         let text = std::fs::read_to_string(run.config())
             .map_err(|e| run_err(&run.config(), format!("cannot resume: {e}")))?;
@@ -201,7 +205,11 @@ pub fn train(
         }
         config.clone()
     };
+    // The data is opened (and every label file checked) before the run folder is made, so that
+    // bad input leaves nothing behind.
     let frames = RunFrames::open(&config)?;
+    observer.opened(frames.train.len(), frames.dedup);
+    std::fs::create_dir_all(dir).map_err(|e| run_err(dir, e))?;
     let template = if resume {
         read_template(&run.template())?
     } else {
@@ -219,7 +227,7 @@ pub fn train(
     observer.centred(&centre_report);
 
     // Stage 2: the pose network.
-    let mut model = Model::new(&config, template, device)?;
+    let mut model = Model::new(&config, template.clone(), device)?;
     model.centre = centre_net;
     let params: Vec<Tensor> = model.named_params().into_iter().map(|(_, t)| t).collect();
     let names: Vec<String> = model.named_params().into_iter().map(|(n, _)| n).collect();
@@ -243,7 +251,8 @@ pub fn train(
     let val = HeldOut::build(&*frames.held_out, config.train.val_samples, &model.localiser(), &spec)?;
     centre_report.held_out_error = val.centre_error();
     write_centre_report(&run, &centre_report)?;
-    let augment: Arc<dyn Augment> = Arc::new(Augmentation(config.augment));
+    let augment: Arc<dyn Augment> =
+        Arc::new(Augmentation { config: config.augment, layout: config.model.joints });
     let jitter = if config.centre.jitter {
         CentreSource::Jittered {
             residuals: Arc::new(centre_report.residuals_mm.clone()),

@@ -5,7 +5,8 @@
 
 use handtree_core::finger_dynamics::{DynamicsParams, FingerState, hand_dynamics, hand_loss};
 use handtree_core::{
-    CameraIntrinsics, Crop, CropSpec, CropTransform, DepthImage, JOINT_COUNT, PalmTemplate, palm_of,
+    CameraIntrinsics, Crop, CropSpec, CropTransform, DepthImage, JOINT_COUNT, JointLayout, PalmTemplate,
+    palm_of,
 };
 use handtree_data::{SynthConfig, Synthesizer};
 use handtree_model::batch::{BatchData, BatchTensors, SampleScratch, write_sample};
@@ -13,6 +14,11 @@ use handtree_model::loss::{appearance, dynamics};
 use tch::{Device, Kind, Tensor};
 
 type Joints = [[f64; 3]; JOINT_COUNT];
+
+/// The canonical hand's L_dyn chains.
+fn chains() -> [[usize; 4]; 4] {
+    JointLayout::Canonical21.hand().dynamics.expect("the canonical hand has four-joint fingers")
+}
 
 fn pose_tensor(j: &Joints, centre: [f64; 3]) -> Tensor {
     let flat: Vec<f64> =
@@ -74,12 +80,13 @@ fn appearance_gradient_is_the_normals_gradient_of_the_smooth_hinge() {
         let z = if k % 2 == 0 { surface - 12.0 } else { surface + 9.0 };
         *p = [x * z / 500.0, y * z / 500.0, z];
     }
-    let mut batch = BatchData::new(1, 64, plane.spec.cube_mm);
+    let mut batch = BatchData::new(1, 64, plane.spec.cube_mm, JOINT_COUNT);
     let template = PalmTemplate::mean_of(&[palm_of(&joints)]);
     write_sample(
         &mut batch,
         0,
         &crop,
+        JointLayout::Canonical21.hand(),
         &joints,
         &DynamicsParams::default(),
         &template,
@@ -129,7 +136,7 @@ fn four_state_hand() -> Joints {
 }
 
 fn targets(gt: &Joints, p: &DynamicsParams) -> Tensor {
-    let d = hand_dynamics(gt, p);
+    let d = hand_dynamics(gt, &chains(), p);
     let v: Vec<f64> = d
         .iter()
         .flat_map(|g| {
@@ -150,7 +157,7 @@ fn targets(gt: &Joints, p: &DynamicsParams) -> Tensor {
 fn dynamics_gradient_matches_finite_differences_in_every_state() {
     let p = DynamicsParams::default();
     let gt = four_state_hand();
-    let states: Vec<FingerState> = hand_dynamics(&gt, &p).iter().map(|g| g.state).collect();
+    let states: Vec<FingerState> = hand_dynamics(&gt, &chains(), &p).iter().map(|g| g.state).collect();
     assert_eq!(
         states,
         [FingerState::Collinear, FingerState::Coplanar, FingerState::CoplanarDegenerate, FingerState::Free]
@@ -167,9 +174,9 @@ fn dynamics_gradient_matches_finite_differences_in_every_state() {
         ];
     }
     let centre = [0.0, 0.0, 0.0];
-    let (value, grad) = grad_of(&pred, centre, |pose| dynamics(pose, &tg, &p));
-    let gdyn = hand_dynamics(&gt, &p);
-    let reference = hand_loss(&pred, &gdyn, &p);
+    let (value, grad) = grad_of(&pred, centre, |pose| dynamics(pose, &chains(), &tg, &p));
+    let gdyn = hand_dynamics(&gt, &chains(), &p);
+    let reference = hand_loss(&pred, &chains(), &gdyn, &p);
     assert!((value - reference).abs() < 1e-9, "torch {value} vs reference {reference}");
     assert!(value > 0.3, "the prediction must violate the constraints: {value}");
     let h = 1e-6;
@@ -179,7 +186,7 @@ fn dynamics_gradient_matches_finite_differences_in_every_state() {
             let (mut a, mut b) = (pred, pred);
             a[j][k] += h;
             b[j][k] -= h;
-            let fd = (hand_loss(&a, &gdyn, &p) - hand_loss(&b, &gdyn, &p)) / (2.0 * h);
+            let fd = (hand_loss(&a, &chains(), &gdyn, &p) - hand_loss(&b, &chains(), &gdyn, &p)) / (2.0 * h);
             let g = grad[3 * j + k];
             assert!((fd - g).abs() < 1e-5 + 1e-4 * fd.abs(), "joint {j} axis {k}: autograd {g} vs fd {fd}");
             checked += usize::from(g != 0.0);
@@ -194,13 +201,14 @@ fn dynamics_gradient_matches_finite_differences_in_every_state() {
 fn dynamics_is_zero_on_the_ground_truth() {
     let p = DynamicsParams::default();
     let gt = four_state_hand();
-    assert_eq!(hand_loss(&gt, &hand_dynamics(&gt, &p), &p), 0.0);
+    assert_eq!(hand_loss(&gt, &chains(), &hand_dynamics(&gt, &chains(), &p), &p), 0.0);
     let mut s = Synthesizer::new(SynthConfig::default());
     for i in 0..300 {
         let sample = s.generate(4, i);
-        let g = hand_dynamics(&sample.joints, &p);
-        assert_eq!(hand_loss(&sample.joints, &g, &p), 0.0, "sample {i}");
-        let torch = dynamics(&pose_tensor(&sample.joints, [0.0; 3]), &targets(&sample.joints, &p), &p);
+        let g = hand_dynamics(&sample.joints, &chains(), &p);
+        assert_eq!(hand_loss(&sample.joints, &chains(), &g, &p), 0.0, "sample {i}");
+        let torch =
+            dynamics(&pose_tensor(&sample.joints, [0.0; 3]), &chains(), &targets(&sample.joints, &p), &p);
         assert!(torch.double_value(&[]).abs() < 1e-12, "sample {i}: {}", torch.double_value(&[]));
     }
 }

@@ -6,13 +6,14 @@
 //! ([`hand_model`]) -> viewpoint and placement -> exact z-buffer ([`render`]) -> sensor effects.
 
 pub mod hand_model;
+pub mod layouts;
 pub mod pose_sampler;
 pub mod render;
 pub mod writer;
 
 use std::path::PathBuf;
 
-use handtree_core::{CameraIntrinsics, Dataset, DepthImage, JOINT_COUNT, JointMap, Rng};
+use handtree_core::{CameraIntrinsics, Dataset, DepthImage, JOINT_COUNT, JointLayout, Rng};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -205,8 +206,8 @@ impl FrameSource for SynthSet {
     fn camera(&self) -> CameraIntrinsics {
         self.config.camera
     }
-    fn layout(&self) -> JointMap {
-        JointMap::CANONICAL
+    fn layout(&self) -> JointLayout {
+        JointLayout::Canonical21
     }
     fn joints(&self, i: usize) -> Vec<[f64; 3]> {
         self.render(i).1.joints.to_vec()
@@ -224,7 +225,7 @@ impl FrameSource for SynthSet {
             depth,
             camera: self.config.camera,
             joints: sample.joints.to_vec(),
-            layout: JointMap::CANONICAL,
+            layout: JointLayout::Canonical21,
         })
     }
 }

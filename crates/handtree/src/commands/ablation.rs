@@ -8,7 +8,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use handtree_core::{Dataset, Skeleton, write_atomic};
+use handtree_core::{JointLayout, Skeleton, write_atomic};
 use handtree_eval::plot::{Series, success_chart};
 use handtree_eval::{Evaluation, MethodScore, default_thresholds, success_rate};
 use handtree_model::config::{Preset, Variant};
@@ -212,7 +212,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
             &*held_out_frames,
             args.frames,
             &model.localiser(),
-            &batch_spec(&model.config, model.template),
+            &batch_spec(&model.config, model.template.clone()),
         )?;
         let (images_per_s, train_minutes) = match run.metrics_points().last() {
             Some(p) => (p.images as f64 / p.seconds, p.seconds / 60.0),
@@ -248,7 +248,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
             scores.push(score);
         }
     }
-    let eval = Evaluation::from_scores(Dataset::Synth, &args.out.join("held-out"), scores);
+    let eval = Evaluation::from_scores("synth", JointLayout::Canonical21, &args.out.join("held-out"), scores);
     let report = args.out.join("report");
     eval.write_report(&report)?;
     // Palm joints: regressed as joints (methods without the viewpoint) against taken from it (7).

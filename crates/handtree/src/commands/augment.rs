@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use handtree_core::{
-    Crop, CropSpec, CropTransform, Dataset, JOINT_COUNT, JointMap, Rng, palm_centre, write_atomic,
+    Crop, CropSpec, CropTransform, JOINT_COUNT, JointLayout, Rng, palm_centre, write_atomic,
 };
 use handtree_data::augment::{AugmentConfig, AugmentMode, augment};
 use handtree_data::{FrameSource, NyuDir, SynthConfig, Synthesizer};
@@ -52,14 +52,12 @@ fn originals(args: &AugmentArgs, spec: CropSpec) -> Result<Vec<(Crop, [[f64; 3];
         }
         Some(dir) => {
             let set = NyuDir::open(dir, 0)?;
-            let map: JointMap = set.layout();
-            if !map.is_complete() {
-                bail!("{}: its {} joints do not cover the canonical hand", dir.display(), map.name);
-            }
+            let layout = set.layout().hand();
             for i in 0..args.count.min(set.len()) {
                 let frame = set.load(i)?;
-                let joints: [[f64; 3]; JOINT_COUNT] =
-                    map.to_canonical(&frame.joints).map(|p| p.expect("complete layout"));
+                let joints = layout.canonical_hand(&frame.joints).with_context(|| {
+                    format!("{}: its {} joints do not cover the canonical hand", dir.display(), layout.layout)
+                })?;
                 let t = CropTransform::new(frame.camera, palm_centre(&joints), spec)?;
                 out.push((Crop::new(&frame.depth, t), joints));
             }
@@ -74,7 +72,7 @@ pub fn run(args: AugmentArgs) -> Result<()> {
     let mode = if args.mode == "standard" { AugmentMode::Standard } else { AugmentMode::NonRigid };
     let config = AugmentConfig { mode, rotation_deg: args.rotation, ..AugmentConfig::default() };
     let tile = |crop: &Crop, joints: &[[f64; 3]; JOINT_COUNT], text: &str| {
-        crop_with_skeleton(crop, joints, Dataset::Synth, 2, text)
+        crop_with_skeleton(crop, joints, JointLayout::Canonical21, 2, text)
     };
     let mut tiles = Vec::new();
     for (i, (crop, joints)) in originals(&args, spec)?.into_iter().enumerate() {
@@ -82,7 +80,7 @@ pub fn run(args: AugmentArgs) -> Result<()> {
         for k in 0..args.per {
             let (mut c, mut j) = (crop.clone(), joints);
             let mut rng = Rng::stream(args.seed ^ 0xA06, (i * args.per + k) as u64);
-            let d = augment(&config, &mut c, &mut j, &mut rng);
+            let d = augment(&config, &mut c, JointLayout::Canonical21.hand(), &mut j, &mut rng);
             let palm = if d.palm.1 != 1.0 {
                 format!(" palm {} x{:.2}", ["x", "y"][d.palm.0], d.palm.1)
             } else {

@@ -73,8 +73,7 @@ pub fn run(args: CropArgs) -> Result<()> {
                     let model = Model::load(&RunDir::new(run), Device::Cpu)
                         .with_context(|| format!("{}: cannot load the run", run.display()))?;
                     println!("estimate: x {:.1} y {:.1} z {:.1} mm", estimate[0], estimate[1], estimate[2]);
-                    let joints = [[0.0; 3]; handtree_core::JOINT_COUNT];
-                    model.localiser().centre(0, &depth, &joints, &camera).with_context(|| {
+                    model.localiser().centre(0, &depth, &[], &camera).with_context(|| {
                         format!("{}: cannot estimate the hand centre", args.frame.display())
                     })?
                 }
@@ -118,7 +117,7 @@ pub fn run(args: CropArgs) -> Result<()> {
             }
         }
         let text = format!("{} line {line}, cube {} mm", dataset.name(), spec.cube_mm);
-        img = crop_with_skeleton(&crop, &xyz, dataset, 3, &text);
+        img = crop_with_skeleton(&crop, &xyz, dataset.eval_layout(), 3, &text);
     }
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;

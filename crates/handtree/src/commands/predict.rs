@@ -1,11 +1,12 @@
-//! `handtree predict`: a trained run on depth frames: the 21 canonical joints per frame in the
-//! field's uvd format, and a picture of each crop with the predicted skeleton.
+//! `handtree predict`: a trained run on depth frames: per frame the joints in the field's uvd
+//! format (the evaluated joints of `--dataset` where the run predicts them, else the run's own
+//! layout), and a picture of each crop with the predicted skeleton.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use handtree_core::{Dataset, JOINT_COUNT, write_atomic};
+use handtree_core::{Dataset, write_atomic};
 use handtree_data::{CentreStrategy, read_depth};
 use handtree_eval::PoseTable;
 use handtree_eval::overlay::{crop_with_skeleton, png_bytes};
@@ -62,21 +63,24 @@ pub fn run(args: PredictArgs) -> Result<()> {
         predictions.extend(p);
     }
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
-    let mut uvd = Vec::with_capacity(predictions.len() * JOINT_COUNT);
+    let own = predictor.model().config.model.joints;
+    let (layout, selection) = predictor.model().output_layout(args.dataset.eval_layout());
+    let mut uvd = Vec::with_capacity(predictions.len() * selection.len());
     for (path, p) in args.input.iter().zip(&predictions) {
-        uvd.extend(p.joints.iter().map(|&q| camera.xyz_to_uvd(q)));
+        uvd.extend(selection.iter().map(|&j| camera.xyz_to_uvd(p.joints[j])));
         let name =
             path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "frame".into());
-        let img = crop_with_skeleton(&p.crop, &p.joints, Dataset::Synth, 3, &name);
+        let img = crop_with_skeleton(&p.crop, &p.joints, own, 3, &name);
         write_atomic(&args.out.join(format!("{name}_overlay.png")), &png_bytes(&img))?;
     }
-    PoseTable::new(JOINT_COUNT, uvd).write(&args.out.join("predictions_uvd.txt"))?;
+    PoseTable::new(selection.len(), uvd).write(&args.out.join("predictions_uvd.txt"))?;
     println!(
-        "predicted {} frames (centres: {}{}); wrote {}/predictions_uvd.txt and overlays",
+        "predicted {} frames (centres: {}{}); wrote {}/predictions_uvd.txt ({} joints, {layout}) and overlays",
         predictions.len(),
         centres.strategy,
         if centres.strategy == CentreStrategy::Depth && localiser.refines() { ", refined" } else { "" },
-        args.out.display()
+        args.out.display(),
+        selection.len()
     );
     Ok(())
 }

@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use handtree_core::{Dataset, JOINT_COUNT, write_atomic};
+use handtree_core::write_atomic;
 use handtree_data::{CentreErrorStats, CentreStrategy};
 use handtree_eval::overlay::{
     Skeleton2d, Style, caption, contact_sheet, crop_picture, draw_skeleton, png_bytes,
@@ -62,20 +62,25 @@ pub fn write_run_report(
     let localiser = model.localiser_for(strategy, given)?;
     let val = held_out(&model, frames, &localiser)?;
     let scores = model.score(&val);
-    let dataset = Dataset::Synth;
+    let layout = model.config.model.joints;
+    let hand = layout.hand();
+    let data = match &model.config.data {
+        handtree_model::config::DataConfig::Synth { .. } => "synth".to_string(),
+        handtree_model::config::DataConfig::Dataset { dataset, .. } => dataset.name().to_string(),
+    };
     let name = format!("{}{}", model.config.name, strategy.diagnostic_label());
     let method = MethodScore::from_errors(&name, run_dir, &scores.errors, &default_thresholds());
     let dir = report_dir(run_dir, strategy);
     let gt_label = dir.join("labels_uvd.txt");
-    let evaluation = Evaluation::from_scores(dataset, &gt_label, vec![method]);
+    let evaluation = Evaluation::from_scores(&data, layout, &gt_label, vec![method]);
     evaluation.write_report(&dir)?;
 
     // Predictions and ground truth in the field's format (uvd through the frames' camera).
-    let uvd = |joints: &[[[f64; 3]; JOINT_COUNT]]| -> Vec<[f64; 3]> {
+    let uvd = |joints: &[Vec<[f64; 3]>]| -> Vec<[f64; 3]> {
         joints.iter().flatten().map(|&p| camera.xyz_to_uvd(p)).collect()
     };
-    PoseTable::new(JOINT_COUNT, uvd(&scores.predicted)).write(&dir.join("predictions_uvd.txt"))?;
-    PoseTable::new(JOINT_COUNT, uvd(&val.truth)).write(&gt_label)?;
+    PoseTable::new(hand.len(), uvd(&scores.predicted)).write(&dir.join("predictions_uvd.txt"))?;
+    PoseTable::new(hand.len(), uvd(&val.truth)).write(&gt_label)?;
 
     // The training curve.
     let points: Vec<(f64, f64)> =
@@ -91,14 +96,15 @@ pub fn write_run_report(
     }
 
     // Held-out crops with both skeletons, through each crop's own transform.
-    let fingers: Vec<_> = dataset.eval_joints().iter().map(|j| j.finger).collect();
+    let fingers: Vec<_> = (0..hand.len()).map(|j| hand.finger_of(j)).collect();
+    let bones = hand.bones();
     let scale = 2.0;
     let mut tiles = Vec::new();
     for (i, crop) in val.pictures.iter().enumerate() {
         let t = crop.transform();
         let half = (t.spec().cube_mm / 2.0) as f32;
         let mut img = crop_picture(crop.depth(), crop.hand_mask(), crop.size(), half, scale as u32);
-        let project = |joints: &[[f64; 3]; JOINT_COUNT]| -> Vec<[f64; 2]> {
+        let project = |joints: &[[f64; 3]]| -> Vec<[f64; 2]> {
             joints
                 .iter()
                 .map(|&p| {
@@ -110,17 +116,17 @@ pub fn write_run_report(
         let (gt_pts, pred_pts) = (project(&val.truth[i]), project(&scores.predicted[i]));
         draw_skeleton(
             &mut img,
-            &Skeleton2d { points: &gt_pts, bones: dataset.eval_bones(), fingers: &fingers },
+            &Skeleton2d { points: &gt_pts, bones: &bones, fingers: &fingers },
             scale,
             Style::Solid,
         );
         draw_skeleton(
             &mut img,
-            &Skeleton2d { points: &pred_pts, bones: dataset.eval_bones(), fingers: &fingers },
+            &Skeleton2d { points: &pred_pts, bones: &bones, fingers: &fingers },
             scale,
             Style::Hollow,
         );
-        let err: f64 = scores.errors.frame(i).iter().sum::<f64>() / JOINT_COUNT as f64;
+        let err: f64 = scores.errors.frame(i).iter().sum::<f64>() / hand.len() as f64;
         caption(&mut img, &format!("{err:.1} mm"));
         tiles.push(img);
     }

@@ -106,7 +106,13 @@ pub fn write_contact_sheet(config: &SynthConfig, seed: u64, n: usize, path: &Pat
         let t = CropTransform::new(config.camera, palm_centre(&sample.joints), spec)?;
         let crop = Crop::new(synth.depth(), t);
         let hidden = sample.visible.iter().filter(|v| !**v).count();
-        let img = crop_with_skeleton(&crop, &sample.joints, dataset, 2, &format!("#{i}  {hidden} hidden"));
+        let img = crop_with_skeleton(
+            &crop,
+            &sample.joints,
+            dataset.eval_layout(),
+            2,
+            &format!("#{i}  {hidden} hidden"),
+        );
         tiles.push(img);
     }
     let sheet = contact_sheet(&tiles, 6);

@@ -5,8 +5,9 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Args;
 use clap::builder::{PossibleValuesParser, TypedValueParser};
+use handtree_core::{Dataset, JointLayout};
 use handtree_model::RunConfig;
-use handtree_model::config::{Preset, Variant};
+use handtree_model::config::{DataConfig, Preset, Variant};
 use handtree_model::loss::LossValues;
 use handtree_model::run_dir::CentreReport;
 use handtree_model::train::{Observer, train};
@@ -44,6 +45,28 @@ pub struct TrainArgs {
     /// Override the batch size.
     #[arg(long)]
     pub batch: Option<usize>,
+    /// Train on a dataset in its distributed folder layout under --root (docs/datasets.md)
+    /// instead of the synthetic stream; validation uses its test split.
+    #[arg(long, requires = "root")]
+    pub dataset: Option<Dataset>,
+    /// The dataset's root folder (NYU: holds train/ and test/; ICVL: Training/ and Testing/;
+    /// MSRA: P0..P8).
+    #[arg(long, requires = "dataset")]
+    pub root: Option<PathBuf>,
+    /// MSRA: the subject held out for testing (0-8).
+    #[arg(long)]
+    pub test_subject: Option<usize>,
+    /// The joints the run learns and predicts (default: the dataset's labels: nyu36, icvl16,
+    /// msra21; canonical21 for synthetic hands).
+    #[arg(long, value_parser = layout_arg())]
+    pub joints: Option<JointLayout>,
+    /// The paper's redundancy removal on the training frames: frames within this many mm
+    /// (largest joint distance) of a kept one are dropped (0: off).
+    #[arg(long, default_value_t = 10.0)]
+    pub dedup_mm: f64,
+    /// Override the crop cube's edge (mm).
+    #[arg(long)]
+    pub cube: Option<f64>,
     /// Device.
     #[command(flatten)]
     pub device: DeviceArg,
@@ -73,6 +96,27 @@ impl TrainArgs {
         if let Some(b) = self.batch {
             c.train.batch = b;
         }
+        if !(self.dedup_mm.is_finite() && self.dedup_mm >= 0.0) {
+            anyhow::bail!("--dedup-mm must be 0 (off) or positive");
+        }
+        if let (Some(dataset), Some(root)) = (self.dataset, &self.root) {
+            if self.test_subject.is_some() && dataset != Dataset::Msra {
+                anyhow::bail!("--test-subject applies to MSRA's leave-one-subject-out protocol only");
+            }
+            c.data = DataConfig::Dataset {
+                dataset,
+                root: root.clone(),
+                test_subject: self.test_subject,
+                dedup_mm: self.dedup_mm,
+            };
+            c.model.joints = dataset.label_layout();
+        }
+        if let Some(j) = self.joints {
+            c.model.joints = j;
+        }
+        if let Some(cube) = self.cube {
+            c.model.cube_mm = cube;
+        }
         c.validate()?;
         Ok(c)
     }
@@ -81,6 +125,12 @@ impl TrainArgs {
 /// `--preset`: the names of [`Preset::ALL`], listed in `--help` and in errors.
 pub fn preset_arg() -> impl TypedValueParser<Value = Preset> {
     PossibleValuesParser::new(Preset::ALL.map(Preset::name)).map(|s| s.parse().expect("a listed name"))
+}
+
+/// `--joints`: the names of [`JointLayout::ALL`].
+pub fn layout_arg() -> impl TypedValueParser<Value = JointLayout> {
+    PossibleValuesParser::new(JointLayout::ALL.map(JointLayout::name))
+        .map(|s| s.parse().expect("a listed name"))
 }
 
 /// A variant name: the names of [`Variant::ALL`], listed in `--help` and in errors.
@@ -107,6 +157,16 @@ impl Progress {
 }
 
 impl Observer for Progress {
+    fn opened(&mut self, train_frames: Option<usize>, dedup: Option<(usize, usize)>) {
+        match (train_frames, dedup) {
+            (_, Some((before, kept))) => self.bar.println(format!(
+                "training frames: {kept} of {before} kept by the redundancy removal ({:.1} %)",
+                100.0 * kept as f64 / before.max(1) as f64
+            )),
+            (Some(n), None) => self.bar.println(format!("training frames: {n}")),
+            (None, None) => {}
+        }
+    }
     fn centred(&mut self, r: &CentreReport) {
         let show = |e: &Option<handtree_data::CentreErrorStats>| {
             e.map(|e| format!("{:.1} mm median, {:.1} mm p90", e.median_mm, e.p90_mm))

@@ -1,0 +1,155 @@
+//! The public datasets' folder layouts as distributed, and their protocols' splits: where a
+//! dataset's training and test frames are under its root folder, in the field's frame order.
+//!
+//! - NYU: `train/` and `test/`, each `joint_data.mat` + `depth_<kinect>_<frame:07>.png`. The
+//!   paper trains on all three kinects of `train/`; the field tests on kinect 1 of `test/`.
+//! - ICVL: `Training/labels.txt` + `Training/Depth/...`; `Testing/test_seq_1.txt`,
+//!   `Testing/test_seq_2.txt` + `Testing/Depth/...` (the field's 1596 test frames, in order).
+//! - MSRA 2015: `P0`..`P8/<gesture>/NNNNNN_depth.bin` + `joint.txt`; leave one subject out.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use handtree_core::Dataset;
+
+use crate::error::DataError;
+use crate::frames::{FrameSource, IcvlSet, MsraSet};
+use crate::icvl;
+use crate::msra::SUBJECTS;
+use crate::nyu::{NyuDir, depth_file_name};
+
+/// A labelled split of a dataset, with the name messages give it.
+#[derive(Clone)]
+pub struct Split {
+    /// The frames.
+    pub frames: Arc<dyn FrameSource + Send>,
+    /// A folder or file naming the split in messages.
+    pub name: String,
+}
+
+/// The training and test splits of a dataset's protocol.
+#[derive(Clone)]
+pub struct Splits {
+    /// Training frames.
+    pub train: Split,
+    /// Test frames (labelled).
+    pub test: Split,
+}
+
+fn split(frames: impl FrameSource + Send + 'static, name: &Path) -> Split {
+    Split { frames: Arc::new(frames), name: name.display().to_string() }
+}
+
+/// The MSRA subject a fold tests on, checked against the subjects present; a subject folder
+/// without frames is an error too (a half-copied dataset would silently change the protocol).
+fn check_subject(root: &Path, set: &MsraSet, test_subject: Option<usize>) -> Result<usize, DataError> {
+    for s in 0..SUBJECTS {
+        let dir = root.join(format!("P{s}"));
+        if dir.is_dir() && !set.frames.iter().any(|f| f.subject == s) {
+            return Err(DataError::format(&dir, "subject folder with no frames (no <gesture>/joint.txt)"));
+        }
+    }
+    let k = test_subject.ok_or_else(|| {
+        DataError::format(root, "MSRA's protocol is leave-one-subject-out: give the test subject (0-8)")
+    })?;
+    if k >= SUBJECTS {
+        return Err(DataError::format(root, format!("test subject {k} out of range (MSRA has P0..P8)")));
+    }
+    if !set.frames.iter().any(|f| f.subject == k) {
+        return Err(DataError::format(&root.join(format!("P{k}")), "no frames for the test subject"));
+    }
+    Ok(k)
+}
+
+/// Opens the labelled splits of `dataset` under `root`. MSRA needs `test_subject`; the others
+/// ignore it. Every label file is read and checked (frames are read when needed).
+pub fn open_splits(dataset: Dataset, root: &Path, test_subject: Option<usize>) -> Result<Splits, DataError> {
+    match dataset {
+        Dataset::Nyu | Dataset::Synth => {
+            let (train, test) = (root.join("train"), root.join("test"));
+            Ok(Splits {
+                train: split(NyuDir::open_all_kinects(&train)?, &train),
+                test: split(NyuDir::open(&test, 0)?, &test),
+            })
+        }
+        Dataset::Icvl => {
+            let train = root.join("Training");
+            let labels = train.join("labels.txt");
+            Ok(Splits {
+                train: split(IcvlSet::open(&labels, &train.join("Depth"))?, &labels),
+                test: split(icvl_test(root)?, &root.join("Testing")),
+            })
+        }
+        Dataset::Msra => {
+            let all = MsraSet::open(root)?;
+            let k = check_subject(root, &all, test_subject)?;
+            let (train, test) = all.fold(k);
+            if train.frames.is_empty() {
+                return Err(DataError::format(root, format!("no training subjects besides P{k}")));
+            }
+            Ok(Splits {
+                train: split(train, &root.join(format!("all subjects but P{k}"))),
+                test: split(test, &root.join(format!("P{k}"))),
+            })
+        }
+    }
+}
+
+/// ICVL's test set: `test_seq_1.txt` then `test_seq_2.txt` under `root/Testing`.
+fn icvl_test(root: &Path) -> Result<IcvlSet, DataError> {
+    let testing = root.join("Testing");
+    let mut labels = Vec::new();
+    for seq in ["test_seq_1.txt", "test_seq_2.txt"] {
+        labels.extend(icvl::read_labels(&testing.join(seq))?);
+    }
+    Ok(IcvlSet { depth_root: testing.join("Depth"), labels })
+}
+
+/// The depth files of `dataset`'s test split under `root`, in the order of the field's result
+/// files; labels are not needed. NYU: `test/depth_1_*.png` by frame number (every frame of
+/// `joint_data.mat` where there is one); ICVL: the frames `Testing/test_seq_{1,2}.txt` list;
+/// MSRA: the frames of subject `test_subject`.
+pub fn test_frames(
+    dataset: Dataset,
+    root: &Path,
+    test_subject: Option<usize>,
+) -> Result<Vec<PathBuf>, DataError> {
+    match dataset {
+        Dataset::Nyu | Dataset::Synth => {
+            let test = root.join("test");
+            if test.join("joint_data.mat").is_file() {
+                let dir = NyuDir::open(&test, 0)?;
+                return Ok((0..dir.len()).map(|i| dir.depth_path(i)).collect());
+            }
+            let entries = std::fs::read_dir(&test).map_err(|e| DataError::io(&test, e))?;
+            let mut numbered = Vec::new();
+            for e in entries {
+                let e = e.map_err(|e| DataError::io(&test, e))?;
+                let name = e.file_name().to_string_lossy().into_owned();
+                let number = name.strip_prefix("depth_1_").and_then(|n| n.strip_suffix(".png"));
+                let n = number.and_then(|n| n.parse::<usize>().ok()).filter(|&n| n > 0);
+                if let Some(n) = n.filter(|&n| depth_file_name(0, n - 1) == name) {
+                    numbered.push((n, e.path()));
+                }
+            }
+            if numbered.is_empty() {
+                return Err(DataError::format(
+                    &test,
+                    "no depth_1_NNNNNNN.png frames (not an NYU test folder?)",
+                ));
+            }
+            numbered.sort();
+            Ok(numbered.into_iter().map(|(_, p)| p).collect())
+        }
+        Dataset::Icvl => {
+            let set = icvl_test(root)?;
+            Ok((0..set.len()).map(|i| set.depth_path(i)).collect())
+        }
+        Dataset::Msra => {
+            let all = MsraSet::open(root)?;
+            let k = check_subject(root, &all, test_subject)?;
+            let test = all.fold(k).1;
+            Ok((0..test.len()).map(|i| test.depth_path(i)).collect())
+        }
+    }
+}

@@ -1,0 +1,249 @@
+//! Synthetic hands written in the public datasets' exact folder layouts, file formats, joint
+//! layouts and cameras (see `dataset_root`), so that every reader, `handtree train --dataset`,
+//! `handtree test` and `handtree crossval` run on them as on the real data.
+//!
+//! Joints a dataset labels that the canonical hand lacks are placed on the hand model where
+//! the dataset defines them: NYU's second point per knuckle (`*_a`) midway along the bone
+//! towards the next joint; NYU's palm points from the hand frame (wrist sides 22 mm either side
+//! of the wrist, the palm centre midway between the wrist and the middle MCP, the palm's index
+//! and little-finger points midway between the wrist and those MCPs); ICVL's palm point at the
+//! palm centre.
+
+use std::path::Path;
+
+use handtree_core::{CameraIntrinsics, Dataset, HandFrame, JointLayout, Joints};
+use nalgebra::Vector3;
+use rayon::prelude::*;
+
+use super::{SynthConfig, SynthSample, Synthesizer, TEST_STREAM_SALT};
+use crate::error::DataError;
+use crate::icvl::{self, IcvlLabel};
+use crate::msra::{self, GESTURES, SUBJECTS};
+use crate::nyu::{self, NyuLabels};
+
+/// The labels of a canonical hand (camera mm) in `layout`.
+pub fn labels_in(layout: JointLayout, hand: &Joints) -> Vec<[f64; 3]> {
+    let h = layout.hand();
+    let mut out = vec![[f64::NAN; 3]; h.len()];
+    for (c, j) in h.canonical.canonical.iter().enumerate() {
+        if let Some(j) = j {
+            out[*j] = hand[c];
+        }
+    }
+    let frame = HandFrame::of(hand);
+    let p = |v: [f64; 3]| Vector3::from(v);
+    let mid = |a: [f64; 3], b: [f64; 3]| {
+        let m = (p(a) + p(b)) / 2.0;
+        [m.x, m.y, m.z]
+    };
+    let at = |x: f64, y: f64| {
+        let q = frame.to_camera(Vector3::new(x, y, 0.0));
+        [q.x, q.y, q.z]
+    };
+    let (wrist, index, middle, pinky) = (hand[0], hand[5], hand[9], hand[17]);
+    for (j, name) in h.names.iter().enumerate() {
+        if out[j][0].is_finite() {
+            continue;
+        }
+        out[j] = match *name {
+            "wrist_ulnar" => at(-22.0, 0.0),
+            "wrist_radial" => at(22.0, 0.0),
+            "palm" => mid(wrist, middle),
+            "palm_index" => mid(wrist, index),
+            "palm_pinky" => mid(wrist, pinky),
+            _ => {
+                // A second knuckle point: midway to the next joint towards the tip.
+                let f = h.finger_of(j).expect("only finger joints remain");
+                let chain = h.fingers[f as usize];
+                let k = chain.iter().position(|&c| c == j).expect("on its finger");
+                mid(out[chain[k - 1]], out[chain[k + 1]])
+            }
+        };
+    }
+    out
+}
+
+/// The synthetic distribution seen through `dataset`'s camera and image size (ICVL and MSRA
+/// sensors are closer to the hand: 250-450 mm).
+pub fn config_for(dataset: Dataset, base: &SynthConfig) -> SynthConfig {
+    let (width, height) = dataset.image_size();
+    let mut c = SynthConfig { width, height, camera: dataset.camera(), ..base.clone() };
+    if matches!(dataset, Dataset::Icvl | Dataset::Msra) {
+        c.distance_mm = [250.0, 450.0];
+    }
+    c
+}
+
+/// Renders `count` frames of stream `seed` in parallel; `write` stores frame `i`'s depth.
+fn render(
+    config: &SynthConfig,
+    seed: u64,
+    count: usize,
+    write: &(dyn Fn(usize, &Synthesizer) -> Result<(), DataError> + Sync),
+) -> Result<Vec<SynthSample>, DataError> {
+    (0..count)
+        .into_par_iter()
+        .map_init(
+            || Synthesizer::new(config.clone()),
+            |synth, i| {
+                let sample = synth.generate(seed, i as u64);
+                write(i, synth)?;
+                Ok(sample)
+            },
+        )
+        .collect()
+}
+
+/// The seed of NYU kinect `k`'s frames (each kinect renders hands of its own).
+fn kinect_seed(seed: u64, k: usize) -> u64 {
+    seed ^ (k as u64).wrapping_mul(0x4B1_7EC7_0000_0001)
+}
+
+/// NYU: `root/train` (`count` frames per kinect) and `root/test` (`test` frames), each with
+/// three kinects' `depth_<k>_<n>.png` and a `joint_data.mat` of the 36 NYU joints.
+pub fn write_nyu(
+    root: &Path,
+    base: &SynthConfig,
+    seed: u64,
+    count: usize,
+    test: usize,
+) -> Result<(), DataError> {
+    let config = config_for(Dataset::Nyu, base);
+    for (name, seed, n) in [("train", seed, count), ("test", seed ^ TEST_STREAM_SALT, test)] {
+        if n == 0 {
+            continue;
+        }
+        let dir = root.join(name);
+        std::fs::create_dir_all(&dir).map_err(|e| DataError::io(&dir, e))?;
+        let (mut uvd, mut xyz) = (Vec::new(), Vec::new());
+        for k in 0..3 {
+            let samples = render(&config, kinect_seed(seed, k), n, &|i, s| {
+                nyu::write_depth(&dir.join(nyu::depth_file_name(k, i)), s.depth())
+            })?;
+            for s in &samples {
+                let labels = labels_in(JointLayout::Nyu36, &s.joints);
+                uvd.extend(labels.iter().map(|&p| config.camera.xyz_to_uvd(p)));
+                xyz.extend(labels);
+            }
+        }
+        NyuLabels::new(3, n, 36, uvd, xyz).write(&dir.join("joint_data.mat"), true)?;
+    }
+    Ok(())
+}
+
+/// ICVL: `root/Training/labels.txt` with `Depth/synth/image_<n>.png` (`count` frames), and
+/// `root/Testing/test_seq_{1,2}.txt` with `Depth/test_seq_{1,2}/image_<n>.png` (`test` frames,
+/// half in each), 16 ICVL joints in uvd.
+pub fn write_icvl(
+    root: &Path,
+    base: &SynthConfig,
+    seed: u64,
+    count: usize,
+    test: usize,
+) -> Result<(), DataError> {
+    let config = config_for(Dataset::Icvl, base);
+    let first = test.div_ceil(2);
+    let sets = [
+        ("Training", "labels.txt", "synth", seed, count),
+        ("Testing", "test_seq_1.txt", "test_seq_1", seed ^ TEST_STREAM_SALT, first),
+        ("Testing", "test_seq_2.txt", "test_seq_2", seed ^ TEST_STREAM_SALT ^ 2, test - first),
+    ];
+    for (split, file, seq, seed, n) in sets {
+        if n == 0 && split == "Training" {
+            continue;
+        }
+        let depth_dir = root.join(split).join("Depth").join(seq);
+        std::fs::create_dir_all(&depth_dir).map_err(|e| DataError::io(&depth_dir, e))?;
+        let image = |i: usize| format!("{seq}/image_{i:04}.png");
+        let samples = render(&config, seed, n, &|i, s| {
+            icvl::write_depth(&root.join(split).join("Depth").join(image(i)), s.depth())
+        })?;
+        let labels: Vec<IcvlLabel> = samples
+            .iter()
+            .enumerate()
+            .map(|(i, s)| IcvlLabel {
+                image: image(i),
+                uvd: uvd_array(&labels_in(JointLayout::Icvl16, &s.joints), &config.camera),
+            })
+            .collect();
+        icvl::write_labels(&root.join(split).join(file), &labels)?;
+    }
+    Ok(())
+}
+
+fn uvd_array<const N: usize>(xyz: &[[f64; 3]], camera: &CameraIntrinsics) -> [[f64; 3]; N] {
+    std::array::from_fn(|j| camera.xyz_to_uvd(xyz[j]))
+}
+
+/// MSRA 2015: `root/P0 .. P<subjects-1>`, each with `count / subjects` frames spread over its
+/// first three gesture folders (`NNNNNN_depth.bin` + `joint.txt`, 21 MSRA joints). Each
+/// subject's frames come from a stream of its own.
+pub fn write_msra(
+    root: &Path,
+    base: &SynthConfig,
+    seed: u64,
+    subjects: usize,
+    count: usize,
+) -> Result<(), DataError> {
+    if subjects == 0 || subjects > SUBJECTS {
+        return Err(DataError::format(
+            root,
+            format!("--subjects {subjects}: MSRA has 1 to {SUBJECTS} subjects"),
+        ));
+    }
+    let per_subject = count / subjects;
+    if per_subject == 0 {
+        return Err(DataError::format(root, format!("{count} frames cannot fill {subjects} subjects")));
+    }
+    let config = config_for(Dataset::Msra, base);
+    let gestures = 3.min(per_subject);
+    for s in 0..subjects {
+        for (g, gesture) in GESTURES.iter().take(gestures).enumerate() {
+            let n = per_subject / gestures + usize::from(g < per_subject % gestures);
+            let dir = root.join(format!("P{s}")).join(gesture);
+            std::fs::create_dir_all(&dir).map_err(|e| DataError::io(&dir, e))?;
+            let stream = seed ^ ((s * 64 + g) as u64).wrapping_mul(0x35A_0000_0000_0001);
+            let samples = render(&config, stream, n, &|i, synth| {
+                msra::write_bin(&dir.join(msra::bin_file_name(i)), synth.depth())
+            })?;
+            let joints: Vec<[[f64; 3]; 21]> = samples
+                .iter()
+                .map(|x| {
+                    let l = labels_in(JointLayout::Msra21, &x.joints);
+                    std::array::from_fn(|j| l[j])
+                })
+                .collect();
+            msra::write_joints(&dir.join("joint.txt"), &joints)?;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_layout_is_labelled_on_the_hand() {
+        let mut s = Synthesizer::new(SynthConfig::default());
+        let hand = s.generate(3, 0).joints;
+        for layout in JointLayout::ALL {
+            let l = labels_in(layout, &hand);
+            assert_eq!(l.len(), layout.len());
+            assert!(l.iter().flatten().all(|v| v.is_finite()), "{layout}");
+            // Every joint within a hand's reach of the palm centre.
+            let c = layout.hand().palm_centre(&l);
+            for (j, p) in l.iter().enumerate() {
+                let d = ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt();
+                assert!(d < 200.0, "{layout} joint {j}: {d} mm from the palm");
+            }
+        }
+        // NYU's 14 of its 36 are the evaluated joints.
+        let nyu36 = labels_in(JointLayout::Nyu36, &hand);
+        let nyu14 = labels_in(JointLayout::Nyu14, &hand);
+        let pick = JointLayout::Nyu14.selection_from(JointLayout::Nyu36).unwrap();
+        for (a, &b) in nyu14.iter().zip(&pick) {
+            assert_eq!(*a, nyu36[b]);
+        }
+    }
+}
