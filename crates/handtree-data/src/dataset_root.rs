@@ -105,51 +105,68 @@ fn icvl_test(root: &Path) -> Result<IcvlSet, DataError> {
     Ok(IcvlSet { depth_root: testing.join("Depth"), labels })
 }
 
-/// The depth files of `dataset`'s test split under `root`, in the order of the field's result
-/// files; labels are not needed. NYU: `test/depth_1_*.png` by frame number (every frame of
-/// `joint_data.mat` where there is one); ICVL: the frames `Testing/test_seq_{1,2}.txt` list;
-/// MSRA: the frames of subject `test_subject`.
+/// One frame of a test split: its depth file and its 1-based line in the field's files for the
+/// whole split (result files, ground truth, centres files), which a partial copy keeps.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TestFrame {
+    /// The depth file.
+    pub path: PathBuf,
+    /// Its line in the field's files (1-based).
+    pub line: usize,
+}
+
+/// The frames of `dataset`'s test split under `root`, in the order of the field's result files;
+/// labels are not needed. NYU: every frame of `test/joint_data.mat` where there is one, else the
+/// `test/depth_1_*.png` there by frame number (line = frame number); ICVL: the frames
+/// `Testing/test_seq_{1,2}.txt` list; MSRA: the frames of subject `test_subject` (lines count
+/// over all subjects in the field's order, as REN's centres file does).
 pub fn test_frames(
     dataset: Dataset,
     root: &Path,
     test_subject: Option<usize>,
-) -> Result<Vec<PathBuf>, DataError> {
+) -> Result<Vec<TestFrame>, DataError> {
+    let numbered = |paths: Vec<PathBuf>| -> Vec<TestFrame> {
+        paths.into_iter().enumerate().map(|(i, path)| TestFrame { path, line: i + 1 }).collect()
+    };
     match dataset {
         Dataset::Nyu | Dataset::Synth => {
             let test = root.join("test");
             if test.join("joint_data.mat").is_file() {
                 let dir = NyuDir::open(&test, 0)?;
-                return Ok((0..dir.len()).map(|i| dir.depth_path(i)).collect());
+                return Ok(numbered((0..dir.len()).map(|i| dir.depth_path(i)).collect()));
             }
             let entries = std::fs::read_dir(&test).map_err(|e| DataError::io(&test, e))?;
-            let mut numbered = Vec::new();
+            let mut frames = Vec::new();
             for e in entries {
                 let e = e.map_err(|e| DataError::io(&test, e))?;
                 let name = e.file_name().to_string_lossy().into_owned();
                 let number = name.strip_prefix("depth_1_").and_then(|n| n.strip_suffix(".png"));
                 let n = number.and_then(|n| n.parse::<usize>().ok()).filter(|&n| n > 0);
                 if let Some(n) = n.filter(|&n| depth_file_name(0, n - 1) == name) {
-                    numbered.push((n, e.path()));
+                    frames.push(TestFrame { path: e.path(), line: n });
                 }
             }
-            if numbered.is_empty() {
+            if frames.is_empty() {
                 return Err(DataError::format(
                     &test,
                     "no depth_1_NNNNNNN.png frames (not an NYU test folder?)",
                 ));
             }
-            numbered.sort();
-            Ok(numbered.into_iter().map(|(_, p)| p).collect())
+            frames.sort_by_key(|f| f.line);
+            Ok(frames)
         }
         Dataset::Icvl => {
             let set = icvl_test(root)?;
-            Ok((0..set.len()).map(|i| set.depth_path(i)).collect())
+            Ok(numbered((0..set.len()).map(|i| set.depth_path(i)).collect()))
         }
         Dataset::Msra => {
             let all = MsraSet::open(root)?;
             let k = check_subject(root, &all, test_subject)?;
-            let test = all.fold(k).1;
-            Ok((0..test.len()).map(|i| test.depth_path(i)).collect())
+            let (_, test) = crate::msra::leave_one_subject_out(&all.frames, k);
+            Ok(test
+                .into_iter()
+                .map(|i| TestFrame { path: all.frames[i].path.clone(), line: i + 1 })
+                .collect())
         }
     }
 }

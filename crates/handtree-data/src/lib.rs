@@ -19,7 +19,7 @@ pub mod sample;
 pub mod synth;
 
 pub use centres::{CentreFormat, read_centres};
-pub use dataset_root::{Split, Splits, open_splits, test_frames};
+pub use dataset_root::{Split, Splits, TestFrame, open_splits, test_frames};
 pub use error::DataError;
 pub use frames::{Frame, FrameSource, IcvlSet, MsraSet, read_depth};
 pub use labelled_frames::{

@@ -179,8 +179,24 @@ const PLAN_WARMUP: usize = 5;
 const PLAN_STEPS: usize = 20;
 
 /// Trains (or, with `resume`, continues) the run in `dir` with `config` (its augmentation
-/// applies to the training samples).
+/// applies to the training samples). A new run that fails (a malformed frame met in training,
+/// say) leaves no folder behind when this call created it.
 pub fn train(
+    dir: &Path,
+    config: &RunConfig,
+    resume: bool,
+    device: Device,
+    observer: &mut dyn Observer,
+) -> Result<TrainSummary, TrainError> {
+    let created = !resume && !dir.exists();
+    let result = train_in(dir, config, resume, device, observer);
+    if result.is_err() && created {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+    result
+}
+
+fn train_in(
     dir: &Path,
     config: &RunConfig,
     resume: bool,

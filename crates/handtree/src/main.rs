@@ -22,12 +22,16 @@ enum Command {
     Eval(commands::eval::EvalArgs),
     /// Crop one depth frame around the hand and draw its labelled joints.
     Crop(commands::crop::CropArgs),
-    /// Render synthetic hands to disk (NYU format) with a contact sheet.
+    /// Render synthetic hands to disk (NYU's format, or a dataset's own layout) with a contact sheet.
     Synth(commands::synth::SynthArgs),
     /// Train the network (a preset and variant, or a TOML configuration) into a run folder.
     Train(commands::train::TrainArgs),
     /// Predict joints of depth frames with a trained run.
     Predict(commands::predict::PredictArgs),
+    /// Run a trained run on a dataset's test split and write the field's result file.
+    Test(commands::test::TestArgs),
+    /// MSRA's leave-one-subject-out protocol: a run per fold, the mean over all frames.
+    Crossval(commands::crossval::CrossvalArgs),
     /// The main job: synthetic data, a few minutes of training, evaluation and the report.
     Demo(commands::demo::DemoArgs),
     /// The paper's redundancy removal over a label file.
@@ -54,6 +58,8 @@ fn main() -> ExitCode {
         Command::Synth(args) => commands::synth::run(args),
         Command::Train(args) => commands::train::run(args),
         Command::Predict(args) => commands::predict::run(args),
+        Command::Test(args) => commands::test::run(args),
+        Command::Crossval(args) => commands::crossval::run(args),
         Command::Demo(args) => commands::demo::run(args),
         Command::Dedup(args) => commands::dedup::run(args),
         Command::Augment(args) => commands::augment::run(args),

@@ -10,7 +10,8 @@ use handtree_core::{Dataset, write_atomic};
 use handtree_data::{CentreStrategy, read_depth};
 use handtree_eval::PoseTable;
 use handtree_eval::overlay::{crop_with_skeleton, png_bytes};
-use handtree_model::inference::Predictor;
+use handtree_model::inference::{Prediction, Predictor};
+use handtree_model::localiser::Localiser;
 
 use crate::commands::centres::CentreArgs;
 use crate::commands::device::DeviceArg;
@@ -42,6 +43,27 @@ pub struct PredictArgs {
 /// Frames read and predicted at once.
 const CHUNK: usize = 64;
 
+/// Predicts the depth files `paths` (in `dataset`'s format and camera), centred by
+/// `localiser` (file centres: one per path, in order), reading and predicting in chunks.
+pub fn predict_files(
+    predictor: &Predictor,
+    dataset: Dataset,
+    paths: &[PathBuf],
+    localiser: &Localiser<'_>,
+) -> Result<Vec<Prediction>> {
+    let camera = dataset.camera();
+    let mut predictions = Vec::with_capacity(paths.len());
+    for (c, chunk) in paths.chunks(CHUNK).enumerate() {
+        let depths = chunk.iter().map(|p| read_depth(dataset, p)).collect::<Result<Vec<_>, _>>()?;
+        let refs: Vec<_> = depths.iter().collect();
+        let p = predictor
+            .predict_frames((c * CHUNK) as u64, &refs, &camera, localiser)
+            .map_err(|(k, e)| anyhow::anyhow!("{}: {e}", chunk[k].display()))?;
+        predictions.extend(p);
+    }
+    Ok(predictions)
+}
+
 /// Runs `handtree predict`.
 pub fn run(args: PredictArgs) -> Result<()> {
     let camera = args.dataset.camera();
@@ -52,16 +74,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
     }
     let localiser = predictor.model().localiser_for(centres.strategy, centres.given)?;
     // Predict everything first, so that bad input stops before anything is written.
-    let mut predictions = Vec::with_capacity(args.input.len());
-    for (c, paths) in args.input.chunks(CHUNK).enumerate() {
-        let depths = paths.iter().map(|p| read_depth(args.dataset, p)).collect::<Result<Vec<_>, _>>()?;
-        let refs: Vec<_> = depths.iter().collect();
-        let first = c * CHUNK;
-        let p = predictor
-            .predict_frames(first as u64, &refs, &camera, &localiser)
-            .map_err(|(k, e)| anyhow::anyhow!("{}: {e}", paths[k].display()))?;
-        predictions.extend(p);
-    }
+    let predictions = predict_files(&predictor, args.dataset, &args.input, &localiser)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
     let own = predictor.model().config.model.joints;
     let (layout, selection) = predictor.model().output_layout(args.dataset.eval_layout());

@@ -1,5 +1,7 @@
-//! `handtree synth`: synthetic hands written to disk in NYU's format, a training split and a
-//! fixed test split, with a contact sheet to look at.
+//! `handtree synth`: synthetic hands written to disk, a training split and a fixed test split,
+//! with a contact sheet to look at: in NYU's file format with the canonical 21 joints (the
+//! default), or in a public dataset's exact folder layout, file formats, joints and camera
+//! (`--layout nyu|icvl|msra`), for `train --dataset`, `test` and `crossval`.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -7,6 +9,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use handtree_core::{Crop, CropSpec, CropTransform, Dataset, palm_centre, write_atomic};
+use handtree_data::synth::layouts;
 use handtree_data::synth::pose_sampler::ViewRange;
 use handtree_data::synth::writer::write_split;
 use handtree_data::synth::{SynthConfig, Synthesizer, TEST_STREAM_SALT};
@@ -35,6 +38,14 @@ pub struct SynthArgs {
     /// Render the exact z-buffer, without sensor noise and dropouts.
     #[arg(long)]
     exact: bool,
+    /// Folder layout: `synth` (NYU's files, 21 canonical joints, one kinect), or a dataset's own
+    /// (`nyu`: train/ and test/ with three kinects and 36 joints; `icvl`: Training/ and
+    /// Testing/; `msra`: P0.. subject folders, --count frames over --subjects, no --test).
+    #[arg(long, default_value = "synth")]
+    layout: Dataset,
+    /// MSRA: subjects to write (1-9).
+    #[arg(long, default_value_t = 9)]
+    subjects: usize,
 }
 
 /// The distribution `args` ask for.
@@ -54,11 +65,32 @@ pub fn run(args: SynthArgs) -> Result<()> {
     if args.count == 0 && args.test == 0 {
         bail!("nothing to render: --count and --test are both 0");
     }
-    let config = config(&args);
+    let base = config(&args);
+    let config = layouts::config_for(args.layout, &base);
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
-    let json = serde_json::to_string_pretty(&serde_json::json!({ "seed": args.seed, "config": config }))?;
+    let json = serde_json::to_string_pretty(
+        &serde_json::json!({ "seed": args.seed, "layout": args.layout, "config": config }),
+    )?;
     write_atomic(&args.out.join("synth.json"), json.as_bytes())
         .with_context(|| format!("{}: cannot write synth.json", args.out.display()))?;
+    if args.layout != Dataset::Synth {
+        let start = Instant::now();
+        match args.layout {
+            Dataset::Nyu => layouts::write_nyu(&args.out, &base, args.seed, args.count, args.test)?,
+            Dataset::Icvl => layouts::write_icvl(&args.out, &base, args.seed, args.count, args.test)?,
+            Dataset::Msra => layouts::write_msra(&args.out, &base, args.seed, args.subjects, args.count)?,
+            Dataset::Synth => unreachable!("handled below"),
+        }
+        write_contact_sheet(&config, args.seed, 36, &args.out.join("contact_sheet.png"))?;
+        println!(
+            "wrote {} in {}'s layout ({} joints, its camera) in {:.1} s",
+            args.out.display(),
+            args.layout,
+            args.layout.label_layout().len(),
+            start.elapsed().as_secs_f64()
+        );
+        return Ok(());
+    }
     let splits = [("train", args.seed, args.count), ("test", args.seed ^ TEST_STREAM_SALT, args.test)];
     for (name, seed, count) in splits {
         if count == 0 {

@@ -156,14 +156,22 @@ impl Progress {
     }
 }
 
+impl Progress {
+    /// A line above the bar, or on stdout when the bar is hidden (not a terminal), so that logs
+    /// keep the stage reports.
+    fn say(&self, line: String) {
+        if self.bar.is_hidden() { println!("{line}") } else { self.bar.println(line) }
+    }
+}
+
 impl Observer for Progress {
     fn opened(&mut self, train_frames: Option<usize>, dedup: Option<(usize, usize)>) {
         match (train_frames, dedup) {
-            (_, Some((before, kept))) => self.bar.println(format!(
+            (_, Some((before, kept))) => self.say(format!(
                 "training frames: {kept} of {before} kept by the redundancy removal ({:.1} %)",
                 100.0 * kept as f64 / before.max(1) as f64
             )),
-            (Some(n), None) => self.bar.println(format!("training frames: {n}")),
+            (Some(n), None) => self.say(format!("training frames: {n}")),
             (None, None) => {}
         }
     }
@@ -172,7 +180,7 @@ impl Observer for Progress {
             e.map(|e| format!("{:.1} mm median, {:.1} mm p90", e.median_mm, e.p90_mm))
                 .unwrap_or_else(|| "-".into())
         };
-        self.bar.println(format!(
+        self.say(format!(
             "centres ({:.0} s): depth estimate {}; test-time centre{} {} (calibration frames)",
             r.seconds,
             show(&r.estimate_error),
@@ -194,7 +202,7 @@ impl Observer for Progress {
     }
     fn validated(&mut self, step: usize, mean_mm: f64) {
         self.last_val = Some(mean_mm);
-        self.bar.println(format!("step {step}: held-out mean error {mean_mm:.2} mm"));
+        self.say(format!("step {step}: held-out mean error {mean_mm:.2} mm"));
     }
 }
 
