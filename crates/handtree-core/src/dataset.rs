@@ -35,107 +35,24 @@ pub struct EvalJoint {
     pub finger: Option<Finger>,
 }
 
-/// An evaluation joint; its finger is read off its name's prefix.
-const fn j(name: &'static str, short: &'static str) -> EvalJoint {
-    let b = name.as_bytes();
-    let finger = match (b[0], b[1]) {
-        (b't', _) => Some(Finger::Thumb),
-        (b'i', _) => Some(Finger::Index),
-        (b'm', _) => Some(Finger::Middle),
-        (b'r', _) => Some(Finger::Ring),
-        (b'p', b'i') => Some(Finger::Pinky),
-        _ => None,
-    };
-    EvalJoint { name, short, finger }
-}
+/// The field's short labels of NYU's 14 evaluated joints (per-joint figures), in file order.
+const NYU_14_SHORT: [&str; 14] =
+    ["P1", "P2", "R1", "R2", "M1", "M2", "I1", "I2", "T1", "T2", "T3", "W1", "W2", "C"];
 
-/// NYU's 14 evaluation joints: NYU 36-joint ids [0,3,6,9,12,15,18,21,24,25,27,30,31,32]
-/// (per finger KNU3_A = tip and KNU2_B = PIP; thumb tip, IP, MCP; both wrist sides; palm).
-const NYU_14: [EvalJoint; 14] = [
-    j("pinky_tip", "P1"),
-    j("pinky_pip", "P2"),
-    j("ring_tip", "R1"),
-    j("ring_pip", "R2"),
-    j("middle_tip", "M1"),
-    j("middle_pip", "M2"),
-    j("index_tip", "I1"),
-    j("index_pip", "I2"),
-    j("thumb_tip", "T1"),
-    j("thumb_ip", "T2"),
-    j("thumb_mcp", "T3"),
-    j("wrist_ulnar", "W1"),
-    j("wrist_radial", "W2"),
-    j("palm", "C"),
+/// ICVL's short labels: palm, then thumb, index, middle, ring, pinky (root, mid, tip).
+const ICVL_16_SHORT: [&str; 16] =
+    ["Palm", "T1", "T2", "T3", "I1", "I2", "I3", "M1", "M2", "M3", "R1", "R2", "R3", "P1", "P2", "P3"];
+
+/// MSRA's short labels: wrist, then index, middle, ring, little, thumb (MCP, PIP, DIP, TIP).
+const MSRA_21_SHORT: [&str; 21] = [
+    "W", "I1", "I2", "I3", "I4", "M1", "M2", "M3", "M4", "R1", "R2", "R3", "R4", "P1", "P2", "P3", "P4",
+    "T1", "T2", "T3", "T4",
 ];
 
-/// ICVL's 16 joints: palm, then thumb, index, middle, ring, pinky (root, mid, tip each).
-const ICVL_16: [EvalJoint; 16] = [
-    j("palm", "Palm"),
-    j("thumb_root", "T1"),
-    j("thumb_mid", "T2"),
-    j("thumb_tip", "T3"),
-    j("index_root", "I1"),
-    j("index_mid", "I2"),
-    j("index_tip", "I3"),
-    j("middle_root", "M1"),
-    j("middle_mid", "M2"),
-    j("middle_tip", "M3"),
-    j("ring_root", "R1"),
-    j("ring_mid", "R2"),
-    j("ring_tip", "R3"),
-    j("pinky_root", "P1"),
-    j("pinky_mid", "P2"),
-    j("pinky_tip", "P3"),
-];
-
-/// MSRA 2015's 21 joints: wrist, then index, middle, ring, little, thumb (MCP, PIP, DIP, TIP).
-const MSRA_21: [EvalJoint; 21] = [
-    j("wrist", "W"),
-    j("index_mcp", "I1"),
-    j("index_pip", "I2"),
-    j("index_dip", "I3"),
-    j("index_tip", "I4"),
-    j("middle_mcp", "M1"),
-    j("middle_pip", "M2"),
-    j("middle_dip", "M3"),
-    j("middle_tip", "M4"),
-    j("ring_mcp", "R1"),
-    j("ring_pip", "R2"),
-    j("ring_dip", "R3"),
-    j("ring_tip", "R4"),
-    j("pinky_mcp", "P1"),
-    j("pinky_pip", "P2"),
-    j("pinky_dip", "P3"),
-    j("pinky_tip", "P4"),
-    j("thumb_mcp", "T1"),
-    j("thumb_pip", "T2"),
-    j("thumb_dip", "T3"),
-    j("thumb_tip", "T4"),
-];
-
-/// The canonical 21 joints (see `Skeleton`), as the synthetic dataset labels them.
-const SYNTH_21: [EvalJoint; 21] = [
-    j("wrist", "W"),
-    j("thumb_cmc", "T1"),
-    j("thumb_mcp", "T2"),
-    j("thumb_ip", "T3"),
-    j("thumb_tip", "T4"),
-    j("index_mcp", "I1"),
-    j("index_pip", "I2"),
-    j("index_dip", "I3"),
-    j("index_tip", "I4"),
-    j("middle_mcp", "M1"),
-    j("middle_pip", "M2"),
-    j("middle_dip", "M3"),
-    j("middle_tip", "M4"),
-    j("ring_mcp", "R1"),
-    j("ring_pip", "R2"),
-    j("ring_dip", "R3"),
-    j("ring_tip", "R4"),
-    j("pinky_mcp", "P1"),
-    j("pinky_pip", "P2"),
-    j("pinky_dip", "P3"),
-    j("pinky_tip", "P4"),
+/// The canonical hand's short labels: wrist, then thumb, index, middle, ring, pinky (4 each).
+const SYNTH_21_SHORT: [&str; 21] = [
+    "W", "T1", "T2", "T3", "T4", "I1", "I2", "I3", "I4", "M1", "M2", "M3", "M4", "R1", "R2", "R3", "R4",
+    "P1", "P2", "P3", "P4",
 ];
 
 /// The paper's 11 NYU joints (section "Comparison with state of the art": "11 joints most
@@ -215,14 +132,19 @@ impl Dataset {
         }
     }
 
-    /// The joints of the dataset's result files, in file order.
-    pub fn eval_joints(self) -> &'static [EvalJoint] {
-        match self {
-            Dataset::Nyu => &NYU_14,
-            Dataset::Icvl => &ICVL_16,
-            Dataset::Msra => &MSRA_21,
-            Dataset::Synth => &SYNTH_21,
-        }
+    /// The joints of the dataset's result files, in file order: the names and fingers of its
+    /// evaluation layout ([`Dataset::eval_layout`]) with the field's short labels.
+    pub fn eval_joints(self) -> Vec<EvalJoint> {
+        let short: &[&'static str] = match self {
+            Dataset::Nyu => &NYU_14_SHORT,
+            Dataset::Icvl => &ICVL_16_SHORT,
+            Dataset::Msra => &MSRA_21_SHORT,
+            Dataset::Synth => &SYNTH_21_SHORT,
+        };
+        let layout = self.eval_layout().hand();
+        (0..layout.len())
+            .map(|j| EvalJoint { name: layout.names[j], short: short[j], finger: layout.finger_of(j) })
+            .collect()
     }
 }
 
@@ -268,19 +190,22 @@ mod tests {
         assert_eq!(Dataset::Icvl.eval_joints().len(), 16);
         assert_eq!(Dataset::Msra.eval_joints().len(), 21);
         assert!(NYU_PAPER_11.iter().all(|&i| i < 14));
-        assert_eq!(NYU_14[0].finger, Some(Finger::Pinky));
-        assert_eq!(NYU_14[13].finger, None);
-        assert_eq!(ICVL_16[0].finger, None);
-        assert_eq!(MSRA_21[20].finger, Some(Finger::Thumb));
-        // The synthetic layout is the canonical skeleton itself.
-        let names: Vec<&str> = SYNTH_21.iter().map(|j| j.name).collect();
+        let nyu = Dataset::Nyu.eval_joints();
+        assert_eq!((nyu[0].name, nyu[0].finger), ("pinky_tip", Some(Finger::Pinky)));
+        assert_eq!((nyu[13].name, nyu[13].finger), ("palm", None));
+        assert_eq!(Dataset::Msra.eval_joints()[20].finger, Some(Finger::Thumb));
+        let names: Vec<&str> = Dataset::Synth.eval_joints().iter().map(|j| j.name).collect();
         assert_eq!(names, crate::skeleton::Skeleton::names().to_vec());
+        // Every short label names the joint's finger (W, C and Palm: none).
         for d in Dataset::ALL {
-            // The result files' joints are the evaluation layout's, finger by finger.
-            let layout = d.eval_layout().hand();
-            assert_eq!(d.eval_joints().len(), layout.len(), "{d}");
-            for (j, e) in d.eval_joints().iter().enumerate() {
-                assert_eq!(e.finger, layout.finger_of(j), "{d}: {}", e.name);
+            for e in d.eval_joints() {
+                let want = match e.short {
+                    "Palm" | "W" | "W1" | "W2" | "C" => None,
+                    s => Some(
+                        ["T", "I", "M", "R", "P"].iter().position(|f| s.starts_with(f)).expect("a finger"),
+                    ),
+                };
+                assert_eq!(e.finger.map(|f| f as usize), want, "{d}: {} {}", e.name, e.short);
             }
         }
     }

@@ -27,9 +27,12 @@ pub enum JointLayout {
     /// ICVL's 16 joints (`labels.txt`).
     #[serde(rename = "icvl16")]
     Icvl16,
-    /// MSRA 2015's 21 joints (`joint.txt`); HANDS2017's 21 are a permutation of these.
+    /// MSRA 2015's 21 joints (`joint.txt`).
     #[serde(rename = "msra21")]
     Msra21,
+    /// HANDS2017's 21 joints: MSRA's, in another order (wrist, MCPs, then PIP, DIP, TIP per finger).
+    #[serde(rename = "hands21")]
+    Hands21,
 }
 
 /// A joint layout's structure.
@@ -151,6 +154,30 @@ const MSRA21_NAMES: [&str; 21] = [
     "thumb_tip",
 ];
 
+const HANDS21_NAMES: [&str; 21] = [
+    "wrist",
+    "thumb_mcp",
+    "index_mcp",
+    "middle_mcp",
+    "ring_mcp",
+    "pinky_mcp",
+    "thumb_pip",
+    "thumb_dip",
+    "thumb_tip",
+    "index_pip",
+    "index_dip",
+    "index_tip",
+    "middle_pip",
+    "middle_dip",
+    "middle_tip",
+    "ring_pip",
+    "ring_dip",
+    "ring_tip",
+    "pinky_pip",
+    "pinky_dip",
+    "pinky_tip",
+];
+
 /// NYU's 14 evaluated joints as indices of its 36 (Tompson et al.'s evaluation script).
 pub const NYU14_OF_NYU36: [usize; 14] = [0, 3, 6, 9, 12, 15, 18, 21, 24, 25, 27, 30, 31, 32];
 
@@ -205,14 +232,24 @@ const MSRA21: HandLayout = HandLayout {
     canonical: JointMap::MSRA_21,
 };
 
+const HANDS21: HandLayout = HandLayout {
+    layout: JointLayout::Hands21,
+    names: &HANDS21_NAMES,
+    fingers: [&[1, 6, 7, 8], &[2, 9, 10, 11], &[3, 12, 13, 14], &[4, 15, 16, 17], &[5, 18, 19, 20]],
+    palm: &[0, 1, 2, 5],
+    dynamics: Some([[2, 9, 10, 11], [3, 12, 13, 14], [4, 15, 16, 17], [5, 18, 19, 20]]),
+    canonical: JointMap::HANDS17_21,
+};
+
 impl JointLayout {
     /// Every layout, in the order the CLI lists them.
-    pub const ALL: [JointLayout; 5] = [
+    pub const ALL: [JointLayout; 6] = [
         JointLayout::Canonical21,
         JointLayout::Nyu36,
         JointLayout::Nyu14,
         JointLayout::Icvl16,
         JointLayout::Msra21,
+        JointLayout::Hands21,
     ];
 
     /// The name used on the command line and in configs.
@@ -223,6 +260,7 @@ impl JointLayout {
             JointLayout::Nyu14 => "nyu14",
             JointLayout::Icvl16 => "icvl16",
             JointLayout::Msra21 => "msra21",
+            JointLayout::Hands21 => "hands21",
         }
     }
 
@@ -234,6 +272,7 @@ impl JointLayout {
             JointLayout::Nyu14 => &NYU14,
             JointLayout::Icvl16 => &ICVL16,
             JointLayout::Msra21 => &MSRA21,
+            JointLayout::Hands21 => &HANDS21,
         }
     }
 
@@ -248,17 +287,18 @@ impl JointLayout {
     }
 
     /// For each joint of this layout, its index in labels of layout `from`; `None` if `from`
-    /// lacks one of them. Identity, NYU 14 of NYU 36, and the canonical hand of any layout that
-    /// labels all of it.
+    /// lacks one of them. Identity; NYU 14 of NYU 36; and through the canonical hand, where
+    /// every joint of this layout is a canonical joint `from` labels (the canonical hand or MSRA
+    /// from NYU 36, HANDS2017 from MSRA, ...).
     pub fn selection_from(self, from: JointLayout) -> Option<Vec<usize>> {
         if self == from {
             return Some((0..self.len()).collect());
         }
-        match (self, from) {
-            (JointLayout::Nyu14, JointLayout::Nyu36) => Some(NYU14_OF_NYU36.to_vec()),
-            (JointLayout::Canonical21, _) => from.hand().canonical.canonical.iter().copied().collect(),
-            _ => None,
+        if (self, from) == (JointLayout::Nyu14, JointLayout::Nyu36) {
+            return Some(NYU14_OF_NYU36.to_vec());
         }
+        let (mine, theirs) = (&self.hand().canonical.canonical, &from.hand().canonical.canonical);
+        (0..self.len()).map(|j| theirs[mine.iter().position(|&c| c == Some(j))?]).collect()
     }
 }
 
@@ -411,6 +451,16 @@ mod tests {
             assert_eq!(a.split('_').next(), b.split('_').next(), "{a} vs {b}");
         }
         assert!(JointLayout::Canonical21.selection_from(JointLayout::Icvl16).is_none());
+        // HANDS2017 is MSRA permuted: both ways, names agree.
+        for (a, b) in
+            [(JointLayout::Hands21, JointLayout::Msra21), (JointLayout::Msra21, JointLayout::Hands21)]
+        {
+            let pick = a.selection_from(b).unwrap();
+            for (i, &j) in pick.iter().enumerate() {
+                assert_eq!(a.hand().names[i], b.hand().names[j], "{a} from {b}");
+            }
+        }
+        assert!(JointLayout::Msra21.selection_from(JointLayout::Nyu36).is_some());
         assert!(JointLayout::Nyu36.selection_from(JointLayout::Nyu14).is_none());
         assert!("nyu".parse::<JointLayout>().unwrap_err().contains("nyu36, nyu14"));
     }

@@ -186,6 +186,14 @@ impl JointMap {
         canonical: all([0, 17, 18, 19, 20, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16]),
     };
 
+    /// HANDS2017's 21 joints: wrist, the five MCPs (thumb's first), then per finger (thumb,
+    /// index, middle, ring, pinky) PIP, DIP, TIP; MSRA's joints in another order.
+    pub const HANDS17_21: JointMap = JointMap {
+        name: "hands17_21",
+        source_joints: 21,
+        canonical: all([0, 1, 6, 7, 8, 2, 9, 10, 11, 3, 12, 13, 14, 4, 15, 16, 17, 5, 18, 19, 20]),
+    };
+
     /// ICVL's 16 joints: palm, then thumb, index, middle, ring, pinky (root, mid, tip). Roots
     /// map to MCPs (thumb: its MCP), mids to PIPs (thumb: IP); ICVL has no wrist and no DIPs.
     pub const ICVL_16: JointMap = JointMap {
@@ -258,9 +266,14 @@ mod tests {
 
     #[test]
     fn maps_are_injective_and_in_range() {
-        for m in
-            [JointMap::NYU_36, JointMap::NYU_14, JointMap::MSRA_21, JointMap::ICVL_16, JointMap::CANONICAL]
-        {
+        for m in [
+            JointMap::NYU_36,
+            JointMap::NYU_14,
+            JointMap::MSRA_21,
+            JointMap::HANDS17_21,
+            JointMap::ICVL_16,
+            JointMap::CANONICAL,
+        ] {
             let ids: Vec<usize> = m.canonical.iter().flatten().copied().collect();
             assert!(ids.iter().all(|&i| i < m.source_joints), "{}", m.name);
             let mut sorted = ids.clone();

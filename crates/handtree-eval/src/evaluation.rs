@@ -256,7 +256,8 @@ pub fn evaluate(
             MethodScore::from_errors(&p.name, &p.path, &errors, &thresholds)
         })
         .collect();
-    let chosen: Vec<&EvalJoint> = indices.iter().map(|&i| &dataset.eval_joints()[i]).collect();
+    let all = dataset.eval_joints();
+    let chosen: Vec<&EvalJoint> = indices.iter().map(|&i| &all[i]).collect();
     Ok(Evaluation {
         dataset: dataset.name().to_string(),
         joint_subset: subset.name().to_string(),

@@ -66,6 +66,23 @@ fn nyu_fixture_trains_and_the_real_frame_is_scored_beside_a2j() {
     assert!(out.contains("of 600 kept by the redundancy removal"), "{out}");
     let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
     assert!(config.contains("joints = \"nyu36\""), "{config}");
+    // The fixture's own test split, depth-only centres, scored against the ground-truth file
+    // the fixture carries in the field's format.
+    let fx = dir.path().join("fx.txt");
+    ok(&handtree(&["test", "--model", s(&run), "--dataset", "nyu", "--root", s(&d), "--out", s(&fx)]));
+    assert_eq!(lines_of(&fx).len(), 20);
+    let gt = d.join("nyu_test_groundtruth_label.txt");
+    ok(&handtree(&[
+        "eval",
+        "--dataset",
+        "nyu",
+        "--gt",
+        s(&gt),
+        "--pred",
+        s(&fx),
+        "--out",
+        s(&dir.path().join("e")),
+    ]));
 
     let q = dir.path().join("q");
     std::fs::create_dir_all(q.join("test")).unwrap();
@@ -144,19 +161,11 @@ fn msra_crossval_writes_every_fold_and_the_mean() {
     let dir = tempfile::tempdir().unwrap();
     let (m, cv) = (dir.path().join("m"), dir.path().join("cv"));
     fixture("msra", &m, &["--subjects", "3", "--count", "60"]);
-    let o = handtree(&[
-        "crossval",
-        "--dataset",
-        "msra",
-        "--root",
-        s(&m),
-        "--preset",
-        "tiny",
-        "--steps",
-        "20",
-        "--out",
-        s(&cv),
-    ]);
+    let crossval = || {
+        let args = ["crossval", "--dataset", "msra", "--root", s(&m), "--preset", "tiny", "--steps", "20"];
+        handtree(&[&args[..], &["--out", s(&cv)]].concat())
+    };
+    let o = crossval();
     ok(&o);
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(cv.join("crossval.json")).unwrap()).unwrap();
@@ -179,19 +188,7 @@ fn msra_crossval_writes_every_fold_and_the_mean() {
         assert!(lines.iter().all(|l| l.len() == 63));
     }
     // A rerun keeps the finished folds.
-    let o = handtree(&[
-        "crossval",
-        "--dataset",
-        "msra",
-        "--root",
-        s(&m),
-        "--preset",
-        "tiny",
-        "--steps",
-        "20",
-        "--out",
-        s(&cv),
-    ]);
+    let o = crossval();
     ok(&o);
     assert_eq!(String::from_utf8_lossy(&o.stdout).matches("trained earlier, kept").count(), 3);
     // test on one subject writes that subject's frames.

@@ -99,8 +99,23 @@ fn kinect_seed(seed: u64, k: usize) -> u64 {
     seed ^ (k as u64).wrapping_mul(0x4B1_7EC7_0000_0001)
 }
 
+/// The field's ground-truth file: one line per frame, `u v d` per joint of `layout`.
+fn write_ground_truth(path: &Path, frames: &[Vec<[f64; 3]>]) -> Result<(), DataError> {
+    use std::fmt::Write as _;
+    let mut text = String::new();
+    for f in frames {
+        for (j, p) in f.iter().enumerate() {
+            let _ = write!(text, "{}{} {} {}", if j == 0 { "" } else { " " }, p[0], p[1], p[2]);
+        }
+        text.push('\n');
+    }
+    handtree_core::write_atomic(path, text.as_bytes()).map_err(|e| DataError::io(path, e))
+}
+
 /// NYU: `root/train` (`count` frames per kinect) and `root/test` (`test` frames), each with
-/// three kinects' `depth_<k>_<n>.png` and a `joint_data.mat` of the 36 NYU joints.
+/// three kinects' `depth_<k>_<n>.png` and a `joint_data.mat` of the 36 NYU joints; and, as the
+/// field distributes it, `root/nyu_test_groundtruth_label.txt` (kinect 1's test frames, the 14
+/// evaluated joints in uvd).
 pub fn write_nyu(
     root: &Path,
     base: &SynthConfig,
@@ -115,25 +130,34 @@ pub fn write_nyu(
         }
         let dir = root.join(name);
         std::fs::create_dir_all(&dir).map_err(|e| DataError::io(&dir, e))?;
-        let (mut uvd, mut xyz) = (Vec::new(), Vec::new());
+        let (mut uvd, mut xyz, mut evaluated) = (Vec::new(), Vec::new(), Vec::new());
         for k in 0..3 {
             let samples = render(&config, kinect_seed(seed, k), n, &|i, s| {
                 nyu::write_depth(&dir.join(nyu::depth_file_name(k, i)), s.depth())
             })?;
             for s in &samples {
                 let labels = labels_in(JointLayout::Nyu36, &s.joints);
-                uvd.extend(labels.iter().map(|&p| config.camera.xyz_to_uvd(p)));
+                let frame_uvd: Vec<[f64; 3]> = labels.iter().map(|&p| config.camera.xyz_to_uvd(p)).collect();
+                if k == 0 {
+                    evaluated
+                        .push(handtree_core::joint_layout::NYU14_OF_NYU36.map(|j| frame_uvd[j]).to_vec());
+                }
+                uvd.extend(frame_uvd);
                 xyz.extend(labels);
             }
         }
         NyuLabels::new(3, n, 36, uvd, xyz).write(&dir.join("joint_data.mat"), true)?;
+        if name == "test" {
+            write_ground_truth(&root.join("nyu_test_groundtruth_label.txt"), &evaluated)?;
+        }
     }
     Ok(())
 }
 
 /// ICVL: `root/Training/labels.txt` with `Depth/synth/image_<n>.png` (`count` frames), and
 /// `root/Testing/test_seq_{1,2}.txt` with `Depth/test_seq_{1,2}/image_<n>.png` (`test` frames,
-/// half in each), 16 ICVL joints in uvd.
+/// half in each), 16 ICVL joints in uvd; and `root/icvl_test_groundtruth_label.txt`, the test
+/// labels in the field's ground-truth format.
 pub fn write_icvl(
     root: &Path,
     base: &SynthConfig,
@@ -143,6 +167,7 @@ pub fn write_icvl(
 ) -> Result<(), DataError> {
     let config = config_for(Dataset::Icvl, base);
     let first = test.div_ceil(2);
+    let mut evaluated = Vec::new();
     let sets = [
         ("Training", "labels.txt", "synth", seed, count),
         ("Testing", "test_seq_1.txt", "test_seq_1", seed ^ TEST_STREAM_SALT, first),
@@ -167,8 +192,11 @@ pub fn write_icvl(
             })
             .collect();
         icvl::write_labels(&root.join(split).join(file), &labels)?;
+        if split == "Testing" {
+            evaluated.extend(labels.iter().map(|l| l.uvd.to_vec()));
+        }
     }
-    Ok(())
+    write_ground_truth(&root.join("icvl_test_groundtruth_label.txt"), &evaluated)
 }
 
 fn uvd_array<const N: usize>(xyz: &[[f64; 3]], camera: &CameraIntrinsics) -> [[f64; 3]; N] {

@@ -42,6 +42,9 @@ pub struct CrossvalArgs {
     /// Seed of every fold (default: the preset's).
     #[arg(long)]
     seed: Option<u64>,
+    /// The crop cube's edge (mm; the field crops MSRA with 200).
+    #[arg(long)]
+    cube: Option<f64>,
     /// The paper's redundancy removal on each fold's training frames (mm; 0: off).
     #[arg(long, default_value_t = 10.0)]
     dedup_mm: f64,
@@ -99,6 +102,9 @@ pub fn run(args: CrossvalArgs) -> Result<()> {
         base.train.seed = s;
     }
     base.model.joints = Dataset::Msra.label_layout();
+    if let Some(cube) = args.cube {
+        base.model.cube_mm = cube;
+    }
     let configs: Vec<(usize, RunConfig)> = subjects
         .iter()
         .map(|&k| {

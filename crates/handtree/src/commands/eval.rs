@@ -34,9 +34,13 @@ pub struct EvalArgs {
     #[arg(long)]
     gt: Option<PathBuf>,
     /// A prediction file, `FILE` or `NAME=FILE`; repeat for several methods.
-    /// Default: every published result file in the project's data//<dataset>/results.
+    /// Default: every published result file in the project's data/<dataset>/results.
     #[arg(long = "pred", value_name = "[NAME=]FILE")]
     preds: Vec<String>,
+    /// With --pred: score the published result files of data/<dataset>/results too, so that
+    /// the given methods stand in the field's table.
+    #[arg(long, requires = "preds")]
+    with_published: bool,
     /// Joints to score: all, or paper11 (the paper's 11 NYU joints).
     #[arg(long, default_value = "all")]
     joints: JointSubset,
@@ -67,7 +71,11 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let preds: Vec<Prediction> = if args.preds.is_empty() {
         default_predictions(dataset)?
     } else {
-        args.preds.iter().map(|a| Prediction::from_arg(a)).collect()
+        let mut given: Vec<Prediction> = args.preds.iter().map(|a| Prediction::from_arg(a)).collect();
+        if args.with_published {
+            given.extend(default_predictions(dataset)?);
+        }
+        given
     };
     let eval = evaluate(dataset, &gt, &preds, args.joints)?;
     print!("{}", eval.table());
