@@ -253,6 +253,20 @@ fn bad_dataset_folders_are_refused_by_name() {
     std::fs::create_dir_all(empty.join("P5")).unwrap();
     refused(&train("msra", &empty, &run, "5", &["--test-subject", "0"]), &["P5", "no frames"]);
     assert!(!run.exists());
+    let cv = dir.path().join("cv");
+    let o = handtree(&[
+        "crossval",
+        "--dataset",
+        "msra",
+        "--root",
+        s(&empty),
+        "--preset",
+        "tiny",
+        "--out",
+        s(&cv),
+    ]);
+    refused(&o, &["P5", "no frames"]);
+    assert!(!cv.exists());
     // A frame whose box lies outside its 320x240 image: found when training reads it.
     let bad_box = dir.path().join("msra_box");
     copy(&msra, &bad_box);
