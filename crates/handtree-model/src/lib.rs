@@ -14,12 +14,14 @@ pub mod inference;
 pub mod localiser;
 pub mod loss;
 pub mod model;
+pub mod model_config;
 pub mod network;
 pub mod optimizer;
 pub mod pipeline;
 pub mod run_dir;
 pub mod sources;
 pub mod train;
+pub mod tree_layout;
 
 pub use config::{
     Architecture, DataConfig, LossConfig, ModelConfig, Preset, RunConfig, TrainConfig, Variant,
