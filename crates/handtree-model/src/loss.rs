@@ -106,7 +106,8 @@ fn index(joints: &[usize], device: tch::Device) -> Tensor {
     Tensor::from_slice(&joints.iter().map(|&j| j as i64).collect::<Vec<_>>()).to_device(device)
 }
 
-/// The pose the local heads give: each joint the mean of every local pose that contains it.
+/// The pose the local heads give: each joint the mean of every local-pose output of it (a
+/// finger root that is also a palm joint is output twice by its finger's head, and counts twice).
 /// `[B, J, 3]`, normalised units. `None` if the model has no local heads.
 pub fn assemble_local(out: &Outputs, model: &ModelConfig) -> Option<Tensor> {
     let first = out.local.iter().flatten().next()?;

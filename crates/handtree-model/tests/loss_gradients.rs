@@ -34,84 +34,145 @@ fn grad_of(j: &Joints, centre: [f64; 3], f: impl Fn(&Tensor) -> Tensor) -> (f64,
     (y.double_value(&[]), (0..3 * JOINT_COUNT as i64).map(|i| g.double_value(&[i])).collect())
 }
 
-/// A tilted plane z = 500 + 0.5 x seen by a camera whose crop pixels are exactly image pixels
-/// (s_u = s_v = 1), so the normals' central differences see the plane itself.
+/// A tilted plane z = 500 + a x + b y (camera mm) seen by a camera whose crop pixels are
+/// exactly image pixels at the centre's depth (s_u = s_v = 1), so the normals' central
+/// differences see the plane itself. `fy` of either sign: NYU and the renderer label y up
+/// (fy < 0), ICVL y down.
 struct Plane {
     cam: CameraIntrinsics,
     centre: [f64; 3],
     spec: CropSpec,
+    slope: [f64; 2],
 }
 
 impl Plane {
-    fn new() -> Self {
-        let cam = CameraIntrinsics { fx: 300.0, fy: 300.0, cx: 160.0, cy: 120.0 };
-        Self { cam, centre: [0.0, 0.0, 500.0], spec: CropSpec { cube_mm: 64.0 * 500.0 / 300.0, size: 64 } }
+    fn new(fy_sign: f64, slope: [f64; 2]) -> Self {
+        let cam = CameraIntrinsics { fx: 300.0, fy: 300.0 * fy_sign, cx: 160.0, cy: 120.0 };
+        let spec = CropSpec { cube_mm: 64.0 * 500.0 / 300.0, size: 64 };
+        Self { cam, centre: [0.0, 0.0, 500.0], spec, slope }
     }
     /// Depth of the plane along the ray through image position (u, v).
-    fn depth_at(&self, u: f64) -> f64 {
-        500.0 / (1.0 - 0.5 * (u - self.cam.cx) / self.cam.fx)
+    fn depth_at(&self, u: f64, v: f64) -> f64 {
+        let c = &self.cam;
+        500.0 / (1.0 - self.slope[0] * (u - c.cx) / c.fx - self.slope[1] * (v - c.cy) / c.fy)
     }
     fn image(&self) -> DepthImage {
-        let mm = (0..240 * 320).map(|i| self.depth_at((i % 320) as f64) as f32).collect();
+        let mm = (0..240 * 320).map(|i| self.depth_at((i % 320) as f64, (i / 320) as f64) as f32).collect();
         DepthImage::from_mm(320, 240, mm)
     }
-    /// The smooth definition: sum over joints of max(0, I(u(j), v(j)) - z(j)), depths relative
-    /// to the centre, I the plane's exact depth along the joint's ray.
+    /// The smooth definition: sum over joints of max(0, I(u(j), v(j)) - z(j)), I the plane's
+    /// exact depth along the joint's ray.
     fn hinge(&self, j: &Joints) -> f64 {
         j.iter()
             .map(|p| {
-                let [u, _, _] = self.cam.xyz_to_uvd(*p);
-                (self.depth_at(u) - p[2]).max(0.0)
+                let [u, v, _] = self.cam.xyz_to_uvd(*p);
+                (self.depth_at(u, v) - p[2]).max(0.0)
             })
             .sum()
     }
+    /// The one-sample batch of `joints` on this plane's crop.
+    fn batch(&self, joints: &Joints) -> BatchTensors {
+        let t = CropTransform::new(self.cam, self.centre, self.spec).unwrap();
+        let crop = Crop::new(&self.image(), t);
+        let mut batch = BatchData::new(1, 64, self.spec.cube_mm, JOINT_COUNT);
+        let template = PalmTemplate::mean_of(&[palm_of(joints)]);
+        let layout = JointLayout::Canonical21.hand();
+        let dynamics = DynamicsParams::default();
+        write_sample(
+            &mut batch,
+            0,
+            &crop,
+            layout,
+            joints,
+            &dynamics,
+            &template,
+            &mut SampleScratch::default(),
+        );
+        BatchTensors::new(&batch, Device::Cpu, Kind::Double)
+    }
+    /// Joints at image positions `uv(k)`, `dz(k)` mm off the surface (negative: in front).
+    fn joints(&self, uv: impl Fn(usize) -> (f64, f64), dz: impl Fn(usize) -> f64) -> Joints {
+        std::array::from_fn(|k| {
+            let (u, v) = uv(k);
+            self.cam.uvd_to_xyz([u, v, self.depth_at(u, v) + dz(k)])
+        })
+    }
 }
 
-#[test]
-fn appearance_gradient_is_the_normals_gradient_of_the_smooth_hinge() {
-    let plane = Plane::new();
-    let t = CropTransform::new(plane.cam, plane.centre, plane.spec).unwrap();
-    let crop = Crop::new(&plane.image(), t);
-    // Joints spread over the crop, half in front of the surface (violating), half behind.
-    let mut joints: Joints = [[0.0; 3]; JOINT_COUNT];
-    for (k, p) in joints.iter_mut().enumerate() {
-        let (x, y) = (-40.0 + 4.0 * k as f64, 25.0 - 2.5 * k as f64);
-        let surface = 500.0 / (1.0 - 0.5 * x / 500.0); // on the plane at depth ~500, x = X
-        let z = if k % 2 == 0 { surface - 12.0 } else { surface + 9.0 };
-        *p = [x * z / 500.0, y * z / 500.0, z];
-    }
-    let mut batch = BatchData::new(1, 64, plane.spec.cube_mm, JOINT_COUNT);
-    let template = PalmTemplate::mean_of(&[palm_of(&joints)]);
-    write_sample(
-        &mut batch,
-        0,
-        &crop,
-        JointLayout::Canonical21.hand(),
-        &joints,
-        &DynamicsParams::default(),
-        &template,
-        &mut SampleScratch::default(),
-    );
-    let bt = BatchTensors::new(&batch, Device::Cpu, Kind::Double);
-    let (value, grad) = grad_of(&joints, plane.centre, |pose| appearance(pose, &bt).1);
-    let true_value = appearance(&pose_tensor(&joints, plane.centre), &bt).0.double_value(&[]);
-    // The value the loss reports is the hinge on the crop (nearest pixel), close to the smooth one.
-    assert!((true_value - plane.hinge(&joints)).abs() < 0.05 * plane.hinge(&joints), "{true_value}");
-    assert!(value.is_finite());
+/// Finite differences of `f` at `joints` against `grad`, per joint and axis.
+fn check_gradient(joints: &Joints, grad: &[f64], f: impl Fn(&Joints) -> f64, what: &str) {
     let h = 1e-4;
     for j in 0..JOINT_COUNT {
         for k in 0..3 {
-            let (mut a, mut b) = (joints, joints);
+            let (mut a, mut b) = (*joints, *joints);
             a[j][k] += h;
             b[j][k] -= h;
-            let fd = (plane.hinge(&a) - plane.hinge(&b)) / (2.0 * h);
+            let fd = (f(&a) - f(&b)) / (2.0 * h);
             let g = grad[3 * j + k];
             assert!(
                 (fd - g).abs() <= 0.02 * fd.abs().max(0.05) + 1e-3,
-                "joint {j} axis {k}: autograd {g} vs fd {fd}"
+                "{what}: joint {j} axis {k}: autograd {g} vs fd {fd}"
             );
         }
     }
+}
+
+/// On planes sloping along x, along y and both, seen with fy > 0 and fy < 0: the surrogate's
+/// gradient is the normals' gradient of the smooth hinge, and the reported value is the hinge.
+#[test]
+fn appearance_gradient_is_the_normals_gradient_of_the_smooth_hinge() {
+    let cases =
+        [(1.0, [0.5, 0.0]), (-1.0, [0.5, 0.0]), (1.0, [0.0, 0.4]), (-1.0, [0.0, -0.4]), (-1.0, [0.3, 0.3])];
+    for (fy_sign, slope) in cases {
+        let plane = Plane::new(fy_sign, slope);
+        let what = format!("fy {fy_sign:+}, slope {slope:?}");
+        // Joints spread over the crop, half in front of the surface (violating), half behind.
+        let joints = plane.joints(
+            |k| (140.0 + 2.0 * k as f64, 132.0 - 1.2 * k as f64),
+            |k| if k % 2 == 0 { -12.0 } else { 9.0 },
+        );
+        let bt = plane.batch(&joints);
+        let (value, grad) = grad_of(&joints, plane.centre, |pose| appearance(pose, &bt).1);
+        let true_value = appearance(&pose_tensor(&joints, plane.centre), &bt).0.double_value(&[]);
+        // The value the loss reports is the hinge on the crop (nearest pixel), close to the smooth one.
+        let smooth = plane.hinge(&joints);
+        assert!((true_value - smooth).abs() < 0.05 * smooth, "{what}: {true_value} vs {smooth}");
+        assert!((smooth - 12.0 * 11.0).abs() < 1.0, "{what}: 11 joints 12 mm in front: {smooth}");
+        assert!(value.is_finite());
+        check_gradient(&joints, &grad, |j| plane.hinge(j), &what);
+    }
+}
+
+/// Joints that project outside the crop meet the paper's cone background (5 mm per crop pixel
+/// from the centre, 100 mm behind it): the value is the hinge against the cone and the
+/// objective's gradient is that hinge's own.
+#[test]
+fn appearance_outside_the_crop_is_the_hinge_against_the_cone() {
+    let plane = Plane::new(-1.0, [0.0, 0.0]);
+    // 50 to 90 px from the centre pixel: every joint outside the 64 px crop.
+    let joints = plane.joints(
+        |k| {
+            let (a, r) = (k as f64 * 0.3, 50.0 + 2.0 * k as f64);
+            (160.0 + r * a.cos(), 120.0 + r * a.sin())
+        },
+        |k| -3.0 * k as f64,
+    );
+    let bt = plane.batch(&joints);
+    let t = CropTransform::new(plane.cam, plane.centre, plane.spec).unwrap();
+    let cone = |j: &Joints| -> f64 {
+        j.iter()
+            .map(|p| {
+                let c = t.forward(*p);
+                assert!(c[0] < 0.0 || c[1] < 0.0 || c[0] > 63.0 || c[1] > 63.0, "outside the crop");
+                let r = ((c[0] - 32.0).powi(2) + (c[1] - 32.0).powi(2)).sqrt();
+                (5.0 * r + 100.0 - (p[2] - plane.centre[2])).max(0.0)
+            })
+            .sum()
+    };
+    let value = appearance(&pose_tensor(&joints, plane.centre), &bt).0.double_value(&[]);
+    assert!((value - cone(&joints)).abs() < 1e-6 * value, "{value} vs {}", cone(&joints));
+    let (_, grad) = grad_of(&joints, plane.centre, |pose| appearance(pose, &bt).1);
+    check_gradient(&joints, &grad, cone, "cone");
 }
 
 /// A hand whose four fingers are in the four states: index collinear, middle coplanar, ring
