@@ -99,6 +99,22 @@ fn eval_defaults_to_the_shipped_results() {
     let table = String::from_utf8_lossy(&o.stdout);
     assert_eq!(table.lines().filter(|l| l.ends_with('%')).count(), 12, "{table}");
     assert!(table.contains("V2V-PoseNet") && table.contains("8.419"), "{table}");
+    // A given method beside the shipped ones: 13 rows.
+    let a2j = data_nyu().join("results/ICCV19_NYU_A2J.txt");
+    let o = handtree(&[
+        "eval",
+        "--dataset",
+        "nyu",
+        "--pred",
+        &format!("Ours={}", a2j.display()),
+        "--with-published",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(table.lines().filter(|l| l.ends_with('%')).count(), 13, "{table}");
+    assert!(table.lines().any(|l| l.starts_with("Ours") && l.contains("8.610")), "{table}");
 }
 
 /// `line` with its value number `k` (0-based) replaced by `new`.
