@@ -29,10 +29,11 @@ pub fn train_centre_net(
     let params = CentreParams::default();
     let camera = frames.camera();
     let layout = frames.layout().hand();
+    let (train_frames, calibration_frames) = split_frames(frames.len(), config);
     let spec = config.crop_spec();
     let net = if config.refine {
         // Coarse crops of the first training frames, in parallel, one reader per job.
-        let items: Vec<Option<(Crop, [f64; 3], [f64; 3])>> = (0..config.train_frames as u64)
+        let items: Vec<Option<(Crop, [f64; 3], [f64; 3])>> = (0..train_frames as u64)
             .into_par_iter()
             .map_init(
                 || frames.reader(),
@@ -52,7 +53,7 @@ pub fn train_centre_net(
         if set.is_empty() {
             return Err(TrainError::Run(format!(
                 "centre network: no hand found in any of the first {} training frames",
-                config.train_frames
+                train_frames
             )));
         }
         tch::manual_seed(crate::model::step_seed(seed, usize::MAX - 1) ^ 0xCE47);
@@ -63,10 +64,10 @@ pub fn train_centre_net(
         None
     };
     // Calibration: the frames after the training ones.
-    let first = config.train_frames as u64;
+    let first = train_frames as u64;
     let (mut estimate_off, mut final_off) = (Vec::new(), Vec::new());
-    for start in (0..config.calibration_frames as u64).step_by(CHUNK) {
-        let end = (start + CHUNK as u64).min(config.calibration_frames as u64);
+    for start in (0..calibration_frames as u64).step_by(CHUNK) {
+        let end = (start + CHUNK as u64).min(calibration_frames as u64);
         let read: Vec<Option<(DepthImage, [f64; 3], [f64; 3])>> = (first + start..first + end)
             .into_par_iter()
             .map_init(
@@ -101,6 +102,35 @@ pub fn train_centre_net(
     Ok((net, report))
 }
 
+/// The (training, calibration) frame counts: the configured ones, unless a finite set is too
+/// small for both, whose last fifth (at most the configured calibration frames) is then kept
+/// for calibration, so that the measured error is never that of frames the network trained on.
+fn split_frames(len: Option<usize>, config: &CentreConfig) -> (usize, usize) {
+    match len {
+        Some(n) if n < config.train_frames + config.calibration_frames => {
+            let calibration = (n / 5).clamp(1, config.calibration_frames.max(1)).min(n.saturating_sub(1));
+            (n - calibration, calibration)
+        }
+        _ => (config.train_frames, config.calibration_frames),
+    }
+}
+
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn calibration_frames_are_never_training_frames() {
+        let c = CentreConfig::default();
+        assert_eq!(split_frames(None, &c), (4096, 1024));
+        assert_eq!(split_frames(Some(100_000), &c), (4096, 1024));
+        assert_eq!(split_frames(Some(2000), &c), (1600, 400));
+        assert_eq!(split_frames(Some(4500), &c), (3600, 900));
+        let (t, k) = split_frames(Some(3), &c);
+        assert!(t + k <= 3 && k >= 1 && t >= 1);
+    }
 }

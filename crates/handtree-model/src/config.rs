@@ -10,6 +10,7 @@ use crate::centre_net::CentreConfig;
 pub use crate::model_config::{Architecture, ModelConfig, TreeNode};
 use handtree_data::SynthConfig;
 use handtree_data::augment::{AugmentConfig, AugmentMode};
+use handtree_data::synth::protocol::Protocol;
 use serde::{Deserialize, Serialize};
 
 /// Weights of the loss terms (paper eq. 1, on terms in mm^2, mm and cosines; see `loss.rs`) and
@@ -95,12 +96,15 @@ pub enum DataConfig {
     /// The synthetic stream: an endless sequence of fresh hands; validation and test use the
     /// fixed test stream.
     Synth {
-        /// The distribution.
+        /// The distribution (the training distribution's base; see `protocol`).
         #[serde(default)]
         synth: SynthConfig,
         /// Cycle the first `repeat` samples of the stream (0: an endless stream of fresh hands).
         #[serde(default)]
         repeat: usize,
+        /// How the held-out hands differ from the training hands (`standard`: not at all).
+        #[serde(default)]
+        protocol: Protocol,
     },
     /// A dataset in its distributed folder layout (see `handtree_data::dataset_root`):
     /// training on its protocol's training split, validation on its test split.
@@ -354,7 +358,8 @@ impl RunConfig {
             viewpoint: 4.0,
             dynamics_params: DynamicsParams::default(),
         };
-        let data = DataConfig::Synth { synth: SynthConfig::default(), repeat: 0 };
+        let data =
+            DataConfig::Synth { synth: SynthConfig::default(), repeat: 0, protocol: Protocol::Standard };
         match preset {
             Preset::Paper => RunConfig {
                 name: "paper/full".into(),

@@ -22,11 +22,12 @@ pub struct RunFrames {
 
 impl RunFrames {
     /// Opens the data `config` names, labelled in the run's joint layout. A synthetic run's
-    /// held-out frames are the fixed test stream of its seed.
+    /// held-out frames are the fixed test stream of its seed, drawn from its protocol's
+    /// held-out distribution.
     pub fn open(config: &RunConfig) -> Result<Self, TrainError> {
         let layout = config.model.joints;
         Ok(match &config.data {
-            DataConfig::Synth { synth, repeat } => {
+            DataConfig::Synth { synth, repeat, protocol } => {
                 if layout != JointLayout::Canonical21 {
                     return Err(SourceError::Layout {
                         source_name: "the synthetic stream".into(),
@@ -35,9 +36,10 @@ impl RunFrames {
                     }
                     .into());
                 }
+                let (train, held_out) = protocol.distributions(synth);
                 Self {
-                    train: Arc::new(SynthFrames::train(synth.clone(), config.train.seed, *repeat)),
-                    held_out: Arc::new(SynthFrames::test(synth.clone(), config.train.seed)),
+                    train: Arc::new(SynthFrames::train(train, config.train.seed, *repeat)),
+                    held_out: Arc::new(SynthFrames::test(held_out, config.train.seed)),
                     dedup: None,
                 }
             }

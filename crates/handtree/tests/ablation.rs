@@ -76,6 +76,32 @@ fn ablation_trains_each_method_and_reproduces_its_table() {
     assert!(config.contains("repeat = 64") && config.contains("seed = 2"), "{config}");
 }
 
+/// The command: the cross-subject protocol is recorded in every row, method 6 trains
+/// (on its own, method 7 absent), and its held-out hands are not the standard protocol's.
+#[test]
+fn the_protocol_is_recorded_and_changes_the_held_out_hands() {
+    let dir = tempfile::tempdir().unwrap();
+    let study = |protocol: &str, out: &std::path::Path| {
+        let args =
+            ["ablation", "--protocol", protocol, "--preset", "tiny", "--steps", "20", "--frames", "24"];
+        ok(&handtree(
+            &[&args[..], &["--methods", "m4_fusion,m6_aug", "--out", out.to_str().unwrap()]].concat(),
+        ));
+        let rows: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("ablation.json")).unwrap()).unwrap();
+        rows.as_array().unwrap().clone()
+    };
+    let cross = study("cross-subject", &dir.path().join("x"));
+    let methods: Vec<&str> = cross.iter().map(|r| r["method"].as_str().unwrap()).collect();
+    assert_eq!(methods, ["m4_fusion", "m6_aug"]);
+    assert!(cross.iter().all(|r| r["protocol"] == "cross-subject"));
+    let config = std::fs::read_to_string(dir.path().join("x/m4_fusion/config.toml")).unwrap();
+    assert!(config.contains("protocol = \"cross-subject\""), "{config}");
+    let standard = study("standard", &dir.path().join("s"));
+    assert!(standard.iter().all(|r| r["protocol"] == "standard"));
+    assert_ne!(cross[0]["mean_error_mm"], standard[0]["mean_error_mm"]);
+}
+
 fn steps_of(dir: &std::path::Path) -> Vec<u64> {
     let rows: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("ablation.json")).unwrap()).unwrap();
@@ -95,6 +121,7 @@ fn bad_arguments_are_refused_before_anything_is_written() {
         (vec!["--steps", "0"], "--steps"),
         (vec!["--frames", "0"], "--frames"),
         (vec!["--preset", "huge"], "huge"),
+        (vec!["--protocol", "nyu"], "nyu"),
     ] {
         let mut a = vec!["ablation", "--out", o];
         if !args.contains(&"--preset") {

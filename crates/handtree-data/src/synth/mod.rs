@@ -8,6 +8,7 @@
 pub mod hand_model;
 pub mod layouts;
 pub mod pose_sampler;
+pub mod protocol;
 pub mod render;
 pub mod writer;
 

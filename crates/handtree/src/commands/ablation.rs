@@ -8,7 +8,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use clap::builder::{PossibleValuesParser, TypedValueParser};
 use handtree_core::{JointLayout, Skeleton, write_atomic};
+use handtree_data::synth::protocol::Protocol;
 use handtree_eval::plot::{Series, success_chart};
 use handtree_eval::{Evaluation, MethodScore, default_thresholds, success_rate};
 use handtree_model::config::{Preset, Variant};
@@ -79,6 +81,11 @@ pub struct AblationArgs {
     /// stream.
     #[arg(long)]
     train_frames: Option<usize>,
+    /// How the held-out hands differ from the training hands: `standard` (one distribution),
+    /// `cross-subject` (other shapes, pose styles and views, as NYU's test subjects differ from
+    /// its training subject), `synthetichand` (one subject, every viewpoint).
+    #[arg(long, default_value = "standard", value_parser = protocol_arg())]
+    protocol: Protocol,
     /// Only these methods (comma-separated variant names); default: all.
     #[arg(long, value_delimiter = ',')]
     methods: Vec<String>,
@@ -87,9 +94,16 @@ pub struct AblationArgs {
     device: DeviceArg,
 }
 
+/// `--protocol`: the names of [`Protocol::ALL`].
+fn protocol_arg() -> impl TypedValueParser<Value = Protocol> {
+    PossibleValuesParser::new(Protocol::ALL.map(Protocol::name)).map(|s| s.parse().expect("a listed name"))
+}
+
 /// One method's row.
 #[derive(serde::Serialize)]
 struct Row {
+    /// The protocol of the study (see `handtree_data::synth::protocol`).
+    protocol: String,
     method: String,
     label: String,
     seed: u64,
@@ -112,12 +126,16 @@ pub fn run(args: AblationArgs) -> Result<()> {
     } else {
         let mut m = Vec::new();
         for name in &args.methods {
-            let known = || METHODS.map(Variant::name).join(", ");
-            let found = METHODS
+            let known = || Variant::ALL.map(Variant::name).join(", ");
+            let found = Variant::ALL
                 .into_iter()
                 .find(|v| v.name() == name)
                 .with_context(|| format!("unknown method {name:?} (known: {})", known()))?;
             m.push(found);
+        }
+        // Method 7's network is method 6's, scored both ways: asked for both, it trains once.
+        if m.contains(&Variant::M7Palm) {
+            m.retain(|v| *v != Variant::M6Aug);
         }
         m
     };
@@ -135,14 +153,14 @@ pub fn run(args: AblationArgs) -> Result<()> {
         if let Some(seed) = args.seed {
             config.train.seed = seed;
         }
-        if let Some(n) = args.train_frames {
-            match &mut config.data {
-                DataConfig::Synth { repeat, .. } => *repeat = n,
-                _ => bail!(
-                    "--train-frames: the preset {} does not train on synthetic data",
-                    args.preset.name()
-                ),
+        match &mut config.data {
+            DataConfig::Synth { repeat, protocol, .. } => {
+                *protocol = args.protocol;
+                if let Some(n) = args.train_frames {
+                    *repeat = n;
+                }
             }
+            _ => bail!("the preset {} does not train on synthetic data", args.preset.name()),
         }
         configs.push(config);
     }
@@ -232,6 +250,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
             let palm = errors.select(&Skeleton::PALM);
             palm_curves.push((label.clone(), success_rate(palm.frame_max(), &thresholds)));
             rows.push(Row {
+                protocol: args.protocol.name().to_string(),
                 method: variant.name().to_string(),
                 label: label.clone(),
                 seed: model.config.train.seed,
@@ -280,7 +299,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
     }
     let _ = writeln!(
         md,
-        "\n{} steps of {} per method ({} images) on {}, seed {}, held-out set: {} synthetic frames. Budget {:.1} min: \
+        "\n{} steps of {} per method ({} images) on {}, seed {}, held-out set: {} synthetic frames, protocol {}. Budget {:.1} min: \
          training took {:.1} min (all methods, all sessions), this invocation {:.1} min (scoring and \
          charts included).",
         steps,
@@ -292,6 +311,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
         },
         args.seed.unwrap_or(base.train.seed),
         args.frames,
+        args.protocol,
         args.budget,
         train_total,
         start.elapsed().as_secs_f64() / 60.0
