@@ -88,7 +88,10 @@ pub fn open_splits(dataset: Dataset, root: &Path, test_subject: Option<usize>) -
                 return Err(DataError::format(root, format!("no training subjects besides P{k}")));
             }
             Ok(Splits {
-                train: split(train, &root.join(format!("all subjects but P{k}"))),
+                train: Split {
+                    frames: Arc::new(train),
+                    name: format!("{} (every subject but P{k})", root.display()),
+                },
                 test: split(test, &root.join(format!("P{k}"))),
             })
         }
