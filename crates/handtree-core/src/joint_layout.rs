@@ -309,12 +309,9 @@ impl fmt::Display for JointLayout {
 }
 
 impl FromStr for JointLayout {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL.into_iter().find(|l| l.name() == s).ok_or_else(|| {
-            let known: Vec<_> = Self::ALL.iter().map(|l| l.name()).collect();
-            format!("unknown joint layout {s:?} (known: {})", known.join(", "))
-        })
+    type Err = crate::names::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        crate::names::parse_named(s, &Self::ALL, Self::name, "joint layout")
     }
 }
 
@@ -462,7 +459,7 @@ mod tests {
         }
         assert!(JointLayout::Msra21.selection_from(JointLayout::Nyu36).is_some());
         assert!(JointLayout::Nyu36.selection_from(JointLayout::Nyu14).is_none());
-        assert!("nyu".parse::<JointLayout>().unwrap_err().contains("nyu36, nyu14"));
+        assert!("nyu".parse::<JointLayout>().unwrap_err().to_string().contains("nyu36, nyu14"));
     }
 
     #[test]

@@ -14,6 +14,7 @@ pub mod finger_dynamics;
 pub mod hand_centre;
 pub mod joint_layout;
 pub mod kinematics;
+pub mod names;
 pub mod normals;
 pub mod palm;
 pub mod random;
@@ -30,6 +31,7 @@ pub use finger_dynamics::{DynamicsParams, FingerDynamics, FingerState, hand_dyna
 pub use hand_centre::{CentreParams, NoHand, estimate_centre};
 pub use joint_layout::{HandLayout, JointLayout};
 pub use kinematics::{HandFrame, Kinematics};
+pub use names::{UnknownName, parse_named};
 pub use normals::{depth_slope, surface_normals};
 pub use palm::{Palm, PalmTemplate, palm_centre, palm_of};
 pub use random::Rng;

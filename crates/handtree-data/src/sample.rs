@@ -62,12 +62,9 @@ impl fmt::Display for CentreStrategy {
 }
 
 impl FromStr for CentreStrategy {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL.into_iter().find(|c| c.name() == s).ok_or_else(|| {
-            let known: Vec<_> = Self::ALL.iter().map(|c| c.name()).collect();
-            format!("unknown centre strategy {s:?} (known: {})", known.join(", "))
-        })
+    type Err = handtree_core::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        handtree_core::parse_named(s, &Self::ALL, Self::name, "centre strategy")
     }
 }
 
@@ -261,7 +258,7 @@ mod tests {
         for s in CentreStrategy::ALL {
             assert_eq!(s.name().parse::<CentreStrategy>().unwrap(), s);
         }
-        let e = "gt".parse::<CentreStrategy>().unwrap_err();
+        let e = "gt".parse::<CentreStrategy>().unwrap_err().to_string();
         assert!(e.contains("depth, file, ground-truth"), "{e}");
     }
 

@@ -154,15 +154,8 @@ pub struct RunConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     /// An unknown preset or variant name.
-    #[error("unknown {kind} {name:?} (known: {known})")]
-    Unknown {
-        /// "preset" or "variant".
-        kind: &'static str,
-        /// The name given.
-        name: String,
-        /// The known names.
-        known: String,
-    },
+    #[error(transparent)]
+    Unknown(#[from] handtree_core::UnknownName),
     /// The TOML could not be parsed.
     #[error("{path}: {message}")]
     Parse {
@@ -306,20 +299,6 @@ impl Variant {
     }
 }
 
-/// Parses `s` as one of `all` by `name`, or names the known ones.
-fn parse_named<T: Copy>(
-    s: &str,
-    all: &[T],
-    name: fn(T) -> &'static str,
-    kind: &'static str,
-) -> Result<T, ConfigError> {
-    all.iter().copied().find(|&x| name(x) == s).ok_or_else(|| ConfigError::Unknown {
-        kind,
-        name: s.into(),
-        known: all.iter().map(|&x| name(x)).collect::<Vec<_>>().join(", "),
-    })
-}
-
 impl std::fmt::Display for Preset {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())
@@ -335,14 +314,14 @@ impl std::fmt::Display for Variant {
 impl std::str::FromStr for Preset {
     type Err = ConfigError;
     fn from_str(s: &str) -> Result<Self, ConfigError> {
-        parse_named(s, &Preset::ALL, Preset::name, "preset")
+        Ok(handtree_core::parse_named(s, &Preset::ALL, Preset::name, "preset")?)
     }
 }
 
 impl std::str::FromStr for Variant {
     type Err = ConfigError;
     fn from_str(s: &str) -> Result<Self, ConfigError> {
-        parse_named(s, &Variant::ALL, Variant::name, "variant")
+        Ok(handtree_core::parse_named(s, &Variant::ALL, Variant::name, "variant")?)
     }
 }
 

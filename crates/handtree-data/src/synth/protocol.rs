@@ -104,12 +104,9 @@ impl fmt::Display for Protocol {
 }
 
 impl FromStr for Protocol {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| {
-            let known: Vec<_> = Self::ALL.iter().map(|p| p.name()).collect();
-            format!("unknown protocol {s:?} (known: {})", known.join(", "))
-        })
+    type Err = handtree_core::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        handtree_core::parse_named(s, &Self::ALL, Self::name, "protocol")
     }
 }
 
@@ -135,6 +132,6 @@ mod tests {
         for p in Protocol::ALL {
             assert_eq!(p.name().parse::<Protocol>().unwrap(), p);
         }
-        assert!("nyu".parse::<Protocol>().unwrap_err().contains("cross-subject"));
+        assert!("nyu".parse::<Protocol>().unwrap_err().to_string().contains("cross-subject"));
     }
 }

@@ -34,7 +34,7 @@ impl CentreArgs {
 }
 
 fn parse_strategy(s: &str) -> Result<CentreStrategy, String> {
-    s.parse()
+    s.parse().map_err(|e: handtree_core::UnknownName| e.to_string())
 }
 
 /// A resolved centre choice.
