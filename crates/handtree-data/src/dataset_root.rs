@@ -42,7 +42,7 @@ fn split(frames: impl FrameSource + Send + 'static, name: &Path) -> Split {
 
 /// The MSRA subject a fold tests on, checked against the subjects present; a subject folder
 /// without frames is an error too (a half-copied dataset would silently change the protocol).
-fn check_subject(root: &Path, set: &MsraSet, test_subject: Option<usize>) -> Result<usize, DataError> {
+pub fn check_subject(root: &Path, set: &MsraSet, test_subject: Option<usize>) -> Result<usize, DataError> {
     for s in 0..SUBJECTS {
         let dir = root.join(format!("P{s}"));
         if dir.is_dir() && !set.frames.iter().any(|f| f.subject == s) {

@@ -39,8 +39,15 @@ pub trait FrameSource: Sync {
     fn camera(&self) -> CameraIntrinsics;
     /// The joint layout of the labels.
     fn layout(&self) -> JointLayout;
-    /// The labelled joints of frame `i` in camera mm (no image is read).
-    fn joints(&self, i: usize) -> Vec<[f64; 3]>;
+    /// The labelled joints of frame `i` in camera mm (no image is read), into `out` (cleared
+    /// first; its buffer is reused, so a reader allocates nothing per frame).
+    fn joints_into(&self, i: usize, out: &mut Vec<[f64; 3]>);
+    /// The labelled joints of frame `i` in camera mm, in a new vector.
+    fn joints(&self, i: usize) -> Vec<[f64; 3]> {
+        let mut out = Vec::new();
+        self.joints_into(i, &mut out);
+        out
+    }
     /// The depth file of frame `i`.
     fn depth_path(&self, i: usize) -> PathBuf;
     /// Reads the depth image of frame `i`.
@@ -86,9 +93,10 @@ impl FrameSource for NyuDir {
     fn layout(&self) -> JointLayout {
         self.labels.layout()
     }
-    fn joints(&self, i: usize) -> Vec<[f64; 3]> {
+    fn joints_into(&self, i: usize, out: &mut Vec<[f64; 3]>) {
         let (k, f) = self.kinect_frame(i);
-        self.labels.xyz(k, f).to_vec()
+        out.clear();
+        out.extend_from_slice(self.labels.xyz(k, f));
     }
     fn depth_path(&self, i: usize) -> PathBuf {
         NyuDir::depth_path(self, i)
@@ -134,9 +142,10 @@ impl FrameSource for IcvlSet {
     fn layout(&self) -> JointLayout {
         JointLayout::Icvl16
     }
-    fn joints(&self, i: usize) -> Vec<[f64; 3]> {
+    fn joints_into(&self, i: usize, out: &mut Vec<[f64; 3]>) {
         let cam = self.camera();
-        self.labels[i].uvd.iter().map(|&p| cam.uvd_to_xyz(p)).collect()
+        out.clear();
+        out.extend(self.labels[i].uvd.iter().map(|&p| cam.uvd_to_xyz(p)));
     }
     fn depth_path(&self, i: usize) -> PathBuf {
         self.depth_root.join(&self.labels[i].image)
@@ -178,8 +187,9 @@ impl FrameSource for MsraSet {
     fn layout(&self) -> JointLayout {
         JointLayout::Msra21
     }
-    fn joints(&self, i: usize) -> Vec<[f64; 3]> {
-        self.frames[i].joints.to_vec()
+    fn joints_into(&self, i: usize, out: &mut Vec<[f64; 3]>) {
+        out.clear();
+        out.extend_from_slice(&self.frames[i].joints);
     }
     fn depth_path(&self, i: usize) -> PathBuf {
         self.frames[i].path.clone()

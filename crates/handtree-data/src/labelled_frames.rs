@@ -185,17 +185,20 @@ impl DatasetFrames {
     /// kept before it. Returns (frames before, frames kept).
     pub fn remove_redundant(&mut self, threshold_mm: f64) -> (usize, usize) {
         let before = self.frames.len();
-        let poses: Vec<[f64; 3]> = self
-            .frames
-            .iter()
-            .flat_map(|&i| {
-                let all = self.source.joints(i);
-                self.selection.iter().map(move |&j| all[j]).collect::<Vec<_>>()
-            })
-            .collect();
+        let (mut all, mut poses) = (Vec::new(), Vec::with_capacity(before * self.selection.len()));
+        for &i in &self.frames {
+            self.labels_into(i, &mut all, &mut poses);
+        }
         let kept = remove_redundant(&poses, self.selection.len(), threshold_mm);
         self.frames = kept.into_iter().map(|k| self.frames[k]).collect();
         (before, self.frames.len())
+    }
+
+    /// Appends the labels of source frame `i` in the set's layout to `out` (`all`: a buffer for
+    /// the source's own labels).
+    fn labels_into(&self, i: usize, all: &mut Vec<[f64; 3]>, out: &mut Vec<[f64; 3]>) {
+        self.source.joints_into(i, all);
+        out.extend(self.selection.iter().map(|&j| all[j]));
     }
 
     /// The source frame of set frame `index`.
@@ -208,6 +211,7 @@ struct DatasetReader<'a> {
     set: &'a DatasetFrames,
     scratch: PngScratch,
     depth: DepthImage,
+    source_joints: Vec<[f64; 3]>,
     joints: Vec<[f64; 3]>,
 }
 
@@ -215,9 +219,8 @@ impl FrameReader for DatasetReader<'_> {
     fn read(&mut self, index: u64) -> Result<LabelledFrame<'_>, SourceError> {
         let i = self.set.source_frame(index);
         self.set.source.read_depth_into(i, &mut self.depth, &mut self.scratch)?;
-        let all = self.set.source.joints(i);
         self.joints.clear();
-        self.joints.extend(self.set.selection.iter().map(|&j| all[j]));
+        self.set.labels_into(i, &mut self.source_joints, &mut self.joints);
         Ok(LabelledFrame { depth: &self.depth, joints: &self.joints })
     }
 }
@@ -240,6 +243,7 @@ impl LabelledFrames for DatasetFrames {
             set: self,
             scratch: PngScratch::default(),
             depth: DepthImage::zeros(0, 0),
+            source_joints: Vec::new(),
             joints: Vec::new(),
         })
     }

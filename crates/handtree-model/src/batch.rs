@@ -131,6 +131,7 @@ pub fn write_sample(
         o[5] = g.second_bend as u8 as f32;
     }
     let mut palm = [[0.0; 3]; 8];
+    assert!(layout.palm.len() <= palm.len(), "at most 8 palm joints");
     for (o, &j) in palm.iter_mut().zip(layout.palm) {
         *o = joints[j];
     }

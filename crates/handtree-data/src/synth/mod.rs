@@ -210,8 +210,9 @@ impl FrameSource for SynthSet {
     fn layout(&self) -> JointLayout {
         JointLayout::Canonical21
     }
-    fn joints(&self, i: usize) -> Vec<[f64; 3]> {
-        self.render(i).1.joints.to_vec()
+    fn joints_into(&self, i: usize, out: &mut Vec<[f64; 3]>) {
+        out.clear();
+        out.extend_from_slice(&self.render(i).1.joints);
     }
     fn depth_path(&self, i: usize) -> PathBuf {
         PathBuf::from(format!("synth:{}/{i}", self.seed))

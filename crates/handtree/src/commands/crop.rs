@@ -97,7 +97,8 @@ pub fn run(args: CropArgs) -> Result<()> {
                 .join(dataset.name())
                 .join(format!("{dataset}_test_groundtruth_label.txt")),
         };
-        let table = PoseTable::read(&labels, dataset.eval_joints().len())?;
+        let eval_joints = dataset.eval_joints();
+        let table = PoseTable::read(&labels, eval_joints.len())?;
         if line == 0 || line > table.frames() {
             bail!("{}: --label {line} is outside 1..={}", labels.display(), table.frames());
         }
@@ -110,7 +111,7 @@ pub fn run(args: CropArgs) -> Result<()> {
                 .pixel_at(c[0], c[1])
                 .filter(|&p| crop.hand_mask()[p])
                 .map(|p| c[2] - crop.depth()[p] as f64);
-            let name = dataset.eval_joints()[j].name;
+            let name = eval_joints[j].name;
             match gap {
                 Some(g) => println!("  {name:>14}: {g:6.1}"),
                 None => println!("  {name:>14}: off the hand"),

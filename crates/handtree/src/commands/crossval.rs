@@ -94,7 +94,7 @@ pub fn run(args: CrossvalArgs) -> Result<()> {
         );
     }
     // The protocol's checks of the folder (e.g. a subject folder without frames), once.
-    handtree_data::open_splits(Dataset::Msra, &args.root, Some(subjects[0]))?;
+    handtree_data::dataset_root::check_subject(&args.root, &all, Some(subjects[0]))?;
     let mut base = RunConfig::preset(args.preset).with_variant(args.variant)?;
     if let Some(s) = args.steps {
         base.train.steps = s;
