@@ -7,6 +7,9 @@ and times a training step (forward, summed squared error of the global pose, bac
 momentum and weight decay) and a batch-1 forward pass. Prints JSON. Not part of the tests.
 
     .venv/bin/python scripts/reference_pytorch.py --structure out/bench/cpu.json --batch 32
+    .venv/bin/python scripts/reference_pytorch.py --structure out/bench/cpu.json --precision bf16 --skip-latency
+
+Latency is always measured in fp32 (batch-1 inference in bf16 is slower on this CPU).
 """
 import argparse
 import json
@@ -83,6 +86,9 @@ def main():
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--precision", choices=["fp32", "bf16"], default="fp32",
+                    help="training arithmetic: bf16 is CPU autocast with channels_last (the field's fast recipe)")
+    ap.add_argument("--skip-latency", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     d = json.load(open(args.structure))
@@ -91,13 +97,19 @@ def main():
     opt = torch.optim.SGD(net.parameters(), lr=1e-4, momentum=0.9, weight_decay=0.0005)
     x = torch.randn(args.batch, 1, s, s)
     target = torch.randn(args.batch, 63) * 0.3
-    out = {"torch": torch.__version__, "threads": args.threads, "batch": args.batch}
+    out = {"torch": torch.__version__, "threads": args.threads, "batch": args.batch, "precision": args.precision}
+    bf16 = args.precision == "bf16"
+    if bf16:
+        net = net.to(memory_format=torch.channels_last)
+        x = x.to(memory_format=torch.channels_last)
     if d["fusion"]:
         net.train()
         times = []
         for i in range(args.repeats + 3):
             t = time.perf_counter()
-            _, _, g = net(x)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                _, _, g = net(x)
+            g = g.float()
             loss = ((g - target) ** 2).sum() / args.batch
             opt.zero_grad()
             loss.backward()
@@ -107,6 +119,10 @@ def main():
                 times.append((time.perf_counter() - t) * 1e3)
         out["train_step_ms"] = statistics.median(times)
         out["images_per_s"] = args.batch / (out["train_step_ms"] / 1e3)
+    if args.skip_latency:
+        print(json.dumps(out))
+        return
+    net = net.to(memory_format=torch.contiguous_format)
     net.eval()
     one = torch.randn(1, 1, s, s)
     times = []

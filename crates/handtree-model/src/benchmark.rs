@@ -44,6 +44,14 @@ fn spec(config: &RunConfig) -> BatchSpec {
     }
 }
 
+/// A fresh network of `config` computing in its training precision (resolved on `device`).
+fn network(config: &RunConfig, device: Device) -> (nn::VarStore, TreeNet) {
+    let vs = nn::VarStore::new(device);
+    let mut net = TreeNet::new(&vs.root(), &config.model).expect("a valid model");
+    net.set_precision(config.train.precision.resolve(device).0, device);
+    (vs, net)
+}
+
 /// Real batches of synthetic hands, made once (so that step timings exclude the data).
 pub fn sample_batches(config: &RunConfig, n: usize) -> Vec<BatchData> {
     let frames = synth_frames(config);
@@ -69,13 +77,13 @@ pub fn sample_batches(config: &RunConfig, n: usize) -> Vec<BatchData> {
 }
 
 /// Milliseconds of each of `repeats` training steps (forward, loss, backward, SGD) on
-/// pre-made batches; `simple_loss` replaces the constrained loss by the summed squared error
-/// of the global pose (what the PyTorch reference times).
+/// pre-made batches, in the config's training precision; `simple_loss` replaces the
+/// constrained loss by the summed squared error of the global pose (what the PyTorch reference
+/// times).
 pub fn train_steps(config: &RunConfig, device: Device, repeats: usize, simple_loss: bool) -> Vec<f64> {
     let batches: Vec<BatchTensors> =
         sample_batches(config, 4).iter().map(|b| BatchTensors::new(b, device, Kind::Float)).collect();
-    let vs = nn::VarStore::new(device);
-    let net = TreeNet::new(&vs.root(), &config.model).expect("a valid model");
+    let (vs, net) = network(config, device);
     let params = vs.trainable_variables();
     let mut sgd = Sgd::new(&params, config.train.momentum, config.train.weight_decay);
     let mut times = Vec::with_capacity(repeats);
@@ -100,7 +108,7 @@ pub fn train_steps(config: &RunConfig, device: Device, repeats: usize, simple_lo
     times
 }
 
-/// Images per second of `steps` training steps fed by the real pipeline (workers rendering and
+/// Images per second of `steps` training steps (the config's precision) fed by the real pipeline (workers rendering and
 /// augmenting on their threads), after 3 warm-up steps.
 pub fn pipeline_images_per_second(config: &RunConfig, device: Device, steps: usize) -> f64 {
     let augment: Arc<dyn Augment> =
@@ -114,8 +122,7 @@ pub fn pipeline_images_per_second(config: &RunConfig, device: Device, steps: usi
         config.train.workers,
         2,
     );
-    let vs = nn::VarStore::new(device);
-    let net = TreeNet::new(&vs.root(), &config.model).expect("a valid model");
+    let (vs, net) = network(config, device);
     let params = vs.trainable_variables();
     let mut sgd = Sgd::new(&params, config.train.momentum, config.train.weight_decay);
     let mut start = Instant::now();

@@ -8,6 +8,7 @@ use handtree_core::{Dataset, DynamicsParams, JointLayout};
 
 use crate::centre_net::CentreConfig;
 pub use crate::model_config::{Architecture, ModelConfig, TreeNode};
+use crate::precision::Precision;
 use handtree_data::SynthConfig;
 use handtree_data::augment::{AugmentConfig, AugmentMode};
 use handtree_data::synth::protocol::Protocol;
@@ -73,6 +74,12 @@ pub struct TrainConfig {
     /// machine, as loaded as it is. The plan is written back into the run's config.toml.
     #[serde(default)]
     pub plan_from_minutes: bool,
+    /// The pose network's training arithmetic (`auto`: bf16 where the CPU has it; see
+    /// [`crate::precision`]). A new run writes the resolved `fp32` or `bf16` into its
+    /// config.toml, so that a resume computes as the run began; a config without the key
+    /// (runs from before the setting) trains in fp32.
+    #[serde(default)]
+    pub precision: Precision,
 }
 
 impl TrainConfig {
@@ -377,6 +384,7 @@ impl RunConfig {
                     threads: 0,
                     minutes: 0.0,
                     plan_from_minutes: false,
+                    precision: Precision::Auto,
                 },
                 data,
                 augment: AugmentConfig::default(),
@@ -419,6 +427,7 @@ impl RunConfig {
                     threads: 2,
                     minutes: 0.0,
                     plan_from_minutes: false,
+                    precision: Precision::Auto,
                 },
                 data,
                 augment: AugmentConfig::default(),
@@ -434,6 +443,8 @@ impl RunConfig {
                 let t = &mut c.train;
                 (t.batch, t.steps, t.lr_steps, t.checkpoint_every, t.eval_every, t.val_samples, t.threads) =
                     (8, 200, vec![150], 20, 50, 16, 1);
+                // Tests compare runs across machines: the same arithmetic everywhere.
+                t.precision = Precision::Fp32;
                 let k = &mut c.centre;
                 (
                     k.input_size,

@@ -18,6 +18,7 @@ pub mod model_config;
 pub mod network;
 pub mod optimizer;
 pub mod pipeline;
+pub mod precision;
 pub mod run_dir;
 pub mod sources;
 pub mod train;
@@ -28,4 +29,5 @@ pub use config::{
 };
 pub use cuda::{cuda_available, load_cuda_backend};
 pub use error::TrainError;
+pub use precision::Precision;
 pub use tch::Device;

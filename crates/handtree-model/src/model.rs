@@ -18,6 +18,7 @@ use crate::held_out::HeldOut;
 use crate::localiser::Localiser;
 use crate::loss::{LossValues, final_pose, loss};
 use crate::network::TreeNet;
+use crate::precision::Precision;
 use crate::run_dir::{RunDir, write_tensors_atomic};
 
 /// The per-run seed of libtorch's generator for a purpose (`step` = a training step, or a
@@ -148,7 +149,7 @@ impl Model {
     /// Predicted poses `[B, J, 3]` (mm relative to the centre) and the loss, without gradients.
     pub fn evaluate(&self, batch: &BatchTensors) -> (Tensor, LossValues) {
         tch::no_grad(|| {
-            let out = self.net.forward(&batch.input, false);
+            let out = self.net.forward_with(&batch.input, false, Precision::Fp32);
             let l = loss(&out, batch, &self.config.model, &self.config.loss);
             (final_pose(&out, &self.config.model, &self.template_tensor) * batch.half_cube, l.values())
         })
@@ -184,7 +185,7 @@ impl Model {
         }
         let x = Tensor::from_slice(&input).view([crops.len() as i64, 1, s as i64, s as i64]);
         let pose = tch::no_grad(|| {
-            let out = self.net.forward(&x.to_device(self.vs.device()), false);
+            let out = self.net.forward_with(&x.to_device(self.vs.device()), false, Precision::Fp32);
             final_pose(&out, &self.config.model, &self.template_tensor) * (spec.cube_mm / 2.0)
         });
         let flat: Vec<f64> = Vec::try_from(pose.to_device(Device::Cpu).to_kind(Kind::Double).flatten(0, -1))

@@ -11,7 +11,55 @@ use tch::nn;
 use tch::{Kind, Tensor};
 
 use crate::model_config::{Architecture, ModelConfig};
+use crate::precision::Precision;
 pub use crate::tree_layout::{PARTS, Part, TreeLayout};
+
+/// How one forward pass computes: with the fp32 parameters as they are, or in bf16 on casts of
+/// them (see [`crate::precision`]). The casts are part of the autograd graph, so gradients reach
+/// the fp32 parameters.
+#[derive(Debug, Clone, Copy)]
+struct Compute {
+    bf16: bool,
+}
+
+impl Compute {
+    fn cast(self, t: &Tensor) -> Tensor {
+        if self.bf16 { t.to_kind(Kind::BFloat16) } else { t.shallow_clone() }
+    }
+
+    /// A stride-1 conv with `padding` px on each side, as built by [`TreeNet::new`] (tch keeps
+    /// a conv's configuration private, so the padding is passed again here).
+    fn conv(self, c: &nn::Conv2D, x: &Tensor, padding: i64) -> Tensor {
+        if !self.bf16 {
+            return x.apply(c);
+        }
+        let bias = c.bs.as_ref().map(|b| self.cast(b));
+        x.conv2d(&self.cast(&c.ws), bias.as_ref(), [1, 1], [padding, padding], [1, 1], 1)
+    }
+
+    fn linear(self, l: &nn::Linear, x: &Tensor) -> Tensor {
+        if !self.bf16 {
+            return x.apply(l);
+        }
+        let bias = l.bs.as_ref().map(|b| self.cast(b));
+        x.linear(&self.cast(&l.ws), bias.as_ref())
+    }
+
+    /// A network output handed to the loss: fp32 whatever the compute.
+    fn output(self, t: Tensor) -> Tensor {
+        if self.bf16 { t.to_kind(Kind::Float) } else { t }
+    }
+}
+
+/// Padding of the blocks' 3x3 convs (px per side: "same" size before the 2x2 pool).
+const BLOCK_PADDING: i64 = 1;
+
+/// `t` (`[B, C, H, W]`) with channels_last strides: the same values, laid out channel-fastest.
+/// tch has no memory-format API; a permute to NHWC, a copy and the permute back give the
+/// strides PyTorch's `to(memory_format=torch.channels_last)` gives.
+fn channels_last(t: &Tensor) -> Tensor {
+    t.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
+}
 
 /// Two hidden FC layers with dropout between them (the paper's head).
 #[derive(Debug)]
@@ -35,8 +83,9 @@ impl Hidden {
             fc2: nn::linear(&p / "fc2", hidden, hidden, Default::default()),
         }
     }
-    fn forward(&self, x: &Tensor, dropout: f64, train: bool) -> Tensor {
-        x.apply(&self.fc1).relu().dropout(dropout, train).apply(&self.fc2).relu()
+    fn forward(&self, x: &Tensor, dropout: f64, train: bool, k: Compute) -> Tensor {
+        let h = k.linear(&self.fc1, x).relu().dropout(dropout, train);
+        k.linear(&self.fc2, &h).relu()
     }
 }
 
@@ -69,13 +118,14 @@ pub struct TreeNet {
     leaf_convs: Vec<nn::Conv2D>,
     heads: Vec<PartHeads>,
     fusion: Option<(nn::Linear, nn::Linear)>,
+    precision: Precision,
 }
 
 impl TreeNet {
     /// Builds the network's parameters under `root`.
     pub fn new(root: &nn::Path<'_>, config: &ModelConfig) -> Result<Self, String> {
         let layout = TreeLayout::new(config)?;
-        let conv3 = nn::ConvConfig { padding: 1, ..Default::default() };
+        let conv3 = nn::ConvConfig { padding: BLOCK_PADDING, ..Default::default() };
         let tree = root / "tree";
         let mut blocks = Vec::new();
         for (i, n) in layout.nodes.iter().enumerate() {
@@ -145,7 +195,37 @@ impl TreeNet {
                 output_layer(&p / "out", config.fusion_hidden, 3 * config.joints.len() as i64),
             )
         });
-        Ok(Self { config: config.clone(), layout, blocks, leaf_convs, heads, fusion })
+        Ok(Self {
+            config: config.clone(),
+            layout,
+            blocks,
+            leaf_convs,
+            heads,
+            fusion,
+            precision: Precision::Fp32,
+        })
+    }
+
+    /// Sets the arithmetic of [`TreeNet::forward`] (a resolved precision: `Fp32` or `Bf16`; a
+    /// new network computes in fp32). For bf16 on the CPU the conv weights take channels_last
+    /// strides (their values unchanged), so that their bf16 casts are channels_last as oneDNN
+    /// wants them; call it before the optimiser's buffers are made, so that they match.
+    pub fn set_precision(&mut self, precision: Precision, device: tch::Device) {
+        assert!(precision != Precision::Auto, "resolve the precision first");
+        self.precision = precision;
+        if precision.is_bf16() && device == tch::Device::Cpu {
+            tch::no_grad(|| {
+                for c in self.blocks.iter_mut().flatten().chain(self.leaf_convs.iter_mut()) {
+                    let strided = channels_last(&c.ws);
+                    c.ws.set_data(&strided);
+                }
+            });
+        }
+    }
+
+    /// The arithmetic of [`TreeNet::forward`].
+    pub fn precision(&self) -> Precision {
+        self.precision
     }
 
     /// The model configuration.
@@ -203,8 +283,23 @@ impl TreeNet {
     ///
     /// # Shapes
     /// `input`: `[B, 1, S, S]`, depth relative to the centre divided by half the cube.
+    /// In bf16 the input is cast (and laid out channels_last on the CPU) and the outputs are
+    /// cast back: [`Outputs`] are fp32 in every precision. Computes in the network's precision
+    /// ([`TreeNet::set_precision`]).
     pub fn forward(&self, input: &Tensor, train: bool) -> Outputs {
+        self.forward_with(input, train, self.precision)
+    }
+
+    /// [`TreeNet::forward`] in a given (resolved) precision: evaluation runs fp32, as a loaded
+    /// run does, whatever the training computes in.
+    pub fn forward_with(&self, input: &Tensor, train: bool, precision: Precision) -> Outputs {
         let dropout = self.config.dropout;
+        let k = Compute { bf16: precision.is_bf16() };
+        let input = match (k.bf16, input.device()) {
+            (true, tch::Device::Cpu) => channels_last(&k.cast(input)),
+            (true, _) => k.cast(input),
+            (false, _) => input.shallow_clone(),
+        };
         let mut maps: Vec<Option<Tensor>> = (0..self.layout.nodes.len()).map(|_| None).collect();
         for (i, convs) in self.blocks.iter().enumerate() {
             let mut x = match self.layout.parents[i] {
@@ -212,7 +307,7 @@ impl TreeNet {
                 Some(p) => maps[p].as_ref().expect("parents first").shallow_clone(),
             };
             for c in convs {
-                x = x.apply(c).relu().max_pool2d_default(2); // [B, C, s/2, s/2]
+                x = k.conv(c, &x, BLOCK_PADDING).relu().max_pool2d_default(2); // [B, C, s/2, s/2]
             }
             maps[i] = Some(x);
         }
@@ -222,7 +317,7 @@ impl TreeNet {
             .leaves
             .iter()
             .zip(&self.leaf_convs)
-            .map(|(&l, c)| maps[l].as_ref().expect("computed").apply(c).relu().flatten(1, -1))
+            .map(|(&l, c)| k.conv(c, maps[l].as_ref().expect("computed"), 0).relu().flatten(1, -1))
             .collect();
         let mut local = Vec::with_capacity(6);
         let mut fused = Vec::new();
@@ -230,21 +325,25 @@ impl TreeNet {
         for (slot, heads) in self.heads.iter().enumerate() {
             let feat = &features[self.layout.part_leaf[slot]];
             local.push(
-                heads.local.as_ref().map(|(hidden, out)| hidden.forward(feat, dropout, train).apply(out)),
+                heads
+                    .local
+                    .as_ref()
+                    .map(|(hidden, out)| k.output(k.linear(out, &hidden.forward(feat, dropout, train, k)))),
             );
             if let Some(g) = &heads.global {
-                fused.push(g.forward(feat, dropout, train));
+                fused.push(g.forward(feat, dropout, train, k));
             }
             if let Some((q1, q2)) = &heads.quaternion {
-                let qf = feat.apply(q1).relu(); // [B, H]: the viewpoint features fused below
-                let q = qf.apply(q2);
+                let qf = k.linear(q1, feat).relu(); // [B, H]: the viewpoint features fused below
+                let q = k.output(k.linear(q2, &qf));
                 let norm = (q.square().sum_dim_intlist([1i64].as_slice(), true, None) + 1e-12).sqrt();
                 quaternion = Some(&q / norm);
                 fused.push(qf);
             }
         }
         let global = self.fusion.as_ref().map(|(fc, out)| {
-            Tensor::cat(&fused, 1).dropout(dropout, train).apply(fc).relu().apply(out) // [B, 3n]
+            let h = k.linear(fc, &Tensor::cat(&fused, 1).dropout(dropout, train)).relu();
+            k.output(k.linear(out, &h)) // [B, 3n]
         });
         Outputs { local, quaternion, global }
     }

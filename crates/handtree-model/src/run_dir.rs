@@ -155,9 +155,12 @@ impl Checkpoint {
     }
 }
 
-/// Writes named tensors as safetensors, atomically (temp file + rename).
+/// Writes named tensors as safetensors, atomically (temp file + rename). Tensors laid out
+/// otherwise (a bf16 run's channels_last conv weights) are written in the standard row-major
+/// layout, which is what the file format stores.
 pub fn write_tensors_atomic(path: &Path, tensors: &[(String, Tensor)]) -> Result<(), TrainError> {
     let tmp = path.with_extension(format!("tmp{}", std::process::id()));
-    Tensor::write_safetensors(tensors, &tmp).map_err(|e| run_err(&tmp, e))?;
+    let dense: Vec<(&str, Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t.contiguous())).collect();
+    Tensor::write_safetensors(&dense, &tmp).map_err(|e| run_err(&tmp, e))?;
     std::fs::rename(&tmp, path).map_err(|e| run_err(path, e))
 }

@@ -29,6 +29,7 @@ use crate::loss::{LossValues, loss};
 use crate::model::{Model, read_template, step_seed};
 use crate::optimizer::Sgd;
 use crate::pipeline::{Augment, Augmentation, BatchSpec, Pipeline};
+use crate::precision::Precision;
 use crate::run_dir::{CentreReport, Checkpoint, MetricsPoint, RunDir};
 use crate::sources::RunFrames;
 
@@ -45,6 +46,8 @@ pub trait Observer {
     fn stepped(&mut self, _step: usize, _values: &LossValues) {}
     /// A validation finished.
     fn validated(&mut self, _step: usize, _mean_mm: f64) {}
+    /// The pose network trains in `precision` (resolved), for the reason given.
+    fn precision(&mut self, _precision: Precision, _why: &str) {}
 }
 
 /// An observer that ignores everything.
@@ -68,6 +71,8 @@ pub struct TrainSummary {
     pub stopped_by_budget: bool,
     /// The centre stage's report (its errors on calibration and held-out frames).
     pub centre: CentreReport,
+    /// The pose network's training arithmetic (resolved: fp32 or bf16).
+    pub precision: Precision,
 }
 
 /// The learning rate at `step`.
@@ -221,6 +226,11 @@ fn train_in(
         }
         config.clone()
     };
+    // `auto` becomes what this machine computes in, written into the run's config below: a
+    // resume computes as the run began.
+    let (precision, why) = config.train.precision.resolve(device);
+    config.train.precision = precision;
+    observer.precision(precision, &why);
     // The data is opened (and every label file checked) before the run folder is made, so that
     // bad input leaves nothing behind.
     let frames = RunFrames::open(&config)?;
@@ -244,6 +254,7 @@ fn train_in(
 
     // Stage 2: the pose network.
     let mut model = Model::new(&config, template.clone(), device)?;
+    model.net.set_precision(precision, device);
     model.centre = centre_net;
     let params: Vec<Tensor> = model.named_params().into_iter().map(|(_, t)| t).collect();
     let names: Vec<String> = model.named_params().into_iter().map(|(n, _)| n).collect();
@@ -350,7 +361,7 @@ fn train_in(
                 &serde_json::json!({
                     "step": step, "images": step * c.batch, "seconds": seconds, "lr": lr,
                     "train": train, "val": scores.loss, "val_mean_mm": scores.mean_mm,
-                    "centres": val.strategy.name(),
+                    "centres": val.strategy.name(), "precision": precision.name(),
                 }),
             )?;
         }
@@ -370,5 +381,6 @@ fn train_in(
         val_mean_mm,
         stopped_by_budget,
         centre: centre_report,
+        precision,
     })
 }

@@ -1,7 +1,8 @@
 //! `handtree bench`: the speed numbers of the network, measured in one run: training images/s
-//! of the `cpu` preset (model only, and fed by the data pipeline with and without the non-rigid
-//! augmentation), batch-1 inference latency of both presets, and the same network in PyTorch
-//! (scripts/reference_pytorch.py) on the same machine, as ratios. Medians of repeats.
+//! of the `cpu` preset (model only, in the precision a run picks here and in fp32; and fed by
+//! the data pipeline with and without the non-rigid augmentation), batch-1 inference latency of
+//! both presets, and the same network in PyTorch (scripts/reference_pytorch.py, fp32 and bf16
+//! autocast) on the same machine, as ratios. Medians of repeats.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -10,12 +11,12 @@ use anyhow::{Context, Result};
 use clap::Args;
 use handtree_core::write_atomic;
 use handtree_data::augment::AugmentMode;
-use handtree_model::RunConfig;
 use handtree_model::benchmark::{
     inference_latency, median, pipeline_images_per_second, set_threads, train_steps,
 };
 use handtree_model::config::Preset;
 use handtree_model::network::TreeNet;
+use handtree_model::{Precision, RunConfig};
 
 use crate::commands::device::DeviceArg;
 
@@ -53,27 +54,41 @@ pub fn run(args: BenchArgs) -> Result<()> {
             println!("{text}");
             results.insert(key.into(), value.into());
         };
-    let full = median(&train_steps(&cpu, device, args.repeats, false));
-    say(
-        &mut results,
-        "cpu_train_step_ms",
-        full,
-        format!(
-            "cpu preset, training step (batch {}, full loss): {full:.1} ms = {:.0} images/s",
-            cpu.train.batch,
-            cpu.train.batch as f64 / full * 1e3
-        ),
-    );
-    let simple = median(&train_steps(&cpu, device, args.repeats, true));
-    say(
-        &mut results,
-        "cpu_train_step_simple_ms",
-        simple,
-        format!(
-            "cpu preset, training step (squared error only): {simple:.1} ms = {:.0} images/s",
-            cpu.train.batch as f64 / simple * 1e3
-        ),
-    );
+    let (precision, why) = cpu.train.precision.resolve(device);
+    println!("training precision: {precision} ({why})");
+    results.insert("cpu_train_precision".into(), precision.name().into());
+    let mut cpu_fp32 = cpu.clone();
+    cpu_fp32.train.precision = Precision::Fp32;
+    // Both precisions where they differ, so that the ratio is measured in this run.
+    let mut configs = vec![("", &cpu)];
+    if precision != Precision::Fp32 {
+        configs.push(("_fp32", &cpu_fp32));
+    }
+    for (suffix, c) in &configs {
+        let p = c.train.precision.resolve(device).0;
+        let full = median(&train_steps(c, device, args.repeats, false));
+        say(
+            &mut results,
+            &format!("cpu_train_step{suffix}_ms"),
+            full,
+            format!(
+                "cpu preset, training step ({p}, batch {}, full loss): {full:.1} ms = {:.0} images/s",
+                c.train.batch,
+                c.train.batch as f64 / full * 1e3
+            ),
+        );
+        let simple = median(&train_steps(c, device, args.repeats, true));
+        say(
+            &mut results,
+            &format!("cpu_train_step_simple{suffix}_ms"),
+            simple,
+            format!(
+                "cpu preset, training step ({p}, squared error only): {simple:.1} ms = {:.0} images/s",
+                c.train.batch as f64 / simple * 1e3
+            ),
+        );
+    }
+    let simple = results["cpu_train_step_simple_ms"].as_f64().unwrap_or(f64::NAN);
     let steps = args.repeats.max(10);
     let fed = pipeline_images_per_second(&cpu, device, steps);
     say(
@@ -107,30 +122,35 @@ pub fn run(args: BenchArgs) -> Result<()> {
         None => std::path::Path::new(".venv/bin/python").is_file().then(|| ".venv/bin/python".to_string()),
     };
     if let Some(python) = python {
+        let reference =
+            |structure: &std::path::Path, batch: usize, extra: &[&str]| -> Result<serde_json::Value> {
+                let o = Command::new(&python)
+                    .args(["scripts/reference_pytorch.py", "--structure"])
+                    .arg(structure)
+                    .args([
+                        "--batch",
+                        &batch.to_string(),
+                        "--repeats",
+                        &args.repeats.to_string(),
+                        "--threads",
+                        &args.threads.to_string(),
+                    ])
+                    .args(extra)
+                    .output()
+                    .with_context(|| format!("running {python} scripts/reference_pytorch.py"))?;
+                if !o.status.success() {
+                    anyhow::bail!("reference script failed: {}", String::from_utf8_lossy(&o.stderr));
+                }
+                Ok(serde_json::from_slice(
+                    o.stdout.split(|&b| b == b'\n').rfind(|l| !l.is_empty()).unwrap_or(&[]),
+                )?)
+            };
         for (name, c) in [("cpu", &cpu), ("paper", &paper)] {
             let vs = tch_free_structure(c)?;
             let path = args.out.join(format!("{name}.json"));
             write_atomic(&path, vs.as_bytes())?;
             let batch = if name == "cpu" { c.train.batch } else { 1 };
-            let o = Command::new(&python)
-                .args(["scripts/reference_pytorch.py", "--structure"])
-                .arg(&path)
-                .args([
-                    "--batch",
-                    &batch.to_string(),
-                    "--repeats",
-                    &args.repeats.to_string(),
-                    "--threads",
-                    &args.threads.to_string(),
-                ])
-                .output()
-                .with_context(|| format!("running {python} scripts/reference_pytorch.py"))?;
-            if !o.status.success() {
-                anyhow::bail!("reference script failed: {}", String::from_utf8_lossy(&o.stderr));
-            }
-            let r: serde_json::Value = serde_json::from_slice(
-                o.stdout.split(|&b| b == b'\n').rfind(|l| !l.is_empty()).unwrap_or(&[]),
-            )?;
+            let r = reference(&path, batch, &[])?;
             if name == "cpu" {
                 let t = r["train_step_ms"].as_f64().unwrap_or(f64::NAN);
                 say(
@@ -138,11 +158,24 @@ pub fn run(args: BenchArgs) -> Result<()> {
                     "pytorch_cpu_train_step_ms",
                     t,
                     format!(
-                        "PyTorch {}, cpu preset training step (squared error): {t:.1} ms; handtree is {:.2}x as fast",
+                        "PyTorch {} fp32, cpu preset training step (squared error): {t:.1} ms; handtree ({precision}) is {:.2}x as fast",
                         r["torch"],
                         t / simple
                     ),
                 );
+                if precision.is_bf16() {
+                    let r = reference(&path, batch, &["--precision", "bf16", "--skip-latency"])?;
+                    let t = r["train_step_ms"].as_f64().unwrap_or(f64::NAN);
+                    say(
+                        &mut results,
+                        "pytorch_cpu_train_step_bf16_ms",
+                        t,
+                        format!(
+                            "PyTorch bf16 autocast + channels_last, the same step: {t:.1} ms; handtree (bf16) is {:.2}x as fast",
+                            t / simple
+                        ),
+                    );
+                }
             }
             let l = r["latency_ms"].as_f64().unwrap_or(f64::NAN);
             let ours = results[&format!("{name}_latency_ms")].as_f64().unwrap_or(f64::NAN);
@@ -151,7 +184,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 &format!("pytorch_{name}_latency_ms"),
                 l,
                 format!(
-                    "PyTorch, {name} preset batch-1 inference: {l:.2} ms; handtree is {:.2}x as fast",
+                    "PyTorch fp32, {name} preset batch-1 inference: {l:.2} ms; handtree is {:.2}x as fast",
                     l / ours
                 ),
             );

@@ -6,11 +6,11 @@ use anyhow::{Context, Result};
 use clap::Args;
 use clap::builder::{PossibleValuesParser, TypedValueParser};
 use handtree_core::{Dataset, JointLayout};
-use handtree_model::RunConfig;
 use handtree_model::config::{DataConfig, Preset, Variant};
 use handtree_model::loss::LossValues;
 use handtree_model::run_dir::CentreReport;
 use handtree_model::train::{Observer, train};
+use handtree_model::{Precision, RunConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::commands::device::DeviceArg;
@@ -67,6 +67,11 @@ pub struct TrainArgs {
     /// Override the crop cube's edge (mm).
     #[arg(long)]
     pub cube: Option<f64>,
+    /// The pose network's training arithmetic: `auto` (bf16 where this CPU has AVX512-BF16 or
+    /// AMX, else fp32; the preset's default), `fp32`, or `bf16` (fp32 master weights). The run
+    /// folder records what was used.
+    #[arg(long, value_parser = precision_arg())]
+    pub precision: Option<Precision>,
     /// Device.
     #[command(flatten)]
     pub device: DeviceArg,
@@ -117,6 +122,9 @@ impl TrainArgs {
         if let Some(cube) = self.cube {
             c.model.cube_mm = cube;
         }
+        if let Some(p) = self.precision {
+            c.train.precision = p;
+        }
         c.validate()?;
         Ok(c)
     }
@@ -131,6 +139,11 @@ pub fn preset_arg() -> impl TypedValueParser<Value = Preset> {
 pub fn layout_arg() -> impl TypedValueParser<Value = JointLayout> {
     PossibleValuesParser::new(JointLayout::ALL.map(JointLayout::name))
         .map(|s| s.parse().expect("a listed name"))
+}
+
+/// `--precision`: the names of [`Precision::ALL`].
+pub fn precision_arg() -> impl TypedValueParser<Value = Precision> {
+    PossibleValuesParser::new(Precision::ALL.map(Precision::name)).map(|s| s.parse().expect("a listed name"))
 }
 
 /// A variant name: the names of [`Variant::ALL`], listed in `--help` and in errors.
@@ -187,6 +200,9 @@ impl Observer for Progress {
             if r.refined { ", refined by the centre network," } else { "" },
             show(&r.calibration_error)
         ));
+    }
+    fn precision(&mut self, precision: Precision, why: &str) {
+        self.say(format!("precision: {precision} ({why})"));
     }
     fn started(&mut self, step: usize, total: usize) {
         self.bar.set_length(total as u64);
