@@ -5,6 +5,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 TORCH_VERSION=2.13.0
+# ONNX Runtime's CPU provider for inference (loaded at run time by the binary; optional: without
+# it inference runs on libtorch).
+ORT_VERSION=1.32.0
 PY=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
@@ -12,7 +15,13 @@ fi
 if ! .venv/bin/python -c "import torch, sys; sys.exit(0 if torch.__version__.split('+')[0] == '$TORCH_VERSION' else 1)" 2>/dev/null; then
   .venv/bin/pip install --quiet --progress-bar off "torch==$TORCH_VERSION"
 fi
+if ! .venv/bin/python -c "import onnxruntime, sys; sys.exit(0 if onnxruntime.__version__ == '$ORT_VERSION' else 1)" 2>/dev/null; then
+  .venv/bin/pip install --quiet --progress-bar off "onnxruntime==$ORT_VERSION" \
+    || echo "warning: onnxruntime==$ORT_VERSION not installed: inference will run on libtorch"
+fi
 TORCH_DIR=$(.venv/bin/python -c "import torch, pathlib; print(pathlib.Path(torch.__file__).parent)")
 ln -sfn "$TORCH_DIR" .venv/libtorch
 test -f .venv/libtorch/lib/libtorch_cpu.so
+ls .venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so.* >/dev/null 2>&1 \
+  && echo "ONNX Runtime $ORT_VERSION ready in .venv"
 echo "libtorch $TORCH_VERSION ready at .venv/libtorch -> $TORCH_DIR"

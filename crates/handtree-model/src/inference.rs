@@ -10,7 +10,7 @@ use tch::Device;
 
 use crate::error::TrainError;
 use crate::localiser::Localiser;
-use crate::model::Model;
+use crate::model::{Engine, Model};
 use crate::run_dir::RunDir;
 
 /// One frame's prediction: its crop (with the transform back to camera mm) and its joints.
@@ -28,9 +28,12 @@ pub struct Predictor {
 }
 
 impl Predictor {
-    /// Loads the run in `dir` (final weights, or the last checkpoint of an unfinished run).
-    pub fn load(dir: &Path, device: Device) -> Result<Self, TrainError> {
-        Ok(Self { model: Model::load(&RunDir::new(dir), device)? })
+    /// Loads the run in `dir` (final weights, or the last checkpoint of an unfinished run),
+    /// its pose network on `engine`.
+    pub fn load(dir: &Path, device: Device, engine: Engine) -> Result<Self, TrainError> {
+        let mut model = Model::load(&RunDir::new(dir), device)?;
+        model.use_engine(engine)?;
+        Ok(Self { model })
     }
 
     /// Wraps a model.

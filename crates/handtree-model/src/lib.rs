@@ -16,6 +16,8 @@ pub mod loss;
 pub mod model;
 pub mod model_config;
 pub mod network;
+pub mod onnx;
+pub mod onnx_engine;
 pub mod optimizer;
 pub mod pipeline;
 pub mod precision;

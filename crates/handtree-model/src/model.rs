@@ -10,14 +10,15 @@ use handtree_data::CentreStrategy;
 use handtree_eval::JointErrors;
 use tch::{Device, Kind, Tensor, nn};
 
-use crate::batch::BatchTensors;
+use crate::batch::{BatchData, BatchTensors};
 use crate::centre_net::CentreNet;
 use crate::config::RunConfig;
 use crate::error::{TrainError, run_err};
 use crate::held_out::HeldOut;
 use crate::localiser::Localiser;
 use crate::loss::{LossValues, final_pose, loss};
-use crate::network::TreeNet;
+use crate::network::{Outputs, TreeNet};
+use crate::onnx_engine::OrtNet;
 use crate::precision::Precision;
 use crate::run_dir::{RunDir, write_tensors_atomic};
 
@@ -54,6 +55,41 @@ pub struct Model {
     template_tensor: Tensor,
     /// The centre network, where the run has one.
     pub centre: Option<CentreNet>,
+    /// The pose network in ONNX Runtime, where inference runs there ([`Model::use_engine`]).
+    ort: Option<OrtNet>,
+}
+
+/// Where a loaded model's pose network runs. One list: [`Engine::ALL`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Engine {
+    /// ONNX Runtime where it is installed and the device is the CPU, else libtorch (said once
+    /// on stderr).
+    Auto,
+    /// ONNX Runtime's CPU provider (an error where it is missing).
+    OnnxRuntime,
+    /// libtorch (tch), on any device.
+    Libtorch,
+}
+
+impl Engine {
+    /// Every engine.
+    pub const ALL: [Engine; 3] = [Engine::Auto, Engine::OnnxRuntime, Engine::Libtorch];
+
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Engine::Auto => "auto",
+            Engine::OnnxRuntime => "onnxruntime",
+            Engine::Libtorch => "libtorch",
+        }
+    }
+}
+
+impl std::str::FromStr for Engine {
+    type Err = handtree_core::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        handtree_core::parse_named(s, &Engine::ALL, Engine::name, "inference engine")
+    }
 }
 
 impl Model {
@@ -73,7 +109,7 @@ impl Model {
             )));
         }
         let template_tensor = Tensor::from_slice(&flat).view([-1, 3]).to_kind(Kind::Float).to_device(device);
-        Ok(Self { vs, net, config: config.clone(), template, template_tensor, centre: None })
+        Ok(Self { vs, net, config: config.clone(), template, template_tensor, centre: None, ort: None })
     }
 
     /// Loads a trained run: its config, template, final (or last-checkpoint) weights and its
@@ -146,10 +182,62 @@ impl Model {
         })
     }
 
+    /// Runs the pose network's inference on the engine chosen for this model (libtorch unless
+    /// [`Model::use_engine`] picked ONNX Runtime). Returns the engine used.
+    pub fn use_engine(&mut self, engine: Engine) -> Result<Engine, TrainError> {
+        let on_cpu = self.vs.device() == Device::Cpu;
+        let threads = usize::try_from(tch::get_num_threads()).unwrap_or(1);
+        self.ort = None;
+        match engine {
+            Engine::Libtorch => Ok(Engine::Libtorch),
+            Engine::OnnxRuntime if !on_cpu => {
+                Err(TrainError::Run("the onnxruntime engine runs on the CPU only: use --device cpu".into()))
+            }
+            Engine::OnnxRuntime => {
+                self.ort = Some(OrtNet::new(&self.net, threads).map_err(|e| TrainError::Run(e.to_string()))?);
+                Ok(Engine::OnnxRuntime)
+            }
+            Engine::Auto if !on_cpu => Ok(Engine::Libtorch),
+            Engine::Auto => match OrtNet::new(&self.net, threads) {
+                Ok(net) => {
+                    self.ort = Some(net);
+                    Ok(Engine::OnnxRuntime)
+                }
+                Err(e) => {
+                    static SAID: std::sync::Once = std::sync::Once::new();
+                    SAID.call_once(|| eprintln!("note: inference runs on libtorch: {e}"));
+                    Ok(Engine::Libtorch)
+                }
+            },
+        }
+    }
+
+    /// The engine inference runs on.
+    pub fn engine(&self) -> Engine {
+        if self.ort.is_some() { Engine::OnnxRuntime } else { Engine::Libtorch }
+    }
+
+    /// The network's outputs (evaluation mode, fp32) for `n` crops of network input `input`
+    /// (`[n, 1, S, S]` row-major), on this model's engine and device.
+    fn infer(&self, input: &[f32], n: usize) -> Outputs {
+        if let Some(ort) = &self.ort {
+            match ort.run(input, n) {
+                Ok(out) => return out,
+                Err(e) => {
+                    static SAID: std::sync::Once = std::sync::Once::new();
+                    SAID.call_once(|| eprintln!("warning: {e}; inference continues on libtorch"));
+                }
+            }
+        }
+        let s = self.config.model.input_size as i64;
+        let x = Tensor::from_slice(input).view([n as i64, 1, s, s]).to_device(self.vs.device());
+        self.net.forward_with(&x, false, Precision::Fp32)
+    }
+
     /// Predicted poses `[B, J, 3]` (mm relative to the centre) and the loss, without gradients.
-    pub fn evaluate(&self, batch: &BatchTensors) -> (Tensor, LossValues) {
+    pub fn evaluate(&self, data: &BatchData, batch: &BatchTensors) -> (Tensor, LossValues) {
         tch::no_grad(|| {
-            let out = self.net.forward_with(&batch.input, false, Precision::Fp32);
+            let out = self.infer(&data.input, data.size);
             let l = loss(&out, batch, &self.config.model, &self.config.loss);
             (final_pose(&out, &self.config.model, &self.template_tensor) * batch.half_cube, l.values())
         })
@@ -183,9 +271,8 @@ impl Model {
             assert_eq!(c.transform().spec(), spec, "crops must be cut as the model's");
             crate::batch::network_input(c, &mut input[k * s * s..(k + 1) * s * s]);
         }
-        let x = Tensor::from_slice(&input).view([crops.len() as i64, 1, s as i64, s as i64]);
         let pose = tch::no_grad(|| {
-            let out = self.net.forward_with(&x.to_device(self.vs.device()), false, Precision::Fp32);
+            let out = self.infer(&input, crops.len());
             final_pose(&out, &self.config.model, &self.template_tensor) * (spec.cube_mm / 2.0)
         });
         let flat: Vec<f64> = Vec::try_from(pose.to_device(Device::Cpu).to_kind(Kind::Double).flatten(0, -1))
@@ -204,7 +291,7 @@ impl Model {
         let (mut predicted, mut sum, mut n) = (Vec::with_capacity(set.len()), LossValues::default(), 0usize);
         for b in &set.batches {
             let bt = BatchTensors::new(b, device, Kind::Float);
-            let (pose, l) = self.evaluate(&bt);
+            let (pose, l) = self.evaluate(b, &bt);
             let pose: Vec<f64> =
                 Vec::try_from(pose.to_device(Device::Cpu).to_kind(Kind::Double).flatten(0, -1))
                     .expect("f64 poses");

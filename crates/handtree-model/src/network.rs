@@ -11,6 +11,7 @@ use tch::nn;
 use tch::{Kind, Tensor};
 
 use crate::model_config::{Architecture, ModelConfig};
+use crate::onnx::{Attribute, GraphBuilder};
 use crate::precision::Precision;
 pub use crate::tree_layout::{PARTS, Part, TreeLayout};
 
@@ -347,6 +348,140 @@ impl TreeNet {
         });
         Outputs { local, quaternion, global }
     }
+}
+
+impl TreeNet {
+    /// The network in evaluation mode (dropout is the identity there) as an ONNX graph, op for
+    /// op as [`TreeNet::forward_with`] computes it in fp32: input `input` `[B, 1, S, S]`;
+    /// outputs `local.<part>` (the parts with a local head), `quaternion` and `global` where
+    /// the model has them, named by [`onnx_output_names`]. Initializers carry the parameters'
+    /// PyTorch names.
+    pub fn onnx_graph(&self, g: &mut GraphBuilder) {
+        let s = self.config.input_size as i64;
+        let input = g.input("input", [1, s, s]);
+        let mut maps: Vec<String> = Vec::with_capacity(self.blocks.len());
+        for (i, convs) in self.blocks.iter().enumerate() {
+            let mut x = match self.layout.parents[i] {
+                None => input.clone(),
+                Some(p) => maps[p].clone(),
+            };
+            for (k, c) in convs.iter().enumerate() {
+                let name = format!("tree.{}.{k}", self.layout.nodes[i].name);
+                let y = onnx_conv(g, &x, c, &name, BLOCK_PADDING);
+                let y = g.node("Relu", &[&y], &[]);
+                x = g.node(
+                    "MaxPool",
+                    &[&y],
+                    &[Attribute::Ints("kernel_shape", vec![2, 2]), Attribute::Ints("strides", vec![2, 2])],
+                );
+            }
+            maps.push(x);
+        }
+        let features: Vec<String> = self
+            .layout
+            .leaves
+            .iter()
+            .zip(&self.leaf_convs)
+            .map(|(&l, c)| {
+                let name = format!("tree.{}.feature", self.layout.nodes[l].name);
+                let y = onnx_conv(g, &maps[l], c, &name, 0);
+                let y = g.node("Relu", &[&y], &[]);
+                g.node("Flatten", &[&y], &[Attribute::Int("axis", 1)])
+            })
+            .collect();
+        let mut fused = Vec::new();
+        for (slot, heads) in self.heads.iter().enumerate() {
+            let feat = &features[self.layout.part_leaf[slot]];
+            let part = PARTS[slot].name();
+            if let Some((hidden, out)) = &heads.local {
+                let h = onnx_hidden(g, feat, hidden, &format!("heads.{part}.local"));
+                let y = onnx_linear(g, &h, out, &format!("heads.{part}.local_out"));
+                g.output(&y, &format!("local.{part}"), out.ws.size()[0]);
+            }
+            if let Some(hidden) = &heads.global {
+                fused.push(onnx_hidden(g, feat, hidden, &format!("heads.{part}.global")));
+            }
+            if let Some((q1, q2)) = &heads.quaternion {
+                let qf = onnx_linear(g, feat, q1, &format!("heads.{part}.quat1"));
+                let qf = g.node("Relu", &[&qf], &[]);
+                let q = onnx_linear(g, &qf, q2, &format!("heads.{part}.quat2"));
+                // q / sqrt(sum(q^2) + 1e-12), as forward() normalises it.
+                let sq = g.node("Mul", &[&q, &q], &[]);
+                let axes = g.int64s("quaternion.axes", &[1]);
+                let sum = g.node("ReduceSum", &[&sq, &axes], &[Attribute::Int("keepdims", 1)]);
+                let eps = g.weight("quaternion.eps", &[1], &[1e-12]);
+                let sum = g.node("Add", &[&sum, &eps], &[]);
+                let norm = g.node("Sqrt", &[&sum], &[]);
+                let unit = g.node("Div", &[&q, &norm], &[]);
+                g.output(&unit, "quaternion", 4);
+                fused.push(qf);
+            }
+        }
+        if let Some((fc, out)) = &self.fusion {
+            let refs: Vec<&str> = fused.iter().map(String::as_str).collect();
+            let cat = g.node("Concat", &refs, &[Attribute::Int("axis", 1)]);
+            let h = onnx_linear(g, &cat, fc, "fusion.fc");
+            let h = g.node("Relu", &[&h], &[]);
+            let y = onnx_linear(g, &h, out, "fusion.out");
+            g.output(&y, "global", out.ws.size()[0]);
+        }
+    }
+}
+
+/// The ONNX graph's output names of a model, in [`Outputs`] order: `local.<part>` per part
+/// with a local head (in [`PARTS`] order), then `quaternion`, then `global`.
+pub fn onnx_output_names(net: &TreeNet) -> Vec<String> {
+    let mut names: Vec<String> = PARTS
+        .iter()
+        .zip(&net.heads)
+        .filter(|(_, h)| h.local.is_some())
+        .map(|(p, _)| format!("local.{}", p.name()))
+        .collect();
+    if net.heads.iter().any(|h| h.quaternion.is_some()) {
+        names.push("quaternion".into());
+    }
+    if net.fusion.is_some() {
+        names.push("global".into());
+    }
+    names
+}
+
+/// A parameter's values, row-major fp32 (whatever its strides or device).
+fn tensor_values(t: &Tensor) -> Vec<f32> {
+    let flat = t.detach().to_device(tch::Device::Cpu).to_kind(Kind::Float).contiguous().flatten(0, -1);
+    Vec::<f32>::try_from(&flat).expect("fp32 values")
+}
+
+fn onnx_param(g: &mut GraphBuilder, name: &str, t: &Tensor) -> String {
+    g.weight(name, &t.size(), &tensor_values(t))
+}
+
+fn onnx_conv(g: &mut GraphBuilder, x: &str, c: &nn::Conv2D, name: &str, padding: i64) -> String {
+    let size = c.ws.size();
+    let w = onnx_param(g, &format!("{name}.weight"), &c.ws);
+    let b = onnx_param(g, &format!("{name}.bias"), c.bs.as_ref().expect("convs have biases"));
+    g.node(
+        "Conv",
+        &[x, &w, &b],
+        &[
+            Attribute::Ints("kernel_shape", vec![size[2], size[3]]),
+            Attribute::Ints("pads", vec![padding; 4]),
+            Attribute::Ints("strides", vec![1, 1]),
+        ],
+    )
+}
+
+fn onnx_linear(g: &mut GraphBuilder, x: &str, l: &nn::Linear, name: &str) -> String {
+    let w = onnx_param(g, &format!("{name}.weight"), &l.ws);
+    let b = onnx_param(g, &format!("{name}.bias"), l.bs.as_ref().expect("linears have biases"));
+    g.node("Gemm", &[x, &w, &b], &[Attribute::Int("transB", 1)])
+}
+
+fn onnx_hidden(g: &mut GraphBuilder, x: &str, h: &Hidden, name: &str) -> String {
+    let y = onnx_linear(g, x, &h.fc1, &format!("{name}.fc1"));
+    let y = g.node("Relu", &[&y], &[]);
+    let y = onnx_linear(g, &y, &h.fc2, &format!("{name}.fc2"));
+    g.node("Relu", &[&y], &[])
 }
 
 /// Number of scalar parameters of a var store.

@@ -15,7 +15,6 @@ use handtree_eval::plot::{Series, success_chart};
 use handtree_eval::{Evaluation, MethodScore, default_thresholds, success_rate};
 use handtree_model::config::{Preset, Variant};
 use handtree_model::held_out::HeldOut;
-use handtree_model::model::Model;
 use handtree_model::network::parameter_count;
 use handtree_model::run_dir::RunDir;
 use handtree_model::sources::RunFrames;
@@ -225,7 +224,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
             println!("{label}: trained earlier, kept");
         }
         centre_from.get_or_insert_with(|| run.clone());
-        let model = Model::load(&run, device)?;
+        let model = args.device.load(&dir)?;
         let set = &HeldOut::build(
             &*held_out_frames,
             args.frames,

@@ -13,7 +13,6 @@ use handtree_core::{Dataset, write_atomic};
 use handtree_data::MsraSet;
 use handtree_eval::{Evaluation, JointErrors, MethodScore, PoseTable, default_thresholds};
 use handtree_model::config::{Preset, Variant};
-use handtree_model::model::Model;
 use handtree_model::run_dir::RunDir;
 use handtree_model::train::{held_out, train};
 use handtree_model::{DataConfig, RunConfig};
@@ -133,7 +132,7 @@ pub fn run(args: CrossvalArgs) -> Result<()> {
             println!("fold P{k}: training on the other subjects{}", if resume { " (resuming)" } else { "" });
             train(&dir, &config, resume, device, &mut Progress::new())?;
         }
-        let model = Model::load(&run, device)?;
+        let model = args.device.load(&dir)?;
         let set = held_out(&model, usize::MAX, &model.localiser())?;
         let scores = model.score(&set);
         let result_file = dir.join("result_uvd.txt");

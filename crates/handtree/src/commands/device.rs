@@ -1,8 +1,10 @@
 //! `--device cpu|cuda`, shared by the verbs that run the network.
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::Args;
+use clap::builder::{PossibleValuesParser, TypedValueParser};
 use handtree_model::Device;
+use handtree_model::model::Engine;
 
 /// The device to run the network on.
 #[derive(Args, Debug, Clone)]
@@ -10,9 +12,28 @@ pub struct DeviceArg {
     /// `cpu`, or `cuda` (`cuda:N`) where libtorch finds a GPU.
     #[arg(long = "device", default_value = "cpu")]
     pub name: String,
+    /// Where a trained network runs inference (predict, test, eval --model, reports):
+    /// `auto` (ONNX Runtime on the CPU where it is installed, else libtorch), `onnxruntime`,
+    /// `libtorch`. Training always runs on libtorch.
+    #[arg(long, default_value = "auto", value_parser = engine_arg())]
+    pub engine: Engine,
+}
+
+/// `--engine`: the names of [`Engine::ALL`].
+fn engine_arg() -> impl TypedValueParser<Value = Engine> {
+    PossibleValuesParser::new(Engine::ALL.map(Engine::name)).map(|s| s.parse().expect("a listed name"))
 }
 
 impl DeviceArg {
+    /// Loads the run in `dir` for inference on this device and engine.
+    pub fn load(&self, dir: &std::path::Path) -> Result<handtree_model::model::Model> {
+        let mut model =
+            handtree_model::model::Model::load(&handtree_model::run_dir::RunDir::new(dir), self.device()?)
+                .with_context(|| format!("{}: cannot load the run", dir.display()))?;
+        model.use_engine(self.engine)?;
+        Ok(model)
+    }
+
     /// The libtorch device.
     pub fn device(&self) -> Result<Device> {
         match self.name.as_str() {

@@ -52,7 +52,7 @@ pub struct EvalArgs {
 /// Runs `handtree eval`.
 pub fn run(args: EvalArgs) -> Result<()> {
     if let Some(run) = &args.model {
-        let report = write_run_report(run, args.device.device()?, args.frames, &args.centres)?;
+        let report = write_run_report(run, &args.device, args.frames, &args.centres)?;
         print!("{}", report.evaluation.table());
         if let Some(e) = report.centre_error {
             println!(

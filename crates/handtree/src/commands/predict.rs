@@ -68,7 +68,7 @@ pub fn predict_files(
 pub fn run(args: PredictArgs) -> Result<()> {
     let camera = args.dataset.camera();
     let centres = args.centres.resolve(&camera, Some(args.input.len()))?;
-    let predictor = Predictor::load(&args.model, args.device.device()?)?;
+    let predictor = Predictor::load(&args.model, args.device.device()?, args.device.engine)?;
     if centres.strategy == CentreStrategy::GroundTruth {
         bail!("predict reads no labels: --centre ground-truth is for eval --model");
     }

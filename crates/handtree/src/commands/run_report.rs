@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use handtree_core::write_atomic;
 use handtree_data::{CentreErrorStats, CentreStrategy};
 use handtree_eval::overlay::{
@@ -13,13 +13,12 @@ use handtree_eval::overlay::{
 };
 use handtree_eval::plot::line_chart;
 use handtree_eval::{Evaluation, MethodScore, PoseTable, default_thresholds};
-use handtree_model::Device;
-use handtree_model::model::Model;
 use handtree_model::run_dir::RunDir;
 use handtree_model::sources::RunFrames;
 use handtree_model::train::held_out;
 
 use crate::commands::centres::{CentreArgs, Centres};
+use crate::commands::device::DeviceArg;
 
 /// What the report found.
 pub struct RunReport {
@@ -47,7 +46,7 @@ pub fn report_dir(run_dir: &Path, strategy: CentreStrategy) -> PathBuf {
 /// the held-out frames' camera, for `file`), and writes the report folder ([`report_dir`]).
 pub fn write_run_report(
     run_dir: &Path,
-    device: Device,
+    device: &DeviceArg,
     frames: usize,
     centres: &CentreArgs,
 ) -> Result<RunReport> {
@@ -55,8 +54,7 @@ pub fn write_run_report(
         anyhow::bail!("--frames must be at least 1 (held-out frames to score)");
     }
     let run = RunDir::new(run_dir);
-    let model =
-        Model::load(&run, device).with_context(|| format!("{}: cannot load the run", run_dir.display()))?;
+    let model = device.load(run_dir)?;
     let camera = RunFrames::open(&model.config)?.held_out.camera();
     let Centres { strategy, given } = centres.resolve(&camera, Some(frames))?;
     let localiser = model.localiser_for(strategy, given)?;

@@ -55,7 +55,7 @@ pub fn run(args: TestArgs) -> Result<()> {
     if centres.strategy == CentreStrategy::GroundTruth {
         bail!("test reads no labels: --centre ground-truth is for eval --model");
     }
-    let predictor = Predictor::load(&args.model, args.device.device()?)
+    let predictor = Predictor::load(&args.model, args.device.device()?, args.device.engine)
         .with_context(|| format!("{}: cannot load the run", args.model.display()))?;
     let wanted = args.dataset.eval_layout();
     let (layout, selection) = predictor.model().output_layout(wanted);

@@ -1,0 +1,148 @@
+//! Inference through ONNX Runtime: the pose network exported by [`TreeNet::onnx_graph`] and run
+//! by ONNX Runtime's CPU provider, which runs this tree about twice as fast as libtorch at
+//! batch 1 with the same fp32 arithmetic. The library is loaded at run time (the `ort` crate's
+//! `load-dynamic`): `ORT_DYLIB_PATH`, or the PyPI wheel `scripts/setup-torch.sh` installs beside
+//! torch. Without it, inference stays on libtorch ([`available`] says why).
+
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, OnceLock};
+
+use ort::session::Session;
+use ort::session::builder::GraphOptimizationLevel;
+use ort::value::TensorRef;
+use tch::{Kind, Tensor};
+
+use crate::network::{Outputs, PARTS, TreeNet, onnx_output_names};
+use crate::onnx::GraphBuilder;
+
+/// Why ONNX Runtime cannot be used here.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum EngineError {
+    /// No library found.
+    #[error(
+        "ONNX Runtime not found (set ORT_DYLIB_PATH, or run scripts/setup-torch.sh, which installs PyPI's onnxruntime into .venv)"
+    )]
+    NotFound,
+    /// The library or a session failed.
+    #[error("ONNX Runtime: {0}")]
+    Runtime(String),
+}
+
+fn runtime(e: impl std::fmt::Display) -> EngineError {
+    EngineError::Runtime(e.to_string())
+}
+
+/// The ONNX Runtime library: `ORT_DYLIB_PATH`, else `libonnxruntime.so*` of the onnxruntime
+/// wheel beside the torch wheel this binary links (site-packages/onnxruntime/capi).
+pub fn library_path() -> Option<PathBuf> {
+    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
+        return Some(PathBuf::from(p));
+    }
+    let torch_lib = Path::new(option_env!("HANDTREE_LIBTORCH_LIB")?);
+    let capi = torch_lib.parent()?.parent()?.join("onnxruntime").join("capi");
+    let mut found: Vec<PathBuf> = std::fs::read_dir(&capi)
+        .ok()?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("libonnxruntime.so."))
+        })
+        .collect();
+    found.sort();
+    found.pop()
+}
+
+/// The process's ONNX Runtime environment (one per process), made on first use.
+fn environment() -> Result<&'static ort::environment::Environment, EngineError> {
+    static ENV: OnceLock<Result<ort::environment::Environment, EngineError>> = OnceLock::new();
+    ENV.get_or_init(|| {
+        let path = library_path().ok_or(EngineError::NotFound)?;
+        if !path.is_file() {
+            return Err(EngineError::NotFound);
+        }
+        ort::init_from(&path).map_err(runtime)?.with_name("handtree").build().map_err(runtime)
+    })
+    .as_ref()
+    .map_err(Clone::clone)
+}
+
+/// Whether ONNX Runtime can be loaded here (the error says why not).
+pub fn available() -> Result<(), EngineError> {
+    environment().map(|_| ())
+}
+
+/// The network as an ONNX model file's bytes (IR 8, opset 17).
+pub fn export(net: &TreeNet) -> Vec<u8> {
+    let mut g = GraphBuilder::default();
+    net.onnx_graph(&mut g);
+    g.finish("handtree", "global-to-local tree CNN (Madadi et al.); outputs in half-cube units")
+}
+
+/// An ONNX Runtime session of a network, giving the same [`Outputs`] as
+/// `TreeNet::forward_with(.., Fp32)` in evaluation mode.
+pub struct OrtNet {
+    session: Mutex<Session>,
+    outputs: Vec<String>,
+    input_size: i64,
+}
+
+impl std::fmt::Debug for OrtNet {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OrtNet").field("outputs", &self.outputs).finish()
+    }
+}
+
+impl OrtNet {
+    /// A session of `net` with `threads` intra-op threads (sequential execution: the graph's
+    /// branches are small, and one pool keeps a busy second core from multiplying latency).
+    pub fn new(net: &TreeNet, threads: usize) -> Result<Self, EngineError> {
+        Self::from_bytes(&export(net), onnx_output_names(net), net.config().input_size as i64, threads)
+    }
+
+    /// A session of an exported model whose outputs are `outputs` (names as
+    /// [`onnx_output_names`] gives them) and whose input is `[B, 1, size, size]`.
+    pub fn from_bytes(
+        bytes: &[u8],
+        outputs: Vec<String>,
+        size: i64,
+        threads: usize,
+    ) -> Result<Self, EngineError> {
+        let env = environment()?;
+        let session = Session::builder(env)
+            .map_err(runtime)?
+            .with_optimization_level(GraphOptimizationLevel::Level3)
+            .map_err(runtime)?
+            .with_intra_threads(threads.max(1))
+            .map_err(runtime)?
+            .with_inter_threads(1)
+            .map_err(runtime)?
+            .commit_from_memory(bytes)
+            .map_err(runtime)?;
+        Ok(Self { session: Mutex::new(session), outputs, input_size: size })
+    }
+
+    /// The network's outputs for `input` (`[B, 1, S, S]` row-major, the network's input
+    /// units), as CPU fp32 tensors in the slots of [`Outputs`].
+    pub fn run(&self, input: &[f32], batch: usize) -> Result<Outputs, EngineError> {
+        let s = self.input_size;
+        assert_eq!(input.len() as i64, batch as i64 * s * s, "input of {batch} crops of {s}x{s}");
+        let x = TensorRef::from_array_view(([batch as i64, 1, s, s], input)).map_err(runtime)?;
+        let mut session = self.session.lock().expect("an unpoisoned session");
+        let results = session.run(ort::inputs!["input" => x]).map_err(runtime)?;
+        let mut out = Outputs { local: PARTS.iter().map(|_| None).collect(), quaternion: None, global: None };
+        for name in &self.outputs {
+            let (shape, values) = results[name.as_str()].try_extract_tensor::<f32>().map_err(runtime)?;
+            let t = Tensor::from_slice(values).view([shape[0], shape[1]]).to_kind(Kind::Float);
+            match name.as_str() {
+                "global" => out.global = Some(t),
+                "quaternion" => out.quaternion = Some(t),
+                local => {
+                    let part = local.trim_start_matches("local.");
+                    let slot = PARTS.iter().position(|p| p.name() == part).expect("a part's output");
+                    out.local[slot] = Some(t);
+                }
+            }
+        }
+        Ok(out)
+    }
+}
