@@ -9,6 +9,7 @@ pub mod centre_training;
 pub mod config;
 pub mod cuda;
 pub mod error;
+pub mod export;
 pub mod held_out;
 pub mod inference;
 pub mod localiser;

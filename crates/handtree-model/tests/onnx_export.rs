@@ -92,3 +92,84 @@ fn the_cpu_preset_on_real_crops_matches_to_fp32_rounding() {
     );
     assert!(diff <= 1e-5 * largest.max(1.0), "max difference {diff:e} (outputs up to {largest})");
 }
+
+/// `.venv/bin/python` of the workspace (setup-torch.sh makes it; torch is in it).
+fn venv_python() -> Option<std::path::PathBuf> {
+    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python");
+    p.is_file().then_some(p)
+}
+
+#[test]
+fn exported_files_give_libtorchs_outputs_in_pytorch_and_in_onnx_runtime() {
+    use handtree_core::PalmTemplate;
+    use handtree_model::export::{ExportFormat, export};
+    use handtree_model::model::Model;
+    let mut c = RunConfig::preset(Preset::Tiny).with_variant(Variant::M7Palm).unwrap();
+    c.model.fusion = true;
+    let palm = PalmTemplate::mean_of(&[vec![
+        [0.0, 0.0, 0.0],
+        [24.0, 22.0, 8.0],
+        [26.0, 82.0, 0.0],
+        [-27.0, 70.0, 0.0],
+    ]]);
+    let model = Model::new(&c, palm, Device::Cpu).unwrap();
+    randomise(&model.vs);
+    let dir = tempfile::tempdir().unwrap();
+    let (onnx, st) = (dir.path().join("net.onnx"), dir.path().join("net.safetensors"));
+    export(&model, ExportFormat::Onnx, &onnx).unwrap();
+    export(&model, ExportFormat::Safetensors, &st).unwrap();
+    let (batch, s) = (2usize, c.model.input_size);
+    let input: Vec<f32> = (0..batch * s * s).map(|i| ((i * 31) % 101) as f32 / 101.0 - 0.5).collect();
+    let x = Tensor::from_slice(&input).view([batch as i64, 1, s as i64, s as i64]);
+    let want = tch::no_grad(|| model.net.forward_with(&x, false, Precision::Fp32));
+    let mut expected: Vec<(String, Tensor)> = handtree_model::network::PARTS
+        .iter()
+        .zip(&want.local)
+        .filter_map(|(p, t)| t.as_ref().map(|t| (format!("local.{}", p.name()), t.shallow_clone())))
+        .collect();
+    expected.extend(want.quaternion.iter().map(|t| ("quaternion".to_string(), t.shallow_clone())));
+    expected.extend(want.global.iter().map(|t| ("global".to_string(), t.shallow_clone())));
+    assert!(expected.len() >= 3, "local poses, the quaternion and the global pose");
+
+    // PyTorch, from the safetensors file alone.
+    if let Some(python) = venv_python() {
+        let raw = dir.path().join("input.f32");
+        std::fs::write(&raw, input.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>()).unwrap();
+        let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/handtree_model.py");
+        let o = std::process::Command::new(python)
+            .arg(script)
+            .arg(&st)
+            .args(["--input", raw.to_str().unwrap(), "--batch", "2"])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let got: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(got.as_object().unwrap().len(), expected.len(), "{got}");
+        for (name, t) in &expected {
+            let rows = got[name].as_array().unwrap_or_else(|| panic!("PyTorch gave no {name}"));
+            let flat: Vec<f32> = rows
+                .iter()
+                .flat_map(|r| r.as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32))
+                .collect();
+            let diff =
+                (t - Tensor::from_slice(&flat).view(t.size().as_slice())).abs().max().double_value(&[]);
+            assert!(diff < 1e-5, "{name}: PyTorch differs by {diff:e}");
+        }
+    } else {
+        eprintln!("PyTorch check skipped: no .venv/bin/python (run scripts/setup-torch.sh)");
+    }
+
+    // ONNX Runtime, from the .onnx file alone.
+    if ort_or_skip() {
+        let names = handtree_model::network::onnx_output_names(&model.net);
+        let net = OrtNet::from_bytes(&std::fs::read(&onnx).unwrap(), names, s as i64, 1).unwrap();
+        let got = net.run(&input, batch).unwrap();
+        for (a, b) in want.local.iter().zip(&got.local).filter_map(|(a, b)| a.as_ref().zip(b.as_ref())) {
+            assert!((a - b).abs().max().double_value(&[]) < 1e-5);
+        }
+        let (qa, qb) = (want.quaternion.unwrap(), got.quaternion.unwrap());
+        assert!((qa - qb).abs().max().double_value(&[]) < 1e-5);
+        let (ga, gb) = (want.global.unwrap(), got.global.unwrap());
+        assert!((ga - gb).abs().max().double_value(&[]) < 1e-5);
+    }
+}

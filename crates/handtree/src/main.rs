@@ -28,6 +28,8 @@ enum Command {
     Train(commands::train::TrainArgs),
     /// Predict joints of depth frames with a trained run.
     Predict(commands::predict::PredictArgs),
+    /// Write a trained network as ONNX, or as safetensors for PyTorch (scripts/handtree_model.py).
+    Export(commands::export::ExportArgs),
     /// Run a trained run on a dataset's test split and write the field's result file.
     Test(commands::test::TestArgs),
     /// MSRA's leave-one-subject-out protocol: a run per fold, the mean over all frames.
@@ -58,6 +60,7 @@ fn main() -> ExitCode {
         Command::Synth(args) => commands::synth::run(args),
         Command::Train(args) => commands::train::run(args),
         Command::Predict(args) => commands::predict::run(args),
+        Command::Export(args) => commands::export::run(args),
         Command::Test(args) => commands::test::run(args),
         Command::Crossval(args) => commands::crossval::run(args),
         Command::Demo(args) => commands::demo::run(args),

@@ -152,6 +152,43 @@ fn a_trained_run_predicts_and_is_scored() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent.png"));
     assert!(!out2.exists());
+
+    // Both inference engines give the same predictions (ONNX Runtime where it is installed).
+    if std::env::var_os("HANDTREE_REQUIRE_ORT").is_some() || handtree_model::onnx_engine::available().is_ok()
+    {
+        let lines = |engine: &str| -> Vec<f64> {
+            let out = dir.path().join(format!("pred_{engine}"));
+            ok(&predict(&run, &out, &["--engine", engine], &frames));
+            let text = std::fs::read_to_string(out.join("predictions_uvd.txt")).unwrap();
+            text.split_whitespace().map(|v| v.parse().unwrap()).collect()
+        };
+        let (a, b) = (lines("libtorch"), lines("onnxruntime"));
+        assert_eq!(a.len(), b.len());
+        let diff = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        assert!(diff < 1e-2, "the engines' predictions differ by {diff} (px or mm)");
+    }
+
+    // The network exported in both formats; bad arguments are errors naming what is wrong.
+    for format in ["onnx", "safetensors"] {
+        let file = dir.path().join(format!("net.{format}"));
+        let o = handtree(&[
+            "export",
+            "--model",
+            run.to_str().unwrap(),
+            "--format",
+            format,
+            "--out",
+            file.to_str().unwrap(),
+        ]);
+        ok(&o);
+        assert!(std::fs::metadata(&file).unwrap().len() > 10_000, "{format}");
+    }
+    let o = handtree(&["export", "--model", "/nonexistent-run", "--format", "onnx", "--out", "/tmp/x.onnx"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("/nonexistent-run"), "{}", stderr(&o));
+    let o = handtree(&["export", "--model", run.to_str().unwrap(), "--format", "pt", "--out", "/tmp/x.pt"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("onnx") && stderr(&o).contains("safetensors"), "{}", stderr(&o));
 }
 
 #[test]

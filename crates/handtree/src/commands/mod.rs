@@ -10,6 +10,7 @@ pub mod dedup;
 pub mod demo;
 pub mod device;
 pub mod eval;
+pub mod export;
 pub mod predict;
 pub mod run_report;
 pub mod synth;
