@@ -163,6 +163,42 @@ pub fn inference_latency(config: &RunConfig, device: Device, repeats: usize) -> 
     times
 }
 
+/// Milliseconds of each of `repeats` batch-1 forward passes of the same network (random weights)
+/// in ONNX Runtime with `threads` intra-op threads; `int8`: the int8 graph, calibrated on one
+/// batch of synthetic crops.
+pub fn ort_inference_latency(
+    config: &RunConfig,
+    threads: usize,
+    repeats: usize,
+    int8: bool,
+) -> Result<Vec<f64>, crate::onnx_engine::EngineError> {
+    use crate::onnx_engine::{OrtNet, calibrate, export_as};
+    let vs = nn::VarStore::new(Device::Cpu);
+    let net = TreeNet::new(&vs.root(), &config.model).expect("a valid model");
+    let ort = if int8 {
+        let b = &sample_batches(config, 1)[0];
+        let ranges = calibrate(&net, &b.input, b.size)?;
+        let bytes = export_as(&net, crate::onnx::Mode::Int8(ranges));
+        let names = crate::network::onnx_output_names(&net);
+        OrtNet::from_bytes(&bytes, names, config.model.input_size as i64, threads)?
+    } else {
+        OrtNet::new(&net, threads)?
+    };
+    let s = config.model.input_size;
+    let x: Vec<f32> = (0..s * s).map(|i| ((i * 7919) % 997) as f32 / 997.0 - 0.5).collect();
+    let mut times = Vec::with_capacity(repeats);
+    for i in 0..repeats + 5 {
+        let t = Instant::now();
+        let out = ort.run(&x, 1)?;
+        let g = out.global.or_else(|| out.local.into_iter().flatten().next()).expect("an output");
+        let _ = g.double_value(&[0, 0]);
+        if i >= 5 {
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    Ok(times)
+}
+
 /// The median of `v`.
 pub fn median(v: &[f64]) -> f64 {
     let mut s = v.to_vec();

@@ -3,13 +3,16 @@
 //! sample is made (`handtree_data::Sample`), and kept with its crop transform and its labels in
 //! camera mm, so that scores and pictures need no second projection.
 
-use handtree_core::{Crop, CropTransform, DepthImage};
+use handtree_core::{Crop, CropTransform, DepthImage, PalmTemplate};
 use handtree_data::{CentreErrorStats, CentreStrategy, LabelledFrames, Sample, SourceError};
 
 use crate::batch::{BatchData, SampleScratch, write_sample};
+use crate::config::RunConfig;
 use crate::error::TrainError;
 use crate::localiser::Localiser;
+use crate::model::Model;
 use crate::pipeline::BatchSpec;
+use crate::sources::RunFrames;
 
 /// Frames localised and read per chunk (the chunk's depth images are held at once).
 const CHUNK: usize = 64;
@@ -113,4 +116,30 @@ impl HeldOut {
     pub fn centre_error(&self) -> Option<CentreErrorStats> {
         CentreErrorStats::of(&self.centre_offsets)
     }
+}
+
+/// What the workers need to make a run's batches.
+pub fn batch_spec(config: &RunConfig, template: PalmTemplate) -> BatchSpec {
+    BatchSpec {
+        batch: config.train.batch,
+        crop: config.model.crop_spec(),
+        dynamics: config.loss.dynamics_params,
+        template,
+        layout: config.model.joints,
+    }
+}
+
+/// The first `n` held-out frames of a run, centred by `localiser` (`model.localiser()`: the
+/// run's own test-time centres, what the training log and `eval --model` score).
+pub fn held_out(model: &Model, n: usize, localiser: &Localiser<'_>) -> Result<HeldOut, TrainError> {
+    let frames = RunFrames::open(&model.config)?;
+    HeldOut::build(&*frames.held_out, n, localiser, &batch_spec(&model.config, model.template.clone()))
+}
+
+/// The first `n` training frames, centred on their labels, unaugmented (how well a run fits
+/// what it trained on; a diagnostic).
+pub fn training_samples(model: &Model, n: usize) -> Result<HeldOut, TrainError> {
+    let frames = RunFrames::open(&model.config)?;
+    let spec = batch_spec(&model.config, model.template.clone());
+    HeldOut::build(&*frames.train, n, &Localiser::ground_truth(model.config.model.joints), &spec)
 }

@@ -31,8 +31,9 @@ impl Predictor {
     /// Loads the run in `dir` (final weights, or the last checkpoint of an unfinished run),
     /// its pose network on `engine`.
     pub fn load(dir: &Path, device: Device, engine: Engine) -> Result<Self, TrainError> {
-        let mut model = Model::load(&RunDir::new(dir), device)?;
-        model.use_engine(engine)?;
+        let run = RunDir::new(dir);
+        let mut model = Model::load(&run, device)?;
+        model.use_engine(engine, &run)?;
         Ok(Self { model })
     }
 

@@ -59,6 +59,9 @@ pub struct Model {
     ort: Option<OrtNet>,
 }
 
+/// Training crops the int8 engine's activation ranges are calibrated on.
+pub const INT8_CALIBRATION_CROPS: usize = 256;
+
 /// Where a loaded model's pose network runs. One list: [`Engine::ALL`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Engine {
@@ -67,19 +70,25 @@ pub enum Engine {
     Auto,
     /// ONNX Runtime's CPU provider (an error where it is missing).
     OnnxRuntime,
+    /// ONNX Runtime with the network quantised to int8 (static: uint8 activations calibrated
+    /// on the run's own training crops, int8 per-channel weights), stored in the run folder as
+    /// `model_int8.onnx` the first time.
+    OnnxRuntimeInt8,
     /// libtorch (tch), on any device.
     Libtorch,
 }
 
 impl Engine {
     /// Every engine.
-    pub const ALL: [Engine; 3] = [Engine::Auto, Engine::OnnxRuntime, Engine::Libtorch];
+    pub const ALL: [Engine; 4] =
+        [Engine::Auto, Engine::OnnxRuntime, Engine::OnnxRuntimeInt8, Engine::Libtorch];
 
     /// The name on the command line.
     pub fn name(self) -> &'static str {
         match self {
             Engine::Auto => "auto",
             Engine::OnnxRuntime => "onnxruntime",
+            Engine::OnnxRuntimeInt8 => "onnxruntime-int8",
             Engine::Libtorch => "libtorch",
         }
     }
@@ -182,16 +191,27 @@ impl Model {
         })
     }
 
-    /// Runs the pose network's inference on the engine chosen for this model (libtorch unless
-    /// [`Model::use_engine`] picked ONNX Runtime). Returns the engine used.
-    pub fn use_engine(&mut self, engine: Engine) -> Result<Engine, TrainError> {
+    /// Runs the pose network's inference on `engine` (a new model runs on libtorch); `run` is
+    /// the model's folder, where the int8 engine keeps its quantised graph. Returns the engine
+    /// used.
+    pub fn use_engine(&mut self, engine: Engine, run: &RunDir) -> Result<Engine, TrainError> {
         let on_cpu = self.vs.device() == Device::Cpu;
         let threads = usize::try_from(tch::get_num_threads()).unwrap_or(1);
         self.ort = None;
         match engine {
             Engine::Libtorch => Ok(Engine::Libtorch),
-            Engine::OnnxRuntime if !on_cpu => {
-                Err(TrainError::Run("the onnxruntime engine runs on the CPU only: use --device cpu".into()))
+            Engine::OnnxRuntime | Engine::OnnxRuntimeInt8 if !on_cpu => Err(TrainError::Run(format!(
+                "the {} engine runs on the CPU only: use --device cpu",
+                engine.name()
+            ))),
+            Engine::OnnxRuntimeInt8 => {
+                let bytes = self.int8_graph(run)?;
+                let names = crate::network::onnx_output_names(&self.net);
+                let size = self.config.model.input_size as i64;
+                let net = OrtNet::from_bytes(&bytes, names, size, threads)
+                    .map_err(|e| TrainError::Run(e.to_string()))?;
+                self.ort = Some(net);
+                Ok(Engine::OnnxRuntimeInt8)
             }
             Engine::OnnxRuntime => {
                 self.ort = Some(OrtNet::new(&self.net, threads).map_err(|e| TrainError::Run(e.to_string()))?);
@@ -212,9 +232,36 @@ impl Model {
         }
     }
 
+    /// The int8 graph of this run: `model_int8.onnx` of its folder where it is newer than the
+    /// weights, else quantised now (calibrated on [`INT8_CALIBRATION_CROPS`] of the run's
+    /// training crops, centred on their labels as in training, unaugmented) and written there.
+    fn int8_graph(&self, run: &RunDir) -> Result<Vec<u8>, TrainError> {
+        let path = run.model_int8();
+        let modified = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+        let weights = if run.model().is_file() { run.model() } else { run.checkpoint() };
+        if let (Some(q), Some(w)) = (modified(&path), modified(&weights)) {
+            if q >= w {
+                return std::fs::read(&path).map_err(|e| run_err(&path, e));
+            }
+        }
+        let crops = crate::held_out::training_samples(self, INT8_CALIBRATION_CROPS)
+            .map_err(|e| TrainError::Run(format!("int8 calibration needs the run's training frames: {e}")))?;
+        let input: Vec<f32> = crops.batches.iter().flat_map(|b| b.input.iter().copied()).collect();
+        let ranges = crate::onnx_engine::calibrate(&self.net, &input, crops.len())
+            .map_err(|e| TrainError::Run(e.to_string()))?;
+        let bytes = crate::onnx_engine::export_as(&self.net, crate::onnx::Mode::Int8(ranges));
+        handtree_core::write_atomic(&path, &bytes).map_err(|e| run_err(&path, e))?;
+        eprintln!("int8: calibrated on {} training crops, wrote {}", crops.len(), path.display());
+        Ok(bytes)
+    }
+
     /// The engine inference runs on.
     pub fn engine(&self) -> Engine {
-        if self.ort.is_some() { Engine::OnnxRuntime } else { Engine::Libtorch }
+        match &self.ort {
+            Some(o) if o.is_int8() => Engine::OnnxRuntimeInt8,
+            Some(_) => Engine::OnnxRuntime,
+            None => Engine::Libtorch,
+        }
     }
 
     /// The network's outputs (evaluation mode, fp32) for `n` crops of network input `input`

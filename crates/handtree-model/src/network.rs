@@ -359,6 +359,7 @@ impl TreeNet {
     pub fn onnx_graph(&self, g: &mut GraphBuilder) {
         let s = self.config.input_size as i64;
         let input = g.input("input", [1, s, s]);
+        let pool = [Attribute::Ints("kernel_shape", vec![2, 2]), Attribute::Ints("strides", vec![2, 2])];
         let mut maps: Vec<String> = Vec::with_capacity(self.blocks.len());
         for (i, convs) in self.blocks.iter().enumerate() {
             let mut x = match self.layout.parents[i] {
@@ -368,12 +369,8 @@ impl TreeNet {
             for (k, c) in convs.iter().enumerate() {
                 let name = format!("tree.{}.{k}", self.layout.nodes[i].name);
                 let y = onnx_conv(g, &x, c, &name, BLOCK_PADDING);
-                let y = g.node("Relu", &[&y], &[]);
-                x = g.node(
-                    "MaxPool",
-                    &[&y],
-                    &[Attribute::Ints("kernel_shape", vec![2, 2]), Attribute::Ints("strides", vec![2, 2])],
-                );
+                let y = g.relu(&y, &name);
+                x = g.pass("MaxPool", &y, &pool);
             }
             maps.push(x);
         }
@@ -385,8 +382,8 @@ impl TreeNet {
             .map(|(&l, c)| {
                 let name = format!("tree.{}.feature", self.layout.nodes[l].name);
                 let y = onnx_conv(g, &maps[l], c, &name, 0);
-                let y = g.node("Relu", &[&y], &[]);
-                g.node("Flatten", &[&y], &[Attribute::Int("axis", 1)])
+                let y = g.relu(&y, &name);
+                g.pass("Flatten", &y, &[Attribute::Int("axis", 1)])
             })
             .collect();
         let mut fused = Vec::new();
@@ -402,8 +399,9 @@ impl TreeNet {
                 fused.push(onnx_hidden(g, feat, hidden, &format!("heads.{part}.global")));
             }
             if let Some((q1, q2)) = &heads.quaternion {
-                let qf = onnx_linear(g, feat, q1, &format!("heads.{part}.quat1"));
-                let qf = g.node("Relu", &[&qf], &[]);
+                let name = format!("heads.{part}.quat1");
+                let qf = onnx_linear(g, feat, q1, &name);
+                let qf = g.relu(&qf, &name);
                 let q = onnx_linear(g, &qf, q2, &format!("heads.{part}.quat2"));
                 // q / sqrt(sum(q^2) + 1e-12), as forward() normalises it.
                 let sq = g.node("Mul", &[&q, &q], &[]);
@@ -419,9 +417,9 @@ impl TreeNet {
         }
         if let Some((fc, out)) = &self.fusion {
             let refs: Vec<&str> = fused.iter().map(String::as_str).collect();
-            let cat = g.node("Concat", &refs, &[Attribute::Int("axis", 1)]);
+            let cat = g.concat(&refs);
             let h = onnx_linear(g, &cat, fc, "fusion.fc");
-            let h = g.node("Relu", &[&h], &[]);
+            let h = g.relu(&h, "fusion.fc");
             let y = onnx_linear(g, &h, out, "fusion.out");
             g.output(&y, "global", out.ws.size()[0]);
         }
@@ -452,36 +450,23 @@ fn tensor_values(t: &Tensor) -> Vec<f32> {
     Vec::<f32>::try_from(&flat).expect("fp32 values")
 }
 
-fn onnx_param(g: &mut GraphBuilder, name: &str, t: &Tensor) -> String {
-    g.weight(name, &t.size(), &tensor_values(t))
-}
-
 fn onnx_conv(g: &mut GraphBuilder, x: &str, c: &nn::Conv2D, name: &str, padding: i64) -> String {
-    let size = c.ws.size();
-    let w = onnx_param(g, &format!("{name}.weight"), &c.ws);
-    let b = onnx_param(g, &format!("{name}.bias"), c.bs.as_ref().expect("convs have biases"));
-    g.node(
-        "Conv",
-        &[x, &w, &b],
-        &[
-            Attribute::Ints("kernel_shape", vec![size[2], size[3]]),
-            Attribute::Ints("pads", vec![padding; 4]),
-            Attribute::Ints("strides", vec![1, 1]),
-        ],
-    )
+    let bias = tensor_values(c.bs.as_ref().expect("convs have biases"));
+    g.conv(x, name, &c.ws.size(), &tensor_values(&c.ws), &bias, padding)
 }
 
 fn onnx_linear(g: &mut GraphBuilder, x: &str, l: &nn::Linear, name: &str) -> String {
-    let w = onnx_param(g, &format!("{name}.weight"), &l.ws);
-    let b = onnx_param(g, &format!("{name}.bias"), l.bs.as_ref().expect("linears have biases"));
-    g.node("Gemm", &[x, &w, &b], &[Attribute::Int("transB", 1)])
+    let bias = tensor_values(l.bs.as_ref().expect("linears have biases"));
+    g.gemm(x, name, &l.ws.size(), &tensor_values(&l.ws), &bias)
 }
 
 fn onnx_hidden(g: &mut GraphBuilder, x: &str, h: &Hidden, name: &str) -> String {
-    let y = onnx_linear(g, x, &h.fc1, &format!("{name}.fc1"));
-    let y = g.node("Relu", &[&y], &[]);
-    let y = onnx_linear(g, &y, &h.fc2, &format!("{name}.fc2"));
-    g.node("Relu", &[&y], &[])
+    let fc1 = format!("{name}.fc1");
+    let y = onnx_linear(g, x, &h.fc1, &fc1);
+    let y = g.relu(&y, &fc1);
+    let fc2 = format!("{name}.fc2");
+    let y = onnx_linear(g, &y, &h.fc2, &fc2);
+    g.relu(&y, &fc2)
 }
 
 /// Number of scalar parameters of a var store.

@@ -1,11 +1,17 @@
 //! A small ONNX writer: the protobuf messages of an inference graph (ModelProto, GraphProto,
 //! NodeProto, TensorProto, ValueInfoProto; field numbers from onnx.proto, IR version 8, opset
 //! [`OPSET`]) encoded by hand, so that exporting needs neither protoc nor a Python toolchain.
-//! [`GraphBuilder`] collects nodes and fp32 initializers; `TreeNet::onnx_graph` walks the
-//! network into one (network.rs, beside the forward pass it mirrors).
+//! [`GraphBuilder`] collects nodes and initializers through layer-level calls (conv, gemm,
+//! activation, pass-through ops, concat); `TreeNet::onnx_graph` walks the network into one
+//! (network.rs, beside the forward pass it mirrors). The same walk gives three graphs
+//! ([`Mode`]): fp32; fp32 with every activation also a graph output (calibration); and int8
+//! static quantisation in ONNX's QDQ form (uint8 activations with calibrated scales, int8
+//! per-output-channel weights, int32 biases), which ONNX Runtime fuses into integer kernels
+//! (QLinearConv, QGemm, uint8 MaxPool).
 
 /// The ONNX operator set the graphs use (Conv, Relu, MaxPool, Flatten, Gemm, Concat, Mul,
-/// ReduceSum with axes as an input, Add, Sqrt, Div).
+/// ReduceSum with axes as an input, Add, Sqrt, Div; QuantizeLinear and DequantizeLinear with
+/// per-axis scales).
 pub const OPSET: i64 = 17;
 /// ONNX IR version 8 (opsets up to 17+).
 const IR_VERSION: i64 = 8;
@@ -13,6 +19,50 @@ const IR_VERSION: i64 = 8;
 const FLOAT: i64 = 1;
 /// TensorProto.DataType.INT64.
 const INT64: i64 = 7;
+/// TensorProto.DataType.UINT8.
+const UINT8: i64 = 2;
+/// TensorProto.DataType.INT8.
+const INT8: i64 = 3;
+/// TensorProto.DataType.INT32.
+const INT32: i64 = 6;
+
+/// The range of one activation, measured on calibration crops (network input units).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Range {
+    /// Smallest value seen.
+    pub min: f32,
+    /// Largest value seen.
+    pub max: f32,
+}
+
+/// Which graph a walk builds.
+#[derive(Debug, Clone, Default)]
+pub enum Mode {
+    /// fp32 throughout.
+    #[default]
+    Float,
+    /// fp32, and every quantisable activation (the input, each conv/gemm + ReLU output) is
+    /// also a graph output named `calib.<layer>`, for [`Mode::Int8`]'s ranges.
+    Calibrate,
+    /// int8 QDQ with the activations' ranges by layer name (`input` for the graph input).
+    Int8(std::collections::HashMap<String, Range>),
+}
+
+/// uint8 quantisation of one activation: `x = scale (q - zero)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct QParams {
+    scale: f32,
+    zero: u8,
+}
+
+impl QParams {
+    /// Asymmetric uint8 over `r` widened to include 0 (so that 0 is exact).
+    fn of(r: Range) -> Self {
+        let (lo, hi) = (r.min.min(0.0), r.max.max(0.0));
+        let scale = if hi > lo { (hi - lo) / 255.0 } else { 1.0 };
+        Self { scale, zero: (-lo / scale).round().clamp(0.0, 255.0) as u8 }
+    }
+}
 
 /// Protobuf wire encoding: varints and length-delimited fields.
 #[derive(Default)]
@@ -89,11 +139,14 @@ impl Attribute {
 /// An inference graph under construction: nodes in execution order, named initializers.
 #[derive(Debug, Default)]
 pub struct GraphBuilder {
+    mode: Mode,
     nodes: Vec<Message>,
     initializers: Vec<Message>,
-    outputs: Vec<(String, i64)>,
+    outputs: Vec<(String, Option<i64>)>,
     input: Option<(String, [i64; 3])>,
     counter: usize,
+    /// The quantisation of values that come out of a DequantizeLinear (int8 mode).
+    quantised: std::collections::HashMap<String, QParams>,
 }
 
 impl std::fmt::Debug for Message {
@@ -103,9 +156,139 @@ impl std::fmt::Debug for Message {
 }
 
 impl GraphBuilder {
-    /// The graph's input: fp32 `[batch, c, h, w]` with a symbolic batch dimension.
+    /// A builder of the graph `mode` asks for.
+    pub fn new(mode: Mode) -> Self {
+        Self { mode, ..Self::default() }
+    }
+
+    /// The graph's input: fp32 `[batch, c, h, w]` with a symbolic batch dimension (quantised
+    /// on entry in int8 mode).
     pub fn input(&mut self, name: &str, chw: [i64; 3]) -> String {
         self.input = Some((name.to_string(), chw));
+        self.observe(name, "input")
+    }
+
+    /// `x` as the rest of the graph sees an activation of `layer`: itself (fp32), itself and a
+    /// calibration output, or quantised and dequantised with the layer's calibrated range.
+    fn observe(&mut self, x: &str, layer: &str) -> String {
+        match &self.mode {
+            Mode::Float => x.to_string(),
+            Mode::Calibrate => {
+                self.output_any(x, &format!("calib.{layer}"));
+                x.to_string()
+            }
+            Mode::Int8(ranges) => {
+                let r = *ranges.get(layer).unwrap_or_else(|| panic!("no calibrated range for {layer}"));
+                self.qdq(x, QParams::of(r))
+            }
+        }
+    }
+
+    /// QuantizeLinear then DequantizeLinear of `x` with `q` (uint8).
+    fn qdq(&mut self, x: &str, q: QParams) -> String {
+        self.counter += 1;
+        let k = self.counter;
+        let scale = self.weight(&format!("q{k}.scale"), &[], &[q.scale]);
+        let zero = self.raw(&format!("q{k}.zero"), &[], UINT8, &[q.zero]);
+        let xq = self.node("QuantizeLinear", &[x, &scale, &zero], &[]);
+        let xd = self.node("DequantizeLinear", &[&xq, &scale, &zero], &[]);
+        self.quantised.insert(xd.clone(), q);
+        xd
+    }
+
+    /// A conv (stride 1, `padding` px per side) of `x` with weights `w` (`dims` `[O, I, k, k]`)
+    /// and bias `b`, named `layer` (its parameters `<layer>.weight`, `<layer>.bias`). In int8
+    /// mode the weights are int8 per output channel and the bias int32 at the input's scale
+    /// times the weights'.
+    pub fn conv(&mut self, x: &str, layer: &str, dims: &[i64], w: &[f32], b: &[f32], padding: i64) -> String {
+        let (wn, bn) = self.layer_params(x, layer, dims, w, b);
+        let attrs = [
+            Attribute::Ints("kernel_shape", dims[2..].to_vec()),
+            Attribute::Ints("pads", vec![padding; 4]),
+            Attribute::Ints("strides", vec![1, 1]),
+        ];
+        self.node("Conv", &[x, &wn, &bn], &attrs)
+    }
+
+    /// A fully connected layer `x W^T + b` (`dims` `[O, I]`), named `layer`.
+    pub fn gemm(&mut self, x: &str, layer: &str, dims: &[i64], w: &[f32], b: &[f32]) -> String {
+        let (wn, bn) = self.layer_params(x, layer, dims, w, b);
+        self.node("Gemm", &[x, &wn, &bn], &[Attribute::Int("transB", 1)])
+    }
+
+    /// The weight and bias inputs of a conv or gemm: fp32 initializers, or their int8/int32
+    /// quantisations behind DequantizeLinear nodes.
+    fn layer_params(&mut self, x: &str, layer: &str, dims: &[i64], w: &[f32], b: &[f32]) -> (String, String) {
+        let (wname, bname) = (format!("{layer}.weight"), format!("{layer}.bias"));
+        let Mode::Int8(_) = self.mode else {
+            return (self.weight(&wname, dims, w), self.weight(&bname, &[dims[0]], b));
+        };
+        let xq = *self.quantised.get(x).unwrap_or_else(|| panic!("{layer}: its input is not quantised"));
+        let (o, per) = (dims[0] as usize, w.len() / dims[0] as usize);
+        let scales: Vec<f32> = w
+            .chunks_exact(per)
+            .map(|c| {
+                let m = c.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                if m > 0.0 { m / 127.0 } else { 1.0 }
+            })
+            .collect();
+        let wq: Vec<u8> = w
+            .chunks_exact(per)
+            .zip(&scales)
+            .flat_map(|(c, s)| c.iter().map(move |v| (v / s).round().clamp(-127.0, 127.0) as i8 as u8))
+            .collect();
+        let bscales: Vec<f32> = scales.iter().map(|s| s * xq.scale).collect();
+        let bq: Vec<u8> =
+            b.iter().zip(&bscales).flat_map(|(v, s)| ((v / s).round() as i32).to_le_bytes()).collect();
+        let ws = self.weight(&format!("{wname}.scale"), &[o as i64], &scales);
+        let wz = self.raw(&format!("{wname}.zero"), &[o as i64], INT8, &vec![0u8; o]);
+        let wi = self.raw(&format!("{wname}.int8"), dims, INT8, &wq);
+        let bs = self.weight(&format!("{bname}.scale"), &[o as i64], &bscales);
+        let bz = self.raw(&format!("{bname}.zero"), &[o as i64], INT32, &vec![0u8; 4 * o]);
+        let bi = self.raw(&format!("{bname}.int32"), &[o as i64], INT32, &bq);
+        let axis = [Attribute::Int("axis", 0)];
+        let wd = self.node("DequantizeLinear", &[&wi, &ws, &wz], &axis);
+        let bd = self.node("DequantizeLinear", &[&bi, &bs, &bz], &axis);
+        (wd, bd)
+    }
+
+    /// ReLU of `y`, the output of `layer`, observed as that layer's activation.
+    pub fn relu(&mut self, y: &str, layer: &str) -> String {
+        let r = self.node("Relu", &[y], &[]);
+        self.observe(&r, layer)
+    }
+
+    /// An op that only moves or selects values (MaxPool, Flatten): in int8 mode its output keeps
+    /// its input's quantisation, so that ONNX Runtime runs it on uint8.
+    pub fn pass(&mut self, op: &str, x: &str, attributes: &[Attribute]) -> String {
+        let y = self.node(op, &[x], attributes);
+        match self.quantised.get(x).copied() {
+            Some(q) => self.qdq(&y, q),
+            None => y,
+        }
+    }
+
+    /// Concatenation along the features (axis 1); in int8 mode requantised to the widest input
+    /// range.
+    pub fn concat(&mut self, xs: &[&str]) -> String {
+        let y = self.node("Concat", xs, &[Attribute::Int("axis", 1)]);
+        let qs: Vec<QParams> = xs.iter().filter_map(|x| self.quantised.get(*x).copied()).collect();
+        if qs.len() != xs.len() || qs.is_empty() {
+            return y;
+        }
+        let max = qs.iter().map(|q| q.scale * (255.0 - f32::from(q.zero))).fold(0.0, f32::max);
+        let min = qs.iter().map(|q| -q.scale * f32::from(q.zero)).fold(0.0, f32::min);
+        self.qdq(&y, QParams::of(Range { min, max }))
+    }
+
+    /// An initializer of `dims` and element type `data_type` holding `raw` (little-endian).
+    fn raw(&mut self, name: &str, dims: &[i64], data_type: i64, raw: &[u8]) -> String {
+        let mut t = Message::default();
+        for &d in dims {
+            t.int(1, d);
+        }
+        t.int(2, data_type).str(8, name).bytes(9, raw);
+        self.initializers.push(t);
         name.to_string()
     }
 
@@ -152,26 +335,39 @@ impl GraphBuilder {
     /// Marks `value` as the graph output `name` (fp32 `[batch, width]`), through an Identity
     /// node so that the output has its stable name.
     pub fn output(&mut self, value: &str, name: &str, width: i64) {
+        self.identity(value, name);
+        self.outputs.push((name.to_string(), Some(width)));
+    }
+
+    /// An fp32 graph output of any shape.
+    fn output_any(&mut self, value: &str, name: &str) {
+        self.identity(value, name);
+        self.outputs.push((name.to_string(), None));
+    }
+
+    fn identity(&mut self, value: &str, name: &str) {
         let mut n = Message::default();
         n.str(1, value).str(2, name).str(3, name).str(4, "Identity");
         self.nodes.push(n);
-        self.outputs.push((name.to_string(), width));
     }
 
     /// The serialized ModelProto.
     pub fn finish(self, producer: &str, doc: &str) -> Vec<u8> {
-        let value_info = |name: &str, dims: &[Dim]| {
-            let mut shape = Message::default();
-            for d in dims {
-                let mut dim = Message::default();
-                match d {
-                    Dim::Batch => dim.str(2, "batch"),
-                    Dim::Fixed(v) => dim.int(1, *v),
-                };
-                shape.message(1, &dim);
-            }
+        let value_info = |name: &str, dims: Option<&[Dim]>| {
             let mut tensor = Message::default();
-            tensor.int(1, FLOAT).message(2, &shape);
+            tensor.int(1, FLOAT);
+            if let Some(dims) = dims {
+                let mut shape = Message::default();
+                for d in dims {
+                    let mut dim = Message::default();
+                    match d {
+                        Dim::Batch => dim.str(2, "batch"),
+                        Dim::Fixed(v) => dim.int(1, *v),
+                    };
+                    shape.message(1, &dim);
+                }
+                tensor.message(2, &shape);
+            }
             let mut ty = Message::default();
             ty.message(1, &tensor);
             let mut vi = Message::default();
@@ -187,9 +383,10 @@ impl GraphBuilder {
             g.message(5, t);
         }
         let (name, [c, h, w]) = self.input.expect("the graph has an input");
-        g.message(11, &value_info(&name, &[Dim::Batch, Dim::Fixed(c), Dim::Fixed(h), Dim::Fixed(w)]));
+        g.message(11, &value_info(&name, Some(&[Dim::Batch, Dim::Fixed(c), Dim::Fixed(h), Dim::Fixed(w)])));
         for (name, width) in &self.outputs {
-            g.message(12, &value_info(name, &[Dim::Batch, Dim::Fixed(*width)]));
+            let dims = width.map(|w| [Dim::Batch, Dim::Fixed(w)]);
+            g.message(12, &value_info(name, dims.as_ref().map(|d| d.as_slice())));
         }
         let mut opset = Message::default();
         opset.str(1, "").int(2, OPSET);

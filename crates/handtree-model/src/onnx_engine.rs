@@ -4,6 +4,7 @@
 //! `load-dynamic`): `ORT_DYLIB_PATH`, or the PyPI wheel `scripts/setup-torch.sh` installs beside
 //! torch. Without it, inference stays on libtorch ([`available`] says why).
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, OnceLock};
 
@@ -13,7 +14,7 @@ use ort::value::TensorRef;
 use tch::{Kind, Tensor};
 
 use crate::network::{Outputs, PARTS, TreeNet, onnx_output_names};
-use crate::onnx::GraphBuilder;
+use crate::onnx::{GraphBuilder, Mode, Range};
 
 /// Why ONNX Runtime cannot be used here.
 #[derive(Debug, Clone, thiserror::Error)]
@@ -73,9 +74,57 @@ pub fn available() -> Result<(), EngineError> {
 
 /// The network as an ONNX model file's bytes (IR 8, opset 17).
 pub fn export(net: &TreeNet) -> Vec<u8> {
-    let mut g = GraphBuilder::default();
+    export_as(net, Mode::Float)
+}
+
+/// The network's graph in `mode` (fp32, calibration, or int8 QDQ), serialized.
+pub fn export_as(net: &TreeNet, mode: Mode) -> Vec<u8> {
+    let doc = match mode {
+        Mode::Int8(_) => "global-to-local tree CNN (Madadi et al.), int8 QDQ; outputs in half-cube units",
+        _ => "global-to-local tree CNN (Madadi et al.); outputs in half-cube units",
+    };
+    let mut g = GraphBuilder::new(mode);
     net.onnx_graph(&mut g);
-    g.finish("handtree", "global-to-local tree CNN (Madadi et al.); outputs in half-cube units")
+    g.finish("handtree", doc)
+}
+
+fn session(bytes: &[u8], threads: usize) -> Result<Session, EngineError> {
+    Session::builder(environment()?)
+        .map_err(runtime)?
+        .with_optimization_level(GraphOptimizationLevel::Level3)
+        .map_err(runtime)?
+        .with_intra_threads(threads.max(1))
+        .map_err(runtime)?
+        .with_inter_threads(1)
+        .map_err(runtime)?
+        .commit_from_memory(bytes)
+        .map_err(runtime)
+}
+
+/// The range of every quantisable activation of `net` (the input; each conv and gemm output
+/// after its ReLU) over `n` calibration crops `input` (`[n, 1, S, S]`), by layer name: static
+/// quantisation's calibration, by min/max.
+pub fn calibrate(net: &TreeNet, input: &[f32], n: usize) -> Result<HashMap<String, Range>, EngineError> {
+    let mut session = session(&export_as(net, Mode::Calibrate), 1)?;
+    let s = net.config().input_size as i64;
+    let per = (s * s) as usize;
+    let mut ranges: HashMap<String, Range> = HashMap::new();
+    // Batches of 16 bound the memory of the recorded activations.
+    for (k, chunk) in input.chunks(16 * per).enumerate() {
+        let b = chunk.len() / per;
+        assert!(k * 16 + b <= n, "input holds {n} crops");
+        let x = TensorRef::from_array_view(([b as i64, 1, s, s], chunk)).map_err(runtime)?;
+        let results = session.run(ort::inputs!["input" => x]).map_err(runtime)?;
+        for (name, value) in results.iter() {
+            let Some(layer) = name.strip_prefix("calib.") else { continue };
+            let (_, v) = value.try_extract_tensor::<f32>().map_err(runtime)?;
+            let (lo, hi) =
+                v.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+            let r = ranges.entry(layer.to_string()).or_insert(Range { min: lo, max: hi });
+            (r.min, r.max) = (r.min.min(lo), r.max.max(hi));
+        }
+    }
+    Ok(ranges)
 }
 
 /// An ONNX Runtime session of a network, giving the same [`Outputs`] as
@@ -84,6 +133,7 @@ pub struct OrtNet {
     session: Mutex<Session>,
     outputs: Vec<String>,
     input_size: i64,
+    int8: bool,
 }
 
 impl std::fmt::Debug for OrtNet {
@@ -107,18 +157,14 @@ impl OrtNet {
         size: i64,
         threads: usize,
     ) -> Result<Self, EngineError> {
-        let env = environment()?;
-        let session = Session::builder(env)
-            .map_err(runtime)?
-            .with_optimization_level(GraphOptimizationLevel::Level3)
-            .map_err(runtime)?
-            .with_intra_threads(threads.max(1))
-            .map_err(runtime)?
-            .with_inter_threads(1)
-            .map_err(runtime)?
-            .commit_from_memory(bytes)
-            .map_err(runtime)?;
-        Ok(Self { session: Mutex::new(session), outputs, input_size: size })
+        let session = session(bytes, threads)?;
+        let int8 = bytes.windows(14).any(|w| w == b"QuantizeLinear");
+        Ok(Self { session: Mutex::new(session), outputs, input_size: size, int8 })
+    }
+
+    /// Whether the graph is quantised (holds QuantizeLinear nodes).
+    pub fn is_int8(&self) -> bool {
+        self.int8
     }
 
     /// The network's outputs for `input` (`[B, 1, S, S]` row-major, the network's input

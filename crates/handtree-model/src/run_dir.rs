@@ -36,6 +36,10 @@ impl RunDir {
     pub fn model(&self) -> PathBuf {
         self.dir.join("model.safetensors")
     }
+    /// The int8 ONNX graph of the final weights (written by the int8 inference engine).
+    pub fn model_int8(&self) -> PathBuf {
+        self.dir.join("model_int8.onnx")
+    }
     /// The centre network's weights.
     pub fn centre_net(&self) -> PathBuf {
         self.dir.join("centre.safetensors")

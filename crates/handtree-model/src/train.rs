@@ -23,12 +23,11 @@ use crate::centre_net::CentreNet;
 use crate::centre_training::train_centre_net;
 use crate::config::RunConfig;
 use crate::error::{TrainError, run_err};
-use crate::held_out::HeldOut;
-use crate::localiser::Localiser;
+use crate::held_out::{HeldOut, batch_spec};
 use crate::loss::{LossValues, loss};
 use crate::model::{Model, read_template, step_seed};
 use crate::optimizer::Sgd;
-use crate::pipeline::{Augment, Augmentation, BatchSpec, Pipeline};
+use crate::pipeline::{Augment, Augmentation, Pipeline};
 use crate::precision::Precision;
 use crate::run_dir::{CentreReport, Checkpoint, MetricsPoint, RunDir};
 use crate::sources::RunFrames;
@@ -80,17 +79,6 @@ pub fn learning_rate(c: &crate::config::TrainConfig, step: usize) -> f64 {
     c.lr * c.lr_gamma.powi(c.lr_steps.iter().filter(|&&s| step >= s).count() as i32)
 }
 
-/// What the workers need to make a run's batches.
-pub fn batch_spec(config: &RunConfig, template: PalmTemplate) -> BatchSpec {
-    BatchSpec {
-        batch: config.train.batch,
-        crop: config.model.crop_spec(),
-        dynamics: config.loss.dynamics_params,
-        template,
-        layout: config.model.joints,
-    }
-}
-
 /// The palm template: the mean palm of the first `n` training frames.
 fn template_from(frames: &dyn LabelledFrames, n: usize) -> Result<PalmTemplate, TrainError> {
     let n = frames.len().map_or(n, |len| n.min(len));
@@ -101,21 +89,6 @@ fn template_from(frames: &dyn LabelledFrames, n: usize) -> Result<PalmTemplate, 
         palms.push(layout.palm_of(reader.read(i)?.joints));
     }
     Ok(PalmTemplate::mean_of(&palms))
-}
-
-/// The first `n` held-out frames of a run, centred by `localiser` (`model.localiser()`: the
-/// run's own test-time centres, what the training log and `eval --model` score).
-pub fn held_out(model: &Model, n: usize, localiser: &Localiser<'_>) -> Result<HeldOut, TrainError> {
-    let frames = RunFrames::open(&model.config)?;
-    HeldOut::build(&*frames.held_out, n, localiser, &batch_spec(&model.config, model.template.clone()))
-}
-
-/// The first `n` training frames, centred on their labels, unaugmented (how well a run fits
-/// what it trained on; a diagnostic).
-pub fn training_samples(model: &Model, n: usize) -> Result<HeldOut, TrainError> {
-    let frames = RunFrames::open(&model.config)?;
-    let spec = batch_spec(&model.config, model.template.clone());
-    HeldOut::build(&*frames.train, n, &Localiser::ground_truth(model.config.model.joints), &spec)
 }
 
 /// Appends one JSON line to the metrics log.

@@ -173,3 +173,32 @@ fn exported_files_give_libtorchs_outputs_in_pytorch_and_in_onnx_runtime() {
         assert!((ga - gb).abs().max().double_value(&[]) < 1e-5);
     }
 }
+
+#[test]
+fn the_int8_graph_calibrated_on_crops_stays_near_fp32() {
+    use handtree_model::onnx::Mode;
+    use handtree_model::onnx_engine::{calibrate, export_as};
+    if !ort_or_skip() {
+        return;
+    }
+    let c = RunConfig::preset(Preset::Cpu);
+    let batches = sample_batches(&c, 2);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let net = TreeNet::new(&vs.root(), &c.model).unwrap();
+    randomise(&vs);
+    // Calibrated on one batch, tested on the other.
+    let ranges = calibrate(&net, &batches[0].input, batches[0].size).unwrap();
+    assert!(ranges.contains_key("input") && ranges.contains_key("fusion.fc"), "{:?}", ranges.keys());
+    let names = handtree_model::network::onnx_output_names(&net);
+    let s = c.model.input_size as i64;
+    let int8 = OrtNet::from_bytes(&export_as(&net, Mode::Int8(ranges)), names, s, 1).unwrap();
+    let fp32 = OrtNet::new(&net, 1).unwrap();
+    let test = &batches[1];
+    let (a, b) = (fp32.run(&test.input, test.size).unwrap(), int8.run(&test.input, test.size).unwrap());
+    let (ga, gb) = (a.global.unwrap(), b.global.unwrap());
+    let spread = ga.std(true).double_value(&[]);
+    let err = (&ga - &gb).square().mean(Kind::Float).sqrt().double_value(&[]);
+    eprintln!("int8 vs fp32, global pose: rms difference {err:.4} against a spread of {spread:.4}");
+    assert!(err < 0.05 * spread, "int8 rms difference {err} against a spread of {spread}");
+    assert!(err > 0.0, "the int8 graph computed exactly in fp32: nothing was quantised");
+}

@@ -3,9 +3,10 @@
 
 use handtree_model::Device;
 use handtree_model::config::{DataConfig, Preset, RunConfig};
+use handtree_model::held_out::training_samples;
 use handtree_model::model::Model;
 use handtree_model::run_dir::RunDir;
-use handtree_model::train::{Silent, train, training_samples};
+use handtree_model::train::{Silent, train};
 
 #[test]
 fn sixty_four_samples_are_memorised_to_under_2_mm() {

@@ -166,6 +166,12 @@ fn a_trained_run_predicts_and_is_scored() {
         assert_eq!(a.len(), b.len());
         let diff = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
         assert!(diff < 1e-2, "the engines' predictions differ by {diff} (px or mm)");
+        // int8: quantised on the run's training crops once, kept in the run folder, near fp32.
+        assert!(!run.join("model_int8.onnx").exists());
+        let c = lines("onnxruntime-int8");
+        assert!(run.join("model_int8.onnx").is_file(), "the int8 graph is kept in the run folder");
+        let diff = a.iter().zip(&c).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        assert!(diff > 0.0 && diff < 5.0, "int8 predictions differ from fp32 by {diff} (px or mm)");
     }
 
     // The network exported in both formats; bad arguments are errors naming what is wrong.

@@ -15,10 +15,11 @@ use handtree_eval::plot::{Series, success_chart};
 use handtree_eval::{Evaluation, MethodScore, default_thresholds, success_rate};
 use handtree_model::config::{Preset, Variant};
 use handtree_model::held_out::HeldOut;
+use handtree_model::held_out::batch_spec;
 use handtree_model::network::parameter_count;
 use handtree_model::run_dir::RunDir;
 use handtree_model::sources::RunFrames;
-use handtree_model::train::{batch_spec, train};
+use handtree_model::train::train;
 use handtree_model::{DataConfig, RunConfig};
 
 use crate::commands::device::DeviceArg;

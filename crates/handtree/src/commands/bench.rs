@@ -12,7 +12,7 @@ use clap::Args;
 use handtree_core::write_atomic;
 use handtree_data::augment::AugmentMode;
 use handtree_model::benchmark::{
-    inference_latency, median, pipeline_images_per_second, set_threads, train_steps,
+    inference_latency, median, ort_inference_latency, pipeline_images_per_second, set_threads, train_steps,
 };
 use handtree_model::config::Preset;
 use handtree_model::network::TreeNet;
@@ -106,14 +106,45 @@ pub fn run(args: BenchArgs) -> Result<()> {
         fed_aug,
         format!("cpu preset, same with non-rigid augmentation: {fed_aug:.0} images/s"),
     );
+    // Batch-1 inference: the default engine's figure is `<preset>_latency_ms` (ONNX Runtime on
+    // the CPU where it is installed, as `predict` runs); libtorch's beside it.
+    let ort = device == handtree_model::Device::Cpu && handtree_model::onnx_engine::available().is_ok();
+    results.insert("inference_engine".into(), if ort { "onnxruntime" } else { "libtorch" }.into());
     for (name, c) in [("cpu", &cpu), ("paper", &paper)] {
-        let ms = median(&inference_latency(c, device, args.repeats));
+        let torch = median(&inference_latency(c, device, args.repeats));
         say(
             &mut results,
-            &format!("{name}_latency_ms"),
-            ms,
-            format!("{name} preset, batch-1 inference: {ms:.2} ms ({:.0} frames/s)", 1e3 / ms),
+            &format!("{name}_latency_libtorch_ms"),
+            torch,
+            format!(
+                "{name} preset, batch-1 inference, libtorch: {torch:.2} ms ({:.0} frames/s)",
+                1e3 / torch
+            ),
         );
+        let ms = if ort {
+            let ms = median(&ort_inference_latency(c, args.threads, args.repeats, false)?);
+            println!(
+                "{name} preset, batch-1 inference, ONNX Runtime fp32 ({} threads): {ms:.2} ms ({:.0} frames/s), {:.2}x libtorch",
+                args.threads,
+                1e3 / ms,
+                torch / ms
+            );
+            let int8 = median(&ort_inference_latency(c, args.threads, args.repeats, true)?);
+            say(
+                &mut results,
+                &format!("{name}_latency_int8_ms"),
+                int8,
+                format!(
+                    "{name} preset, batch-1 inference, ONNX Runtime int8: {int8:.2} ms ({:.0} frames/s), {:.2}x libtorch",
+                    1e3 / int8,
+                    torch / int8
+                ),
+            );
+            ms
+        } else {
+            torch
+        };
+        results.insert(format!("{name}_latency_ms"), ms.into());
     }
 
     let python = match args.python.as_deref() {
@@ -179,13 +210,15 @@ pub fn run(args: BenchArgs) -> Result<()> {
             }
             let l = r["latency_ms"].as_f64().unwrap_or(f64::NAN);
             let ours = results[&format!("{name}_latency_ms")].as_f64().unwrap_or(f64::NAN);
+            let int8 = results.get(&format!("{name}_latency_int8_ms")).and_then(|v| v.as_f64());
             say(
                 &mut results,
                 &format!("pytorch_{name}_latency_ms"),
                 l,
                 format!(
-                    "PyTorch fp32, {name} preset batch-1 inference: {l:.2} ms; handtree is {:.2}x as fast",
-                    l / ours
+                    "PyTorch fp32, {name} preset batch-1 inference: {l:.2} ms; handtree's default engine is {:.2}x as fast{}",
+                    l / ours,
+                    int8.map(|i| format!(", its int8 {:.2}x", l / i)).unwrap_or_default()
                 ),
             );
         }

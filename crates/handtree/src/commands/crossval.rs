@@ -13,8 +13,9 @@ use handtree_core::{Dataset, write_atomic};
 use handtree_data::MsraSet;
 use handtree_eval::{Evaluation, JointErrors, MethodScore, PoseTable, default_thresholds};
 use handtree_model::config::{Preset, Variant};
+use handtree_model::held_out::held_out;
 use handtree_model::run_dir::RunDir;
-use handtree_model::train::{held_out, train};
+use handtree_model::train::train;
 use handtree_model::{DataConfig, RunConfig};
 
 use crate::commands::device::DeviceArg;

@@ -14,7 +14,8 @@ pub struct DeviceArg {
     pub name: String,
     /// Where a trained network runs inference (predict, test, eval --model, reports):
     /// `auto` (ONNX Runtime on the CPU where it is installed, else libtorch), `onnxruntime`,
-    /// `libtorch`. Training always runs on libtorch.
+    /// `onnxruntime-int8` (quantised, calibrated on the run's training crops; kept in the run
+    /// folder as model_int8.onnx), `libtorch`. Training always runs on libtorch.
     #[arg(long, default_value = "auto", value_parser = engine_arg())]
     pub engine: Engine,
 }
@@ -27,10 +28,10 @@ fn engine_arg() -> impl TypedValueParser<Value = Engine> {
 impl DeviceArg {
     /// Loads the run in `dir` for inference on this device and engine.
     pub fn load(&self, dir: &std::path::Path) -> Result<handtree_model::model::Model> {
-        let mut model =
-            handtree_model::model::Model::load(&handtree_model::run_dir::RunDir::new(dir), self.device()?)
-                .with_context(|| format!("{}: cannot load the run", dir.display()))?;
-        model.use_engine(self.engine)?;
+        let run = handtree_model::run_dir::RunDir::new(dir);
+        let mut model = handtree_model::model::Model::load(&run, self.device()?)
+            .with_context(|| format!("{}: cannot load the run", dir.display()))?;
+        model.use_engine(self.engine, &run)?;
         Ok(model)
     }
 

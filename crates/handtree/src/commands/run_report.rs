@@ -13,9 +13,9 @@ use handtree_eval::overlay::{
 };
 use handtree_eval::plot::line_chart;
 use handtree_eval::{Evaluation, MethodScore, PoseTable, default_thresholds};
+use handtree_model::held_out::held_out;
 use handtree_model::run_dir::RunDir;
 use handtree_model::sources::RunFrames;
-use handtree_model::train::held_out;
 
 use crate::commands::centres::{CentreArgs, Centres};
 use crate::commands::device::DeviceArg;
