@@ -239,10 +239,10 @@ impl Model {
         let path = run.model_int8();
         let modified = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
         let weights = if run.model().is_file() { run.model() } else { run.checkpoint() };
-        if let (Some(q), Some(w)) = (modified(&path), modified(&weights)) {
-            if q >= w {
-                return std::fs::read(&path).map_err(|e| run_err(&path, e));
-            }
+        if let (Some(q), Some(w)) = (modified(&path), modified(&weights))
+            && q >= w
+        {
+            return std::fs::read(&path).map_err(|e| run_err(&path, e));
         }
         let crops = crate::held_out::training_samples(self, INT8_CALIBRATION_CROPS)
             .map_err(|e| TrainError::Run(format!("int8 calibration needs the run's training frames: {e}")))?;

@@ -97,6 +97,10 @@ fn session(bytes: &[u8], threads: usize) -> Result<Session, EngineError> {
         .map_err(runtime)?
         .with_inter_threads(1)
         .map_err(runtime)?
+        // Idle threads sleep instead of spinning: a spinning pool on a core another process
+        // wants is what multiplies latency on a loaded machine.
+        .with_intra_op_spinning(false)
+        .map_err(runtime)?
         .commit_from_memory(bytes)
         .map_err(runtime)
 }

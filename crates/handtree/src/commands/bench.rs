@@ -146,6 +146,30 @@ pub fn run(args: BenchArgs) -> Result<()> {
         };
         results.insert(format!("{name}_latency_ms"), ms.into());
     }
+    if ort {
+        // The same with another process's work on one core (a spinning thread here).
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let busy = {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let mut x = 0u64;
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+                }
+            })
+        };
+        for threads in [1, args.threads] {
+            let ms = median(&ort_inference_latency(&paper, threads, args.repeats, false)?);
+            say(
+                &mut results,
+                &format!("paper_latency_busy_core_{threads}_threads_ms"),
+                ms,
+                format!("paper preset, ONNX Runtime fp32, one core busy, {threads} thread(s): {ms:.2} ms"),
+            );
+        }
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let _ = busy.join();
+    }
 
     let python = match args.python.as_deref() {
         Some("none") => None,

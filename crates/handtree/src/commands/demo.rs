@@ -6,15 +6,15 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use clap::Args;
 use handtree_data::SynthConfig;
-use handtree_model::RunConfig;
 use handtree_model::config::Preset;
 use handtree_model::train::train;
+use handtree_model::{Precision, RunConfig};
 
 use crate::commands::centres::CentreArgs;
 use crate::commands::device::DeviceArg;
 use crate::commands::run_report::write_run_report;
 use crate::commands::synth::write_contact_sheet;
-use crate::commands::train::Progress;
+use crate::commands::train::{Progress, precision_arg};
 
 /// Arguments of `handtree demo`.
 #[derive(Args, Debug)]
@@ -28,6 +28,9 @@ pub struct DemoArgs {
     /// Held-out samples scored in the report.
     #[arg(long, default_value_t = 1000)]
     frames: usize,
+    /// Training arithmetic (`auto`: bf16 where this CPU has AVX512-BF16 or AMX).
+    #[arg(long, default_value = "auto", value_parser = precision_arg())]
+    precision: Precision,
     /// Device.
     #[command(flatten)]
     device: DeviceArg,
@@ -47,6 +50,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     config.train.lr_steps = vec![steps * 3 / 4];
     config.train.minutes = args.minutes;
     config.train.plan_from_minutes = true;
+    config.train.precision = args.precision;
     // The centre network's stage scales with the budget: ~15 % of a 5-minute demo here.
     let share = (args.minutes / 5.0).min(1.0);
     let k = &mut config.centre;
