@@ -54,6 +54,12 @@ pub fn run(args: EvalArgs) -> Result<()> {
     if let Some(run) = &args.model {
         let report = write_run_report(run, &args.device, args.frames, &args.centres)?;
         print!("{}", report.evaluation.table());
+        if let (Some(fp32), Some(m)) = (report.fp32_mean_mm, report.evaluation.methods.first()) {
+            println!(
+                "fp32 on the same frames: {fp32:.3} mm (int8 - fp32: {:+.3} mm)",
+                m.mean_error_mm - fp32
+            );
+        }
         if let Some(e) = report.centre_error {
             println!(
                 "centres ({}): {:.1} mm median, {:.1} mm p90 from the labels' palm centres",

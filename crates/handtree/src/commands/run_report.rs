@@ -14,6 +14,7 @@ use handtree_eval::overlay::{
 use handtree_eval::plot::line_chart;
 use handtree_eval::{Evaluation, MethodScore, PoseTable, default_thresholds};
 use handtree_model::held_out::held_out;
+use handtree_model::model::{Engine, Model};
 use handtree_model::run_dir::RunDir;
 use handtree_model::sources::RunFrames;
 
@@ -30,6 +31,8 @@ pub struct RunReport {
     pub centre_error: Option<CentreErrorStats>,
     /// How the centres were found.
     pub strategy: CentreStrategy,
+    /// With the int8 engine: the fp32 network's mean error on the same frames (mm).
+    pub fp32_mean_mm: Option<f64>,
 }
 
 /// The report folder of a run scored with `strategy`: `report/` on the user's path,
@@ -60,13 +63,23 @@ pub fn write_run_report(
     let localiser = model.localiser_for(strategy, given)?;
     let val = held_out(&model, frames, &localiser)?;
     let scores = model.score(&val);
+    // int8 is scored beside fp32 on the same crops, so that its cost is visible.
+    let int8 = model.engine() == Engine::OnnxRuntimeInt8;
+    let fp32_mean_mm = if int8 {
+        let mut fp32 = Model::load(&run, device.device()?)?;
+        fp32.use_engine(Engine::Auto, &run)?;
+        Some(fp32.score(&val).mean_mm)
+    } else {
+        None
+    };
     let layout = model.config.model.joints;
     let hand = layout.hand();
     let data = match &model.config.data {
         handtree_model::config::DataConfig::Synth { .. } => "synth".to_string(),
         handtree_model::config::DataConfig::Dataset { dataset, .. } => dataset.name().to_string(),
     };
-    let name = format!("{}{}", model.config.name, strategy.diagnostic_label());
+    let name =
+        format!("{}{}{}", model.config.name, if int8 { " [int8]" } else { "" }, strategy.diagnostic_label());
     let method = MethodScore::from_errors(&name, run_dir, &scores.errors, &default_thresholds());
     let dir = report_dir(run_dir, strategy);
     let gt_label = dir.join("labels_uvd.txt");
@@ -138,5 +151,5 @@ pub fn write_run_report(
         }))?;
         write_atomic(&dir.join("centres.json"), text.as_bytes())?;
     }
-    Ok(RunReport { evaluation, dir, centre_error, strategy })
+    Ok(RunReport { evaluation, dir, centre_error, strategy, fp32_mean_mm })
 }
