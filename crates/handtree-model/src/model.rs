@@ -209,7 +209,7 @@ impl Model {
                 let names = crate::network::onnx_output_names(&self.net);
                 let size = self.config.model.input_size as i64;
                 let net = OrtNet::from_bytes(&bytes, names, size, threads)
-                    .map_err(|e| TrainError::Run(e.to_string()))?;
+                    .map_err(|e| run_err(&run.model_int8(), e))?;
                 self.ort = Some(net);
                 Ok(Engine::OnnxRuntimeInt8)
             }

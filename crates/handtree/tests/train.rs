@@ -172,6 +172,13 @@ fn a_trained_run_predicts_and_is_scored() {
         assert!(run.join("model_int8.onnx").is_file(), "the int8 graph is kept in the run folder");
         let diff = a.iter().zip(&c).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
         assert!(diff > 0.0 && diff < 5.0, "int8 predictions differ from fp32 by {diff} (px or mm)");
+        // A damaged int8 graph (newer than the weights, so it is not rebuilt) is an error naming it.
+        std::fs::write(run.join("model_int8.onnx"), b"not an onnx file").unwrap();
+        let bad = dir.path().join("pred_bad");
+        let o = predict(&run, &bad, &["--engine", "onnxruntime-int8"], &frames);
+        assert_eq!(o.status.code(), Some(2));
+        assert!(stderr(&o).contains("model_int8.onnx") && !stderr(&o).contains("panicked"), "{}", stderr(&o));
+        assert!(!bad.exists(), "nothing is written");
     }
 
     // The network exported in both formats; bad arguments are errors naming what is wrong.
