@@ -19,6 +19,12 @@ if ! .venv/bin/python -c "import onnxruntime, sys; sys.exit(0 if onnxruntime.__v
   .venv/bin/pip install --quiet --progress-bar off "onnxruntime==$ORT_VERSION" \
     || echo "warning: onnxruntime==$ORT_VERSION not installed: inference will run on libtorch"
 fi
+# numpy and Pillow for the PyTorch whole-pipeline reference of `handtree bench`
+# (scripts/reference_pipeline.py); nothing else needs them.
+if ! .venv/bin/python -c "import numpy, PIL" 2>/dev/null; then
+  .venv/bin/pip install --quiet --progress-bar off "numpy==2.2.6" "pillow==11.3.0" \
+    || echo "warning: numpy/Pillow not installed: handtree bench will skip the PyTorch pipeline reference"
+fi
 TORCH_DIR=$(.venv/bin/python -c "import torch, pathlib; print(pathlib.Path(torch.__file__).parent)")
 ln -sfn "$TORCH_DIR" .venv/libtorch
 test -f .venv/libtorch/lib/libtorch_cpu.so

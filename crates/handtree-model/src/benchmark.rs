@@ -10,6 +10,7 @@ use tch::{Device, Kind, Tensor, nn};
 
 use crate::batch::{BatchData, BatchTensors, SampleScratch};
 use crate::config::{DataConfig, RunConfig};
+use crate::error::TrainError;
 use crate::loss::loss;
 use crate::network::TreeNet;
 use crate::optimizer::Sgd;
@@ -108,20 +109,22 @@ pub fn train_steps(config: &RunConfig, device: Device, repeats: usize, simple_lo
     times
 }
 
-/// Images per second of `steps` training steps (the config's precision) fed by the real pipeline (workers rendering and
-/// augmenting on their threads), after 3 warm-up steps.
-pub fn pipeline_images_per_second(config: &RunConfig, device: Device, steps: usize) -> f64 {
+/// Images per second of `steps` training steps (the config's precision) fed by the real
+/// pipeline (workers rendering, or reading the dataset folder the config names, and augmenting
+/// on their threads), after 3 warm-up steps.
+pub fn pipeline_images_per_second(
+    config: &RunConfig,
+    device: Device,
+    steps: usize,
+) -> Result<f64, TrainError> {
     let augment: Arc<dyn Augment> =
         Arc::new(Augmentation { config: config.augment, layout: config.model.joints });
-    let mut pipeline = Pipeline::start(
-        Arc::new(synth_frames(config)),
-        bench_centres(),
-        augment,
-        spec(config),
-        0,
-        config.train.workers,
-        2,
-    );
+    let frames: Arc<dyn LabelledFrames> = match &config.data {
+        DataConfig::Synth { .. } => Arc::new(synth_frames(config)),
+        DataConfig::Dataset { .. } => crate::sources::RunFrames::open(config)?.train,
+    };
+    let mut pipeline =
+        Pipeline::start(frames, bench_centres(), augment, spec(config), 0, config.train.workers, 2);
     let (vs, net) = network(config, device);
     let params = vs.trainable_variables();
     let mut sgd = Sgd::new(&params, config.train.momentum, config.train.weight_decay);
@@ -130,7 +133,7 @@ pub fn pipeline_images_per_second(config: &RunConfig, device: Device, steps: usi
         if i == 3 {
             start = Instant::now();
         }
-        let data = pipeline.next_batch().expect("synthetic batches");
+        let data = pipeline.next_batch()?;
         let b = BatchTensors::new(&data, device, Kind::Float);
         let out = net.forward(&b.input, true);
         let l = loss(&out, &b, &config.model, &config.loss);
@@ -139,7 +142,7 @@ pub fn pipeline_images_per_second(config: &RunConfig, device: Device, steps: usi
         sgd.step(&params, 1e-4, 1.0);
         let _ = l.values();
     }
-    (steps * config.train.batch) as f64 / start.elapsed().as_secs_f64()
+    Ok((steps * config.train.batch) as f64 / start.elapsed().as_secs_f64())
 }
 
 /// Milliseconds of each of `repeats` batch-1 forward passes (evaluation mode, no gradients).

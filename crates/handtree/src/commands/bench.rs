@@ -16,7 +16,9 @@ use handtree_model::benchmark::{
 };
 use handtree_model::config::Preset;
 use handtree_model::network::TreeNet;
-use handtree_model::{Precision, RunConfig};
+use handtree_model::{DataConfig, Precision, RunConfig};
+
+use crate::commands::synth::write_synth_split;
 
 use crate::commands::device::DeviceArg;
 
@@ -90,7 +92,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
     let simple = results["cpu_train_step_simple_ms"].as_f64().unwrap_or(f64::NAN);
     let steps = args.repeats.max(10);
-    let fed = pipeline_images_per_second(&cpu, device, steps);
+    let fed = pipeline_images_per_second(&cpu, device, steps)?;
     say(
         &mut results,
         "cpu_pipeline_images_per_s",
@@ -99,13 +101,41 @@ pub fn run(args: BenchArgs) -> Result<()> {
     );
     let mut aug = cpu.clone();
     aug.augment.mode = AugmentMode::NonRigid;
-    let fed_aug = pipeline_images_per_second(&aug, device, steps);
+    let fed_aug = pipeline_images_per_second(&aug, device, steps)?;
     say(
         &mut results,
         "cpu_pipeline_nonrigid_images_per_s",
         fed_aug,
         format!("cpu preset, same with non-rigid augmentation: {fed_aug:.0} images/s"),
     );
+    // The whole pipeline on a folder of NYU-format PNGs (what the field's repos read): frames
+    // read, cropped and given the standard augmentation by the workers, then the step.
+    let folder = args.out.join("frames");
+    if !folder.join("train").join("labels_uvd.txt").is_file() {
+        let synth = handtree_data::SynthConfig::default();
+        for (split, seed, count) in [("train", 1, PIPELINE_FRAMES), ("test", 2, 32)] {
+            write_synth_split(&folder.join(split), &synth, seed, count, &|_| {})?;
+        }
+    }
+    let mut from_folder = cpu.clone();
+    from_folder.augment.mode = AugmentMode::Standard;
+    from_folder.data = DataConfig::Dataset {
+        dataset: handtree_core::Dataset::Synth,
+        root: folder.clone(),
+        test_subject: None,
+        dedup_mm: 0.0,
+    };
+    let fed_folder = pipeline_images_per_second(&from_folder, device, steps)?;
+    say(
+        &mut results,
+        "cpu_pipeline_folder_images_per_s",
+        fed_folder,
+        format!(
+            "cpu preset ({precision}), pipeline reading {} NYU-format PNGs, standard augmentation, {} worker(s): {fed_folder:.0} images/s",
+            PIPELINE_FRAMES, cpu.train.workers
+        ),
+    );
+
     // Batch-1 inference: the default engine's figure is `<preset>_latency_ms` (ONNX Runtime on
     // the CPU where it is installed, as `predict` runs); libtorch's beside it.
     let ort = device == handtree_model::Device::Cpu && handtree_model::onnx_engine::available().is_ok();
@@ -232,6 +262,31 @@ pub fn run(args: BenchArgs) -> Result<()> {
                     );
                 }
             }
+            if name == "cpu" {
+                let structure = path.to_string_lossy().to_string();
+                let folder = folder.join("train").to_string_lossy().to_string();
+                let mut extra = vec!["--root", &folder, "--structure", &structure, "--steps"];
+                let steps = steps.to_string();
+                extra.push(&steps);
+                if precision.is_bf16() {
+                    extra.extend(["--precision", "bf16"]);
+                }
+                match pipeline_reference(&python, &extra, args.threads) {
+                    Ok(r) => {
+                        let t = r["images_per_s"].as_f64().unwrap_or(f64::NAN);
+                        say(
+                            &mut results,
+                            "pytorch_pipeline_images_per_s",
+                            t,
+                            format!(
+                                "PyTorch ({precision}), DataLoader with 2 workers on the same PNGs, numpy crop and augmentation: {t:.0} images/s; handtree's pipeline is {:.2}x as fast",
+                                fed_folder / t
+                            ),
+                        );
+                    }
+                    Err(e) => println!("PyTorch pipeline reference skipped: {e:#}"),
+                }
+            }
             let l = r["latency_ms"].as_f64().unwrap_or(f64::NAN);
             let ours = results[&format!("{name}_latency_ms")].as_f64().unwrap_or(f64::NAN);
             let int8 = results.get(&format!("{name}_latency_int8_ms")).and_then(|v| v.as_f64());
@@ -251,6 +306,23 @@ pub fn run(args: BenchArgs) -> Result<()> {
     write_atomic(&path, serde_json::to_string_pretty(&results)?.as_bytes())?;
     println!("wrote {}", path.display());
     Ok(())
+}
+
+/// Training frames of the whole-pipeline comparison.
+const PIPELINE_FRAMES: usize = 1000;
+
+/// Runs scripts/reference_pipeline.py with `args`; its JSON line.
+fn pipeline_reference(python: &str, args: &[&str], threads: usize) -> Result<serde_json::Value> {
+    let o = Command::new(python)
+        .arg("scripts/reference_pipeline.py")
+        .args(args)
+        .args(["--threads", &threads.to_string()])
+        .output()
+        .with_context(|| format!("running {python} scripts/reference_pipeline.py"))?;
+    if !o.status.success() {
+        anyhow::bail!("scripts/reference_pipeline.py failed: {}", String::from_utf8_lossy(&o.stderr));
+    }
+    Ok(serde_json::from_slice(o.stdout.split(|&b| b == b'\n').rfind(|l| !l.is_empty()).unwrap_or(&[]))?)
 }
 
 /// The network's structure as JSON, for the reference script.

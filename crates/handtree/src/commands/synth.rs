@@ -104,7 +104,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
         );
         bar.set_prefix(name);
         let start = Instant::now();
-        let summary = write_split(&dir, &config, seed, count, &|n| bar.set_position(n as u64))?;
+        let summary = write_synth_split(&dir, &config, seed, count, &|n| bar.set_position(n as u64))?;
         bar.finish();
         let secs = start.elapsed().as_secs_f64();
         println!(
@@ -113,16 +113,27 @@ pub fn run(args: SynthArgs) -> Result<()> {
             count as f64 / secs,
             100.0 * summary.occluded_fraction
         );
-        let uvd: Vec<[f64; 3]> = summary.samples.iter().flat_map(|s| s.uvd).collect();
-        let labels = dir.join("labels_uvd.txt");
-        PoseTable::new(21, uvd)
-            .write(&labels)
-            .with_context(|| format!("{}: cannot write", labels.display()))?;
     }
     let sheet = args.out.join("contact_sheet.png");
     write_contact_sheet(&config, args.seed, 36, &sheet)?;
     println!("wrote {} (train/, test/, contact_sheet.png, synth.json)", args.out.display());
     Ok(())
+}
+
+/// Renders frames `0..count` of stream `seed` into `dir` in NYU's format (`depth_1_*.png`,
+/// `joint_data.mat`) with the labels also as `labels_uvd.txt` (21 joints, u v d per line).
+pub fn write_synth_split(
+    dir: &Path,
+    config: &SynthConfig,
+    seed: u64,
+    count: usize,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<handtree_data::synth::writer::SplitSummary> {
+    let summary = write_split(dir, config, seed, count, progress)?;
+    let uvd: Vec<[f64; 3]> = summary.samples.iter().flat_map(|s| s.uvd).collect();
+    let labels = dir.join("labels_uvd.txt");
+    PoseTable::new(21, uvd).write(&labels).with_context(|| format!("{}: cannot write", labels.display()))?;
+    Ok(summary)
 }
 
 /// Renders the first `n` training hands, crops each around its palm centre (the centroid of the
