@@ -7,7 +7,7 @@ A torch DataLoader with worker processes reads an NYU-format folder (`depth_1_*.
 writes), crops a 300 mm cube around the joints' centre of mass with numpy (the window resized
 to S x S by nearest-neighbour sampling), applies the standard augmentation (in-plane rotation,
 scale 0.9-1.1, shift +-8 px), normalises depth to the cube and trains the reference tree
-(scripts/reference_pytorch.py) on the global pose's squared error with SGD. Prints JSON.
+(scripts/handtree_model.py) on the global pose's squared error with SGD. Prints JSON.
 
     .venv/bin/python scripts/reference_pipeline.py --root out/bench/frames --structure out/bench/cpu.json
 
@@ -26,7 +26,7 @@ import torch
 from PIL import Image
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from reference_pytorch import TreeNet  # noqa: E402
+from handtree_model import HandTree  # noqa: E402
 
 FX, FY, CX, CY = 588.036865, -587.075073, 320.0, 240.0  # handtree's synthetic camera (NYU's)
 
@@ -81,7 +81,7 @@ def main():
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     d = json.load(open(args.structure))
-    net = TreeNet(d)
+    net = HandTree(d)
     bf16 = args.precision == "bf16"
     if bf16:
         net = net.to(memory_format=torch.channels_last)

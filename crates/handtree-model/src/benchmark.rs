@@ -175,15 +175,12 @@ pub fn ort_inference_latency(
     repeats: usize,
     int8: bool,
 ) -> Result<Vec<f64>, crate::onnx_engine::EngineError> {
-    use crate::onnx_engine::{OrtNet, calibrate, export_as};
+    use crate::onnx_engine::{OrtNet, quantise};
     let vs = nn::VarStore::new(Device::Cpu);
     let net = TreeNet::new(&vs.root(), &config.model).expect("a valid model");
     let ort = if int8 {
-        let b = &sample_batches(config, 1)[0];
-        let ranges = calibrate(&net, &b.input, b.size)?;
-        let bytes = export_as(&net, crate::onnx::Mode::Int8(ranges));
-        let names = crate::network::onnx_output_names(&net);
-        OrtNet::from_bytes(&bytes, names, config.model.input_size as i64, threads)?
+        let bytes = quantise(&net, &sample_batches(config, 1)[0].input)?;
+        OrtNet::from_bytes(&bytes, config.model.input_size as i64, threads)?
     } else {
         OrtNet::new(&net, threads)?
     };

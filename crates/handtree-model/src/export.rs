@@ -63,9 +63,7 @@ fn safetensors_bytes(model: &Model) -> Result<Vec<u8>, TrainError> {
     let data: Vec<(String, Vec<u8>, Vec<usize>)> = named
         .iter()
         .map(|(name, t)| {
-            let flat =
-                t.detach().to_kind(tch::Kind::Float).to_device(tch::Device::Cpu).contiguous().flatten(0, -1);
-            let values = Vec::<f32>::try_from(&flat).expect("fp32 parameters");
+            let values = crate::network::tensor_values(t);
             let shape = t.size().iter().map(|&d| d as usize).collect();
             (name.clone(), values.iter().flat_map(|v| v.to_le_bytes()).collect(), shape)
         })

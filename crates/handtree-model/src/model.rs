@@ -57,6 +57,8 @@ pub struct Model {
     pub centre: Option<CentreNet>,
     /// The pose network in ONNX Runtime, where inference runs there ([`Model::use_engine`]).
     ort: Option<OrtNet>,
+    /// The engine inference runs on (`Libtorch`, `OnnxRuntime` or `OnnxRuntimeInt8`).
+    engine: Engine,
 }
 
 /// Training crops the int8 engine's activation ranges are calibrated on.
@@ -118,7 +120,16 @@ impl Model {
             )));
         }
         let template_tensor = Tensor::from_slice(&flat).view([-1, 3]).to_kind(Kind::Float).to_device(device);
-        Ok(Self { vs, net, config: config.clone(), template, template_tensor, centre: None, ort: None })
+        Ok(Self {
+            vs,
+            net,
+            config: config.clone(),
+            template,
+            template_tensor,
+            centre: None,
+            ort: None,
+            engine: Engine::Libtorch,
+        })
     }
 
     /// Loads a trained run: its config, template, final (or last-checkpoint) weights and its
@@ -197,39 +208,37 @@ impl Model {
     pub fn use_engine(&mut self, engine: Engine, run: &RunDir) -> Result<Engine, TrainError> {
         let on_cpu = self.vs.device() == Device::Cpu;
         let threads = usize::try_from(tch::get_num_threads()).unwrap_or(1);
-        self.ort = None;
-        match engine {
-            Engine::Libtorch => Ok(Engine::Libtorch),
-            Engine::OnnxRuntime | Engine::OnnxRuntimeInt8 if !on_cpu => Err(TrainError::Run(format!(
-                "the {} engine runs on the CPU only: use --device cpu",
-                engine.name()
-            ))),
+        let size = self.config.model.input_size as i64;
+        let (ort, used) = match engine {
+            Engine::Libtorch => (None, Engine::Libtorch),
+            Engine::OnnxRuntime | Engine::OnnxRuntimeInt8 if !on_cpu => {
+                return Err(TrainError::Run(format!(
+                    "the {} engine runs on the CPU only: use --device cpu",
+                    engine.name()
+                )));
+            }
             Engine::OnnxRuntimeInt8 => {
                 let bytes = self.int8_graph(run)?;
-                let names = crate::network::onnx_output_names(&self.net);
-                let size = self.config.model.input_size as i64;
-                let net = OrtNet::from_bytes(&bytes, names, size, threads)
-                    .map_err(|e| run_err(&run.model_int8(), e))?;
-                self.ort = Some(net);
-                Ok(Engine::OnnxRuntimeInt8)
+                let net =
+                    OrtNet::from_bytes(&bytes, size, threads).map_err(|e| run_err(&run.model_int8(), e))?;
+                (Some(net), Engine::OnnxRuntimeInt8)
             }
             Engine::OnnxRuntime => {
-                self.ort = Some(OrtNet::new(&self.net, threads).map_err(|e| TrainError::Run(e.to_string()))?);
-                Ok(Engine::OnnxRuntime)
+                let net = OrtNet::new(&self.net, threads).map_err(|e| TrainError::Run(e.to_string()))?;
+                (Some(net), Engine::OnnxRuntime)
             }
-            Engine::Auto if !on_cpu => Ok(Engine::Libtorch),
+            Engine::Auto if !on_cpu => (None, Engine::Libtorch),
             Engine::Auto => match OrtNet::new(&self.net, threads) {
-                Ok(net) => {
-                    self.ort = Some(net);
-                    Ok(Engine::OnnxRuntime)
-                }
+                Ok(net) => (Some(net), Engine::OnnxRuntime),
                 Err(e) => {
                     static SAID: std::sync::Once = std::sync::Once::new();
                     SAID.call_once(|| eprintln!("note: inference runs on libtorch: {e}"));
-                    Ok(Engine::Libtorch)
+                    (None, Engine::Libtorch)
                 }
             },
-        }
+        };
+        (self.ort, self.engine) = (ort, used);
+        Ok(used)
     }
 
     /// The int8 graph of this run: `model_int8.onnx` of its folder where it is newer than the
@@ -247,9 +256,8 @@ impl Model {
         let crops = crate::held_out::training_samples(self, INT8_CALIBRATION_CROPS)
             .map_err(|e| TrainError::Run(format!("int8 calibration needs the run's training frames: {e}")))?;
         let input: Vec<f32> = crops.batches.iter().flat_map(|b| b.input.iter().copied()).collect();
-        let ranges = crate::onnx_engine::calibrate(&self.net, &input, crops.len())
-            .map_err(|e| TrainError::Run(e.to_string()))?;
-        let bytes = crate::onnx_engine::export_as(&self.net, crate::onnx::Mode::Int8(ranges));
+        let bytes =
+            crate::onnx_engine::quantise(&self.net, &input).map_err(|e| TrainError::Run(e.to_string()))?;
         handtree_core::write_atomic(&path, &bytes).map_err(|e| run_err(&path, e))?;
         eprintln!("int8: calibrated on {} training crops, wrote {}", crops.len(), path.display());
         Ok(bytes)
@@ -257,11 +265,7 @@ impl Model {
 
     /// The engine inference runs on.
     pub fn engine(&self) -> Engine {
-        match &self.ort {
-            Some(o) if o.is_int8() => Engine::OnnxRuntimeInt8,
-            Some(_) => Engine::OnnxRuntime,
-            None => Engine::Libtorch,
-        }
+        self.engine
     }
 
     /// The network's outputs (evaluation mode, fp32) for `n` crops of network input `input`

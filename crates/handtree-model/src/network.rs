@@ -240,7 +240,7 @@ impl TreeNet {
     }
 
     /// The resolved structure as JSON (conv chains, leaf convs, heads, fusion), from which the
-    /// PyTorch reference script (`scripts/reference_pytorch.py`) builds the same network.
+    /// PyTorch module (`scripts/handtree_model.py`, used by the reference scripts) builds the same network.
     pub fn describe(&self) -> serde_json::Value {
         let l = &self.layout;
         let nodes: Vec<_> = l
@@ -354,8 +354,7 @@ impl TreeNet {
     /// The network in evaluation mode (dropout is the identity there) as an ONNX graph, op for
     /// op as [`TreeNet::forward_with`] computes it in fp32: input `input` `[B, 1, S, S]`;
     /// outputs `local.<part>` (the parts with a local head), `quaternion` and `global` where
-    /// the model has them, named by [`onnx_output_names`]. Initializers carry the parameters'
-    /// PyTorch names.
+    /// the model has them. Initializers carry the parameters' PyTorch names.
     pub fn onnx_graph(&self, g: &mut GraphBuilder) {
         let s = self.config.input_size as i64;
         let input = g.input("input", [1, s, s]);
@@ -426,26 +425,8 @@ impl TreeNet {
     }
 }
 
-/// The ONNX graph's output names of a model, in [`Outputs`] order: `local.<part>` per part
-/// with a local head (in [`PARTS`] order), then `quaternion`, then `global`.
-pub fn onnx_output_names(net: &TreeNet) -> Vec<String> {
-    let mut names: Vec<String> = PARTS
-        .iter()
-        .zip(&net.heads)
-        .filter(|(_, h)| h.local.is_some())
-        .map(|(p, _)| format!("local.{}", p.name()))
-        .collect();
-    if net.heads.iter().any(|h| h.quaternion.is_some()) {
-        names.push("quaternion".into());
-    }
-    if net.fusion.is_some() {
-        names.push("global".into());
-    }
-    names
-}
-
 /// A parameter's values, row-major fp32 (whatever its strides or device).
-fn tensor_values(t: &Tensor) -> Vec<f32> {
+pub(crate) fn tensor_values(t: &Tensor) -> Vec<f32> {
     let flat = t.detach().to_device(tch::Device::Cpu).to_kind(Kind::Float).contiguous().flatten(0, -1);
     Vec::<f32>::try_from(&flat).expect("fp32 values")
 }

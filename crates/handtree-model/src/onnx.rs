@@ -95,12 +95,6 @@ impl Message {
     fn message(&mut self, field: u32, m: &Message) -> &mut Self {
         self.bytes(field, &m.0)
     }
-    /// A fixed 32-bit float field (wire type 5).
-    fn float(&mut self, field: u32, v: f32) -> &mut Self {
-        self.varint((u64::from(field) << 3) | 5);
-        self.0.extend_from_slice(&v.to_le_bytes());
-        self
-    }
 }
 
 /// A node attribute (AttributeProto).
@@ -110,8 +104,6 @@ pub enum Attribute {
     Int(&'static str, i64),
     /// A list of integers (type INTS).
     Ints(&'static str, Vec<i64>),
-    /// A float (type FLOAT).
-    Float(&'static str, f32),
 }
 
 impl Attribute {
@@ -127,9 +119,6 @@ impl Attribute {
                     m.int(8, x);
                 }
                 m.int(20, 7);
-            }
-            Attribute::Float(name, v) => {
-                m.str(1, name).float(2, *v).int(20, 1);
             }
         }
         m
@@ -295,25 +284,14 @@ impl GraphBuilder {
     /// An fp32 initializer of `dims` holding `values` (row-major).
     pub fn weight(&mut self, name: &str, dims: &[i64], values: &[f32]) -> String {
         assert_eq!(dims.iter().product::<i64>() as usize, values.len(), "{name}: dims and values");
-        let mut t = Message::default();
-        for &d in dims {
-            t.int(1, d);
-        }
-        t.int(2, FLOAT).str(8, name);
         let raw: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-        t.bytes(9, &raw);
-        self.initializers.push(t);
-        name.to_string()
+        self.raw(name, dims, FLOAT, &raw)
     }
 
     /// An int64 initializer (shapes, axes).
     pub fn int64s(&mut self, name: &str, values: &[i64]) -> String {
-        let mut t = Message::default();
-        t.int(1, values.len() as i64).int(2, INT64).str(8, name);
         let raw: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-        t.bytes(9, &raw);
-        self.initializers.push(t);
-        name.to_string()
+        self.raw(name, &[values.len() as i64], INT64, &raw)
     }
 
     /// A node `op(inputs) -> one output` with `attributes`; returns the output's name.

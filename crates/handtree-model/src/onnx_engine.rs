@@ -13,7 +13,7 @@ use ort::session::builder::GraphOptimizationLevel;
 use ort::value::TensorRef;
 use tch::{Kind, Tensor};
 
-use crate::network::{Outputs, PARTS, TreeNet, onnx_output_names};
+use crate::network::{Outputs, PARTS, TreeNet};
 use crate::onnx::{GraphBuilder, Mode, Range};
 
 /// Why ONNX Runtime cannot be used here.
@@ -106,17 +106,17 @@ fn session(bytes: &[u8], threads: usize) -> Result<Session, EngineError> {
 }
 
 /// The range of every quantisable activation of `net` (the input; each conv and gemm output
-/// after its ReLU) over `n` calibration crops `input` (`[n, 1, S, S]`), by layer name: static
-/// quantisation's calibration, by min/max.
-pub fn calibrate(net: &TreeNet, input: &[f32], n: usize) -> Result<HashMap<String, Range>, EngineError> {
+/// after its ReLU) over the calibration crops `input` (`[n, 1, S, S]` row-major), by layer
+/// name: static quantisation's calibration, by min/max.
+pub fn calibrate(net: &TreeNet, input: &[f32]) -> Result<HashMap<String, Range>, EngineError> {
     let mut session = session(&export_as(net, Mode::Calibrate), 1)?;
     let s = net.config().input_size as i64;
     let per = (s * s) as usize;
+    assert!(!input.is_empty() && input.len() % per == 0, "calibration input of whole {s}x{s} crops");
     let mut ranges: HashMap<String, Range> = HashMap::new();
     // Batches of 16 bound the memory of the recorded activations.
-    for (k, chunk) in input.chunks(16 * per).enumerate() {
+    for chunk in input.chunks(16 * per) {
         let b = chunk.len() / per;
-        assert!(k * 16 + b <= n, "input holds {n} crops");
         let x = TensorRef::from_array_view(([b as i64, 1, s, s], chunk)).map_err(runtime)?;
         let results = session.run(ort::inputs!["input" => x]).map_err(runtime)?;
         for (name, value) in results.iter() {
@@ -131,13 +131,19 @@ pub fn calibrate(net: &TreeNet, input: &[f32], n: usize) -> Result<HashMap<Strin
     Ok(ranges)
 }
 
+/// The int8 graph of `net`, its activations calibrated on the crops `calibration`
+/// (`[n, 1, S, S]` row-major).
+pub fn quantise(net: &TreeNet, calibration: &[f32]) -> Result<Vec<u8>, EngineError> {
+    Ok(export_as(net, Mode::Int8(calibrate(net, calibration)?)))
+}
+
 /// An ONNX Runtime session of a network, giving the same [`Outputs`] as
 /// `TreeNet::forward_with(.., Fp32)` in evaluation mode.
 pub struct OrtNet {
     session: Mutex<Session>,
+    /// The graph's outputs, named as `TreeNet::onnx_graph` names them.
     outputs: Vec<String>,
     input_size: i64,
-    int8: bool,
 }
 
 impl std::fmt::Debug for OrtNet {
@@ -150,25 +156,15 @@ impl OrtNet {
     /// A session of `net` with `threads` intra-op threads (sequential execution: the graph's
     /// branches are small, and one pool keeps a busy second core from multiplying latency).
     pub fn new(net: &TreeNet, threads: usize) -> Result<Self, EngineError> {
-        Self::from_bytes(&export(net), onnx_output_names(net), net.config().input_size as i64, threads)
+        Self::from_bytes(&export(net), net.config().input_size as i64, threads)
     }
 
-    /// A session of an exported model whose outputs are `outputs` (names as
-    /// [`onnx_output_names`] gives them) and whose input is `[B, 1, size, size]`.
-    pub fn from_bytes(
-        bytes: &[u8],
-        outputs: Vec<String>,
-        size: i64,
-        threads: usize,
-    ) -> Result<Self, EngineError> {
+    /// A session of a graph `TreeNet::onnx_graph` wrote (fp32 or int8) whose input is
+    /// `[B, 1, size, size]`; its outputs are read from the graph.
+    pub fn from_bytes(bytes: &[u8], size: i64, threads: usize) -> Result<Self, EngineError> {
         let session = session(bytes, threads)?;
-        let int8 = bytes.windows(14).any(|w| w == b"QuantizeLinear");
-        Ok(Self { session: Mutex::new(session), outputs, input_size: size, int8 })
-    }
-
-    /// Whether the graph is quantised (holds QuantizeLinear nodes).
-    pub fn is_int8(&self) -> bool {
-        self.int8
+        let outputs = session.outputs().iter().map(|o| o.name().to_string()).collect();
+        Ok(Self { session: Mutex::new(session), outputs, input_size: size })
     }
 
     /// The network's outputs for `input` (`[B, 1, S, S]` row-major, the network's input
@@ -186,9 +182,11 @@ impl OrtNet {
             match name.as_str() {
                 "global" => out.global = Some(t),
                 "quaternion" => out.quaternion = Some(t),
-                local => {
-                    let part = local.trim_start_matches("local.");
-                    let slot = PARTS.iter().position(|p| p.name() == part).expect("a part's output");
+                other => {
+                    let slot = other
+                        .strip_prefix("local.")
+                        .and_then(|part| PARTS.iter().position(|p| p.name() == part))
+                        .ok_or_else(|| runtime(format!("the graph has an unknown output {other:?}")))?;
                     out.local[slot] = Some(t);
                 }
             }

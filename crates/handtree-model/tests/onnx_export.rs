@@ -25,7 +25,10 @@ fn ort_or_skip() -> bool {
 fn randomise(vs: &nn::VarStore) {
     tch::manual_seed(3);
     tch::no_grad(|| {
-        for (_, mut t) in vs.variables() {
+        // In name order: the draws do not depend on the hash map's order.
+        let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        for (_, mut t) in named {
             let fan_in = t.size()[1..].iter().product::<i64>().max(1) as f64;
             t.copy_(&(Tensor::randn(t.size(), (Kind::Float, Device::Cpu)) * (1.0 / fan_in).sqrt()));
         }
@@ -161,8 +164,7 @@ fn exported_files_give_libtorchs_outputs_in_pytorch_and_in_onnx_runtime() {
 
     // ONNX Runtime, from the .onnx file alone.
     if ort_or_skip() {
-        let names = handtree_model::network::onnx_output_names(&model.net);
-        let net = OrtNet::from_bytes(&std::fs::read(&onnx).unwrap(), names, s as i64, 1).unwrap();
+        let net = OrtNet::from_bytes(&std::fs::read(&onnx).unwrap(), s as i64, 1).unwrap();
         let got = net.run(&input, batch).unwrap();
         for (a, b) in want.local.iter().zip(&got.local).filter_map(|(a, b)| a.as_ref().zip(b.as_ref())) {
             assert!((a - b).abs().max().double_value(&[]) < 1e-5);
@@ -187,11 +189,10 @@ fn the_int8_graph_calibrated_on_crops_stays_near_fp32() {
     let net = TreeNet::new(&vs.root(), &c.model).unwrap();
     randomise(&vs);
     // Calibrated on one batch, tested on the other.
-    let ranges = calibrate(&net, &batches[0].input, batches[0].size).unwrap();
+    let ranges = calibrate(&net, &batches[0].input).unwrap();
     assert!(ranges.contains_key("input") && ranges.contains_key("fusion.fc"), "{:?}", ranges.keys());
-    let names = handtree_model::network::onnx_output_names(&net);
     let s = c.model.input_size as i64;
-    let int8 = OrtNet::from_bytes(&export_as(&net, Mode::Int8(ranges)), names, s, 1).unwrap();
+    let int8 = OrtNet::from_bytes(&export_as(&net, Mode::Int8(ranges)), s, 1).unwrap();
     let fp32 = OrtNet::new(&net, 1).unwrap();
     let test = &batches[1];
     let (a, b) = (fp32.run(&test.input, test.size).unwrap(), int8.run(&test.input, test.size).unwrap());

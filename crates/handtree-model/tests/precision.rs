@@ -20,7 +20,10 @@ fn twin_networks(config: &RunConfig) -> ((nn::VarStore, TreeNet), (nn::VarStore,
     let a = nn::VarStore::new(Device::Cpu);
     let net_a = TreeNet::new(&a.root(), &config.model).unwrap();
     tch::no_grad(|| {
-        for (name, mut t) in a.variables() {
+        // In name order: the draws do not depend on the hash map's order.
+        let mut named: Vec<(String, Tensor)> = a.variables().into_iter().collect();
+        named.sort_by(|x, y| x.0.cmp(&y.0));
+        for (name, mut t) in named {
             let fan_in = t.size()[1..].iter().product::<i64>() as f64;
             let output = name.contains("out.") || name.contains("quat2");
             let scale = match (t.dim(), output) {

@@ -207,29 +207,19 @@ pub fn run(args: BenchArgs) -> Result<()> {
         None => std::path::Path::new(".venv/bin/python").is_file().then(|| ".venv/bin/python".to_string()),
     };
     if let Some(python) = python {
-        let reference =
-            |structure: &std::path::Path, batch: usize, extra: &[&str]| -> Result<serde_json::Value> {
-                let o = Command::new(&python)
-                    .args(["scripts/reference_pytorch.py", "--structure"])
-                    .arg(structure)
-                    .args([
-                        "--batch",
-                        &batch.to_string(),
-                        "--repeats",
-                        &args.repeats.to_string(),
-                        "--threads",
-                        &args.threads.to_string(),
-                    ])
-                    .args(extra)
-                    .output()
-                    .with_context(|| format!("running {python} scripts/reference_pytorch.py"))?;
-                if !o.status.success() {
-                    anyhow::bail!("reference script failed: {}", String::from_utf8_lossy(&o.stderr));
-                }
-                Ok(serde_json::from_slice(
-                    o.stdout.split(|&b| b == b'\n').rfind(|l| !l.is_empty()).unwrap_or(&[]),
-                )?)
-            };
+        let threads = args.threads;
+        let reference = |structure: &std::path::Path, batch: usize, extra: &[&str]| {
+            let mut a: Vec<String> = vec![
+                "--structure".into(),
+                structure.to_string_lossy().into_owned(),
+                "--batch".into(),
+                batch.to_string(),
+                "--repeats".into(),
+                args.repeats.to_string(),
+            ];
+            a.extend(extra.iter().map(|s| s.to_string()));
+            run_script(&python, "scripts/reference_pytorch.py", &a, threads)
+        };
         for (name, c) in [("cpu", &cpu), ("paper", &paper)] {
             let vs = tch_free_structure(c)?;
             let path = args.out.join(format!("{name}.json"));
@@ -261,17 +251,18 @@ pub fn run(args: BenchArgs) -> Result<()> {
                         ),
                     );
                 }
-            }
-            if name == "cpu" {
-                let structure = path.to_string_lossy().to_string();
-                let folder = folder.join("train").to_string_lossy().to_string();
-                let mut extra = vec!["--root", &folder, "--structure", &structure, "--steps"];
-                let steps = steps.to_string();
-                extra.push(&steps);
+                let mut a: Vec<String> = vec![
+                    "--root".into(),
+                    folder.join("train").to_string_lossy().into_owned(),
+                    "--structure".into(),
+                    path.to_string_lossy().into_owned(),
+                    "--steps".into(),
+                    steps.to_string(),
+                ];
                 if precision.is_bf16() {
-                    extra.extend(["--precision", "bf16"]);
+                    a.extend(["--precision".into(), "bf16".into()]);
                 }
-                match pipeline_reference(&python, &extra, args.threads) {
+                match run_script(&python, "scripts/reference_pipeline.py", &a, threads) {
                     Ok(r) => {
                         let t = r["images_per_s"].as_f64().unwrap_or(f64::NAN);
                         say(
@@ -311,16 +302,16 @@ pub fn run(args: BenchArgs) -> Result<()> {
 /// Training frames of the whole-pipeline comparison.
 const PIPELINE_FRAMES: usize = 1000;
 
-/// Runs scripts/reference_pipeline.py with `args`; its JSON line.
-fn pipeline_reference(python: &str, args: &[&str], threads: usize) -> Result<serde_json::Value> {
+/// Runs the Python reference `script` with `args` and `--threads`; the JSON of its last line.
+fn run_script(python: &str, script: &str, args: &[String], threads: usize) -> Result<serde_json::Value> {
     let o = Command::new(python)
-        .arg("scripts/reference_pipeline.py")
+        .arg(script)
         .args(args)
         .args(["--threads", &threads.to_string()])
         .output()
-        .with_context(|| format!("running {python} scripts/reference_pipeline.py"))?;
+        .with_context(|| format!("running {python} {script}"))?;
     if !o.status.success() {
-        anyhow::bail!("scripts/reference_pipeline.py failed: {}", String::from_utf8_lossy(&o.stderr));
+        anyhow::bail!("{script} failed: {}", String::from_utf8_lossy(&o.stderr));
     }
     Ok(serde_json::from_slice(o.stdout.split(|&b| b == b'\n').rfind(|l| !l.is_empty()).unwrap_or(&[]))?)
 }

@@ -14,7 +14,7 @@ use handtree_eval::overlay::{
 use handtree_eval::plot::line_chart;
 use handtree_eval::{Evaluation, MethodScore, PoseTable, default_thresholds};
 use handtree_model::held_out::held_out;
-use handtree_model::model::{Engine, Model};
+use handtree_model::model::Engine;
 use handtree_model::run_dir::RunDir;
 use handtree_model::sources::RunFrames;
 
@@ -57,18 +57,18 @@ pub fn write_run_report(
         anyhow::bail!("--frames must be at least 1 (held-out frames to score)");
     }
     let run = RunDir::new(run_dir);
-    let model = device.load(run_dir)?;
+    let mut model = device.load(run_dir)?;
     let camera = RunFrames::open(&model.config)?.held_out.camera();
     let Centres { strategy, given } = centres.resolve(&camera, Some(frames))?;
     let localiser = model.localiser_for(strategy, given)?;
     let val = held_out(&model, frames, &localiser)?;
+    let refined = strategy == CentreStrategy::Depth && localiser.refines();
     let scores = model.score(&val);
     // int8 is scored beside fp32 on the same crops, so that its cost is visible.
     let int8 = model.engine() == Engine::OnnxRuntimeInt8;
     let fp32_mean_mm = if int8 {
-        let mut fp32 = Model::load(&run, device.device()?)?;
-        fp32.use_engine(Engine::Auto, &run)?;
-        Some(fp32.score(&val).mean_mm)
+        model.use_engine(Engine::Auto, &run)?;
+        Some(model.score(&val).mean_mm)
     } else {
         None
     };
@@ -146,7 +146,7 @@ pub fn write_run_report(
     if let Some(c) = &centre_error {
         let text = serde_json::to_string_pretty(&serde_json::json!({
             "centres": strategy.name(),
-            "refined": strategy == CentreStrategy::Depth && localiser.refines(),
+            "refined": refined,
             "centre_error": c,
         }))?;
         write_atomic(&dir.join("centres.json"), text.as_bytes())?;
