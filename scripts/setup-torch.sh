@@ -25,6 +25,25 @@ if ! .venv/bin/python -c "import numpy, PIL" 2>/dev/null; then
   .venv/bin/pip install --quiet --progress-bar off "numpy==2.2.6" "pillow==11.3.0" \
     || echo "warning: numpy/Pillow not installed: handtree bench will skip the PyTorch pipeline reference"
 fi
+# Headers for data-parallel training (crates/handtree-c10d); the symbols are libtorch's own.
+# Gloo's (ProcessGroupGloo.hpp includes them, the wheel lacks them): Debian's libgloo-dev,
+# downloaded and unpacked into .venv/gloo, nothing installed system-wide.
+if [ ! -f .venv/gloo/include/gloo/context.h ] && [ ! -f /usr/include/gloo/context.h ]; then
+  tmp=$(mktemp -d)
+  if (cd "$tmp" && apt-get download libgloo-dev >/dev/null 2>&1) \
+      && dpkg-deb -x "$tmp"/libgloo-dev_*.deb "$tmp/x"; then
+    mkdir -p .venv/gloo && rm -rf .venv/gloo/include && mv "$tmp/x/usr/include" .venv/gloo/include
+  else
+    echo "warning: gloo headers (Debian's libgloo-dev) not found: training runs in one process only"
+  fi
+  rm -rf "$tmp"
+fi
+# For NCCL on CUDA: the CUDA CRT and CCCL headers of the wheel's CUDA 13.0 (the runtime and NCCL
+# headers come with torch's own dependencies).
+if ! .venv/bin/python -c "import importlib.metadata as m; m.version('nvidia-cuda-crt'); m.version('nvidia-cuda-cccl')" 2>/dev/null; then
+  .venv/bin/pip install --quiet --progress-bar off "nvidia-cuda-crt==13.0.*" "nvidia-cuda-cccl==13.0.*" \
+    || echo "warning: CUDA header wheels not installed: no NCCL data parallelism on GPUs"
+fi
 TORCH_DIR=$(.venv/bin/python -c "import torch, pathlib; print(pathlib.Path(torch.__file__).parent)")
 ln -sfn "$TORCH_DIR" .venv/libtorch
 test -f .venv/libtorch/lib/libtorch_cpu.so
