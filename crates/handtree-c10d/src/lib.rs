@@ -103,6 +103,9 @@ pub struct WorldEnv {
     pub rank: usize,
     /// This process's rank on its machine (its GPU's index on a CUDA run).
     pub local_rank: usize,
+    /// Ranks on this machine (`LOCAL_WORLD_SIZE`; unset: all of them when rank 0 is on
+    /// loopback, else 1), which share its cores.
+    pub local_world_size: usize,
     /// The network interface Gloo binds (`GLOO_SOCKET_IFNAME`, as PyTorch reads it), if set.
     pub interface: Option<String>,
 }
@@ -125,6 +128,12 @@ impl WorldEnv {
             None => rank,
         };
         let port = number("MASTER_PORT", var("MASTER_PORT").or(Some("29500".into())))?;
+        let master_addr = var("MASTER_ADDR").unwrap_or_else(|| "127.0.0.1".into());
+        let local_world_size = match var("LOCAL_WORLD_SIZE") {
+            Some(t) => number("LOCAL_WORLD_SIZE", Some(t))?.max(1),
+            None if is_loopback(&master_addr) => world_size,
+            None => 1,
+        };
         if world_size == 0 {
             return Err(DistError::Env { var: "WORLD_SIZE", message: "must be at least 1".into() });
         }
@@ -139,11 +148,12 @@ impl WorldEnv {
             .filter(|&p| p > 0)
             .ok_or(DistError::Env { var: "MASTER_PORT", message: format!("{port} is not a TCP port") })?;
         Ok(Some(Self {
-            master_addr: var("MASTER_ADDR").unwrap_or_else(|| "127.0.0.1".into()),
+            master_addr,
             master_port,
             world_size,
             rank,
             local_rank,
+            local_world_size,
             interface: var("GLOO_SOCKET_IFNAME").filter(|s| !s.is_empty()),
         }))
     }
@@ -152,6 +162,11 @@ impl WorldEnv {
     pub fn from_env() -> Result<Option<Self>, DistError> {
         Self::from_vars(|name| std::env::var(name).ok())
     }
+}
+
+/// Whether `host` names this machine's loopback interface.
+pub fn is_loopback(host: &str) -> bool {
+    host == "localhost" || host.parse::<std::net::IpAddr>().is_ok_and(|a| a.is_loopback())
 }
 
 /// The collective backend: Gloo for tensors in host memory, NCCL for CUDA tensors.
@@ -180,9 +195,14 @@ fn call(op: &'static str, f: impl FnOnce(*mut c_char, usize) -> c_int) -> Result
     }
 }
 
+/// The shim's message, without gloo's leading `[source/file.cc:78] `.
 fn message(err: &[c_char]) -> String {
     // SAFETY: the shim always NUL-terminates within the buffer (which starts zeroed).
-    unsafe { CStr::from_ptr(err.as_ptr()) }.to_string_lossy().trim().to_string()
+    let text = unsafe { CStr::from_ptr(err.as_ptr()) }.to_string_lossy().trim().to_string();
+    match text.strip_prefix('[').and_then(|t| t.split_once("] ")) {
+        Some((source, rest)) if source.contains(".cc:") || source.contains(".cpp:") => rest.to_string(),
+        _ => text,
+    }
 }
 
 fn c_string(text: &str) -> CString {
@@ -317,9 +337,7 @@ impl ProcessGroup {
     /// at the store, waits `grace` for the others, and names those that neither checked in nor
     /// reached `step`; if the store itself is gone, rank 0 (its host) has stopped.
     pub fn diagnose(&self, step: usize, grace: Duration) -> String {
-        let short = grace.as_millis().max(1) as i64;
-        // SAFETY: the group is alive while self is.
-        let _ = call("store", |e, n| unsafe { handtree_c10d_set_timeout(self.raw, short, e, n) });
+        let _ = self.set_timeout(grace.max(Duration::from_millis(1)));
         let me = format!("handtree/alive/{}", self.rank);
         if self.store_add(&me, 1).is_err() {
             return if self.rank == 0 {
@@ -334,7 +352,7 @@ impl ProcessGroup {
             let alive = self.store_add(&format!("handtree/alive/{r}"), 0).unwrap_or(0) > 0;
             let reached = self.store_add(&format!("handtree/step/{r}"), 0).unwrap_or(0);
             if !alive {
-                stopped.push(format!("rank {r} (last step {reached})"));
+                stopped.push(format!("rank {r} (last at step {reached})"));
             }
         }
         if stopped.is_empty() {
@@ -344,9 +362,17 @@ impl ProcessGroup {
         }
     }
 
-    /// The timeout of the group's operations.
+    /// The timeout given to [`init`](ProcessGroup::init), which bounds the group's operations.
     pub fn timeout(&self) -> Duration {
         self.timeout
+    }
+
+    /// Changes the timeout of the store's and the collectives' operations (for a phase that
+    /// legitimately waits longer, such as rank 0 preparing the run).
+    pub fn set_timeout(&self, timeout: Duration) -> Result<(), DistError> {
+        let ms = timeout.as_millis().min(i64::MAX as u128) as i64;
+        // SAFETY: the group is alive while self is.
+        call("set timeout", |e, n| unsafe { handtree_c10d_set_timeout(self.raw, ms, e, n) })
     }
 }
 
@@ -357,17 +383,22 @@ impl Drop for ProcessGroup {
     }
 }
 
-/// One flat buffer standing for a list of tensors (a model's parameters or their gradients),
-/// so that a step's collective is one call. Allocated once; each use copies in and out.
+/// One flat buffer standing for a list of tensors (a model's parameters or their gradients)
+/// and a few numbers travelling with them (a step's loss terms), so that a step's collective
+/// is one call. Allocated once; each use copies in and out.
 pub struct Coalesced {
     flat: Tensor,
     sizes: Vec<Vec<i64>>,
     offsets: Vec<i64>,
+    /// Where the extra numbers start.
+    extra_at: i64,
+    extra: usize,
 }
 
 impl Coalesced {
-    /// A buffer for tensors shaped like `tensors` (their kind and device; fp32 master weights).
-    pub fn new(tensors: &[Tensor]) -> Self {
+    /// A buffer for tensors shaped like `tensors` (in their kind and on their device: fp32
+    /// master weights) and `extra` more numbers.
+    pub fn new(tensors: &[Tensor], extra: usize) -> Self {
         let sizes: Vec<Vec<i64>> = tensors.iter().map(Tensor::size).collect();
         let mut offsets = Vec::with_capacity(sizes.len());
         let mut total = 0i64;
@@ -376,7 +407,8 @@ impl Coalesced {
             total += s.iter().product::<i64>();
         }
         let (kind, device) = tensors.first().map_or((Kind::Float, Device::Cpu), |t| (t.kind(), t.device()));
-        Self { flat: Tensor::zeros([total], (kind, device)), sizes, offsets }
+        let flat = Tensor::zeros([total + extra as i64], (kind, device));
+        Self { flat, sizes, offsets, extra_at: total, extra }
     }
 
     /// Elements in the buffer.
@@ -384,7 +416,7 @@ impl Coalesced {
         self.flat.numel()
     }
 
-    /// Whether the buffer is empty (no tensors).
+    /// Whether the buffer is empty.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -395,15 +427,19 @@ impl Coalesced {
         self.flat.narrow(0, self.offsets[i], n).view(self.sizes[i].as_slice())
     }
 
-    /// Replaces each tensor's gradient by the sum over ranks of `scale` times it: with `scale`
-    /// the rank's share of the global batch, the gradients become those of the whole batch.
-    /// Undefined gradients count as zero.
+    /// Replaces each tensor's gradient, and each of `extra` (as many as the buffer was made
+    /// for), by the sum over ranks of `scale` times it: with `scale` the rank's share of the
+    /// global batch, gradients of batch means become the whole batch's. A missing gradient
+    /// counts as zero and stays missing.
     pub fn all_reduce_gradients(
         &mut self,
         group: &ProcessGroup,
         params: &[Tensor],
         scale: f64,
+        extra: &mut [f64],
     ) -> Result<(), DistError> {
+        assert_eq!(extra.len(), self.extra, "the buffer's extra numbers");
+        let tail = self.flat.narrow(0, self.extra_at, self.extra as i64);
         tch::no_grad(|| {
             for (i, p) in params.iter().enumerate() {
                 let g = p.grad();
@@ -414,6 +450,8 @@ impl Coalesced {
                     let _ = slot.zero_();
                 }
             }
+            tail.shallow_clone()
+                .copy_(&Tensor::from_slice(extra).to_kind(tail.kind()).to_device(tail.device()));
             let _ = self.flat.g_mul_scalar_(scale);
         });
         group.all_reduce_sum(&self.flat)?;
@@ -425,6 +463,9 @@ impl Coalesced {
                 }
             }
         });
+        let summed = Vec::<f64>::try_from(&tail.to_kind(Kind::Double).to_device(Device::Cpu))
+            .map_err(|e| DistError::Collective { op: "all-reduce", message: e.to_string() })?;
+        extra.copy_from_slice(&summed);
         Ok(())
     }
 
@@ -487,7 +528,12 @@ mod tests {
                 .unwrap()
                 .unwrap();
         assert_eq!((e.world_size, e.rank, e.local_rank, e.master_port), (4, 3, 3, 29400));
-        assert_eq!(e.master_addr, "node0");
+        assert_eq!((e.master_addr.as_str(), e.local_world_size), ("node0", 1));
+        let local = env_of(&[("WORLD_SIZE", "2"), ("RANK", "1")]).unwrap().unwrap();
+        assert_eq!(
+            (local.master_addr.as_str(), local.master_port, local.local_world_size),
+            ("127.0.0.1", 29500, 2)
+        );
         assert!(matches!(env_of(&[("WORLD_SIZE", "2")]), Err(DistError::Env { var: "RANK", .. })));
         assert!(matches!(
             env_of(&[("WORLD_SIZE", "2"), ("RANK", "2")]),

@@ -27,6 +27,7 @@ fn env(port: u16, rank: usize, world: usize) -> WorldEnv {
         world_size: world,
         rank,
         local_rank: rank,
+        local_world_size: world,
         interface: None,
     }
 }
@@ -83,9 +84,10 @@ fn coalesced_gradients_and_parameters() {
         let unused = Tensor::from_slice(&[7.0f32]).set_requires_grad(true);
         ((&conv * (r + 1.0)).sum(Kind::Float) + (&bias * (10.0 * (r + 1.0))).sum(Kind::Float)).backward();
         let params = vec![conv.shallow_clone(), bias.shallow_clone(), unused.shallow_clone()];
-        let mut flat = Coalesced::new(&params);
-        assert_eq!(flat.len(), 24 + 2 + 1);
-        flat.all_reduce_gradients(&g, &params, 0.5).unwrap();
+        let mut flat = Coalesced::new(&params, 2);
+        assert_eq!(flat.len(), 24 + 2 + 1 + 2);
+        let mut extra = [r + 1.0, if g.rank() == 0 { 1.0 } else { 0.0 }];
+        flat.all_reduce_gradients(&g, &params, 0.5, &mut extra).unwrap();
         // Rank 0's values everywhere.
         tch::no_grad(|| {
             let _ = bias.shallow_clone().fill_(r);
@@ -96,9 +98,11 @@ fn coalesced_gradients_and_parameters() {
             Vec::<f32>::try_from(&bias.grad()).unwrap(),
             Vec::<f32>::try_from(&bias).unwrap(),
             unused.grad().defined(),
+            extra,
         )
     });
-    for (conv, bias, bias_value, unused) in results {
+    for (conv, bias, bias_value, unused, extra) in results {
+        assert_eq!(extra, [1.5, 0.5]);
         // 0.5 * (1 + 2) and 0.5 * (10 + 20).
         assert!(conv.iter().all(|&v| v == 1.5));
         assert_eq!(bias, vec![15.0, 15.0]);
@@ -139,12 +143,12 @@ fn a_rank_that_stops_is_named() {
         std::thread::sleep(Duration::from_millis(300));
         g.mark_step(2).unwrap();
         let t0 = Instant::now();
-        let err = g.all_reduce_sum(&t).err().expect("the all-reduce cannot succeed alone");
+        let err = g.all_reduce_sum(&t).expect_err("the all-reduce cannot succeed alone");
         let waited = t0.elapsed();
         Some((err, waited, g.diagnose(2, Duration::from_millis(500))))
     });
     let (err, waited, diagnosis) = results[0].clone().unwrap();
     assert!(matches!(err, DistError::Collective { op: "all-reduce", .. }), "{err}");
     assert!(waited < Duration::from_secs(8), "waited {waited:?}");
-    assert!(diagnosis.contains("rank 1 (last step 1)"), "{diagnosis}");
+    assert!(diagnosis.contains("rank 1 (last at step 1)"), "{diagnosis}");
 }

@@ -14,7 +14,7 @@ use crate::error::TrainError;
 use crate::loss::loss;
 use crate::network::TreeNet;
 use crate::optimizer::Sgd;
-use crate::pipeline::{Augment, Augmentation, BatchSpec, Pipeline, make_batch};
+use crate::pipeline::{Augment, Augmentation, BatchSpec, Pipeline, Shard, make_batch};
 use handtree_data::{CentreSource, LabelledFrames, Sample, SynthFrames};
 
 fn template() -> PalmTemplate {
@@ -123,8 +123,16 @@ pub fn pipeline_images_per_second(
         DataConfig::Synth { .. } => Arc::new(synth_frames(config)),
         DataConfig::Dataset { .. } => crate::sources::RunFrames::open(config)?.train,
     };
-    let mut pipeline =
-        Pipeline::start(frames, bench_centres(), augment, spec(config), 0, config.train.workers, 2);
+    let mut pipeline = Pipeline::start(
+        frames,
+        bench_centres(),
+        augment,
+        spec(config),
+        0,
+        config.train.workers,
+        2,
+        Shard::WHOLE,
+    );
     let (vs, net) = network(config, device);
     let params = vs.trainable_variables();
     let mut sgd = Sgd::new(&params, config.train.momentum, config.train.weight_decay);

@@ -30,6 +30,9 @@ pub enum TrainError {
     /// The data pipeline stopped.
     #[error(transparent)]
     Pipeline(#[from] PipelineError),
+    /// Data-parallel training failed (a rank stopped, the rendezvous failed, a port is in use).
+    #[error(transparent)]
+    Parallel(#[from] handtree_c10d::DistError),
     /// libtorch failed.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),

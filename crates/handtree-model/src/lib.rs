@@ -8,6 +8,7 @@ pub mod centre_net;
 pub mod centre_training;
 pub mod config;
 pub mod cuda;
+pub mod data_parallel;
 pub mod error;
 pub mod export;
 pub mod held_out;

@@ -52,7 +52,8 @@ impl LossValues {
         ]
     }
 
-    fn fields_mut(&mut self) -> [&mut f64; 6] {
+    /// The terms in the order of [`named`](LossValues::named), to write in place.
+    pub(crate) fn fields_mut(&mut self) -> [&mut f64; 6] {
         [
             &mut self.total,
             &mut self.local,

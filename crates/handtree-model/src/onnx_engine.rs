@@ -112,7 +112,7 @@ pub fn calibrate(net: &TreeNet, input: &[f32]) -> Result<HashMap<String, Range>,
     let mut session = session(&export_as(net, Mode::Calibrate), 1)?;
     let s = net.config().input_size as i64;
     let per = (s * s) as usize;
-    assert!(!input.is_empty() && input.len() % per == 0, "calibration input of whole {s}x{s} crops");
+    assert!(!input.is_empty() && input.len().is_multiple_of(per), "calibration input of whole {s}x{s} crops");
     let mut ranges: HashMap<String, Range> = HashMap::new();
     // Batches of 16 bound the memory of the recorded activations.
     for chunk in input.chunks(16 * per) {

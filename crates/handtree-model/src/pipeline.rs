@@ -81,6 +81,27 @@ pub struct BatchSpec {
     pub layout: JointLayout,
 }
 
+/// Which part of every batch a process makes: in data-parallel training, rank `rank` of
+/// `world` takes samples `rank * B / world .. (rank + 1) * B / world` of each batch of B, so
+/// that the ranks' shares together are the one-process batch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    /// This process's rank.
+    pub rank: usize,
+    /// Processes sharing each batch.
+    pub world: usize,
+}
+
+impl Shard {
+    /// The whole batch (one process).
+    pub const WHOLE: Shard = Shard { rank: 0, world: 1 };
+
+    /// The positions of this shard's samples within a batch of `batch`.
+    pub fn range(&self, batch: usize) -> std::ops::Range<usize> {
+        self.rank * batch / self.world..(self.rank + 1) * batch / self.world
+    }
+}
+
 /// Fills a batch with samples `first .. first + size` of `frames` (read with `reader`, centred by
 /// `centre`, augmented), on the calling thread.
 #[allow(clippy::too_many_arguments)]
@@ -119,7 +140,8 @@ pub fn make_batch(
     Ok(batch)
 }
 
-/// Worker threads producing batches `start, start + 1, ...` in order.
+/// Worker threads producing batches `start, start + 1, ...` in order (each the shard's part of
+/// the batch).
 pub struct Pipeline {
     receivers: Vec<Receiver<Result<BatchData, SourceError>>>,
     handles: Vec<JoinHandle<()>>,
@@ -127,8 +149,9 @@ pub struct Pipeline {
 }
 
 impl Pipeline {
-    /// Starts `workers` threads (at least one) that fill batches from `start` on, each keeping at
-    /// most `prefetch` batches ready.
+    /// Starts `workers` threads (at least one) that fill `shard`'s part of batches from `start`
+    /// on, each keeping at most `prefetch` batches ready.
+    #[allow(clippy::too_many_arguments)]
     pub fn start(
         frames: Arc<dyn LabelledFrames>,
         centre: CentreSource,
@@ -137,21 +160,23 @@ impl Pipeline {
         start: u64,
         workers: usize,
         prefetch: usize,
+        shard: Shard,
     ) -> Self {
+        let part = shard.range(spec.batch);
         let workers = workers.max(1) as u64;
         let mut receivers = Vec::new();
         let mut handles = Vec::new();
         for w in 0..workers {
             let (tx, rx): (SyncSender<_>, _) = sync_channel(prefetch.max(1));
-            let (frames, centre, augment, spec) =
-                (frames.clone(), centre.clone(), augment.clone(), spec.clone());
+            let (frames, centre, augment, spec, part) =
+                (frames.clone(), centre.clone(), augment.clone(), spec.clone(), part.clone());
             handles.push(std::thread::spawn(move || {
                 let mut reader = frames.reader();
                 let mut sample = Sample::blank(spec.crop);
                 let mut scratch = SampleScratch::default();
                 let mut k = start + w;
                 loop {
-                    let first = k * spec.batch as u64;
+                    let first = k * spec.batch as u64 + part.start as u64;
                     let batch = make_batch(
                         &*frames,
                         &mut *reader,
@@ -159,7 +184,7 @@ impl Pipeline {
                         &*augment,
                         &spec,
                         first,
-                        spec.batch,
+                        part.len(),
                         &mut sample,
                         &mut scratch,
                     );
@@ -230,6 +255,7 @@ mod tests {
                 start,
                 workers,
                 2,
+                Shard::WHOLE,
             );
             (0..n).map(|_| p.next_batch().unwrap()).collect::<Vec<_>>()
         };
@@ -237,5 +263,28 @@ mod tests {
         let three = take(3, 0, 4);
         assert_eq!(one, three);
         assert_eq!(take(2, 2, 2), one[2..].to_vec());
+    }
+
+    /// The shards of a batch are its parts, in order, for any batch size and world.
+    #[test]
+    fn shards_partition_every_batch() {
+        for (batch, world) in [(8, 2), (7, 3), (3, 3), (32, 5)] {
+            let parts: Vec<_> = (0..world).map(|rank| Shard { rank, world }.range(batch)).collect();
+            assert_eq!(parts[0].start, 0);
+            assert_eq!(parts[world - 1].end, batch);
+            assert!(parts.windows(2).all(|w| w[0].end == w[1].start && !w[0].is_empty()));
+        }
+        let frames: Arc<dyn LabelledFrames> = Arc::new(SynthFrames::train(SynthConfig::default(), 5, 0));
+        let centre = CentreSource::Jittered { residuals: Arc::new(vec![[5.0, -3.0, 8.0]]), seed: 2 };
+        let batch = |shard: Shard| {
+            let mut p =
+                Pipeline::start(frames.clone(), centre.clone(), Arc::new(NoAugment), spec(), 1, 1, 1, shard);
+            p.next_batch().unwrap()
+        };
+        let whole = batch(Shard::WHOLE);
+        let (first, second) = (batch(Shard { rank: 0, world: 2 }), batch(Shard { rank: 1, world: 2 }));
+        assert_eq!((first.size, second.size), (1, 2));
+        assert_eq!(first.input, whole.input[..first.input.len()]);
+        assert_eq!(second.input, whole.input[first.input.len()..]);
     }
 }

@@ -127,6 +127,8 @@ pub struct Checkpoint {
     pub params: Vec<(String, Tensor)>,
     /// Momentum buffers by parameter name.
     pub momentum: Vec<(String, Tensor)>,
+    /// Processes that trained the run (data parallelism; 1 in checkpoints from before it).
+    pub world_size: usize,
 }
 
 impl Checkpoint {
@@ -137,6 +139,7 @@ impl Checkpoint {
         tensors.extend(self.momentum.iter().map(|(n, t)| (format!("sgd.{n}"), t.shallow_clone())));
         tensors.push(("meta.step".into(), Tensor::from_slice(&[self.step as f64])));
         tensors.push(("meta.seconds".into(), Tensor::from_slice(&[self.seconds])));
+        tensors.push(("meta.world_size".into(), Tensor::from_slice(&[self.world_size as f64])));
         write_tensors_atomic(path, &tensors)
     }
 
@@ -155,7 +158,8 @@ impl Checkpoint {
             .collect::<Result<_, TrainError>>()?;
         let step = take("meta.step".into())?.double_value(&[0]) as usize;
         let seconds = take("meta.seconds".into())?.double_value(&[0]);
-        Ok(Self { step, seconds, params, momentum })
+        let world_size = take("meta.world_size".into()).map_or(1, |t| t.double_value(&[0]) as usize);
+        Ok(Self { step, seconds, params, momentum, world_size })
     }
 }
 

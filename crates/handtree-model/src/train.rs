@@ -4,9 +4,15 @@
 //! with SGD on crops jittered by that measured error, logging held-out scores and writing
 //! checkpoints; the final weights are written last.
 //!
+//! Data parallelism (`data_parallel`): rank 0 does all of the above but stage 2's steps alone
+//! ([`prepare`]) and hands the others what they need ([`share`]); in stage 2 every rank computes
+//! the gradient of its share of each batch and the shares' gradients are all-reduced before the
+//! step, so that N ranks take the steps of one process. Rank 0 alone validates and writes.
+//!
 //! Determinism: weights are initialised from the seed, batch k holds samples k*B.., and dropout
-//! draws from libtorch's generator re-seeded from (seed, step) at every step, so a run resumed
-//! from a checkpoint ends with exactly the weights of an uninterrupted run.
+//! draws from libtorch's generator re-seeded from (seed, step, rank) at every step, so a run
+//! resumed from a checkpoint (with the same number of ranks) ends with exactly the weights of an
+//! uninterrupted run.
 
 use std::collections::HashMap;
 use std::io::Write as _;
@@ -22,12 +28,13 @@ use crate::batch::BatchTensors;
 use crate::centre_net::CentreNet;
 use crate::centre_training::train_centre_net;
 use crate::config::RunConfig;
+use crate::data_parallel::DataParallel;
 use crate::error::{TrainError, run_err};
 use crate::held_out::{HeldOut, batch_spec};
 use crate::loss::{LossValues, loss};
 use crate::model::{Model, read_template, step_seed};
 use crate::optimizer::Sgd;
-use crate::pipeline::{Augment, Augmentation, Pipeline};
+use crate::pipeline::{Augment, Augmentation, Pipeline, Shard};
 use crate::precision::Precision;
 use crate::run_dir::{CentreReport, Checkpoint, MetricsPoint, RunDir};
 use crate::sources::RunFrames;
@@ -72,6 +79,8 @@ pub struct TrainSummary {
     pub centre: CentreReport,
     /// The pose network's training arithmetic (resolved: fp32 or bf16).
     pub precision: Precision,
+    /// Processes that trained (data parallelism; 1 alone).
+    pub world_size: usize,
 }
 
 /// The learning rate at `step`.
@@ -157,8 +166,9 @@ const PLAN_WARMUP: usize = 5;
 const PLAN_STEPS: usize = 20;
 
 /// Trains (or, with `resume`, continues) the run in `dir` with `config` (its augmentation
-/// applies to the training samples). A new run that fails (a malformed frame met in training,
-/// say) leaves no folder behind when this call created it.
+/// applies to the training samples), in this process alone. A new run that fails before its
+/// first checkpoint (bad input, say) leaves no folder behind when this call created it; one
+/// that fails later keeps its folder and last checkpoint, to resume from.
 pub fn train(
     dir: &Path,
     config: &RunConfig,
@@ -166,25 +176,58 @@ pub fn train(
     device: Device,
     observer: &mut dyn Observer,
 ) -> Result<TrainSummary, TrainError> {
-    let created = !resume && !dir.exists();
-    let result = train_in(dir, config, resume, device, observer);
-    if result.is_err() && created {
+    train_parallel(dir, config, resume, device, None, observer)
+}
+
+/// [`train`] as one rank of a data-parallel job (`parallel`; `None`: alone). Every rank is
+/// called with the same arguments; rank 0's configuration, run folder and checkpoint are the
+/// ones used, and only rank 0 writes (the others' summary has no held-out error).
+pub fn train_parallel(
+    dir: &Path,
+    config: &RunConfig,
+    resume: bool,
+    device: Device,
+    parallel: Option<&DataParallel>,
+    observer: &mut dyn Observer,
+) -> Result<TrainSummary, TrainError> {
+    let writer = parallel.is_none_or(DataParallel::is_writer);
+    let created = writer && !resume && !dir.exists();
+    let result = train_in(dir, config, resume, device, parallel, observer);
+    if result.is_err() && created && !RunDir::new(dir).checkpoint().exists() {
         let _ = std::fs::remove_dir_all(dir);
     }
     result
 }
 
-fn train_in(
-    dir: &Path,
+/// A run ready for stage 2's steps: everything [`prepare`] made (or, on ranks other than 0,
+/// [`share`] received).
+struct Prepared {
+    /// The run's configuration, precision resolved.
+    config: RunConfig,
+    frames: RunFrames,
+    template: PalmTemplate,
+    centre_report: CentreReport,
+    model: Model,
+    sgd: Sgd,
+    /// The step the session starts at, and the training seconds before it.
+    start: usize,
+    elapsed_before: f64,
+    /// The held-out set (rank 0 only).
+    val: Option<HeldOut>,
+}
+
+/// Rank 0's (a lone process's) preparation: the configuration (read back on resume), the run
+/// folder, the palm template, stage 1, the pose network (from the checkpoint on resume) and the
+/// held-out set. `world`: the ranks that will train.
+fn prepare(
+    run: &RunDir,
     config: &RunConfig,
     resume: bool,
     device: Device,
+    world: usize,
     observer: &mut dyn Observer,
-) -> Result<TrainSummary, TrainError> {
-    let run = RunDir::new(dir);
-    if config.train.threads > 0 {
-        tch::set_num_threads(config.train.threads as i32);
-    }
+) -> Result<Prepared, TrainError> {
+    let dir = run.dir.as_path();
     let mut config = if resume {
         let text = std::fs::read_to_string(run.config())
             .map_err(|e| run_err(&run.config(), format!("cannot resume: {e}")))?;
@@ -199,6 +242,12 @@ fn train_in(
         }
         config.clone()
     };
+    if config.train.batch < world {
+        return Err(TrainError::Run(format!(
+            "a batch of {} cannot be shared by {world} ranks: every rank needs a sample",
+            config.train.batch
+        )));
+    }
     // `auto` becomes what this machine computes in, written into the run's config below: a
     // resume computes as the run began.
     let (precision, why) = config.train.precision.resolve(device);
@@ -221,21 +270,29 @@ fn train_in(
     };
 
     // Stage 1: the centre network, and the centre error the pose network will meet.
-    let (centre_net, mut centre_report, centre_seconds) =
-        centre_stage(&run, &config, &*frames.train, device)?;
+    let (centre_net, mut centre_report, centre_seconds) = centre_stage(run, &config, &*frames.train, device)?;
     observer.centred(&centre_report);
 
-    // Stage 2: the pose network.
+    // Stage 2's network, optimiser and starting point.
     let mut model = Model::new(&config, template.clone(), device)?;
     model.net.set_precision(precision, device);
     model.centre = centre_net;
-    let params: Vec<Tensor> = model.named_params().into_iter().map(|(_, t)| t).collect();
-    let names: Vec<String> = model.named_params().into_iter().map(|(n, _)| n).collect();
+    let (params, names) =
+        model.named_params().into_iter().map(|(n, t)| (t, n)).unzip::<_, _, Vec<_>, Vec<_>>();
     let mut sgd = Sgd::new(&params, config.train.momentum, config.train.weight_decay);
-    let mut start = 0usize;
-    let mut elapsed_before = centre_seconds;
+    let (mut start, mut elapsed_before) = (0, centre_seconds);
     if resume && run.checkpoint().exists() {
         let ck = Checkpoint::read(&run.checkpoint(), &names)?;
+        if ck.world_size != world {
+            return Err(run_err(
+                &run.checkpoint(),
+                format!(
+                    "was written by a run on {} rank(s); resume it with --nproc {} (on {world} the steps \
+                     would split differently and the run would not continue exactly)",
+                    ck.world_size, ck.world_size
+                ),
+            ));
+        }
         let tensors: HashMap<String, Tensor> = ck.params.into_iter().collect();
         model.copy_in(&tensors, "", &run.checkpoint())?;
         tch::no_grad(|| {
@@ -243,14 +300,122 @@ fn train_in(
                 b.copy_(m);
             }
         });
-        start = ck.step;
-        elapsed_before = ck.seconds;
+        (start, elapsed_before) = (ck.step, ck.seconds);
         truncate_log(&run.metrics(), start)?;
     }
-    let spec = batch_spec(&config, template);
+    let spec = batch_spec(&config, template.clone());
     let val = HeldOut::build(&*frames.held_out, config.train.val_samples, &model.localiser(), &spec)?;
     centre_report.held_out_error = val.centre_error();
-    write_centre_report(&run, &centre_report)?;
+    write_centre_report(run, &centre_report)?;
+    Ok(Prepared {
+        config,
+        frames,
+        template,
+        centre_report,
+        model,
+        sgd,
+        start,
+        elapsed_before,
+        val: Some(val),
+    })
+}
+
+/// Data parallelism's hand-over: rank 0 gives the others its configuration, template and centre
+/// report (or the error that stopped it, which stops them too), then its weights, momentum and
+/// starting point; the others open their own training frames and build the same network.
+fn share(
+    parallel: &DataParallel,
+    prepared: Option<Result<Prepared, TrainError>>,
+    device: Device,
+) -> Result<Prepared, TrainError> {
+    let text = match &prepared {
+        Some(Ok(p)) => Ok(serde_json::json!({
+            "config": p.config.to_toml(), "template": p.template, "centre": p.centre_report,
+        })
+        .to_string()),
+        Some(Err(e)) => Err(e.to_string()),
+        None => Ok(String::new()),
+    };
+    let shared = parallel.share_text(text);
+    let mut p = match prepared {
+        Some(Err(e)) => return Err(e),
+        Some(Ok(p)) => {
+            shared?;
+            p
+        }
+        None => {
+            let text = shared?;
+            let bad = |what: &str| TrainError::Run(format!("rank 0 sent a malformed {what}"));
+            let v: serde_json::Value = serde_json::from_str(&text).map_err(|_| bad("hand-over"))?;
+            let config = RunConfig::from_toml(
+                v["config"].as_str().ok_or_else(|| bad("configuration"))?,
+                "rank 0's configuration",
+            )
+            .map_err(|e| TrainError::Run(e.to_string()))?;
+            let template: PalmTemplate =
+                serde_json::from_value(v["template"].clone()).map_err(|_| bad("template"))?;
+            let centre_report: CentreReport =
+                serde_json::from_value(v["centre"].clone()).map_err(|_| bad("centre report"))?;
+            let frames = RunFrames::open(&config)?;
+            let mut model = Model::new(&config, template.clone(), device)?;
+            model.net.set_precision(config.train.precision, device);
+            let params: Vec<Tensor> = model.named_params().into_iter().map(|(_, t)| t).collect();
+            let sgd = Sgd::new(&params, config.train.momentum, config.train.weight_decay);
+            Prepared {
+                config,
+                frames,
+                template,
+                centre_report,
+                model,
+                sgd,
+                start: 0,
+                elapsed_before: 0.0,
+                val: None,
+            }
+        }
+    };
+    let mut state: Vec<Tensor> = p.model.named_params().into_iter().map(|(_, t)| t).collect();
+    state.extend(p.sgd.buffers.iter().map(Tensor::shallow_clone));
+    parallel.share_tensors(&state)?;
+    let mut numbers = [p.start as f64, p.elapsed_before];
+    parallel.share_numbers(&mut numbers)?;
+    (p.start, p.elapsed_before) = (numbers[0] as usize, numbers[1]);
+    Ok(p)
+}
+
+/// The seed of a rank's dropout at `step`: rank 0's is a lone process's.
+fn dropout_seed(seed: u64, step: usize, rank: usize) -> i64 {
+    step_seed(seed ^ (rank as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15), step)
+}
+
+fn train_in(
+    dir: &Path,
+    config: &RunConfig,
+    resume: bool,
+    device: Device,
+    parallel: Option<&DataParallel>,
+    observer: &mut dyn Observer,
+) -> Result<TrainSummary, TrainError> {
+    let run = RunDir::new(dir);
+    let (rank, world) = parallel.map_or((0, 1), |p| (p.rank(), p.world_size()));
+    let writer = rank == 0;
+    let threads = parallel.map_or(config.train.threads, |p| p.threads(config.train.threads));
+    if threads > 0 {
+        tch::set_num_threads(threads as i32);
+    }
+    let prepared = writer.then(|| prepare(&run, config, resume, device, world, observer));
+    let Prepared { mut config, frames, template, centre_report, model, mut sgd, start, elapsed_before, val } =
+        match parallel {
+            None => prepared.expect("a lone process is rank 0")?,
+            Some(p) => share(p, prepared, device)?,
+        };
+    let precision = config.train.precision;
+    let params: Vec<Tensor> = model.named_params().into_iter().map(|(_, t)| t).collect();
+
+    // Stage 2: the pose network, on this rank's share of every batch.
+    let shard = Shard { rank, world };
+    let share = shard.range(config.train.batch);
+    let spec = batch_spec(&config, template);
     let augment: Arc<dyn Augment> =
         Arc::new(Augmentation { config: config.augment, layout: config.model.joints });
     let jitter = if config.centre.jitter {
@@ -261,13 +426,24 @@ fn train_in(
     } else {
         CentreSource::GroundTruth
     };
-    let mut pipeline =
-        Pipeline::start(frames.train.clone(), jitter, augment, spec, start as u64, config.train.workers, 2);
+    let mut pipeline = Pipeline::start(
+        frames.train.clone(),
+        jitter,
+        augment,
+        spec,
+        start as u64,
+        config.train.workers,
+        2,
+        shard,
+    );
+    // The loss terms and rank 0's budget verdict travel with the gradients.
+    const EXTRA: usize = 7;
+    let mut sync = parallel.map(|p| p.gradients(&params, EXTRA));
     let save_checkpoint = |model: &Model, step: usize, seconds: f64, sgd: &Sgd| -> Result<(), TrainError> {
         let params = model.named_params();
         let momentum =
             params.iter().zip(&sgd.buffers).map(|((n, _), b)| (n.clone(), b.shallow_clone())).collect();
-        Checkpoint { step, seconds, params, momentum }.write(&run.checkpoint())
+        Checkpoint { step, seconds, params, momentum, world_size: world }.write(&run.checkpoint())
     };
     observer.started(start, config.train.steps);
     let t0 = Instant::now();
@@ -283,19 +459,34 @@ fn train_in(
     while step < config.train.steps && !stopped_by_budget {
         let c = &config.train;
         let lr = learning_rate(c, step);
-        tch::manual_seed(step_seed(c.seed, step));
+        tch::manual_seed(dropout_seed(c.seed, step, rank));
         let data = pipeline.next_batch()?;
         let batch = BatchTensors::new(&data, device, Kind::Float);
         let out = model.net.forward(&batch.input, true);
         let l = loss(&out, &batch, &config.model, &config.loss);
-        let values = l.values();
+        let mut values = l.values();
+        Sgd::zero_grad(&params);
+        l.objective.backward();
+        // Rank 0's clock decides the budget for every rank.
+        let mut out_of_budget = writer && out_of_time(c, elapsed_before + t0.elapsed().as_secs_f64());
+        if let Some(sync) = &mut sync {
+            let mut extra = [0.0; EXTRA];
+            for (e, v) in extra.iter_mut().zip(values.fields_mut()) {
+                *e = *v;
+            }
+            extra[EXTRA - 1] = if out_of_budget { 1.0 } else { 0.0 };
+            sync.all_reduce(&params, step + 1, &share, c.batch, &mut extra)?;
+            for (v, e) in values.fields_mut().into_iter().zip(extra) {
+                *v = e;
+            }
+            out_of_budget = extra[EXTRA - 1] > 0.0;
+        }
+        // Every rank sees the global batch's terms, so all of them stop here together.
         for (term, value) in values.named() {
             if !value.is_finite() {
                 return Err(TrainError::NotFinite { step, term, value });
             }
         }
-        Sgd::zero_grad(&params);
-        l.objective.backward();
         let scale = if c.clip_grad_norm > 0.0 {
             let norm = Sgd::grad_norm(&params);
             if norm > c.clip_grad_norm { c.clip_grad_norm / norm } else { 1.0 }
@@ -308,33 +499,46 @@ fn train_in(
         window.0.add_scaled(&values, 1.0);
         window.1 += 1;
         let seconds = elapsed_before + t0.elapsed().as_secs_f64();
-        // A run planned from its budget measures its speed, then fixes its steps and lr drops.
+        // A run planned from its budget measures its speed (rank 0's), then fixes its steps and
+        // lr drops.
         if config.train.plan_from_minutes && config.train.minutes > 0.0 {
             if step == start + PLAN_WARMUP {
                 plan_clock = Some(Instant::now());
             } else if step == start + PLAN_WARMUP + PLAN_STEPS {
                 let per_step = plan_clock.map_or(1.0, |t| t.elapsed().as_secs_f64()) / PLAN_STEPS as f64;
                 config.train.plan_steps(step, config.train.minutes * 60.0 - seconds, per_step);
-                write_atomic(&run.config(), config.to_toml().as_bytes())
-                    .map_err(|e| run_err(&run.config(), e))?;
+                if let Some(p) = parallel {
+                    let mut plan: Vec<f64> = std::iter::once(config.train.steps)
+                        .chain(config.train.lr_steps.iter().copied())
+                        .map(|s| s as f64)
+                        .collect();
+                    p.share_numbers(&mut plan)?;
+                    config.train.steps = plan[0] as usize;
+                    config.train.lr_steps = plan[1..].iter().map(|&s| s as usize).collect();
+                }
+                if writer {
+                    write_atomic(&run.config(), config.to_toml().as_bytes())
+                        .map_err(|e| run_err(&run.config(), e))?;
+                }
                 observer.started(step, config.train.steps);
             }
         }
         let c = &config.train;
         // The time budget ends the run after this step: it still gets its validation point
         // (the curve ends where training ended) and its checkpoint.
-        stopped_by_budget = step < c.steps && out_of_time(c, seconds);
+        stopped_by_budget = step < c.steps && out_of_budget;
+        let Some(val) = &val else { continue };
         if step.is_multiple_of(c.eval_every) || step == c.steps || stopped_by_budget {
             let train = window.0.divided(window.1.max(1) as f64);
             window = (LossValues::default(), 0);
-            let scores = model.score(&val);
+            let scores = model.score(val);
             observer.validated(step, scores.mean_mm);
             log_line(
                 &run.metrics(),
                 &serde_json::json!({
                     "step": step, "images": step * c.batch, "seconds": seconds, "lr": lr,
                     "train": train, "val": scores.loss, "val_mean_mm": scores.mean_mm,
-                    "centres": val.strategy.name(), "precision": precision.name(),
+                    "centres": val.strategy.name(), "precision": precision.name(), "world_size": world,
                 }),
             )?;
         }
@@ -342,10 +546,15 @@ fn train_in(
             save_checkpoint(&model, step, seconds, &sgd)?;
         }
     }
-    model.save_weights(&run.model())?;
     let session_seconds = t0.elapsed().as_secs_f64();
     let session_steps = step - start;
-    let val_mean_mm = model.score(&val).mean_mm;
+    let val_mean_mm = match &val {
+        Some(val) => {
+            model.save_weights(&run.model())?;
+            model.score(val).mean_mm
+        }
+        None => f64::NAN,
+    };
     Ok(TrainSummary {
         steps: step,
         session_steps,
@@ -355,5 +564,6 @@ fn train_in(
         stopped_by_budget,
         centre: centre_report,
         precision,
+        world_size: world,
     })
 }

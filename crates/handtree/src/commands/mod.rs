@@ -11,6 +11,7 @@ pub mod demo;
 pub mod device;
 pub mod eval;
 pub mod export;
+pub mod launch;
 pub mod predict;
 pub mod run_report;
 pub mod synth;

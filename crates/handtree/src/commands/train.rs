@@ -1,19 +1,22 @@
 //! `handtree train`: trains a preset (and variant), or a TOML configuration, into a run folder.
 
 use std::path::PathBuf;
+use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Args;
 use clap::builder::{PossibleValuesParser, TypedValueParser};
 use handtree_core::{Dataset, JointLayout};
 use handtree_model::config::{DataConfig, Preset, Variant};
+use handtree_model::data_parallel::{DataParallel, WorldEnv};
 use handtree_model::loss::LossValues;
 use handtree_model::run_dir::CentreReport;
-use handtree_model::train::{Observer, train};
+use handtree_model::train::{Observer, Silent, train_parallel};
 use handtree_model::{Precision, RunConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::commands::device::DeviceArg;
+use crate::commands::launch;
 
 /// Arguments of `handtree train`.
 #[derive(Args, Debug)]
@@ -72,6 +75,17 @@ pub struct TrainArgs {
     /// folder records what was used.
     #[arg(long, value_parser = precision_arg())]
     pub precision: Option<Precision>,
+    /// Data parallelism on this machine: start N ranks (processes) that share every batch
+    /// (`--batch` stays the global batch, so N ranks take the steps of one process) and the
+    /// cores; the gradients are all-reduced by libtorch's c10d (Gloo on the CPU; NCCL on CUDA,
+    /// one GPU per rank). Across machines, start the binary once per process with torchrun's
+    /// environment instead (docs/training.md).
+    #[arg(long)]
+    pub nproc: Option<usize>,
+    /// Data parallelism: seconds a rank waits in a collective before it gives up, so that a rank
+    /// that dies or hangs stops the others within it.
+    #[arg(long, default_value_t = 300.0)]
+    pub dist_timeout: f64,
     /// Device.
     #[command(flatten)]
     pub device: DeviceArg,
@@ -222,13 +236,49 @@ impl Observer for Progress {
     }
 }
 
-/// Runs `handtree train`.
+/// Runs `handtree train`: alone, as the launcher of `--nproc` ranks, or as one rank of a job
+/// (torchrun's environment set).
 pub fn run(args: TrainArgs) -> Result<()> {
     let config = args.config()?;
-    let device = args.device.device()?;
-    println!("training {} into {} on {device:?}", config.name, args.out.display());
+    if !(args.dist_timeout.is_finite() && args.dist_timeout > 0.0) {
+        anyhow::bail!("--dist-timeout must be a positive number of seconds");
+    }
+    if let Some(n) = args.nproc {
+        return launch::run_local(n);
+    }
+    let Some(env) = WorldEnv::from_env()? else {
+        let device = args.device.device()?;
+        println!("training {} into {} on {device:?}", config.name, args.out.display());
+        return train_and_report(&args, &config, device, None);
+    };
+    let rank = format!("rank {} of {}", env.rank, env.world_size);
+    let device = DataParallel::device(&env, args.device.device()?);
+    let timeout = Duration::from_secs_f64(args.dist_timeout);
+    let parallel = DataParallel::join(&env, device, timeout).with_context(|| rank.clone())?;
+    if parallel.is_writer() {
+        println!(
+            "training {} into {} on {device:?}, {} ranks (data parallel, libtorch c10d)",
+            config.name,
+            args.out.display(),
+            env.world_size
+        );
+    }
+    train_and_report(&args, &config, device, Some(&parallel)).with_context(|| rank)
+}
+
+/// Trains and prints the summary (rank 0, or a lone process; the other ranks stay quiet).
+fn train_and_report(
+    args: &TrainArgs,
+    config: &RunConfig,
+    device: handtree_model::Device,
+    parallel: Option<&DataParallel>,
+) -> Result<()> {
+    if !parallel.is_none_or(DataParallel::is_writer) {
+        train_parallel(&args.out, config, args.resume, device, parallel, &mut Silent)?;
+        return Ok(());
+    }
     let mut progress = Progress::new();
-    let summary = train(&args.out, &config, args.resume, device, &mut progress)?;
+    let summary = train_parallel(&args.out, config, args.resume, device, parallel, &mut progress)?;
     progress.bar.finish_and_clear();
     println!(
         "{} steps ({} this session, {:.0} s, {:.1} images/s); held-out mean error {:.2} mm{}",
