@@ -14,6 +14,7 @@
 
 #include <c10/util/Exception.h>
 #include <torch/csrc/distributed/c10d/Backend.hpp>
+#include <torch/csrc/distributed/c10d/PrefixStore.hpp>
 #include <torch/csrc/distributed/c10d/TCPStore.hpp>
 #ifndef HANDTREE_NO_GLOO
 #include <torch/csrc/distributed/c10d/ProcessGroupGloo.hpp>
@@ -24,7 +25,9 @@
 namespace {
 
 struct Group {
-  c10::intrusive_ptr<c10d::TCPStore> store;
+  // handtree's keys and the process group's, under "handtree/" (the store may be shared: under
+  // torchrun it is the agent's).
+  c10::intrusive_ptr<c10d::Store> store;
   c10::intrusive_ptr<c10d::Backend> backend;
 };
 
@@ -60,21 +63,23 @@ using NcclFactory = c10d::Backend* (*)(const c10::intrusive_ptr<c10d::Store>*, i
 
 extern "C" {
 
-// Rendezvous at host:port (rank 0 serves the store) and creates the process group: Gloo when
+// Rendezvous at host:port (rank 0 serves the store, unless `server` is 0: torchrun's agent
+// serves it, TORCHELASTIC_USE_AGENT_STORE) and creates the process group: Gloo when
 // `nccl_library` is null, else NCCL from that library. `iface` (may be null or empty) names the
 // network interface Gloo binds; otherwise it binds the address `host` resolves to when rank 0
 // is on loopback, and this machine's hostname when not. Returns null and fills `err` on failure.
-void* handtree_c10d_init(const char* host, int port, int rank, int world, int64_t timeout_ms,
+void* handtree_c10d_init(const char* host, int port, int rank, int world, int server, int64_t timeout_ms,
                          const char* iface, const char* nccl_library, char* err, size_t err_len) {
   Group* group = nullptr;
   int failed = guarded(err, err_len, [&] {
     c10d::TCPStoreOptions o;
     o.port = static_cast<std::uint16_t>(port);
-    o.isServer = rank == 0;
+    o.isServer = rank == 0 && server != 0;
     o.numWorkers = static_cast<std::size_t>(world);
     o.waitWorkers = true;
     o.timeout = std::chrono::milliseconds(timeout_ms);
-    auto store = c10::make_intrusive<c10d::TCPStore>(std::string(host), o);
+    c10::intrusive_ptr<c10d::Store> store =
+        c10::make_intrusive<c10d::PrefixStore>("handtree", c10::make_intrusive<c10d::TCPStore>(std::string(host), o));
     c10::intrusive_ptr<c10d::Backend> backend;
     if (nccl_library != nullptr && nccl_library[0] != '\0') {
       void* lib = dlopen(nccl_library, RTLD_NOW | RTLD_GLOBAL);
@@ -82,8 +87,7 @@ void* handtree_c10d_init(const char* host, int port, int rank, int world, int64_
       auto factory = reinterpret_cast<NcclFactory>(dlsym(lib, "handtree_nccl_backend"));
       if (factory == nullptr) throw std::runtime_error(std::string(nccl_library) + " lacks handtree_nccl_backend");
       char nccl_err[1024] = {0};
-      c10::intrusive_ptr<c10d::Store> as_store = store;
-      c10d::Backend* raw = factory(&as_store, rank, world, timeout_ms, nccl_err, sizeof nccl_err);
+      c10d::Backend* raw = factory(&store, rank, world, timeout_ms, nccl_err, sizeof nccl_err);
       if (raw == nullptr) throw std::runtime_error(nccl_err);
       backend = c10::intrusive_ptr<c10d::Backend>::reclaim(raw);
     } else {

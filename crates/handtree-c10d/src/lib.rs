@@ -20,6 +20,7 @@ unsafe extern "C" {
         port: c_int,
         rank: c_int,
         world: c_int,
+        server: c_int,
         timeout_ms: i64,
         iface: *const c_char,
         nccl_library: *const c_char,
@@ -108,6 +109,9 @@ pub struct WorldEnv {
     pub local_world_size: usize,
     /// The network interface Gloo binds (`GLOO_SOCKET_IFNAME`, as PyTorch reads it), if set.
     pub interface: Option<String>,
+    /// Whether the store at MASTER_ADDR:MASTER_PORT is already served by torchrun's agent
+    /// (`TORCHELASTIC_USE_AGENT_STORE=True`), so rank 0 joins it instead of serving it.
+    pub agent_store: bool,
 }
 
 impl WorldEnv {
@@ -155,6 +159,7 @@ impl WorldEnv {
             local_rank,
             local_world_size,
             interface: var("GLOO_SOCKET_IFNAME").filter(|s| !s.is_empty()),
+            agent_store: var("TORCHELASTIC_USE_AGENT_STORE").is_some_and(|v| v == "True"),
         }))
     }
 
@@ -259,6 +264,7 @@ impl ProcessGroup {
                 c_int::from(env.master_port),
                 env.rank as c_int,
                 env.world_size as c_int,
+                c_int::from(!env.agent_store),
                 timeout_ms,
                 iface.as_ptr(),
                 nccl.as_ptr(),
@@ -269,7 +275,10 @@ impl ProcessGroup {
         if raw.is_null() {
             let message = message(&err);
             let (host, port) = (env.master_addr.clone(), env.master_port);
-            if env.rank == 0 && (message.contains("EADDRINUSE") || message.contains("already in use")) {
+            if env.rank == 0
+                && !env.agent_store
+                && (message.contains("EADDRINUSE") || message.contains("already in use"))
+            {
                 return Err(DistError::PortInUse { host, port });
             }
             return Err(DistError::Init { host, port, rank: env.rank, world: env.world_size, message });
@@ -327,7 +336,7 @@ impl ProcessGroup {
     ///
     /// [`diagnose`]: ProcessGroup::diagnose
     pub fn mark_step(&self, step: usize) -> Result<(), DistError> {
-        let key = format!("handtree/step/{}", self.rank);
+        let key = format!("step/{}", self.rank);
         let delta = step as i64 - self.marked.get();
         self.marked.set(self.store_add(&key, delta)?);
         Ok(())
@@ -338,7 +347,7 @@ impl ProcessGroup {
     /// reached `step`; if the store itself is gone, rank 0 (its host) has stopped.
     pub fn diagnose(&self, step: usize, grace: Duration) -> String {
         let _ = self.set_timeout(grace.max(Duration::from_millis(1)));
-        let me = format!("handtree/alive/{}", self.rank);
+        let me = format!("alive/{}", self.rank);
         if self.store_add(&me, 1).is_err() {
             return if self.rank == 0 {
                 "this rank's own store is unreachable".into()
@@ -349,8 +358,8 @@ impl ProcessGroup {
         std::thread::sleep(grace);
         let mut stopped = Vec::new();
         for r in (0..self.world).filter(|&r| r != self.rank) {
-            let alive = self.store_add(&format!("handtree/alive/{r}"), 0).unwrap_or(0) > 0;
-            let reached = self.store_add(&format!("handtree/step/{r}"), 0).unwrap_or(0);
+            let alive = self.store_add(&format!("alive/{r}"), 0).unwrap_or(0) > 0;
+            let reached = self.store_add(&format!("step/{r}"), 0).unwrap_or(0);
             if !alive {
                 stopped.push(format!("rank {r} (last at step {reached})"));
             }

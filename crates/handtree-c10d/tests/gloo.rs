@@ -29,6 +29,7 @@ fn env(port: u16, rank: usize, world: usize) -> WorldEnv {
         local_rank: rank,
         local_world_size: world,
         interface: None,
+        agent_store: false,
     }
 }
 

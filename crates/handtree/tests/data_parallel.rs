@@ -89,6 +89,23 @@ fn two_ranks_take_the_steps_of_one_process() {
     let o = handtree(&["train", "--out", two.to_str().unwrap(), "--resume"]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("--nproc 2"), "{}", stderr(&o));
+
+    // The same job started by PyTorch's torchrun (the wheel's, where setup-torch.sh put it):
+    // its agent serves the store and the ranks join it.
+    let torchrun = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/torchrun");
+    if !torchrun.is_file() {
+        eprintln!("torchrun part skipped: {} is missing", torchrun.display());
+        return;
+    }
+    let three = dir.path().join("three");
+    let o = Command::new(&torchrun)
+        .args(["--nproc-per-node", "2", "--no-python", env!("CARGO_BIN_EXE_handtree")])
+        .args(train_args(three.to_str().unwrap(), "20"))
+        .output()
+        .unwrap();
+    ok(&o);
+    let d = relative_difference(&one.join("model.safetensors"), &three.join("model.safetensors"));
+    assert!(d < 1e-4, "2 ranks under torchrun differ from one process by {d:e} (relative)");
 }
 
 #[test]
