@@ -28,11 +28,12 @@ fi
 # Headers for data-parallel training (crates/handtree-c10d); the symbols are libtorch's own.
 # Gloo's (ProcessGroupGloo.hpp includes them, the wheel lacks them): Debian's libgloo-dev,
 # downloaded and unpacked into .venv/gloo, nothing installed system-wide.
+mkdir -p .venv/gloo
 if [ ! -f .venv/gloo/include/gloo/context.h ] && [ ! -f /usr/include/gloo/context.h ]; then
   tmp=$(mktemp -d)
   if (cd "$tmp" && apt-get download libgloo-dev >/dev/null 2>&1) \
       && dpkg-deb -x "$tmp"/libgloo-dev_*.deb "$tmp/x"; then
-    mkdir -p .venv/gloo && rm -rf .venv/gloo/include && mv "$tmp/x/usr/include" .venv/gloo/include
+    rm -rf .venv/gloo/include && mv "$tmp/x/usr/include" .venv/gloo/include
   else
     echo "warning: gloo headers (Debian's libgloo-dev) not found: training runs in one process only"
   fi

@@ -56,6 +56,14 @@ fn main() {
     );
 }
 
+/// Reruns this script when the folder `dir` changes, where it exists (a missing path named to
+/// cargo would rerun the script on every build).
+fn watch(dir: &Path) {
+    if dir.exists() {
+        println!("cargo:rerun-if-changed={}", dir.display());
+    }
+}
+
 /// A C++ build with torch-sys's flags and libtorch's include folders.
 fn base(include: &Path, abi: &str) -> cc::Build {
     let mut b = cc::Build::new();
@@ -78,13 +86,15 @@ fn torch_abi() -> String {
 }
 
 fn gloo_include(manifest: &Path) -> Option<PathBuf> {
+    // setup-torch.sh always makes .venv/gloo (empty where the download failed).
+    watch(&manifest.join("../../.venv/gloo"));
+    watch(Path::new("/usr/include/gloo"));
     let candidates = std::env::var_os("HANDTREE_GLOO_INCLUDE")
         .map(PathBuf::from)
         .into_iter()
         .chain([manifest.join("../../.venv/gloo/include"), PathBuf::from("/usr/include")]);
     for dir in candidates {
         let header = dir.join("gloo/context.h");
-        println!("cargo:rerun-if-changed={}", header.display());
         if header.is_file() {
             return Some(dir.canonicalize().unwrap_or(dir));
         }
@@ -104,12 +114,11 @@ fn nccl_library(lib: &Path, include: &Path, abi: &str, out: &Path) -> Option<Pat
         cuda.join("cccl/cuda/std/cstdint"),
         nccl.join("nccl.h"),
     ];
-    for header in &needed {
-        println!("cargo:rerun-if-changed={}", header.display());
-    }
     if !lib.join("libtorch_cuda.so").is_file() {
         return None;
     }
+    watch(&cuda);
+    watch(&nccl);
     if let Some(missing) = needed.iter().find(|h| !h.exists()) {
         println!(
             "cargo:warning=no NCCL data parallelism: {} is missing (scripts/setup-torch.sh installs the CUDA header wheels)",
