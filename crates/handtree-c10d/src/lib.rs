@@ -500,19 +500,25 @@ impl Coalesced {
     }
 }
 
-/// Gives every rank rank 0's `bytes` (a configuration, a report): their length first, then them.
-pub fn broadcast_bytes(group: &ProcessGroup, bytes: &mut Vec<u8>) -> Result<(), DistError> {
-    let len = Tensor::from_slice(&[bytes.len() as i64]);
+/// Gives every rank rank 0's `bytes` (a configuration, a report): their length first, then
+/// them, through tensors on `device` (the group's kind: the CPU for Gloo, the rank's GPU for
+/// NCCL).
+pub fn broadcast_bytes(group: &ProcessGroup, bytes: &mut Vec<u8>, device: Device) -> Result<(), DistError> {
+    let to_vec = |t: &Tensor| {
+        Vec::<i64>::try_from(&t.to_kind(Kind::Int64).to_device(Device::Cpu))
+            .map_err(|e| DistError::Collective { op: "broadcast", message: e.to_string() })
+    };
+    let len = Tensor::from_slice(&[bytes.len() as i64]).to_device(device);
     group.broadcast(&len, 0)?;
-    let n = len.int64_value(&[0]) as usize;
+    let n = to_vec(&len)?[0].max(0) as usize;
     let buffer = if group.rank() == 0 {
-        Tensor::from_slice(bytes.as_slice())
+        Tensor::from_slice(bytes.as_slice()).to_device(device)
     } else {
-        Tensor::zeros([n as i64], (Kind::Uint8, Device::Cpu))
+        Tensor::zeros([n as i64], (Kind::Uint8, device))
     };
     group.broadcast(&buffer, 0)?;
     if group.rank() != 0 {
-        *bytes = Vec::<u8>::try_from(&buffer)
+        *bytes = Vec::<u8>::try_from(&buffer.to_device(Device::Cpu))
             .map_err(|e| DistError::Collective { op: "broadcast", message: e.to_string() })?;
     }
     Ok(())

@@ -60,7 +60,7 @@ fn collectives_sum_broadcast_and_wait() {
         g.broadcast(&b, 2).unwrap();
         g.barrier().unwrap();
         let mut bytes = if g.rank() == 0 { b"config = 1\n".to_vec() } else { Vec::new() };
-        broadcast_bytes(&g, &mut bytes).unwrap();
+        broadcast_bytes(&g, &mut bytes, tch::Device::Cpu).unwrap();
         (Vec::<f32>::try_from(&t).unwrap(), Vec::<f32>::try_from(&b).unwrap(), bytes)
     });
     for (sum, b, bytes) in results {

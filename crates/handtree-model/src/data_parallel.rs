@@ -28,6 +28,8 @@ const DIAGNOSIS_GRACE: Duration = Duration::from_secs(2);
 pub struct DataParallel {
     group: ProcessGroup,
     env: WorldEnv,
+    /// Where the collectives' tensors live: the CPU for Gloo, this rank's GPU for NCCL.
+    device: Device,
 }
 
 impl DataParallel {
@@ -37,7 +39,7 @@ impl DataParallel {
     pub fn join(env: &WorldEnv, device: Device, timeout: Duration) -> Result<Self, TrainError> {
         let group =
             ProcessGroup::init(env, Backend::for_device(device), timeout).map_err(TrainError::Parallel)?;
-        Ok(Self { group, env: env.clone() })
+        Ok(Self { group, env: env.clone(), device })
     }
 
     /// The device this rank trains on: on CUDA, the GPU of its local rank.
@@ -85,7 +87,7 @@ impl DataParallel {
             Err(e) => format!("err\n{e}").into_bytes(),
         };
         let _ = self.group.set_timeout(SETUP_TIMEOUT);
-        let shared = broadcast_bytes(&self.group, &mut bytes);
+        let shared = broadcast_bytes(&self.group, &mut bytes, self.device);
         let _ = self.group.set_timeout(self.group.timeout());
         shared.map_err(|e| self.failed(0, e))?;
         let text = String::from_utf8_lossy(&bytes).into_owned();
@@ -104,11 +106,17 @@ impl DataParallel {
 
     /// Gives every rank rank 0's `numbers`.
     pub(crate) fn share_numbers(&self, numbers: &mut [f64]) -> Result<(), TrainError> {
-        let t = Tensor::from_slice(numbers);
+        let t = Tensor::from_slice(numbers).to_device(self.device);
         self.group.broadcast(&t, 0).map_err(|e| self.failed(0, e))?;
-        let shared = Vec::<f64>::try_from(&t.to_kind(Kind::Double))?;
+        let shared = Vec::<f64>::try_from(&t.to_kind(Kind::Double).to_device(Device::Cpu))?;
         numbers.copy_from_slice(&shared);
         Ok(())
+    }
+
+    /// The end of a job: every rank waits here until rank 0 has written the run, so that a
+    /// rank exits successfully only if the whole job did.
+    pub(crate) fn finish(&self, step: usize) -> Result<(), TrainError> {
+        self.group.barrier().map_err(|e| self.failed(step, e))
     }
 
     /// The gradient synchronisation of the training loop for `params`, with `extra` numbers

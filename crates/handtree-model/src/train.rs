@@ -555,6 +555,9 @@ fn train_in(
         }
         None => f64::NAN,
     };
+    if let Some(p) = parallel {
+        p.finish(step)?;
+    }
     Ok(TrainSummary {
         steps: step,
         session_steps,
