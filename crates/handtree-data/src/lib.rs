@@ -7,6 +7,7 @@
 pub mod augment;
 pub mod centres;
 pub mod dataset_root;
+pub mod depth_source;
 pub mod error;
 pub mod frames;
 pub mod icvl;
@@ -20,6 +21,7 @@ pub mod synth;
 
 pub use centres::{CentreFormat, read_centres};
 pub use dataset_root::{Split, Splits, TestFrame, open_splits, test_frames};
+pub use depth_source::{DepthFrame, DepthSource, Next, ReplaySource, Sensor};
 pub use error::DataError;
 pub use frames::{Frame, FrameSource, IcvlSet, MsraSet, read_depth};
 pub use labelled_frames::{

@@ -43,6 +43,38 @@ fn surface_lies_in_front_of_every_joint() {
     }
 }
 
+/// A sequence is one hand moving smoothly: consecutive frames move its joints by millimetres
+/// (independent frames by a hand's size), its bones keep their lengths (one shape), it passes
+/// through different poses, and any frame can be rendered alone (deterministic in the index).
+#[test]
+fn a_sequence_moves_one_hand_smoothly() {
+    let motion = handtree_data::synth::Motion::Sequence { keyframe_every: 45 };
+    let config = SynthConfig { motion, ..exact(ViewRange::default()) };
+    let mut s = Synthesizer::new(config.clone());
+    let frames: Vec<_> = (0..200u64).map(|i| s.generate(3, i)).collect();
+    let step = |a: &[[f64; 3]; JOINT_COUNT], b: &[[f64; 3]; JOINT_COUNT]| {
+        a.iter()
+            .zip(b)
+            .map(|(p, q)| (0..3).map(|d| (p[d] - q[d]).powi(2)).sum::<f64>().sqrt())
+            .fold(0.0, f64::max)
+    };
+    let largest = frames.windows(2).map(|w| step(&w[0].joints, &w[1].joints)).fold(0.0, f64::max);
+    assert!(largest < 30.0, "a joint jumped {largest:.1} mm between frames");
+    let mut independent = Synthesizer::new(exact(ViewRange::default()));
+    let (a, b) = (independent.generate(3, 0), independent.generate(3, 1));
+    assert!(step(&a.joints, &b.joints) > 60.0, "independent frames are different hands");
+    let travelled = step(&frames[0].joints, &frames[90].joints);
+    assert!(travelled > 40.0, "the hand hardly moved: {travelled:.1} mm in 90 frames");
+    let bone = |f: &handtree_data::synth::SynthSample| {
+        let (p, q) = (f.joints[0], f.joints[1]);
+        (0..3).map(|d| (p[d] - q[d]).powi(2)).sum::<f64>().sqrt()
+    };
+    assert!(frames.iter().all(|f| (bone(f) - bone(&frames[0])).abs() < 1e-6), "the shape changed");
+    assert!(frames.iter().all(|f| f.pose.within_limits()));
+    let mut alone = Synthesizer::new(config);
+    assert_eq!(alone.generate(3, 137), frames[137]);
+}
+
 #[test]
 fn same_seed_same_images_bit_for_bit() {
     let config = SynthConfig::default();

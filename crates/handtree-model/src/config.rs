@@ -99,6 +99,7 @@ impl TrainConfig {
 /// Where training samples come from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "source", rename_all = "snake_case", deny_unknown_fields)]
+#[allow(clippy::large_enum_variant)] // one per run, read once: its size does not matter
 pub enum DataConfig {
     /// The synthetic stream: an endless sequence of fresh hands; validation and test use the
     /// fixed test stream.

@@ -65,15 +65,61 @@ impl Predictor {
         let unlabelled: &[[f64; 3]] = &[];
         let pairs: Vec<(&DepthImage, &[[f64; 3]])> = depths.iter().map(|d| (*d, unlabelled)).collect();
         let centres = localiser.centres(first, &pairs, camera)?;
-        let spec = self.crop_spec();
         let mut crops = Vec::with_capacity(depths.len());
         for (k, (depth, c)) in depths.iter().zip(&centres).enumerate() {
-            let mut s = Sample::blank(spec);
-            s.fill_at(depth, camera, unlabelled, *c, spec).map_err(|e| (k, e))?;
-            crops.push(s.crop);
+            crops.push(self.crop_at(depth, camera, *c).map_err(|e| (k, e))?);
         }
         let refs: Vec<&Crop> = crops.iter().collect();
         let joints = self.model.predict_crops(&refs);
         Ok(crops.into_iter().zip(joints).map(|(crop, joints)| Prediction { crop, joints }).collect())
+    }
+
+    /// The cube crop of `depth` at `centre` (camera mm), made where every sample is made.
+    fn crop_at(
+        &self,
+        depth: &DepthImage,
+        camera: &CameraIntrinsics,
+        centre: [f64; 3],
+    ) -> Result<Crop, SampleError> {
+        let spec = self.crop_spec();
+        let mut s = Sample::blank(spec);
+        s.fill_at(depth, camera, &[], centre, spec)?;
+        Ok(s.crop)
+    }
+
+    /// A live frame's centre: the coarse depth-only centre (camera mm, from the nearest blob or
+    /// a tracker) refined by the run's centre network, as on `predict`'s depth path; unchanged
+    /// where the run has none.
+    pub fn refine_centre(&self, depth: &DepthImage, camera: &CameraIntrinsics, coarse: [f64; 3]) -> [f64; 3] {
+        match &self.model.centre {
+            Some(net) => net.refine(&[(depth, coarse)], camera)[0],
+            None => coarse,
+        }
+    }
+
+    /// Runs both networks once on an empty `width` x `height` frame, so that the first real
+    /// frame does not pay for the engines' first-run set-up (a live source would drop frames
+    /// meanwhile).
+    pub fn warm_up(&self, camera: &CameraIntrinsics, width: usize, height: usize) {
+        let depth = DepthImage::zeros(width, height);
+        let centre = self.refine_centre(&depth, camera, [0.0, 0.0, 600.0]);
+        let centre = if centre.iter().all(|c| c.is_finite()) && centre[2] > 100.0 {
+            centre
+        } else {
+            [0.0, 0.0, 600.0]
+        };
+        let _ = self.predict_at(&depth, camera, centre);
+    }
+
+    /// Predicts one frame at a given centre (camera mm): the live path, one frame at a time.
+    pub fn predict_at(
+        &self,
+        depth: &DepthImage,
+        camera: &CameraIntrinsics,
+        centre: [f64; 3],
+    ) -> Result<Prediction, SampleError> {
+        let crop = self.crop_at(depth, camera, centre)?;
+        let joints = self.model.predict_crops(&[&crop]).remove(0);
+        Ok(Prediction { crop, joints })
     }
 }

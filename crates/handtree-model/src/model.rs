@@ -85,6 +85,13 @@ impl Engine {
     pub const ALL: [Engine; 4] =
         [Engine::Auto, Engine::OnnxRuntime, Engine::OnnxRuntimeInt8, Engine::Libtorch];
 
+    /// The fastest engine installed for one frame at a time on the CPU: int8 in ONNX Runtime
+    /// (as accurate as fp32 within 0.01 mm on the runs measured, docs/training.md) where it is
+    /// installed, else libtorch.
+    pub fn fastest() -> Self {
+        if crate::onnx_engine::available().is_ok() { Engine::OnnxRuntimeInt8 } else { Engine::Libtorch }
+    }
+
     /// The name on the command line.
     pub fn name(self) -> &'static str {
         match self {

@@ -44,6 +44,8 @@ enum Command {
     Bench(commands::bench::BenchArgs),
     /// The paper's ablation study on synthetic data: every method, the same budget, one table.
     Ablation(commands::ablation::AblationArgs),
+    /// Live: a depth source through the network to a page in the browser, at camera rate.
+    Live(commands::live::LiveArgs),
 }
 
 fn main() -> ExitCode {
@@ -68,6 +70,7 @@ fn main() -> ExitCode {
         Command::Augment(args) => commands::augment::run(args),
         Command::Bench(args) => commands::bench::run(args),
         Command::Ablation(args) => commands::ablation::run(args),
+        Command::Live(args) => commands::live::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -15,7 +15,7 @@ pub mod writer;
 use std::path::PathBuf;
 
 use handtree_core::{CameraIntrinsics, Dataset, DepthImage, JOINT_COUNT, JointLayout, Rng};
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::error::DataError;
@@ -46,6 +46,28 @@ pub struct SynthConfig {
     pub image_fraction: f64,
     /// Sensor effects; [`SensorEffects::NONE`] gives the exact z-buffer.
     pub sensor: SensorEffects,
+    /// How consecutive samples relate: independent draws, or one hand moving smoothly.
+    /// (Left out of files when independent, so that older configurations read and compare
+    /// unchanged.)
+    #[serde(skip_serializing_if = "Motion::is_independent")]
+    pub motion: Motion,
+}
+
+/// How consecutive samples of a stream relate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Motion {
+    /// Every sample drawn on its own (the training and test streams).
+    #[default]
+    Independent,
+    /// One hand (one shape) moving smoothly, as a depth camera would see it: a new pose, view
+    /// and position (a key) every `keyframe_every` samples, and in between the joint angles
+    /// and the palm's position follow a Catmull-Rom spline through the keys and the view turns
+    /// by slerp (eased). A replay source that looks live, with ground truth.
+    Sequence {
+        /// Samples from one key to the next (45 = 1.5 s at 30 frames/s).
+        keyframe_every: usize,
+    },
 }
 
 impl Default for SynthConfig {
@@ -62,8 +84,39 @@ impl Default for SynthConfig {
             distance_mm: [550.0, 900.0],
             image_fraction: 0.6,
             sensor: SensorEffects::default(),
+            motion: Motion::Independent,
         }
     }
+}
+
+impl Motion {
+    /// Whether samples are drawn on their own.
+    pub fn is_independent(&self) -> bool {
+        *self == Motion::Independent
+    }
+}
+
+/// Where and how a hand is: its shape, pose, view (camera from hand frame) and the camera mm
+/// point its palm centre is placed at.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Placement {
+    shape: HandShape,
+    pose: HandPose,
+    rotation: Matrix3<f64>,
+    target: Vector3<f64>,
+}
+
+/// Seed salts of a sequence's streams: its shape, and its sensor noise per sample.
+const SEQUENCE_SHAPE: u64 = 0x5E9_0000_0000_5A9E;
+const SEQUENCE_SENSOR: u64 = 0x5E9_0000_0000_5E45;
+
+/// The Catmull-Rom spline through p0..p3 at t in [0, 1] between p1 and p2.
+fn catmull_rom(p: [f64; 4], t: f64) -> f64 {
+    let (t2, t3) = (t * t, t * t * t);
+    0.5 * (2.0 * p[1]
+        + (p[2] - p[0]) * t
+        + (2.0 * p[0] - 5.0 * p[1] + 4.0 * p[2] - p[3]) * t2
+        + (3.0 * p[1] - p[0] - 3.0 * p[2] + p[3]) * t3)
 }
 
 /// One synthetic hand's ground truth (its depth image stays in the [`Synthesizer`]).
@@ -114,22 +167,60 @@ impl Synthesizer {
         self.renderer.image()
     }
 
-    /// Draws and renders sample `index` of stream `seed`; its depth is then in [`Self::depth`].
+    /// Draws and renders sample `index` of stream `seed` (under the configured [`Motion`]);
+    /// its depth is then in [`Self::depth`].
     pub fn generate(&mut self, seed: u64, index: u64) -> SynthSample {
-        let mut rng = Rng::stream(seed, index);
+        match self.config.motion {
+            Motion::Independent => {
+                let mut rng = Rng::stream(seed, index);
+                let placement = self.draw(&mut rng, None);
+                self.render_placement(&placement, &mut rng)
+            }
+            Motion::Sequence { keyframe_every } => {
+                let k = keyframe_every.max(1) as u64;
+                let (key, t) = (index / k, (index % k) as f64 / k as f64);
+                let shape = pose_sampler::sample_shape(
+                    &mut Rng::stream(seed ^ SEQUENCE_SHAPE, 0),
+                    &self.config.shape,
+                );
+                let keys = [key.saturating_sub(1), key, key + 1, key + 2]
+                    .map(|j| self.draw(&mut Rng::stream(seed, j), Some(shape)));
+                let mut pose = keys[1].pose;
+                for (d, a) in pose.angles.iter_mut().enumerate() {
+                    *a = catmull_rom(keys.map(|p| p.pose.angles[d]), t);
+                }
+                let mut target = keys[1].target;
+                for d in 0..3 {
+                    target[d] = catmull_rom(keys.map(|p| p.target[d]), t);
+                }
+                let quaternion = |m: &Matrix3<f64>| {
+                    UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(*m))
+                };
+                let eased = t * t * (3.0 - 2.0 * t);
+                let rotation = quaternion(&keys[1].rotation)
+                    .slerp(&quaternion(&keys[2].rotation), eased)
+                    .to_rotation_matrix()
+                    .into_inner();
+                let placement = Placement { shape, pose: pose.clamped(), rotation, target };
+                self.render_placement(&placement, &mut Rng::stream(seed ^ SEQUENCE_SENSOR, index))
+            }
+        }
+    }
+
+    /// Draws a hand's shape (unless given), pose, view and placement from `rng`.
+    fn draw(&self, rng: &mut Rng, shape: Option<HandShape>) -> Placement {
         let c = &self.config;
-        let shape = pose_sampler::sample_shape(&mut rng, &c.shape);
-        let pose = pose_sampler::sample_pose(&mut rng, &c.pose);
+        let shape = shape.unwrap_or_else(|| pose_sampler::sample_shape(rng, &c.shape));
+        let pose = pose_sampler::sample_pose(rng, &c.pose);
         // The body is behind the hand: views whose forearm points at the camera are redrawn.
         let forearm = hand_model::forearm_direction(&shape);
-        let mut rot = pose_sampler::sample_rotation(&mut rng, &c.view);
+        let mut rotation = pose_sampler::sample_rotation(rng, &c.view);
         for _ in 0..64 {
-            if (rot * forearm).z >= MAX_FOREARM_TOWARDS_CAMERA {
+            if (rotation * forearm).z >= MAX_FOREARM_TOWARDS_CAMERA {
                 break;
             }
-            rot = pose_sampler::sample_rotation(&mut rng, &c.view);
+            rotation = pose_sampler::sample_rotation(rng, &c.view);
         }
-        let joints_h = hand_model::joints(&shape, &pose);
         // Place the palm centre at a random depth and image position.
         let cam = *self.renderer.camera();
         let z = rng.uniform(c.distance_mm[0], c.distance_mm[1]);
@@ -137,16 +228,22 @@ impl Synthesizer {
         let u = c.width as f64 * rng.uniform(0.5 - half, 0.5 + half);
         let v = c.height as f64 * rng.uniform(0.5 - half, 0.5 + half);
         let target = Vector3::new((u - cam.cx) * z / cam.fx, (v - cam.cy) * z / cam.fy, z);
-        let palm_centre = Vector3::new(0.0, 44.0, 0.0) * shape.palm;
-        let t = target - rot * palm_centre;
-        hand_model::flesh(&shape, &joints_h, &mut self.flesh);
+        Placement { shape, pose, rotation, target }
+    }
+
+    /// Renders `p` (sensor effects drawn from `rng`) and returns its ground truth.
+    fn render_placement(&mut self, p: &Placement, rng: &mut Rng) -> SynthSample {
+        let joints_h = hand_model::joints(&p.shape, &p.pose);
+        let palm_centre = Vector3::new(0.0, 44.0, 0.0) * p.shape.palm;
+        let t = p.target - p.rotation * palm_centre;
+        hand_model::flesh(&p.shape, &joints_h, &mut self.flesh);
         self.placed.clear();
-        self.placed.extend(self.flesh.iter().map(|p| p.transformed(&rot, &t)));
+        self.placed.extend(self.flesh.iter().map(|f| f.transformed(&p.rotation, &t)));
         self.renderer.render(&self.placed);
-        let sample = self.ground_truth(&shape, &pose, &rot, &t, &joints_h);
+        let sample = self.ground_truth(&p.shape, &p.pose, &p.rotation, &t, &joints_h);
         if self.config.sensor != SensorEffects::NONE {
             let fx = self.config.sensor;
-            self.renderer.apply_sensor(&fx, &mut rng);
+            self.renderer.apply_sensor(&fx, rng);
         }
         sample
     }

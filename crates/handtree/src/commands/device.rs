@@ -21,7 +21,7 @@ pub struct DeviceArg {
 }
 
 /// `--engine`: the names of [`Engine::ALL`].
-fn engine_arg() -> impl TypedValueParser<Value = Engine> {
+pub fn engine_arg() -> impl TypedValueParser<Value = Engine> {
     PossibleValuesParser::new(Engine::ALL.map(Engine::name)).map(|s| s.parse().expect("a listed name"))
 }
 

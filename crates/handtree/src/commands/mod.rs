@@ -12,6 +12,7 @@ pub mod device;
 pub mod eval;
 pub mod export;
 pub mod launch;
+pub mod live;
 pub mod predict;
 pub mod run_report;
 pub mod synth;

@@ -12,7 +12,7 @@ use handtree_core::{Crop, CropSpec, CropTransform, Dataset, palm_centre, write_a
 use handtree_data::synth::layouts;
 use handtree_data::synth::pose_sampler::ViewRange;
 use handtree_data::synth::writer::write_split;
-use handtree_data::synth::{SynthConfig, Synthesizer, TEST_STREAM_SALT};
+use handtree_data::synth::{Motion, SynthConfig, Synthesizer, TEST_STREAM_SALT};
 use handtree_eval::PoseTable;
 use handtree_eval::overlay::{contact_sheet, crop_with_skeleton, png_bytes};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -46,6 +46,14 @@ pub struct SynthArgs {
     /// MSRA: subjects to write (1-9).
     #[arg(long, default_value_t = 9)]
     subjects: usize,
+    /// One hand moving smoothly instead of independent hands: each split is a sequence (a new
+    /// pose, view and position every --keyframe-every frames, interpolated in between), to
+    /// replay as a live source (`handtree live --source DIR/test`) and score.
+    #[arg(long)]
+    sequence: bool,
+    /// With --sequence: frames from one key pose to the next (45: 1.5 s at 30 frames/s).
+    #[arg(long, default_value_t = 45, requires = "sequence")]
+    keyframe_every: usize,
 }
 
 /// The distribution `args` ask for.
@@ -56,6 +64,9 @@ fn config(args: &SynthArgs) -> SynthConfig {
     }
     if args.exact {
         c.sensor = handtree_data::synth::render::SensorEffects::NONE;
+    }
+    if args.sequence {
+        c.motion = Motion::Sequence { keyframe_every: args.keyframe_every.max(1) };
     }
     c
 }

@@ -1,0 +1,142 @@
+//! Hand localisation for a stream of frames: the nearest blob (as `hand_centre` finds it, the
+//! field's usual assumption), followed from frame to frame. While a hand is tracked, the next
+//! frame is searched only within a depth window around its last centre, so that an object
+//! passing in front does not take the hand's place; a centre that jumps further than a hand
+//! moves between frames, or a window with no hand, makes the tracker re-detect on the whole
+//! frame. No hand anywhere is a state ([`Located::NoHand`]), not an error.
+
+use crate::camera::CameraIntrinsics;
+use crate::depth_image::DepthImage;
+use crate::hand_centre::{CentreParams, estimate_centre};
+
+/// How the tracker searches.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackerParams {
+    /// The whole-frame estimate's parameters.
+    pub centre: CentreParams,
+    /// Half the depth window around the last centre searched while tracking (mm).
+    pub window_mm: f32,
+    /// Largest move of the centre between consecutive frames still taken as the same hand (mm).
+    pub max_jump_mm: f64,
+}
+
+impl Default for TrackerParams {
+    fn default() -> Self {
+        Self { centre: CentreParams::default(), window_mm: 150.0, max_jump_mm: 80.0 }
+    }
+}
+
+/// Where the hand of a frame is (camera mm).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Located {
+    /// Found near the last frame's centre.
+    Tracked([f64; 3]),
+    /// Found on the whole frame (the first frame, after a loss, or after a jump).
+    Detected([f64; 3]),
+    /// No hand-like surface in view.
+    NoHand,
+}
+
+impl Located {
+    /// The centre, if a hand was found.
+    pub fn centre(&self) -> Option<[f64; 3]> {
+        match *self {
+            Located::Tracked(c) | Located::Detected(c) => Some(c),
+            Located::NoHand => None,
+        }
+    }
+
+    /// The state's name, as the live page shows it.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Located::Tracked(_) => "tracking",
+            Located::Detected(_) => "detected",
+            Located::NoHand => "no hand",
+        }
+    }
+}
+
+/// Follows one hand through a stream.
+#[derive(Debug, Clone)]
+pub struct HandTracker {
+    params: TrackerParams,
+    last: Option<[f64; 3]>,
+}
+
+fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
+}
+
+impl HandTracker {
+    /// A tracker that has seen no hand yet.
+    pub fn new(params: TrackerParams) -> Self {
+        Self { params, last: None }
+    }
+
+    /// Locates the hand of the next frame.
+    pub fn locate(&mut self, image: &DepthImage, camera: &CameraIntrinsics) -> Located {
+        if let Some(last) = self.last {
+            let mut window = self.params.centre;
+            window.min_depth = window.min_depth.max(last[2] as f32 - self.params.window_mm);
+            window.max_depth = window.max_depth.min(last[2] as f32 + self.params.window_mm);
+            if let Ok(c) = estimate_centre(image, camera, &window)
+                && distance(c, last) <= self.params.max_jump_mm
+            {
+                self.last = Some(c);
+                return Located::Tracked(c);
+            }
+        }
+        match estimate_centre(image, camera, &self.params.centre) {
+            Ok(c) => {
+                self.last = Some(c);
+                Located::Detected(c)
+            }
+            Err(_) => {
+                self.last = None;
+                Located::NoHand
+            }
+        }
+    }
+
+    /// Follows `centre` from now on (the refined centre of the frame just located).
+    pub fn follow(&mut self, centre: [f64; 3]) {
+        self.last = Some(centre);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const CAM: CameraIntrinsics = CameraIntrinsics { fx: 500.0, fy: 500.0, cx: 80.0, cy: 60.0 };
+
+    /// A 160 x 120 frame with square blobs (centre pixel, half side px, depth mm).
+    fn frame(blobs: &[(usize, usize, usize, f32)]) -> DepthImage {
+        let mut img = DepthImage::zeros(160, 120);
+        for &(cu, cv, r, d) in blobs {
+            for v in cv - r..=cv + r {
+                for u in cu - r..=cu + r {
+                    img.pixels_mut()[v * 160 + u] = d;
+                }
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn a_hand_is_detected_tracked_kept_against_a_nearer_object_and_lost() {
+        let mut t = HandTracker::new(TrackerParams::default());
+        let hand = |u| (u, 60, 8, 600.0f32);
+        assert!(matches!(t.locate(&frame(&[hand(70)]), &CAM), Located::Detected(_)));
+        let Located::Tracked(c) = t.locate(&frame(&[hand(74)]), &CAM) else { panic!("tracked") };
+        assert!((c[0] - CAM.uvd_to_xyz([74.0, 60.0, 600.0])[0]).abs() < 1.0);
+        // A nearer object outside the window: the nearest-blob estimate alone would take it.
+        let intruder = (20, 20, 10, 300.0f32);
+        let Located::Tracked(c) = t.locate(&frame(&[hand(76), intruder]), &CAM) else { panic!("kept") };
+        assert!(c[2] > 550.0, "{c:?}");
+        // The hand leaves the window (a jump): re-detected where it now is.
+        assert!(matches!(t.locate(&frame(&[(120, 60, 8, 1000.0)]), &CAM), Located::Detected(_)));
+        assert_eq!(t.locate(&frame(&[]), &CAM), Located::NoHand);
+        assert!(matches!(t.locate(&frame(&[hand(70)]), &CAM), Located::Detected(_)));
+    }
+}

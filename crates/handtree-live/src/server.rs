@@ -1,0 +1,319 @@
+//! The page's server on 127.0.0.1: plain HTTP for the bundled page (`/`, `/live.js`), the
+//! server's statistics (`GET /stats`) and the page's own (`POST /page-stats`), and a WebSocket
+//! (`/ws`) that streams frames. Every viewer has a thread that sends the newest frame when the
+//! previous one has gone out: a slow page skips frames (counted) instead of queueing them.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::Duration;
+
+use tungstenite::protocol::{Role, WebSocket};
+use tungstenite::{Bytes, Message};
+
+const PAGE: &str = include_str!("../assets/index.html");
+const SCRIPT: &str = include_str!("../assets/live.js");
+
+/// Why the server could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// The port is taken.
+    #[error("port {port} on 127.0.0.1 is in use (choose another with --port)")]
+    PortInUse {
+        /// The port.
+        port: u16,
+    },
+    /// Another socket error.
+    #[error("cannot listen on 127.0.0.1:{port}: {error}")]
+    Listen {
+        /// The port.
+        port: u16,
+        /// What failed.
+        error: std::io::Error,
+    },
+}
+
+/// What the page reports about itself (frames drawn, its frame rate).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PageStats {
+    /// Frames the page has drawn.
+    pub shown: u64,
+    /// Frames drawn per second over the page's last second.
+    pub fps: f64,
+}
+
+/// The newest frame and its sequence number, shared by the viewers' threads.
+#[derive(Default)]
+struct Latest {
+    frame: Mutex<(u64, Option<Bytes>)>,
+    changed: Condvar,
+}
+
+/// State shared between the session and the server's threads.
+#[derive(Default)]
+struct Shared {
+    latest: Latest,
+    /// The first message of every connection (the layout's bones, the camera).
+    hello: Mutex<String>,
+    /// The session's statistics as JSON, served at /stats.
+    stats: Mutex<String>,
+    page: Mutex<PageStats>,
+    viewers: AtomicU64,
+    skipped: AtomicU64,
+    closing: AtomicBool,
+}
+
+/// A running server; dropping it stops accepting and ends the viewers' threads.
+pub struct Server {
+    shared: Arc<Shared>,
+    address: SocketAddr,
+}
+
+impl Server {
+    /// Listens on 127.0.0.1:`port` (0: any free port) and serves in background threads.
+    /// `hello` is sent to every viewer first.
+    pub fn start(port: u16, hello: String) -> Result<Self, ServeError> {
+        let listener = TcpListener::bind(("127.0.0.1", port)).map_err(|error| {
+            if error.kind() == std::io::ErrorKind::AddrInUse {
+                ServeError::PortInUse { port }
+            } else {
+                ServeError::Listen { port, error }
+            }
+        })?;
+        let address = listener.local_addr().map_err(|error| ServeError::Listen { port, error })?;
+        let shared = Arc::new(Shared { hello: Mutex::new(hello), ..Shared::default() });
+        let accept = shared.clone();
+        std::thread::spawn(move || {
+            for stream in listener.incoming() {
+                if accept.closing.load(Ordering::Relaxed) {
+                    break;
+                }
+                let Ok(stream) = stream else { continue };
+                let shared = accept.clone();
+                std::thread::spawn(move || {
+                    let _ = serve(stream, &shared);
+                });
+            }
+        });
+        Ok(Self { shared, address })
+    }
+
+    /// The address it listens on.
+    pub fn address(&self) -> SocketAddr {
+        self.address
+    }
+
+    /// Makes `frame` the newest; viewers still sending an older one skip to it.
+    pub fn publish(&self, frame: Vec<u8>) {
+        let latest = &self.shared.latest;
+        let mut slot = latest.frame.lock().expect("frame slot");
+        slot.0 += 1;
+        slot.1 = Some(Bytes::from(frame));
+        latest.changed.notify_all();
+    }
+
+    /// Replaces the JSON served at /stats.
+    pub fn set_stats(&self, json: String) {
+        *self.shared.stats.lock().expect("stats") = json;
+    }
+
+    /// What the page last reported.
+    pub fn page_stats(&self) -> PageStats {
+        *self.shared.page.lock().expect("page stats")
+    }
+
+    /// Viewers connected now.
+    pub fn viewers(&self) -> u64 {
+        self.shared.viewers.load(Ordering::Relaxed)
+    }
+
+    /// Frames viewers skipped because they were still sending an older one.
+    pub fn skipped(&self) -> u64 {
+        self.shared.skipped.load(Ordering::Relaxed)
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        self.shared.closing.store(true, Ordering::Relaxed);
+        self.shared.latest.changed.notify_all();
+        // Wakes the accept loop so that it sees `closing`.
+        let _ = TcpStream::connect_timeout(&self.address, Duration::from_millis(200));
+    }
+}
+
+/// A request's method, path, headers and body.
+struct Request {
+    method: String,
+    path: String,
+    headers: Vec<(String, String)>,
+    body: Vec<u8>,
+}
+
+impl Request {
+    fn header(&self, name: &str) -> Option<&str> {
+        self.headers.iter().find(|(k, _)| k.eq_ignore_ascii_case(name)).map(|(_, v)| v.as_str())
+    }
+}
+
+/// Reads one request (head at most 16 KiB, body at most 64 KiB).
+fn read_request(stream: &TcpStream) -> std::io::Result<Request> {
+    let bad = |m: &str| std::io::Error::new(std::io::ErrorKind::InvalidData, m.to_string());
+    let mut reader = BufReader::new(stream.try_clone()?);
+    let mut line = String::new();
+    reader.read_line(&mut line)?;
+    let mut parts = line.split_whitespace();
+    let (method, path) = (parts.next().ok_or_else(|| bad("empty request"))?, parts.next().unwrap_or("/"));
+    let (method, path) = (method.to_string(), path.to_string());
+    let mut headers = Vec::new();
+    let mut size = line.len();
+    loop {
+        line.clear();
+        reader.read_line(&mut line)?;
+        size += line.len();
+        if size > 16 * 1024 {
+            return Err(bad("request head too large"));
+        }
+        let l = line.trim_end();
+        if l.is_empty() {
+            break;
+        }
+        if let Some((k, v)) = l.split_once(':') {
+            headers.push((k.trim().to_string(), v.trim().to_string()));
+        }
+    }
+    let mut request = Request { method, path, headers, body: Vec::new() };
+    let length: usize = request.header("content-length").and_then(|v| v.parse().ok()).unwrap_or(0);
+    if length > 64 * 1024 {
+        return Err(bad("request body too large"));
+    }
+    request.body.resize(length, 0);
+    reader.read_exact(&mut request.body)?;
+    Ok(request)
+}
+
+fn respond(mut stream: &TcpStream, status: &str, kind: &str, body: &[u8]) -> std::io::Result<()> {
+    let head = format!(
+        "HTTP/1.1 {status}\r\nContent-Type: {kind}\r\nContent-Length: {}\r\nCache-Control: no-store\r\nConnection: close\r\n\r\n",
+        body.len()
+    );
+    stream.write_all(head.as_bytes())?;
+    stream.write_all(body)
+}
+
+fn serve(stream: TcpStream, shared: &Shared) -> std::io::Result<()> {
+    stream.set_read_timeout(Some(Duration::from_secs(10)))?;
+    let request = read_request(&stream)?;
+    let path = request.path.split('?').next().unwrap_or("/");
+    match (request.method.as_str(), path) {
+        ("GET", "/") | ("GET", "/index.html") => {
+            respond(&stream, "200 OK", "text/html; charset=utf-8", PAGE.as_bytes())
+        }
+        ("GET", "/live.js") => {
+            respond(&stream, "200 OK", "text/javascript; charset=utf-8", SCRIPT.as_bytes())
+        }
+        ("GET", "/stats") => {
+            let stats = shared.stats.lock().expect("stats").clone();
+            respond(&stream, "200 OK", "application/json", stats.as_bytes())
+        }
+        ("POST", "/page-stats") => match serde_json::from_slice::<PageStats>(&request.body) {
+            Ok(p) => {
+                *shared.page.lock().expect("page stats") = p;
+                respond(&stream, "204 No Content", "text/plain", b"")
+            }
+            Err(e) => respond(&stream, "400 Bad Request", "text/plain", e.to_string().as_bytes()),
+        },
+        ("GET", "/ws") => match request.header("sec-websocket-key") {
+            Some(key) if request.header("upgrade").is_some_and(|u| u.eq_ignore_ascii_case("websocket")) => {
+                let accept = tungstenite::handshake::derive_accept_key(key.as_bytes());
+                let head = format!(
+                    "HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Accept: {accept}\r\n\r\n"
+                );
+                (&stream).write_all(head.as_bytes())?;
+                stream.set_read_timeout(None)?;
+                stream.set_nodelay(true)?;
+                stream_frames(WebSocket::from_raw_socket(stream, Role::Server, None), shared);
+                Ok(())
+            }
+            _ => respond(&stream, "400 Bad Request", "text/plain", b"a WebSocket upgrade is expected here"),
+        },
+        _ => respond(&stream, "404 Not Found", "text/plain", b"not found"),
+    }
+}
+
+/// Sends the hello, then each newest frame, until the viewer leaves or the server closes.
+fn stream_frames(mut ws: WebSocket<TcpStream>, shared: &Shared) {
+    shared.viewers.fetch_add(1, Ordering::Relaxed);
+    let hello = shared.hello.lock().expect("hello").clone();
+    let mut sent = 0u64;
+    if ws.send(Message::text(hello)).is_ok() {
+        loop {
+            let frame = {
+                let latest = &shared.latest;
+                let mut slot = latest.frame.lock().expect("frame slot");
+                while slot.0 == sent && !shared.closing.load(Ordering::Relaxed) {
+                    slot =
+                        latest.changed.wait_timeout(slot, Duration::from_millis(500)).expect("frame slot").0;
+                }
+                if shared.closing.load(Ordering::Relaxed) {
+                    break;
+                }
+                if sent > 0 && slot.0 > sent + 1 {
+                    shared.skipped.fetch_add(slot.0 - sent - 1, Ordering::Relaxed);
+                }
+                sent = slot.0;
+                slot.1.clone()
+            };
+            let Some(frame) = frame else { continue };
+            if ws.send(Message::Binary(frame)).is_err() {
+                break;
+            }
+        }
+    }
+    let _ = ws.close(None);
+    let _ = ws.flush();
+    shared.viewers.fetch_sub(1, Ordering::Relaxed);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn get(address: SocketAddr, path: &str) -> String {
+        let mut s = TcpStream::connect(address).unwrap();
+        write!(s, "GET {path} HTTP/1.1\r\nHost: x\r\n\r\n").unwrap();
+        let mut out = String::new();
+        s.read_to_string(&mut out).unwrap();
+        out
+    }
+
+    #[test]
+    fn serves_the_page_stats_and_frames_and_refuses_a_taken_port() {
+        let server = Server::start(0, r#"{"hello":1}"#.into()).unwrap();
+        let a = server.address();
+        assert!(get(a, "/").contains("<canvas"));
+        assert!(get(a, "/live.js").contains("WebSocket"));
+        server.set_stats(r#"{"frames":3}"#.into());
+        assert!(get(a, "/stats").ends_with(r#"{"frames":3}"#));
+        assert!(get(a, "/nothing").starts_with("HTTP/1.1 404"));
+        let mut s = TcpStream::connect(a).unwrap();
+        let body = r#"{"shown":12,"fps":29.5}"#;
+        write!(s, "POST /page-stats HTTP/1.1\r\nContent-Length: {}\r\n\r\n{body}", body.len()).unwrap();
+        let mut out = String::new();
+        s.read_to_string(&mut out).unwrap();
+        assert!(out.starts_with("HTTP/1.1 204"), "{out}");
+        assert_eq!(server.page_stats(), PageStats { shown: 12, fps: 29.5 });
+
+        let (mut ws, _) = tungstenite::connect(format!("ws://{a}/ws")).unwrap();
+        assert_eq!(ws.read().unwrap(), Message::text(r#"{"hello":1}"#));
+        server.publish(vec![1, 2, 3]);
+        assert_eq!(ws.read().unwrap(), Message::Binary(Bytes::from(vec![1u8, 2, 3])));
+        assert_eq!(server.viewers(), 1);
+
+        match Server::start(a.port(), String::new()) {
+            Err(e @ ServeError::PortInUse { .. }) => assert!(e.to_string().contains(&a.port().to_string())),
+            other => panic!("{:?}", other.err()),
+        }
+    }
+}

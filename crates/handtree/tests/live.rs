@@ -1,0 +1,158 @@
+//! `handtree live` end to end: a tiny-preset run replaying a synthetic sequence, the page loaded
+//! in headless Chromium (Debian's `chromium`): a screenshot, the page's frame rate and frames
+//! shown; the recording in the field's format scored by `handtree eval`; an unreadable frame
+//! skipped with a warning; a port in use refused by name.
+//!
+//! Without Chromium the browser part is skipped, saying so, unless HANDTREE_REQUIRE_CHROMIUM is
+//! set (CI installs Chromium and sets it).
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{handtree, ok, stderr};
+
+fn chromium() -> Option<&'static str> {
+    let found = ["chromium", "chromium-browser", "google-chrome"]
+        .into_iter()
+        .find(|c| Command::new(c).arg("--version").output().is_ok_and(|o| o.status.success()));
+    if found.is_none() {
+        assert!(std::env::var_os("HANDTREE_REQUIRE_CHROMIUM").is_none(), "chromium is not installed");
+        eprintln!("browser part skipped: no chromium (apt install chromium)");
+    }
+    found
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A tiny run and a 240-frame synthetic sequence (8 s at 30 frames/s) in `dir`.
+fn fixtures(dir: &Path) -> (String, String) {
+    let (run, seq) = (dir.join("run"), dir.join("seq"));
+    ok(&handtree(&["train", "--preset", "tiny", "--steps", "30", "--out", run.to_str().unwrap()]));
+    ok(&handtree(&[
+        "synth",
+        "--sequence",
+        "--count",
+        "0",
+        "--test",
+        "240",
+        "--seed",
+        "5",
+        "--out",
+        seq.to_str().unwrap(),
+    ]));
+    (run.to_str().unwrap().to_string(), seq.join("test").to_str().unwrap().to_string())
+}
+
+#[test]
+fn live_streams_a_sequence_to_a_browser_and_records_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let (run, seq) = fixtures(dir.path());
+    // One damaged frame: skipped with a warning, the stream goes on.
+    std::fs::write(Path::new(&seq).join("depth_1_0000050.png"), b"damaged").unwrap();
+    let record = dir.path().join("rec");
+    let port = free_port();
+    let mut live = Command::new(env!("CARGO_BIN_EXE_handtree"))
+        .args(["live", "--model", &run, "--source", &seq, "--port", &port.to_string(), "--fps", "30"])
+        .args(["--record", record.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdout = BufReader::new(live.stdout.take().unwrap());
+    let mut line = String::new();
+    let t0 = Instant::now();
+    while !line.contains("serving http://") {
+        line.clear();
+        assert!(stdout.read_line(&mut line).unwrap() > 0, "live ended before serving");
+        assert!(t0.elapsed() < Duration::from_secs(60));
+    }
+    let url = format!("http://127.0.0.1:{port}/");
+    // A second session on the same port is refused, naming it.
+    let o = handtree(&["live", "--model", &run, "--source", &seq, "--port", &port.to_string()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains(&format!("port {port}")), "{}", stderr(&o));
+
+    let shot = dir.path().join("page.png");
+    let browser = chromium();
+    if let Some(chromium) = browser {
+        let headless =
+            ["--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--window-size=1400,800"];
+        // The page in real time for 3 s: it draws the stream and reports its frame rate.
+        let mut page = Command::new(chromium)
+            .args(headless)
+            .args(["--remote-debugging-port=0", &url])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(Duration::from_secs(3));
+        let _ = page.kill();
+        let _ = page.wait();
+        // And a picture of it.
+        let o = Command::new(chromium)
+            .args(headless)
+            .arg(format!("--screenshot={}", shot.display()))
+            .args(["--virtual-time-budget=1500", &url])
+            .output()
+            .unwrap();
+        assert!(shot.is_file(), "no screenshot: {}", String::from_utf8_lossy(&o.stderr));
+    }
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut stdout, &mut rest).unwrap();
+    let status = live.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(live.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(status.success(), "live failed: {err}\n{rest}");
+    assert!(err.contains("frame 49 skipped") && err.contains("depth_1_0000050.png"), "{err}");
+
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(record.join("live.json")).unwrap()).unwrap();
+    let n = |k: &str| summary[k].as_u64().unwrap();
+    assert_eq!(n("unreadable"), 1);
+    assert_eq!(n("frames") + n("dropped") + n("unreadable"), 240, "{summary}");
+    assert!(n("predicted") > 200, "{summary}");
+    assert!(summary["mean_error_mm"].as_f64().unwrap().is_finite());
+    assert!(summary["stages"]["infer_ms"].as_f64().unwrap() > 0.0);
+    if browser.is_some() {
+        let page = &summary["page"];
+        assert!(page["shown"].as_u64().unwrap() > 0, "the page drew no frame: {summary}");
+        assert!(page["fps"].as_f64().unwrap() > 0.0, "{summary}");
+        assert!(std::fs::metadata(&shot).unwrap().len() > 10_000, "a blank screenshot");
+    }
+    // The recording is in the field's format: scored by handtree eval against its labels.
+    let o = handtree(&[
+        "eval",
+        "--dataset",
+        "synth",
+        "--gt",
+        record.join("labels_uvd.txt").to_str().unwrap(),
+        "--pred",
+        &format!("live={}", record.join("predictions_uvd.txt").display()),
+        "--out",
+        dir.path().join("eval").to_str().unwrap(),
+    ]);
+    ok(&o);
+    let recorded = std::fs::read_dir(&record)
+        .unwrap()
+        .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with("depth_1_"));
+    assert_eq!(recorded.count() as u64, n("predicted"));
+}
+
+#[test]
+fn bad_live_arguments_are_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("nothing");
+    let o = handtree(&["live", "--model", "runs/none", "--source", missing.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("nothing"), "{}", stderr(&o));
+    let empty = dir.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let o = handtree(&["live", "--source", empty.to_str().unwrap()]);
+    assert!(stderr(&o).contains("no depth frames"), "{}", stderr(&o));
+}
