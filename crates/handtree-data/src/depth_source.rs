@@ -132,10 +132,11 @@ pub struct ReplaySource {
 }
 
 impl ReplaySource {
-    /// Opens `path`: a folder in NYU's format (`depth_1_*.png`, with `joint_data.mat` for labels),
-    /// as `handtree synth` writes and NYU's own `test/` is; or a dataset root (`dataset` names
-    /// it) whose test split is played in the field's order, without labels. `fps` is the rate
-    /// (frames/s; 0: as fast as the consumer takes them).
+    /// Opens `path`: a folder in NYU's format with `joint_data.mat` (labelled), as `handtree
+    /// synth` writes and NYU's own `test/` is; a dataset root (`dataset` names it) whose test
+    /// split is played in the field's order; or any folder of depth files in `dataset`'s format
+    /// (`.png`, MSRA's `.bin`), in natural order of their names, without labels. `fps` is the
+    /// rate (frames/s; 0: as fast as the consumer takes them).
     pub fn open(path: &Path, dataset: Dataset, fps: f64) -> Result<Self, DataError> {
         if !(fps.is_finite() && fps >= 0.0) {
             return Err(DataError::format(path, format!("replay rate {fps} frames/s is not a rate")));
@@ -144,16 +145,21 @@ impl ReplaySource {
             return Err(DataError::format(path, "not a folder of depth frames"));
         }
         let nyu_format = matches!(dataset, Dataset::Nyu | Dataset::Synth);
+        let dataset_root = match dataset {
+            Dataset::Nyu | Dataset::Synth => path.join("test").is_dir(),
+            Dataset::Icvl => path.join("Testing").is_dir(),
+            Dataset::Msra => path.join("P0").is_dir(),
+        };
         let (paths, labels) = if nyu_format && path.join("joint_data.mat").is_file() {
             let dir = NyuDir::open(path, 0)?;
             let paths: Vec<PathBuf> = (0..dir.len()).map(|i| dir.depth_path(i)).collect();
             let layout = dir.labels.layout();
             let labels = (0..dir.len()).map(|i| dir.labels.xyz(0, i).to_vec()).collect();
             (paths, Some((layout, labels)))
-        } else if nyu_format && !path.join("test").is_dir() {
-            (numbered_pngs(path)?, None)
-        } else {
+        } else if dataset_root {
             (test_frames(dataset, path, None)?.into_iter().map(|f| f.path).collect(), None)
+        } else {
+            (depth_files(path, if dataset == Dataset::Msra { "bin" } else { "png" })?, None)
         };
         if paths.is_empty() {
             return Err(DataError::format(path, "holds no depth frames"));
@@ -190,19 +196,37 @@ impl ReplaySource {
     }
 }
 
-/// NYU-style `depth_1_<n>.png` files of `dir`, by frame number.
-fn numbered_pngs(dir: &Path) -> Result<Vec<PathBuf>, DataError> {
-    let mut numbered: Vec<(u64, PathBuf)> = std::fs::read_dir(dir)
+/// The files of `dir` ending in `.ext`, in natural order (`frame_2` before `frame_10`).
+fn depth_files(dir: &Path, ext: &str) -> Result<Vec<PathBuf>, DataError> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .map_err(|e| DataError::io(dir, e))?
         .filter_map(Result::ok)
-        .filter_map(|e| {
-            let name = e.file_name().to_string_lossy().into_owned();
-            let n = name.strip_prefix("depth_1_")?.strip_suffix(".png")?.parse().ok()?;
-            Some((n, e.path()))
-        })
+        .map(|e| e.path())
+        .filter(|p| p.is_file() && p.extension().is_some_and(|x| x.eq_ignore_ascii_case(ext)))
         .collect();
-    numbered.sort();
-    Ok(numbered.into_iter().map(|(_, p)| p).collect())
+    files.sort_by_cached_key(|p| natural_key(&p.file_name().unwrap_or_default().to_string_lossy()));
+    Ok(files)
+}
+
+/// A sort key that compares runs of digits as numbers.
+fn natural_key(name: &str) -> Vec<(String, u128)> {
+    let mut key = Vec::new();
+    let mut text = String::new();
+    let mut chars = name.chars().peekable();
+    while let Some(c) = chars.next() {
+        if c.is_ascii_digit() {
+            let mut n = c.to_digit(10).unwrap_or(0) as u128;
+            while let Some(d) = chars.peek().and_then(|d| d.to_digit(10)) {
+                n = n.saturating_mul(10).saturating_add(d as u128);
+                chars.next();
+            }
+            key.push((std::mem::take(&mut text), n));
+        } else {
+            text.push(c);
+        }
+    }
+    key.push((text, 0));
+    key
 }
 
 impl DepthSource for ReplaySource {
@@ -310,6 +334,30 @@ mod tests {
                 Next::End => break,
             }
         }
+    }
+
+    #[test]
+    fn a_plain_folder_plays_in_natural_order() {
+        assert!(natural_key("f2.png") < natural_key("f10.png"));
+        let dir = tempfile::tempdir().unwrap();
+        let mut depth = DepthImage::zeros(4, 3);
+        for (name, d) in [("f10.png", 10.0), ("f2.png", 2.0), ("notes.txt", 0.0)] {
+            depth.pixels_mut()[0] = d;
+            if name.ends_with(".png") {
+                crate::icvl::write_depth(&dir.path().join(name), &depth).unwrap();
+            } else {
+                std::fs::write(dir.path().join(name), b"x").unwrap();
+            }
+        }
+        let mut source = ReplaySource::open(dir.path(), Dataset::Icvl, 0.0).unwrap();
+        assert_eq!((source.len(), source.labels()), (2, None));
+        let firsts: Vec<f32> = (0..2)
+            .map(|_| match source.next() {
+                Next::Frame(f) => f.depth.pixels()[0],
+                other => panic!("{other:?}"),
+            })
+            .collect();
+        assert_eq!(firsts, [2.0, 10.0]);
     }
 
     #[test]
