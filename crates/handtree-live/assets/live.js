@@ -138,9 +138,10 @@ v3.addEventListener("pointermove", (e) => {
 });
 v3.addEventListener("pointerup", () => { drag = null; });
 
-// The page tells the server what it drew, for the session's summary.
+// The page tells the server what it drew, for the session's summary (one id per page load).
+const pageId = Math.floor(Math.random() * 2 ** 48);
 setInterval(() => {
-  fetch("/page-stats", { method: "POST", body: JSON.stringify({ shown, fps: pageFps() }) }).catch(() => {});
+  fetch("/page-stats", { method: "POST", body: JSON.stringify({ id: pageId, shown, fps: pageFps() }) }).catch(() => {});
 }, 250);
 
 connect();

@@ -34,13 +34,22 @@ pub enum ServeError {
     },
 }
 
-/// What the page reports about itself (frames drawn, its frame rate).
+/// What a page reports about itself (frames drawn, its frame rate).
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PageStats {
     /// Frames the page has drawn.
     pub shown: u64,
     /// Frames drawn per second over the page's last second.
     pub fps: f64,
+}
+
+/// A page's report: which page load it comes from, and its numbers.
+#[derive(Debug, Clone, Copy, serde::Deserialize)]
+struct PageReport {
+    /// A random number the page drew when it loaded.
+    id: u64,
+    #[serde(flatten)]
+    stats: PageStats,
 }
 
 /// The newest frame and its sequence number, shared by the viewers' threads.
@@ -58,7 +67,8 @@ struct Shared {
     hello: Mutex<String>,
     /// The session's statistics as JSON, served at /stats.
     stats: Mutex<String>,
-    page: Mutex<PageStats>,
+    /// The latest report of every page load.
+    pages: Mutex<std::collections::HashMap<u64, PageStats>>,
     viewers: AtomicU64,
     skipped: AtomicU64,
     closing: AtomicBool,
@@ -118,9 +128,16 @@ impl Server {
         *self.shared.stats.lock().expect("stats") = json;
     }
 
-    /// What the page last reported.
+    /// What the page that drew the most frames last reported (of every page load so far).
     pub fn page_stats(&self) -> PageStats {
-        *self.shared.page.lock().expect("page stats")
+        self.shared
+            .pages
+            .lock()
+            .expect("page stats")
+            .values()
+            .copied()
+            .max_by_key(|p| p.shown)
+            .unwrap_or_default()
     }
 
     /// Viewers connected now.
@@ -217,9 +234,9 @@ fn serve(stream: TcpStream, shared: &Shared) -> std::io::Result<()> {
             let stats = shared.stats.lock().expect("stats").clone();
             respond(&stream, "200 OK", "application/json", stats.as_bytes())
         }
-        ("POST", "/page-stats") => match serde_json::from_slice::<PageStats>(&request.body) {
+        ("POST", "/page-stats") => match serde_json::from_slice::<PageReport>(&request.body) {
             Ok(p) => {
-                *shared.page.lock().expect("page stats") = p;
+                shared.pages.lock().expect("page stats").insert(p.id, p.stats);
                 respond(&stream, "204 No Content", "text/plain", b"")
             }
             Err(e) => respond(&stream, "400 Bad Request", "text/plain", e.to_string().as_bytes()),
@@ -297,13 +314,18 @@ mod tests {
         server.set_stats(r#"{"frames":3}"#.into());
         assert!(get(a, "/stats").ends_with(r#"{"frames":3}"#));
         assert!(get(a, "/nothing").starts_with("HTTP/1.1 404"));
-        let mut s = TcpStream::connect(a).unwrap();
-        let body = r#"{"shown":12,"fps":29.5}"#;
-        write!(s, "POST /page-stats HTTP/1.1\r\nContent-Length: {}\r\n\r\n{body}", body.len()).unwrap();
-        let mut out = String::new();
-        s.read_to_string(&mut out).unwrap();
-        assert!(out.starts_with("HTTP/1.1 204"), "{out}");
+        let post = |body: &str| {
+            let mut s = TcpStream::connect(a).unwrap();
+            write!(s, "POST /page-stats HTTP/1.1\r\nContent-Length: {}\r\n\r\n{body}", body.len()).unwrap();
+            let mut out = String::new();
+            s.read_to_string(&mut out).unwrap();
+            out
+        };
+        assert!(post(r#"{"id":1,"shown":12,"fps":29.5}"#).starts_with("HTTP/1.1 204"));
+        // A later page that drew less does not hide the one that drew most.
+        post(r#"{"id":2,"shown":2,"fps":0.0}"#);
         assert_eq!(server.page_stats(), PageStats { shown: 12, fps: 29.5 });
+        assert!(post("{").starts_with("HTTP/1.1 400"));
 
         let (mut ws, _) = tungstenite::connect(format!("ws://{a}/ws")).unwrap();
         assert_eq!(ws.read().unwrap(), Message::text(r#"{"hello":1}"#));

@@ -89,6 +89,10 @@ pub struct AblationArgs {
     /// Only these methods (comma-separated variant names); default: all.
     #[arg(long, value_delimiter = ',')]
     methods: Vec<String>,
+    /// Training arithmetic of every method (default: the preset's, `auto` for cpu): `fp32` to
+    /// extend a study that was trained in fp32.
+    #[arg(long, value_parser = crate::commands::train::precision_arg())]
+    precision: Option<handtree_model::Precision>,
     /// Device.
     #[command(flatten)]
     device: DeviceArg,
@@ -152,6 +156,9 @@ pub fn run(args: AblationArgs) -> Result<()> {
         let mut config = base.clone().with_variant(variant)?;
         if let Some(seed) = args.seed {
             config.train.seed = seed;
+        }
+        if let Some(p) = args.precision {
+            config.train.precision = p;
         }
         match &mut config.data {
             DataConfig::Synth { repeat, protocol, .. } => {
