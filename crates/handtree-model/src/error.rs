@@ -11,7 +11,7 @@ use crate::pipeline::PipelineError;
 pub enum TrainError {
     /// A loss term became NaN or infinite.
     #[error(
-        "step {step}: loss term {term} is {value} (not finite); training stopped, the last checkpoint is kept"
+        "step {step}: loss term {term} is {value} (not finite); training stopped (its last checkpoint, if it wrote one, is kept to resume from)"
     )]
     NotFinite {
         /// The step.
