@@ -274,12 +274,9 @@ fn prepare(
     observer.centred(&centre_report);
 
     // Stage 2's network, optimiser and starting point.
-    let mut model = Model::new(&config, template.clone(), device)?;
-    model.net.set_precision(precision, device);
+    let (mut model, mut sgd) = pose_network(&config, &template, device)?;
     model.centre = centre_net;
-    let (params, names) =
-        model.named_params().into_iter().map(|(n, t)| (t, n)).unzip::<_, _, Vec<_>, Vec<_>>();
-    let mut sgd = Sgd::new(&params, config.train.momentum, config.train.weight_decay);
+    let names: Vec<String> = model.named_params().into_iter().map(|(n, _)| n).collect();
     let (mut start, mut elapsed_before) = (0, centre_seconds);
     if resume && run.checkpoint().exists() {
         let ck = Checkpoint::read(&run.checkpoint(), &names)?;
@@ -320,6 +317,20 @@ fn prepare(
     })
 }
 
+/// A freshly initialised pose network in the run's precision (weights from the seed) and its
+/// optimiser with zeroed momentum.
+fn pose_network(
+    config: &RunConfig,
+    template: &PalmTemplate,
+    device: Device,
+) -> Result<(Model, Sgd), TrainError> {
+    let mut model = Model::new(config, template.clone(), device)?;
+    model.net.set_precision(config.train.precision, device);
+    let params: Vec<Tensor> = model.named_params().into_iter().map(|(_, t)| t).collect();
+    let sgd = Sgd::new(&params, config.train.momentum, config.train.weight_decay);
+    Ok((model, sgd))
+}
+
 /// Data parallelism's hand-over: rank 0 gives the others its configuration, template and centre
 /// report (or the error that stopped it, which stops them too), then its weights, momentum and
 /// starting point; the others open their own training frames and build the same network.
@@ -357,10 +368,7 @@ fn share(
             let centre_report: CentreReport =
                 serde_json::from_value(v["centre"].clone()).map_err(|_| bad("centre report"))?;
             let frames = RunFrames::open(&config)?;
-            let mut model = Model::new(&config, template.clone(), device)?;
-            model.net.set_precision(config.train.precision, device);
-            let params: Vec<Tensor> = model.named_params().into_iter().map(|(_, t)| t).collect();
-            let sgd = Sgd::new(&params, config.train.momentum, config.train.weight_decay);
+            let (model, sgd) = pose_network(&config, &template, device)?;
             Prepared {
                 config,
                 frames,

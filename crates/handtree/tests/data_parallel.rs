@@ -12,7 +12,7 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{handtree, ok, stderr};
+use common::{handtree, ok, stderr, wait_for_checkpoint};
 use handtree_model::data_parallel::HAS_GLOO;
 
 fn gloo() -> bool {
@@ -128,11 +128,7 @@ fn kill_minus_9_of_the_launcher_then_resume_ends_with_the_uninterrupted_weights(
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let start = Instant::now();
-    while !b.join("checkpoint.safetensors").exists() {
-        assert!(start.elapsed() < Duration::from_secs(120), "no checkpoint appeared");
-        std::thread::sleep(Duration::from_millis(2));
-    }
+    wait_for_checkpoint(&b);
     launcher.kill().unwrap(); // SIGKILL: its ranks die with it
     launcher.wait().unwrap();
     // Nothing goes on writing: the ranks died with the launcher.
@@ -183,11 +179,7 @@ fn fault(dir: &Path, signal: i32) -> (String, Duration) {
     let port = free_port();
     let mut r0 = rank(0, port, &out);
     let mut r1 = rank(1, port, &out);
-    let start = Instant::now();
-    while !out.join("checkpoint.safetensors").exists() {
-        assert!(start.elapsed() < Duration::from_secs(120), "no checkpoint appeared");
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    wait_for_checkpoint(&out);
     // SAFETY: signalling a child of this test.
     unsafe { libc_kill(r1.id() as i32, signal) };
     let t0 = Instant::now();

@@ -6,9 +6,9 @@ mod common;
 
 use std::path::Path;
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use common::{handtree, ok, stderr};
+use common::{handtree, ok, stderr, wait_for_checkpoint};
 
 const STEPS: &str = "400";
 
@@ -46,11 +46,7 @@ fn kill_minus_9_then_resume_ends_with_the_uninterrupted_weights() {
         .spawn()
         .unwrap();
     // Kill as soon as a checkpoint is on disk, long before the run ends.
-    let start = Instant::now();
-    while !b.join("checkpoint.safetensors").exists() {
-        assert!(start.elapsed() < Duration::from_secs(120), "no checkpoint appeared");
-        std::thread::sleep(Duration::from_millis(2));
-    }
+    wait_for_checkpoint(&b);
     std::thread::sleep(Duration::from_millis(30));
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
