@@ -6,8 +6,12 @@
 //! frames of the run's own training data) and then frozen; its measured error on frames it did
 //! not train on is what the pose network's training crops are jittered by.
 //!
-//! Shapes: input `[B, 1, S_c, S_c]` (depth relative to the coarse centre / half the coarse cube;
-//! cone background off the hand), output `[B, 3]` (offset / half the coarse cube, camera axes).
+//! Two passes, as DeepPrior++ iterates its refinement: the coarse pass (a 400 mm cube around the
+//! estimate) and a fine pass (a 200 mm cube around the coarse pass's output, applied twice, trained on palm
+//! centres jittered by about the coarse pass's error); see [`FineConfig`].
+//!
+//! Shapes, per pass: input `[B, 1, S_c, S_c]` (depth relative to the pass's centre / half its
+//! cube; cone background off the hand), output `[B, 3]` (offset / half its cube, camera axes).
 
 use std::path::Path;
 
@@ -31,7 +35,7 @@ pub struct CentreConfig {
     pub channels: Vec<i64>,
     /// Width of the hidden FC layer.
     pub hidden: i64,
-    /// Training steps (Adam).
+    /// Training steps (Adam) of each pass.
     pub steps: usize,
     /// Samples per step.
     pub batch: usize,
@@ -46,6 +50,9 @@ pub struct CentreConfig {
     /// centres them on the labels, a diagnostic (e.g. to test pure fitting capacity): such a
     /// network never sees the off-centre palms of test time.
     pub jitter: bool,
+    /// The fine pass; absent (run folders from before it): the coarse pass alone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fine: Option<FineConfig>,
 }
 
 impl Default for CentreConfig {
@@ -62,6 +69,7 @@ impl Default for CentreConfig {
             train_frames: 4096,
             calibration_frames: 1024,
             jitter: true,
+            fine: Some(FineConfig::default()),
         }
     }
 }
@@ -72,8 +80,25 @@ impl CentreConfig {
         CropSpec { cube_mm: self.cube_mm, size: self.input_size }
     }
 
+    /// The fine pass's crop, where there is one (same pixels as the coarse crop).
+    pub fn fine_spec(&self) -> Option<CropSpec> {
+        self.fine.as_ref().map(|f| CropSpec { cube_mm: f.cube_mm, size: self.input_size })
+    }
+
     /// Checks the values.
     pub fn validate(&self) -> Result<(), String> {
+        if let Some(f) = &self.fine
+            && !(f.cube_mm > 0.0
+                && f.jitter_mm >= 0.0
+                && f.jitter_mm.is_finite()
+                && f.passes >= 1
+                && f.crops_per_frame >= 1)
+        {
+            return Err(
+                "centre.fine: cube_mm must be positive, jitter_mm finite and >= 0, passes and crops_per_frame >= 1"
+                    .into(),
+            );
+        }
         let pools = self.channels.len() as u32;
         if self.input_size < 8 || !self.input_size.is_multiple_of(2usize.pow(pools)) {
             return Err(format!(
@@ -94,21 +119,60 @@ impl CentreConfig {
     }
 }
 
-/// The network.
+/// The second, finer pass of the refinement (DeepPrior++ iterates its refinement): a network of
+/// the coarse pass's shape on a smaller cube around the coarse pass's output. It trains on crops
+/// centred on the palm centre plus a Gaussian offset, so that it has seen centres at the coarse
+/// pass's error (measured: median ~9 mm) and nearer; the coarse pass, trained only on the
+/// nearest-blob estimate's error (median ~34 mm), is biased when fed its own output.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FineConfig {
+    /// Edge of the fine cube (mm).
+    pub cube_mm: f64,
+    /// Standard deviation (mm, per camera axis) of the training crops' offset from the palm
+    /// centre.
+    pub jitter_mm: f64,
+    /// Times the fine pass is applied at test time, each around the previous output.
+    pub passes: usize,
+    /// Training crops per training frame, each around its own offset draw.
+    #[serde(default = "one")]
+    pub crops_per_frame: usize,
+}
+
+fn one() -> usize {
+    1
+}
+
+impl Default for FineConfig {
+    fn default() -> Self {
+        Self { cube_mm: 200.0, jitter_mm: 6.0, passes: 2, crops_per_frame: 3 }
+    }
+}
+
+/// The refinement: the coarse pass, then the fine pass where configured.
 #[derive(Debug)]
 pub struct CentreNet {
+    coarse: Pass,
+    fine: Option<Pass>,
+    config: CentreConfig,
+}
+
+/// One pass: a small CNN over a cube crop around a centre, regressing the offset to the palm
+/// centre in units of half its cube.
+#[derive(Debug)]
+struct Pass {
     vs: nn::VarStore,
     convs: Vec<nn::Conv2D>,
     fc: nn::Linear,
     out: nn::Linear,
-    config: CentreConfig,
+    spec: CropSpec,
 }
 
-impl CentreNet {
-    /// Fresh weights from libtorch's generator (seed it first for determinism).
-    pub fn new(config: &CentreConfig, device: Device) -> Self {
+impl Pass {
+    /// Fresh weights under `name` (the prefix of its tensors in `centre.safetensors`).
+    fn new(config: &CentreConfig, spec: CropSpec, name: &str, device: Device) -> Self {
         let vs = nn::VarStore::new(device);
-        let root = vs.root() / "centre";
+        let root = vs.root() / name;
         let conv3 = nn::ConvConfig { padding: 1, ..Default::default() };
         let mut c = 1;
         let convs = config
@@ -129,16 +193,10 @@ impl CentreNet {
             bias: true,
         };
         let out = nn::linear(&root / "out", config.hidden, 3, zero);
-        Self { vs, convs, fc, out, config: config.clone() }
+        Self { vs, convs, fc, out, spec }
     }
 
-    /// The configuration.
-    pub fn config(&self) -> &CentreConfig {
-        &self.config
-    }
-
-    /// Offsets `[B, 3]` (half-cube units) for inputs `[B, 1, S_c, S_c]`.
-    pub fn forward(&self, x: &Tensor) -> Tensor {
+    fn forward(&self, x: &Tensor) -> Tensor {
         let mut h = x.shallow_clone();
         for c in &self.convs {
             h = h.apply(c).relu().max_pool2d_default(2);
@@ -146,39 +204,41 @@ impl CentreNet {
         h.flatten(1, -1).apply(&self.fc).relu().apply(&self.out)
     }
 
-    /// Refined centres (camera mm) of frames `depth[i]` from their coarse estimates.
-    pub fn refine(&self, frames: &[(&DepthImage, [f64; 3])], camera: &CameraIntrinsics) -> Vec<[f64; 3]> {
-        if frames.is_empty() {
-            return Vec::new();
-        }
-        let spec = self.config.crop_spec();
-        let half = spec.cube_mm / 2.0;
-        let s = spec.size;
-        let mut input = vec![0.0f32; frames.len() * s * s];
+    /// `centres[i]` moved by this pass's offset for frame `depth[i]` (camera mm). A centre
+    /// without depth in front of the camera (no crop) stays where it is.
+    fn apply(&self, depths: &[&DepthImage], centres: &mut [[f64; 3]], camera: &CameraIntrinsics) {
+        let (spec, half, s) = (self.spec, self.spec.cube_mm / 2.0, self.spec.size);
+        let mut input = vec![0.0f32; depths.len() * s * s];
         let mut crop = handtree_data::Sample::blank(spec).crop;
-        for (k, (depth, coarse)) in frames.iter().enumerate() {
-            crop.fill(
-                depth,
-                CropTransform::new(*camera, *coarse, spec).expect("an estimated centre has depth"),
-            );
-            network_input(&crop, &mut input[k * s * s..(k + 1) * s * s]);
+        let mut valid = vec![false; depths.len()];
+        for (k, (depth, c)) in depths.iter().zip(centres.iter()).enumerate() {
+            if let Ok(t) = CropTransform::new(*camera, *c, spec) {
+                crop.fill(depth, t);
+                network_input(&crop, &mut input[k * s * s..(k + 1) * s * s]);
+                valid[k] = true;
+            }
         }
-        let x = Tensor::from_slice(&input).view([frames.len() as i64, 1, s as i64, s as i64]);
+        let x = Tensor::from_slice(&input).view([depths.len() as i64, 1, s as i64, s as i64]);
         let off = tch::no_grad(|| self.forward(&x.to_device(self.vs.device())))
             .to_device(Device::Cpu)
             .to_kind(Kind::Double);
         let off: Vec<f64> = Vec::try_from(off.flatten(0, -1)).expect("f64 offsets");
-        frames
-            .iter()
-            .zip(off.chunks_exact(3))
-            .map(|((_, c), o)| [c[0] + o[0] * half, c[1] + o[1] * half, c[2] + o[2] * half])
-            .collect()
+        for ((c, o), valid) in centres.iter_mut().zip(off.chunks_exact(3)).zip(valid) {
+            if valid {
+                *c = [c[0] + o[0] * half, c[1] + o[1] * half, c[2] + o[2] * half];
+            }
+        }
     }
 
-    /// Trains on `set` (coarse crops and their target offsets) for the configured steps, batches
-    /// drawn from `seed`. Returns the mean squared error (half-cube units) of the last 50 steps.
-    pub fn train(&mut self, set: &CentreTrainingSet, seed: u64) -> Result<f64, tch::TchError> {
-        let c = &self.config;
+    /// Trains on `set` for `config.steps` Adam steps, batches drawn from `seed`. Returns the
+    /// mean squared error (half-cube units) of the last 50 steps.
+    fn train(
+        &mut self,
+        config: &CentreConfig,
+        set: &CentreTrainingSet,
+        seed: u64,
+    ) -> Result<f64, tch::TchError> {
+        let c = config;
         let s = c.input_size as i64;
         let n = set.len();
         let mut opt = nn::Adam::default().build(&self.vs, c.lr)?;
@@ -210,13 +270,88 @@ impl CentreNet {
         }
         Ok(window / count.max(1) as f64)
     }
+}
 
-    /// Writes the weights (safetensors, atomically).
-    pub fn save(&self, path: &Path) -> Result<(), tch::TchError> {
-        let mut named: Vec<(String, Tensor)> = self.vs.variables().into_iter().collect();
+/// The tensor prefixes of the two passes in `centre.safetensors`.
+const COARSE: &str = "centre";
+const FINE: &str = "centre_fine";
+
+impl CentreNet {
+    /// Fresh weights from libtorch's generator (seed it first for determinism).
+    pub fn new(config: &CentreConfig, device: Device) -> Self {
+        let coarse = Pass::new(config, config.crop_spec(), COARSE, device);
+        let fine = config.fine_spec().map(|spec| Pass::new(config, spec, FINE, device));
+        Self { coarse, fine, config: config.clone() }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &CentreConfig {
+        &self.config
+    }
+
+    /// Refined centres (camera mm) of frames `depth[i]` from their coarse estimates: the coarse
+    /// pass, then the fine pass `fine.passes` times.
+    pub fn refine(&self, frames: &[(&DepthImage, [f64; 3])], camera: &CameraIntrinsics) -> Vec<[f64; 3]> {
+        let passes = self.config.fine.as_ref().map_or(0, |f| f.passes);
+        self.refine_each_pass(frames, camera, passes).pop().unwrap_or_default()
+    }
+
+    /// The centres after each pass: the coarse pass's, then those of `fine_passes` fine passes
+    /// (none without a fine pass), for measuring what each pass adds.
+    pub fn refine_each_pass(
+        &self,
+        frames: &[(&DepthImage, [f64; 3])],
+        camera: &CameraIntrinsics,
+        fine_passes: usize,
+    ) -> Vec<Vec<[f64; 3]>> {
+        if frames.is_empty() {
+            return vec![Vec::new()];
+        }
+        let depths: Vec<&DepthImage> = frames.iter().map(|(d, _)| *d).collect();
+        let mut centres: Vec<[f64; 3]> = frames.iter().map(|(_, c)| *c).collect();
+        self.coarse.apply(&depths, &mut centres, camera);
+        let mut each = vec![centres.clone()];
+        if let Some(fine) = &self.fine {
+            for _ in 0..fine_passes {
+                fine.apply(&depths, &mut centres, camera);
+                each.push(centres.clone());
+            }
+        }
+        each
+    }
+
+    /// Trains the coarse pass on `coarse` (crops around the depth-only estimates) and, where
+    /// configured, the fine pass on `fine` (crops around jittered palm centres), for the
+    /// configured steps each, batches drawn from `seed`. Returns each pass's mean squared error
+    /// (half-cube units) over its last 50 steps.
+    pub fn train(
+        &mut self,
+        coarse: &CentreTrainingSet,
+        fine: &CentreTrainingSet,
+        seed: u64,
+    ) -> Result<(f64, Option<f64>), tch::TchError> {
+        let c = self.config.clone();
+        let coarse_mse = self.coarse.train(&c, coarse, seed)?;
+        let fine_mse = match &mut self.fine {
+            Some(pass) if !fine.is_empty() => Some(pass.train(&c, fine, seed ^ 0xF1AE)?),
+            _ => None,
+        };
+        Ok((coarse_mse, fine_mse))
+    }
+
+    fn variables(&self) -> Vec<(String, Tensor)> {
+        let mut named: Vec<(String, Tensor)> = self.coarse.vs.variables().into_iter().collect();
+        if let Some(f) = &self.fine {
+            named.extend(f.vs.variables());
+        }
         named.sort_by(|a, b| a.0.cmp(&b.0));
+        named
+    }
+
+    /// Writes the weights of both passes (safetensors, atomically).
+    pub fn save(&self, path: &Path) -> Result<(), tch::TchError> {
         let tmp = path.with_extension(format!("tmp{}", std::process::id()));
-        Tensor::write_safetensors(&named, &tmp)?;
+        Tensor::write_safetensors(&self.variables(), &tmp)?;
         std::fs::rename(&tmp, path).map_err(tch::TchError::Io)
     }
 
@@ -228,7 +363,7 @@ impl CentreNet {
             .into_iter()
             .collect();
         tch::no_grad(|| {
-            for (name, mut p) in net.vs.variables() {
+            for (name, mut p) in net.variables() {
                 let t = tensors.get(&name).ok_or_else(|| format!("{}: no tensor {name}", path.display()))?;
                 if t.size() != p.size() {
                     return Err(format!(
@@ -299,6 +434,7 @@ mod tests {
             steps: 300,
             batch: 8,
             lr: 1e-2,
+            fine: None,
             ..Default::default()
         };
         let mut net = CentreNet::new(&config, Device::Cpu);
@@ -310,12 +446,72 @@ mod tests {
         for _ in 0..4 {
             set.push(&crop, coarse, [20.0, -10.0, 540.0]);
         }
-        let mse = net.train(&set, 1).unwrap();
+        let (mse, _) = net.train(&set, &CentreTrainingSet::default(), 1).unwrap();
         assert!(mse < 1e-4, "{mse}");
         let r = net.refine(&[(&img, coarse)], &cam)[0];
         assert!(
             (r[0] - 20.0).abs() < 2.0 && (r[1] + 10.0).abs() < 2.0 && (r[2] - 540.0).abs() < 2.0,
             "{r:?}"
         );
+    }
+
+    /// The fine pass trains on its own crops (around jittered centres), runs after the coarse
+    /// pass, `passes` times, each around the previous output, and both passes' weights go
+    /// through one file.
+    #[test]
+    fn the_fine_pass_refines_the_coarse_output_and_saves_with_it() {
+        tch::manual_seed(4);
+        let fine = FineConfig { cube_mm: 200.0, jitter_mm: 5.0, passes: 2, crops_per_frame: 1 };
+        let config = CentreConfig {
+            input_size: 16,
+            channels: vec![4],
+            hidden: 8,
+            steps: 300,
+            batch: 8,
+            lr: 1e-2,
+            fine: Some(fine),
+            ..Default::default()
+        };
+        let mut net = CentreNet::new(&config, Device::Cpu);
+        let img = DepthImage::from_mm(64, 48, vec![500.0; 64 * 48]);
+        let cam = CameraIntrinsics::MSRA;
+        let coarse = [0.0, 0.0, 520.0];
+        let crop = Crop::new(&img, CropTransform::new(cam, coarse, config.crop_spec()).unwrap());
+        let mut coarse_set = CentreTrainingSet::default();
+        coarse_set.push(&crop, coarse, [20.0, -10.0, 540.0]);
+        // The fine pass learns a constant 4 mm step along x from its (blank, flat) crops.
+        let at = [20.0, -10.0, 540.0];
+        let fine_crop = Crop::new(&img, CropTransform::new(cam, at, config.fine_spec().unwrap()).unwrap());
+        let mut fine_set = CentreTrainingSet::default();
+        fine_set.push(&fine_crop, at, [24.0, -10.0, 540.0]);
+        let (coarse_mse, fine_mse) = net.train(&coarse_set, &fine_set, 1).unwrap();
+        assert!(coarse_mse < 1e-4 && fine_mse.unwrap() < 1e-4, "{coarse_mse} {fine_mse:?}");
+        let each = net.refine_each_pass(&[(&img, coarse)], &cam, 2);
+        assert_eq!(each.len(), 3, "coarse, then two fine passes");
+        let want = [[20.0, -10.0, 540.0], [24.0, -10.0, 540.0], [28.0, -10.0, 540.0]];
+        for (got, want) in each.iter().map(|c| c[0]).zip(want) {
+            assert!((0..3).all(|k| (got[k] - want[k]).abs() < 1.0), "{got:?} vs {want:?}");
+        }
+        assert_eq!(net.refine(&[(&img, coarse)], &cam)[0], each[2][0]);
+        let dir = std::env::temp_dir().join(format!("handtree-centre-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("centre.safetensors");
+        net.save(&path).unwrap();
+        let loaded = CentreNet::load(&config, &path, Device::Cpu).unwrap();
+        assert_eq!(loaded.refine(&[(&img, coarse)], &cam), net.refine(&[(&img, coarse)], &cam));
+        // A run folder from before the fine pass: its config has no `fine`, its file only the
+        // coarse pass; it loads as the coarse pass alone. A config asking for a fine pass
+        // refuses such a file, naming the missing tensor.
+        let old = CentreConfig { fine: None, ..config.clone() };
+        let text = toml::to_string(&old).unwrap();
+        assert!(!text.lines().any(|l| l.starts_with("[fine") || l.starts_with("fine")), "{text}");
+        let parsed: CentreConfig = toml::from_str(&text).unwrap();
+        assert_eq!(parsed.fine, None);
+        let coarse_only = CentreNet::new(&old, Device::Cpu);
+        coarse_only.save(&path).unwrap();
+        CentreNet::load(&old, &path, Device::Cpu).unwrap();
+        let e = CentreNet::load(&config, &path, Device::Cpu).unwrap_err();
+        assert!(e.contains("no tensor centre_fine."), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -2,11 +2,12 @@
 //! depth-only estimate of the run's first training frames, then frozen; on the frames after
 //! those (which it never trained on) the error of the test-time centre is measured. Those
 //! offsets are the jitter of the pose network's training crops (stage 2), so the pose network
-//! trains on the centre error it will meet at test time.
+//! trains on the centre error it will meet at test time. Both passes of the centre network
+//! (coarse, fine) train on crops cut in one read of the training frames.
 
 use std::time::Instant;
 
-use handtree_core::{CentreParams, Crop, CropTransform, DepthImage, estimate_centre};
+use handtree_core::{CentreParams, Crop, CropTransform, DepthImage, Rng, estimate_centre};
 use handtree_data::{CentreErrorStats, LabelledFrames};
 use rayon::prelude::*;
 use tch::Device;
@@ -32,8 +33,14 @@ pub fn train_centre_net(
     let (train_frames, calibration_frames) = split_frames(frames.len(), config);
     let spec = config.crop_spec();
     let net = if config.refine {
-        // Coarse crops of the first training frames, in parallel, one reader per job.
-        let items: Vec<Option<(Crop, [f64; 3], [f64; 3])>> = (0..train_frames as u64)
+        // Crops of the first training frames, in parallel, one reader per job: the coarse crop
+        // around the depth-only estimate and, for the fine pass, a crop around the palm centre
+        // moved by a Gaussian offset drawn per frame.
+        let fine_spec = config.fine_spec();
+        let (jitter_mm, per_frame) =
+            config.fine.as_ref().map_or((0.0, 0), |f| (f.jitter_mm, f.crops_per_frame));
+        type Item = (Crop, [f64; 3], [f64; 3], Vec<(Crop, [f64; 3])>);
+        let items: Vec<Option<Item>> = (0..train_frames as u64)
             .into_par_iter()
             .map_init(
                 || frames.reader(),
@@ -42,15 +49,30 @@ pub fn train_centre_net(
                     // A frame where no hand is found teaches nothing about refining: skipped.
                     let Ok(coarse) = estimate_centre(f.depth, &camera, &params) else { return Ok(None) };
                     let t = CropTransform::new(camera, coarse, spec).expect("an estimate has depth");
-                    Ok(Some((Crop::new(f.depth, t), coarse, layout.palm_centre(f.joints))))
+                    let palm = layout.palm_centre(f.joints);
+                    let mut rng = Rng::stream(seed ^ 0xF1AE_CE47, i);
+                    let fine = fine_spec.map_or_else(Vec::new, |fine_spec| {
+                        (0..per_frame)
+                            .filter_map(|_| {
+                                let at: [f64; 3] =
+                                    std::array::from_fn(|k| palm[k] + jitter_mm * rng.normal());
+                                let t = CropTransform::new(camera, at, fine_spec).ok()?;
+                                Some((Crop::new(f.depth, t), at))
+                            })
+                            .collect()
+                    });
+                    Ok(Some((Crop::new(f.depth, t), coarse, palm, fine)))
                 },
             )
             .collect::<Result<_, _>>()?;
-        let mut set = CentreTrainingSet::default();
-        for (crop, coarse, palm) in items.iter().flatten() {
-            set.push(crop, *coarse, *palm);
+        let (mut coarse_set, mut fine_set) = (CentreTrainingSet::default(), CentreTrainingSet::default());
+        for (crop, coarse, palm, fine) in items.iter().flatten() {
+            coarse_set.push(crop, *coarse, *palm);
+            for (crop, at) in fine {
+                fine_set.push(crop, *at, *palm);
+            }
         }
-        if set.is_empty() {
+        if coarse_set.is_empty() {
             return Err(TrainError::Run(format!(
                 "centre network: no hand found in any of the first {} training frames",
                 train_frames
@@ -58,17 +80,19 @@ pub fn train_centre_net(
         }
         tch::manual_seed(crate::model::step_seed(seed, usize::MAX - 1) ^ 0xCE47);
         let mut net = CentreNet::new(config, device);
-        net.train(&set, seed)?;
+        net.train(&coarse_set, &fine_set, seed)?;
         Some(net)
     } else {
         None
     };
     // Calibration: the frames after the training ones.
     let first = train_frames as u64;
-    let (mut estimate_off, mut final_off) = (Vec::new(), Vec::new());
+    let (mut estimate_off, mut coarse_off, mut final_off) = (Vec::new(), Vec::new(), Vec::new());
     for start in (0..calibration_frames as u64).step_by(CHUNK) {
         let end = (start + CHUNK as u64).min(calibration_frames as u64);
-        let read: Vec<Option<(DepthImage, [f64; 3], [f64; 3])>> = (first + start..first + end)
+        // Each frame's depth, its estimate and its palm centre (camera mm).
+        type Read = (DepthImage, [f64; 3], [f64; 3]);
+        let read: Vec<Option<Read>> = (first + start..first + end)
             .into_par_iter()
             .map_init(
                 || frames.reader(),
@@ -81,13 +105,20 @@ pub fn train_centre_net(
             )
             .collect::<Result<_, _>>()?;
         let read: Vec<_> = read.into_iter().flatten().collect();
-        let refined = match &net {
-            Some(net) => net.refine(&read.iter().map(|(d, c, _)| (d, *c)).collect::<Vec<_>>(), &camera),
-            None => read.iter().map(|(_, c, _)| *c).collect(),
+        let passes = match &net {
+            Some(net) => {
+                let pairs: Vec<_> = read.iter().map(|(d, c, _)| (d, *c)).collect();
+                net.refine_each_pass(&pairs, &camera, config.fine.as_ref().map_or(0, |f| f.passes))
+            }
+            None => vec![read.iter().map(|(_, c, _)| *c).collect()],
         };
-        for ((_, coarse, palm), r) in read.iter().zip(refined) {
+        let last = passes.len() - 1;
+        for (k, (_, coarse, palm)) in read.iter().enumerate() {
             estimate_off.push(sub(*coarse, *palm));
-            final_off.push(sub(r, *palm));
+            if last > 0 {
+                coarse_off.push(sub(passes[0][k], *palm));
+            }
+            final_off.push(sub(passes[last][k], *palm));
         }
     }
     let report = CentreReport {
@@ -95,6 +126,7 @@ pub fn train_centre_net(
         seconds: t0.elapsed().as_secs_f64(),
         refined: net.is_some(),
         estimate_error: CentreErrorStats::of(&estimate_off),
+        coarse_error: CentreErrorStats::of(&coarse_off),
         calibration_error: CentreErrorStats::of(&final_off),
         held_out_error: None,
         residuals_mm: final_off,

@@ -106,6 +106,9 @@ pub struct CentreReport {
     pub refined: bool,
     /// Error of the unrefined depth estimate on the calibration frames.
     pub estimate_error: Option<CentreErrorStats>,
+    /// Error of the coarse pass alone on the calibration frames, where a fine pass follows it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coarse_error: Option<CentreErrorStats>,
     /// Error of the test-time centre (refined, if `refined`) on the calibration frames.
     pub calibration_error: Option<CentreErrorStats>,
     /// Error of the test-time centre on the held-out frames (written after the held-out set is

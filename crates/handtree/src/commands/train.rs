@@ -207,12 +207,14 @@ impl Observer for Progress {
             e.map(|e| format!("{:.1} mm median, {:.1} mm p90", e.median_mm, e.p90_mm))
                 .unwrap_or_else(|| "-".into())
         };
+        let coarse = r.coarse_error.map(|_| format!(" (coarse pass alone {})", show(&r.coarse_error)));
         self.say(format!(
-            "centres ({:.0} s): depth estimate {}; test-time centre{} {} (calibration frames)",
+            "centres ({:.0} s): depth estimate {}; test-time centre{} {}{} (calibration frames)",
             r.seconds,
             show(&r.estimate_error),
             if r.refined { ", refined by the centre network," } else { "" },
-            show(&r.calibration_error)
+            show(&r.calibration_error),
+            coarse.unwrap_or_default()
         ));
     }
     fn precision(&mut self, precision: Precision, why: &str) {
