@@ -33,6 +33,24 @@ pub struct LossConfig {
     /// Thresholds of L_dyn.
     #[serde(default)]
     pub dynamics_params: DynamicsParams,
+    /// The pose the constraints (L_app, L_dyn) act on; runs from before the setting: `fused`.
+    #[serde(default)]
+    pub constrain: Constrained,
+}
+
+/// Which predicted pose L_app and L_dyn act on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Constrained {
+    /// The fused global pose where the model has one (methods 4-7), else the local poses
+    /// averaged joint by joint (so a palm joint's gradient is split among the heads that
+    /// output it).
+    #[default]
+    Fused,
+    /// The paper's reading of section 3.2: L_app summed over the m joints of every local
+    /// branch, each output on its own; L_dyn on the fingers as their branches output them
+    /// (a root also output by the palm branch averaged with it).
+    Branches,
 }
 
 /// Optimisation and bookkeeping.
@@ -53,8 +71,12 @@ pub struct TrainConfig {
     pub lr_gamma: f64,
     /// SGD momentum.
     pub momentum: f64,
-    /// L2 weight decay.
+    /// L2 weight decay (the paper's 0.0005, applied on our loss scale: see docs/training.md).
     pub weight_decay: f64,
+    /// Decay the biases too (the default of the paper's MatConvNet DagNN, and of runs from before
+    /// the setting); false decays weights only.
+    #[serde(default = "yes")]
+    pub decay_biases: bool,
     /// Gradients are rescaled to at most this global norm (0: off).
     pub clip_grad_norm: f64,
     /// Steps between checkpoints.
@@ -80,6 +102,10 @@ pub struct TrainConfig {
     /// (runs from before the setting) trains in fp32.
     #[serde(default)]
     pub precision: Precision,
+}
+
+fn yes() -> bool {
+    true
 }
 
 impl TrainConfig {
@@ -344,6 +370,7 @@ impl RunConfig {
             dynamics: 20.0,
             viewpoint: 4.0,
             dynamics_params: DynamicsParams::default(),
+            constrain: Constrained::Fused,
         };
         let data =
             DataConfig::Synth { synth: SynthConfig::default(), repeat: 0, protocol: Protocol::Standard };
@@ -377,6 +404,7 @@ impl RunConfig {
                     lr_gamma: 0.1,
                     momentum: 0.9,
                     weight_decay: 0.0005,
+                    decay_biases: true,
                     clip_grad_norm: 10.0,
                     checkpoint_every: 1000,
                     eval_every: 500,
@@ -420,6 +448,7 @@ impl RunConfig {
                     lr_gamma: 0.1,
                     momentum: 0.9,
                     weight_decay: 0.0005,
+                    decay_biases: true,
                     clip_grad_norm: 10.0,
                     checkpoint_every: 250,
                     eval_every: 250,

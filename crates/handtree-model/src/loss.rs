@@ -14,12 +14,15 @@
 //! `sg(dI/du) u(j) + sg(dI/dv) v(j) - z(j)` (dI/du, dI/dv from the crop's surface normals, u, v the
 //! joint's crop projection), whose gradient is the chain rule of eqs. 7-10; the true hinge value
 //! is reported separately. Outside the crop the cone background is smooth and differentiated as is.
+//!
+//! Which pose the constraints act on is `loss.constrain` ([`Constrained`]): the fused pose (the
+//! default), or, as the paper's section 3.2 reads, every local branch's own joints.
 
 use handtree_core::finger_dynamics::DynamicsParams;
 use tch::{Kind, Tensor};
 
 use crate::batch::BatchTensors;
-use crate::config::{LossConfig, ModelConfig};
+use crate::config::{Constrained, LossConfig, ModelConfig};
 use crate::network::{Outputs, PARTS};
 
 /// Every term's value, averaged over the batch (the objective uses L_app's surrogate instead).
@@ -127,8 +130,16 @@ pub fn assemble_local(out: &Outputs, model: &ModelConfig) -> Option<Tensor> {
     Some(sum * count)
 }
 
-/// The pose the constraints act on: the global pose where the model has one, else the
-/// assembled local pose. `[B, J, 3]`, normalised units.
+/// Every local head's output side by side, `[B, sum of m_i, 3]` (normalised units): a joint
+/// output by two heads appears twice. Empty `[B, 0, 3]` never occurs: callers check for heads.
+fn local_outputs(out: &Outputs) -> Tensor {
+    let parts: Vec<Tensor> = out.local.iter().flatten().map(|l| l.view([l.size()[0], -1, 3])).collect();
+    Tensor::cat(&parts, 1)
+}
+
+/// The network's pose before the viewpoint palm: the global pose where the model has one, else
+/// the assembled local pose. `[B, J, 3]`, normalised units. The constraints act on it unless
+/// `loss.constrain = "branches"`.
 pub fn constrained_pose(out: &Outputs, model: &ModelConfig) -> Tensor {
     match &out.global {
         Some(g) => g.view([-1, model.joints.len() as i64, 3]),
@@ -265,9 +276,17 @@ pub fn loss(out: &Outputs, batch: &BatchTensors, model: &ModelConfig, w: &LossCo
     if let (Some(g), true) = (&out.global, w.global > 0.0) {
         add(1, (g * half - batch.joints.flatten(1, -1)).square().sum(kind), None);
     }
-    let pose_mm = constrained_pose(out, model) * half;
+    let branches = w.constrain == Constrained::Branches && out.local.iter().any(Option::is_some);
+    let pose_mm = match branches {
+        true => assemble_local(out, model).expect("a model with local heads") * half,
+        false => constrained_pose(out, model) * half,
+    };
     if w.appearance > 0.0 {
-        let (value, surrogate) = appearance(&pose_mm, batch);
+        let (value, surrogate) = match branches {
+            // Every local output on its own: [B, sum of m, 3] of the branches' joints.
+            true => appearance(&(local_outputs(out) * half), batch),
+            false => appearance(&pose_mm, batch),
+        };
         add(2, value, Some(surrogate));
     }
     if let (Some(chains), true) = (&model.joints.hand().dynamics, w.dynamics > 0.0) {

@@ -1,6 +1,7 @@
 //! SGD with momentum and weight decay, PyTorch's formulation (dampening 0): for each parameter
 //! `b = momentum b + (grad + wd p)`, `p -= lr b`. Ours rather than tch's so that the momentum
-//! buffers can be checkpointed and a resumed run continues exactly.
+//! buffers can be checkpointed and a resumed run continues exactly. The decay is per parameter,
+//! so that biases can be left undecayed (`train.decay_biases`).
 
 use tch::Tensor;
 
@@ -9,15 +10,36 @@ use tch::Tensor;
 pub struct Sgd {
     /// Momentum factor.
     pub momentum: f64,
-    /// L2 weight decay.
-    pub weight_decay: f64,
+    /// L2 weight decay of each parameter, in the parameters' order.
+    pub weight_decay: Vec<f64>,
     /// Momentum buffers.
     pub buffers: Vec<Tensor>,
 }
 
 impl Sgd {
-    /// Zeroed buffers for `params`.
+    /// Zeroed buffers for `params`, every one decayed by `weight_decay`.
     pub fn new(params: &[Tensor], momentum: f64, weight_decay: f64) -> Self {
+        Self::with_decays(params, momentum, vec![weight_decay; params.len()])
+    }
+
+    /// Zeroed buffers for `named` parameters, decayed by `weight_decay` except the biases
+    /// (names ending in `bias`) unless `decay_biases`. The paper's MatConvNet decays what each
+    /// parameter's `weightDecay` factor says (1 by default in its DagNN, biases included).
+    pub fn for_named(
+        named: &[(String, Tensor)],
+        momentum: f64,
+        weight_decay: f64,
+        decay_biases: bool,
+    ) -> Self {
+        let params: Vec<Tensor> = named.iter().map(|(_, t)| t.shallow_clone()).collect();
+        let decays = named
+            .iter()
+            .map(|(name, _)| if decay_biases || !is_bias(name) { weight_decay } else { 0.0 })
+            .collect();
+        Self::with_decays(&params, momentum, decays)
+    }
+
+    fn with_decays(params: &[Tensor], momentum: f64, weight_decay: Vec<f64>) -> Self {
         Self { momentum, weight_decay, buffers: params.iter().map(Tensor::zeros_like).collect() }
     }
 
@@ -45,18 +67,23 @@ impl Sgd {
     /// One update with learning rate `lr`; gradients are first scaled by `grad_scale`.
     pub fn step(&mut self, params: &[Tensor], lr: f64, grad_scale: f64) {
         tch::no_grad(|| {
-            for (p, b) in params.iter().zip(&mut self.buffers) {
+            for ((p, b), &decay) in params.iter().zip(&mut self.buffers).zip(&self.weight_decay) {
                 let g = p.grad();
                 if !g.defined() {
                     continue;
                 }
-                let d = g * grad_scale + p * self.weight_decay;
+                let d = g * grad_scale + p * decay;
                 let _ = b.g_mul_scalar_(self.momentum).g_add_(&d);
                 let mut p = p.shallow_clone();
                 let _ = p.g_sub_(&(&*b * lr));
             }
         });
     }
+}
+
+/// Whether a parameter name (tch's `path.bias`) names a bias.
+fn is_bias(name: &str) -> bool {
+    name.rsplit('.').next() == Some("bias")
 }
 
 #[cfg(test)]
@@ -80,5 +107,29 @@ mod tests {
         for (i, w) in want.iter().enumerate() {
             assert!((p.double_value(&[i as i64]) - w).abs() < 1e-12);
         }
+    }
+
+    /// Without bias decay, a bias with no gradient keeps its value while a weight shrinks.
+    #[test]
+    fn biases_are_left_undecayed_when_asked() {
+        let w = Tensor::from_slice(&[1.0f64]).set_requires_grad(true);
+        let b = Tensor::from_slice(&[1.0f64]).set_requires_grad(true);
+        let named =
+            vec![("fc.weight".to_string(), w.shallow_clone()), ("fc.bias".to_string(), b.shallow_clone())];
+        let params: Vec<Tensor> = named.iter().map(|(_, t)| t.shallow_clone()).collect();
+        for (decay_biases, want_b) in [(true, 0.9), (false, 1.0)] {
+            tch::no_grad(|| {
+                let _ = w.shallow_clone().fill_(1.0);
+                let _ = b.shallow_clone().fill_(1.0);
+            });
+            let mut sgd = Sgd::for_named(&named, 0.0, 0.1, decay_biases);
+            Sgd::zero_grad(&params);
+            // Zero gradients: only the decay moves the parameters.
+            ((&w + &b) * 0.0).sum(tch::Kind::Double).backward();
+            sgd.step(&params, 1.0, 1.0);
+            assert!((w.double_value(&[0]) - 0.9).abs() < 1e-12);
+            assert!((b.double_value(&[0]) - want_b).abs() < 1e-12, "decay_biases {decay_biases}");
+        }
+        assert!(is_bias("model.fc.bias") && !is_bias("model.fc.weight") && !is_bias("model.biases"));
     }
 }

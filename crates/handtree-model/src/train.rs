@@ -326,8 +326,8 @@ fn pose_network(
 ) -> Result<(Model, Sgd), TrainError> {
     let mut model = Model::new(config, template.clone(), device)?;
     model.net.set_precision(config.train.precision, device);
-    let params: Vec<Tensor> = model.named_params().into_iter().map(|(_, t)| t).collect();
-    let sgd = Sgd::new(&params, config.train.momentum, config.train.weight_decay);
+    let t = &config.train;
+    let sgd = Sgd::for_named(&model.named_params(), t.momentum, t.weight_decay, t.decay_biases);
     Ok((model, sgd))
 }
 

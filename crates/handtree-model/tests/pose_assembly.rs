@@ -214,3 +214,62 @@ fn the_objective_is_the_weighted_terms_on_the_half_cube_scale() {
     assert!((objective - want).abs() < 1e-9 * want.abs().max(1.0), "{objective} vs {want}");
     assert!(v.viewpoint > 0.0, "the identity is not these palms' viewpoint");
 }
+
+/// `loss.constrain`: `fused` puts L_app and L_dyn on the global pose; `branches` (the paper's
+/// reading) sums L_app over every local head's own joints (a joint output by two heads counts
+/// in each) and puts L_dyn on the local poses averaged joint by joint.
+#[test]
+fn the_constraints_act_on_the_pose_the_config_names() {
+    use handtree_model::config::Constrained;
+    use handtree_model::loss::dynamics;
+    let mut c = config(JointLayout::Canonical21);
+    let (bt, _) = batch_of(JointLayout::Canonical21, &c, Kind::Double);
+    let (n, half) = (bt.input.size()[0], bt.half_cube);
+    // Poses in front of the surface (violating L_app): the labels moved towards the camera,
+    // each local head by its own amount, the global pose by another.
+    let hand = JointLayout::Canonical21.hand();
+    let towards = |pose: Tensor, mm: f64| {
+        let shift = Tensor::from_slice(&[0.0, 0.0, -mm / half]).view([1, 1, 3]);
+        (pose / half + shift).flatten(1, -1)
+    };
+    let vs = nn::VarStore::new(Device::Cpu);
+    let shape = TreeNet::new(&vs.root(), &c.model).unwrap().forward(&bt.input.to_kind(Kind::Float), false);
+    let local = shape
+        .local
+        .iter()
+        .enumerate()
+        .map(|(slot, l)| {
+            l.as_ref().map(|_| {
+                let joints = PARTS[slot].local_joints(hand, c.model.local_palm);
+                let idx = Tensor::from_slice(&joints.iter().map(|&j| j as i64).collect::<Vec<_>>());
+                towards(bt.joints.index_select(1, &idx), 10.0 + 5.0 * slot as f64)
+            })
+        })
+        .collect();
+    let out = Outputs { local, quaternion: None, global: Some(towards(bt.joints.shallow_clone(), 25.0)) };
+    (c.loss.local, c.loss.global, c.loss.appearance, c.loss.dynamics, c.loss.viewpoint) =
+        (0.0, 0.0, 3.0, 20.0, 0.0);
+    let chains = JointLayout::Canonical21.hand().dynamics.unwrap();
+    let p = c.loss.dynamics_params;
+    let scalar = |t: Tensor| t.double_value(&[]) / n as f64;
+
+    c.loss.constrain = Constrained::Fused;
+    let fused = loss(&out, &bt, &c.model, &c.loss).values();
+    let global_mm = out.global.as_ref().unwrap().view([n, -1, 3]) * half;
+    assert!((fused.appearance - scalar(appearance(&global_mm, &bt).0)).abs() < 1e-9);
+    assert!((fused.dynamics - scalar(dynamics(&global_mm, &chains, &bt.dynamics, &p))).abs() < 1e-9);
+
+    c.loss.constrain = Constrained::Branches;
+    let branches = loss(&out, &bt, &c.model, &c.loss).values();
+    let per_head: f64 =
+        out.local.iter().flatten().map(|l| scalar(appearance(&(l.view([n, -1, 3]) * half), &bt).0)).sum();
+    let heads = out.local.iter().flatten().count();
+    assert!(heads >= 5, "method 7 has a local head per finger branch: {heads}");
+    assert!((branches.appearance - per_head).abs() < 1e-9, "{} vs {per_head}", branches.appearance);
+    let local_mm = assemble_local(&out, &c.model).unwrap() * half;
+    let want = scalar(dynamics(&local_mm, &chains, &bt.dynamics, &p));
+    assert!((branches.dynamics - want).abs() < 1e-9);
+    // Both poses violate L_app, by different amounts: the two readings give different numbers.
+    assert!(fused.appearance > 0.0 && per_head > 0.0);
+    assert!((branches.appearance - fused.appearance).abs() > 1.0, "{per_head} vs {}", fused.appearance);
+}
