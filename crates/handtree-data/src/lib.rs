@@ -11,6 +11,7 @@ pub mod depth_source;
 pub mod error;
 pub mod frames;
 pub mod icvl;
+pub mod kinect;
 pub mod labelled_frames;
 pub mod mat_v5;
 pub mod msra;

@@ -21,7 +21,9 @@ pub struct LiveArgs {
     #[arg(long, default_value = "runs/demo")]
     model: PathBuf,
     /// The depth source: a folder to replay (NYU's format, as `handtree synth --sequence`
-    /// writes; or a dataset root, whose test split is played).
+    /// writes; or a dataset root, whose test split is played), or `kinect` / `kinect:N` for a
+    /// Kinect v1 through libfreenect (a binary built with `--features libfreenect`; its depth
+    /// is described by NYU's camera unless --camera says otherwise).
     #[arg(long)]
     source: PathBuf,
     /// File format and camera of the source.
@@ -90,10 +92,17 @@ pub fn run(args: LiveArgs) -> Result<()> {
     if !(args.fps.is_finite() && args.fps >= 0.0) {
         bail!("--fps must be 0 (full speed) or a positive rate");
     }
-    let mut source = ReplaySource::open(&args.source, args.dataset, args.fps)?;
-    if let Some(path) = &args.camera {
-        source = source.with_sensor(Sensor::read(path)?);
-    }
+    let sensor = args.camera.as_deref().map(Sensor::read).transpose()?;
+    let mut source: Box<dyn DepthSource> = match kinect_index(&args.source)? {
+        Some(index) => open_kinect(index, sensor)?,
+        None => {
+            let replay = ReplaySource::open(&args.source, args.dataset, args.fps)?;
+            Box::new(match sensor {
+                Some(s) => replay.with_sensor(s),
+                None => replay,
+            })
+        }
+    };
     let engine = args.engine.unwrap_or_else(Engine::fastest);
     let predictor = Predictor::load(&args.model, handtree_model::Device::Cpu, engine)
         .with_context(|| format!("{}: cannot load the run", args.model.display()))?;
@@ -110,7 +119,7 @@ pub fn run(args: LiveArgs) -> Result<()> {
         libc::signal(libc::SIGINT, on_interrupt as *const () as libc::sighandler_t);
     }
     let mut console = Console { last: Instant::now() };
-    let s = handtree_live::run(&mut source, &predictor, engine_name, &options, &STOP, &mut console)?;
+    let s = handtree_live::run(&mut *source, &predictor, engine_name, &options, &STOP, &mut console)?;
     println!(
         "{} frames in {:.1} s: {:.1} frames/s, {} with a hand; per frame (median) {:.2} ms: read {:.2}, \
          localise {:.2}, infer {:.2}, send {:.2}; dropped {}, skipped by the page {}, unreadable {}",
@@ -135,4 +144,32 @@ pub fn run(args: LiveArgs) -> Result<()> {
         println!("recorded into {} (predictions_uvd.txt, live.json)", dir.display());
     }
     Ok(())
+}
+
+/// The device index of a `kinect` / `kinect:N` source (`None`: a folder; an existing folder of
+/// that name is a folder).
+fn kinect_index(source: &std::path::Path) -> Result<Option<i32>> {
+    let Some(name) = source.to_str().filter(|_| !source.exists()) else { return Ok(None) };
+    match name.strip_prefix("kinect") {
+        Some("") => Ok(Some(0)),
+        Some(rest) => match rest.strip_prefix(':').map(str::parse::<i32>) {
+            Some(Ok(i)) if i >= 0 => Ok(Some(i)),
+            _ => bail!("--source {name}: a Kinect is `kinect` or `kinect:N` (N = 0, 1, ...)"),
+        },
+        None => Ok(None),
+    }
+}
+
+#[cfg(feature = "libfreenect")]
+fn open_kinect(index: i32, sensor: Option<Sensor>) -> Result<Box<dyn DepthSource>> {
+    let sensor = sensor.unwrap_or_else(|| Sensor::of_dataset(handtree_core::Dataset::Nyu));
+    Ok(Box::new(handtree_data::kinect::KinectSource::open(index, sensor)?))
+}
+
+#[cfg(not(feature = "libfreenect"))]
+fn open_kinect(index: i32, _sensor: Option<Sensor>) -> Result<Box<dyn DepthSource>> {
+    bail!(
+        "--source kinect:{index}: this binary was built without the Kinect source; install \
+         libfreenect-dev (Debian) and build with `cargo build --release --features libfreenect`"
+    )
 }

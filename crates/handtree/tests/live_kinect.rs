@@ -1,0 +1,122 @@
+//! The Kinect v1 source (`handtree live --source kinect`, cargo feature `libfreenect`) replayed
+//! by libfreenect's fakenect from a recording of a synthetic sequence: every recorded frame
+//! arrives, in order, converted from the sensor's raw 11-bit disparity to mm, and the session
+//! ends when the recording does. Its predictions equal those of a plain replay of the same
+//! frames (the disparity round trip applied), so the source is exactly the frames it was given.
+//!
+//! Needs Debian's libfreenect-dev (the library and fakenect); CI installs it and runs this test
+//! with `--features libfreenect`.
+#![cfg(feature = "libfreenect")]
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use common::{handtree, ok, stderr};
+use handtree_data::kinect::{kinect_raw_to_mm, mm_to_kinect_raw, write_fakenect_frame};
+use handtree_data::nyu;
+
+/// The folder of Debian's fakenect library (`/usr/lib/<arch>/fakenect`).
+fn fakenect_dir() -> PathBuf {
+    std::fs::read_dir("/usr/lib")
+        .unwrap()
+        .flatten()
+        .map(|e| e.path().join("fakenect"))
+        .find(|p| p.join("libfreenect.so.0.5").exists() || p.join("libfreenect.so").exists())
+        .expect("fakenect is not installed (apt install libfreenect-dev)")
+}
+
+fn lines(path: &Path) -> Vec<String> {
+    std::fs::read_to_string(path).unwrap().lines().map(str::to_string).collect()
+}
+
+#[test]
+fn a_fakenect_recording_plays_through_live_as_the_same_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let (run, seq) = (dir.path().join("run"), dir.path().join("seq"));
+    ok(&handtree(&["train", "--preset", "tiny", "--steps", "30", "--out", run.to_str().unwrap()]));
+    ok(&handtree(&[
+        "synth",
+        "--sequence",
+        "--count",
+        "0",
+        "--test",
+        "60",
+        "--seed",
+        "5",
+        "--out",
+        seq.to_str().unwrap(),
+    ]));
+    // The sequence as a fakenect recording at 30 frames/s, and the same frames after the
+    // disparity round trip as a plain folder.
+    let (dump, plain) = (dir.path().join("dump"), dir.path().join("plain"));
+    std::fs::create_dir_all(&plain).unwrap();
+    for k in 0..60 {
+        let name = nyu::depth_file_name(0, k);
+        let depth = nyu::read_depth(&seq.join("test").join(&name)).unwrap();
+        write_fakenect_frame(&dump, &depth, 1000.0 + k as f64 / 30.0, k as u32).unwrap();
+        let round: Vec<f32> =
+            depth.pixels().iter().map(|&mm| kinect_raw_to_mm(mm_to_kinect_raw(mm))).collect();
+        let round = handtree_core::DepthImage::from_mm(depth.width(), depth.height(), round);
+        nyu::write_depth(&plain.join(&name), &round).unwrap();
+    }
+    let (rec_kinect, rec_plain) = (dir.path().join("rec-kinect"), dir.path().join("rec-plain"));
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port().to_string();
+    let o = Command::new(env!("CARGO_BIN_EXE_handtree"))
+        .args(["live", "--model", run.to_str().unwrap(), "--source", "kinect", "--port", &port])
+        .args(["--record", rec_kinect.to_str().unwrap()])
+        .env("LD_LIBRARY_PATH", fakenect_dir())
+        .env("FAKENECT_PATH", &dump)
+        .output()
+        .unwrap();
+    ok(&o);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("Kinect 0 through libfreenect"), "{out}");
+    assert!(out.contains("60 frames in"), "every recorded frame arrives: {out}");
+    ok(&handtree(&[
+        "live",
+        "--model",
+        run.to_str().unwrap(),
+        "--source",
+        plain.to_str().unwrap(),
+        "--fps",
+        "0",
+        "--port",
+        &port,
+        "--record",
+        rec_plain.to_str().unwrap(),
+    ]));
+    let (a, b) =
+        (lines(&rec_kinect.join("predictions_uvd.txt")), lines(&rec_plain.join("predictions_uvd.txt")));
+    assert!(a.len() > 40, "a hand in most frames: {}", a.len());
+    let first_difference = a.iter().zip(&b).position(|(x, y)| x != y);
+    assert!(
+        a.len() == b.len() && first_difference.is_none(),
+        "the Kinect source gives the frames it was recorded with: {} and {} predicted frames, first difference at {first_difference:?}",
+        a.len(),
+        b.len()
+    );
+    // A camera file of another size is refused, naming the source.
+    let cam = dir.path().join("cam.toml");
+    std::fs::write(&cam, "fx = 300.0\nfy = 300.0\ncx = 160.0\ncy = 120.0\nwidth = 320\nheight = 240\n")
+        .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_handtree"))
+        .args([
+            "live",
+            "--model",
+            run.to_str().unwrap(),
+            "--source",
+            "kinect:0",
+            "--camera",
+            cam.to_str().unwrap(),
+        ])
+        .env("LD_LIBRARY_PATH", fakenect_dir())
+        .env("FAKENECT_PATH", &dump)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("kinect:0") && stderr(&o).contains("640x480"), "{}", stderr(&o));
+    let o = handtree(&["live", "--model", run.to_str().unwrap(), "--source", "kinect:x"]);
+    assert!(!o.status.success() && stderr(&o).contains("kinect:N"), "{}", stderr(&o));
+}
