@@ -423,20 +423,25 @@ mod tests {
         assert!(c.validate().unwrap_err().contains("centre.input_size 60"));
     }
 
-    /// The net learns a constant offset from blank crops, and `refine` adds it in mm.
-    #[test]
-    fn learns_an_offset_and_refine_applies_it_in_mm() {
-        tch::manual_seed(3);
-        let config = CentreConfig {
+    /// A network small enough to fit a constant in 300 steps.
+    fn small(fine: Option<FineConfig>) -> CentreConfig {
+        CentreConfig {
             input_size: 16,
             channels: vec![4],
             hidden: 8,
             steps: 300,
             batch: 8,
             lr: 1e-2,
-            fine: None,
+            fine,
             ..Default::default()
-        };
+        }
+    }
+
+    /// The net learns a constant offset from blank crops, and `refine` adds it in mm.
+    #[test]
+    fn learns_an_offset_and_refine_applies_it_in_mm() {
+        tch::manual_seed(3);
+        let config = small(None);
         let mut net = CentreNet::new(&config, Device::Cpu);
         let img = DepthImage::from_mm(64, 48, vec![500.0; 64 * 48]);
         let cam = CameraIntrinsics::MSRA;
@@ -461,17 +466,8 @@ mod tests {
     #[test]
     fn the_fine_pass_refines_the_coarse_output_and_saves_with_it() {
         tch::manual_seed(4);
-        let fine = FineConfig { cube_mm: 200.0, jitter_mm: 5.0, passes: 2, crops_per_frame: 1 };
-        let config = CentreConfig {
-            input_size: 16,
-            channels: vec![4],
-            hidden: 8,
-            steps: 300,
-            batch: 8,
-            lr: 1e-2,
-            fine: Some(fine),
-            ..Default::default()
-        };
+        let config =
+            small(Some(FineConfig { cube_mm: 200.0, jitter_mm: 5.0, passes: 2, crops_per_frame: 1 }));
         let mut net = CentreNet::new(&config, Device::Cpu);
         let img = DepthImage::from_mm(64, 48, vec![500.0; 64 * 48]);
         let cam = CameraIntrinsics::MSRA;

@@ -13,7 +13,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{handtree, ok, stderr};
+use common::{free_port, handtree, live_fixtures, ok, stderr};
 
 fn chromium() -> Option<&'static str> {
     let found = ["chromium", "chromium-browser", "google-chrome"]
@@ -26,33 +26,10 @@ fn chromium() -> Option<&'static str> {
     found
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
-/// A tiny run and a 240-frame synthetic sequence (8 s at 30 frames/s) in `dir`.
-fn fixtures(dir: &Path) -> (String, String) {
-    let (run, seq) = (dir.join("run"), dir.join("seq"));
-    ok(&handtree(&["train", "--preset", "tiny", "--steps", "30", "--out", run.to_str().unwrap()]));
-    ok(&handtree(&[
-        "synth",
-        "--sequence",
-        "--count",
-        "0",
-        "--test",
-        "240",
-        "--seed",
-        "5",
-        "--out",
-        seq.to_str().unwrap(),
-    ]));
-    (run.to_str().unwrap().to_string(), seq.join("test").to_str().unwrap().to_string())
-}
-
 #[test]
 fn live_streams_a_sequence_to_a_browser_and_records_it() {
     let dir = tempfile::tempdir().unwrap();
-    let (run, seq) = fixtures(dir.path());
+    let (run, seq) = live_fixtures(dir.path(), 240);
     // One damaged frame: skipped with a warning, the stream goes on.
     std::fs::write(Path::new(&seq).join("depth_1_0000050.png"), b"damaged").unwrap();
     let record = dir.path().join("rec");
@@ -116,7 +93,9 @@ fn live_streams_a_sequence_to_a_browser_and_records_it() {
     let n = |k: &str| summary[k].as_u64().unwrap();
     assert_eq!(n("unreadable"), 1);
     assert_eq!(n("frames") + n("dropped") + n("unreadable"), 240, "{summary}");
-    assert!(n("predicted") > 200, "{summary}");
+    // A hand in most handled frames (how many are handled at 30 frames/s depends on the
+    // machine's load: the rest are counted as dropped, checked above).
+    assert!(n("frames") > 0 && n("predicted") * 10 >= n("frames") * 8, "{summary}");
     assert!(summary["mean_error_mm"].as_f64().unwrap().is_finite());
     assert!(summary["stages"]["infer_ms"].as_f64().unwrap() > 0.0);
     if browser.is_some() {

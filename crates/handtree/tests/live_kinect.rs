@@ -13,7 +13,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::{handtree, ok, stderr};
+use common::{free_port, handtree, live_fixtures, ok, stderr};
 use handtree_data::kinect::{kinect_raw_to_mm, mm_to_kinect_raw, write_fakenect_frame};
 use handtree_data::nyu;
 
@@ -34,27 +34,15 @@ fn lines(path: &Path) -> Vec<String> {
 #[test]
 fn a_fakenect_recording_plays_through_live_as_the_same_frames() {
     let dir = tempfile::tempdir().unwrap();
-    let (run, seq) = (dir.path().join("run"), dir.path().join("seq"));
-    ok(&handtree(&["train", "--preset", "tiny", "--steps", "30", "--out", run.to_str().unwrap()]));
-    ok(&handtree(&[
-        "synth",
-        "--sequence",
-        "--count",
-        "0",
-        "--test",
-        "60",
-        "--seed",
-        "5",
-        "--out",
-        seq.to_str().unwrap(),
-    ]));
+    let (run, seq) = live_fixtures(dir.path(), 60);
+    let (run, seq) = (PathBuf::from(run), PathBuf::from(seq));
     // The sequence as a fakenect recording at 30 frames/s, and the same frames after the
     // disparity round trip as a plain folder.
     let (dump, plain) = (dir.path().join("dump"), dir.path().join("plain"));
     std::fs::create_dir_all(&plain).unwrap();
     for k in 0..60 {
         let name = nyu::depth_file_name(0, k);
-        let depth = nyu::read_depth(&seq.join("test").join(&name)).unwrap();
+        let depth = nyu::read_depth(&seq.join(&name)).unwrap();
         write_fakenect_frame(&dump, &depth, 1000.0 + k as f64 / 30.0, k as u32).unwrap();
         let round: Vec<f32> =
             depth.pixels().iter().map(|&mm| kinect_raw_to_mm(mm_to_kinect_raw(mm))).collect();
@@ -62,7 +50,7 @@ fn a_fakenect_recording_plays_through_live_as_the_same_frames() {
         nyu::write_depth(&plain.join(&name), &round).unwrap();
     }
     let (rec_kinect, rec_plain) = (dir.path().join("rec-kinect"), dir.path().join("rec-plain"));
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port().to_string();
+    let port = free_port().to_string();
     let o = Command::new(env!("CARGO_BIN_EXE_handtree"))
         .args(["live", "--model", run.to_str().unwrap(), "--source", "kinect", "--port", &port])
         .args(["--record", rec_kinect.to_str().unwrap()])

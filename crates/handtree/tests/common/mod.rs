@@ -29,3 +29,31 @@ pub fn wait_for_checkpoint(run: &Path) {
         std::thread::sleep(Duration::from_millis(2));
     }
 }
+
+/// A port nobody listens on (the OS's choice).
+#[allow(dead_code)]
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A tiny run (30 steps) and a `frames`-frame synthetic sequence (seed 5, 30 frames/s) in
+/// `dir`: the run folder and the sequence's frame folder.
+#[allow(dead_code)]
+pub fn live_fixtures(dir: &Path, frames: usize) -> (String, String) {
+    let (run, seq) = (dir.join("run"), dir.join("seq"));
+    ok(&handtree(&["train", "--preset", "tiny", "--steps", "30", "--out", run.to_str().unwrap()]));
+    let frames = frames.to_string();
+    ok(&handtree(&[
+        "synth",
+        "--sequence",
+        "--count",
+        "0",
+        "--test",
+        &frames,
+        "--seed",
+        "5",
+        "--out",
+        seq.to_str().unwrap(),
+    ]));
+    (run.to_str().unwrap().to_string(), seq.join("test").to_str().unwrap().to_string())
+}
