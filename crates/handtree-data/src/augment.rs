@@ -44,6 +44,10 @@ pub struct AugmentConfig {
     pub scale: [f64; 2],
     /// Seed of the augmentation's randomness (each sample draws from (seed, its index)).
     pub seed: u64,
+    /// Non-rigid: the three auxiliary points at the thumb's base stay where they are, as the
+    /// paper's "three fixed points"; false (the default, and runs from before the setting):
+    /// they move with the palm's stretch.
+    pub fixed_thumb_points: bool,
 }
 
 impl Default for AugmentConfig {
@@ -57,6 +61,7 @@ impl Default for AugmentConfig {
             angle_deg: 7.5,
             scale: [0.9, 1.05],
             seed: 0xA06,
+            fixed_thumb_points: false,
         }
     }
 }
@@ -91,9 +96,10 @@ pub struct Deformation {
 }
 
 /// Auxiliary control points (paper Fig. 6): around the wrist and along the forearm (fixed in
-/// the camera: the arm does not move), and at the base of the thumb (moving with the palm, so
-/// the spline does not extrapolate there). Returns (sources, targets) in camera mm.
-fn auxiliary(frame: &HandFrame, palm: (usize, f64)) -> ([[f64; 3]; 8], [[f64; 3]; 8]) {
+/// the camera: the arm does not move), and at the base of the thumb (moving with the palm
+/// unless `fixed_thumb`, so the spline does not extrapolate there). Returns (sources, targets)
+/// in camera mm.
+fn auxiliary(frame: &HandFrame, palm: (usize, f64), fixed_thumb: bool) -> ([[f64; 3]; 8], [[f64; 3]; 8]) {
     let fixed =
         [[-25.0, -5.0, 0.0], [25.0, -5.0, 0.0], [0.0, -45.0, 0.0], [-22.0, -45.0, 0.0], [22.0, -45.0, 0.0]];
     let thumb_base = [[16.0, 14.0, 12.0], [16.0, 14.0, -12.0], [30.0, 10.0, 0.0]];
@@ -104,7 +110,7 @@ fn auxiliary(frame: &HandFrame, palm: (usize, f64)) -> ([[f64; 3]; 8], [[f64; 3]
         let h = Vector3::new(p[0], p[1], p[2]);
         src[i] = put(frame.to_camera(h));
         let mut moved = h;
-        if i >= fixed.len() {
+        if i >= fixed.len() && !fixed_thumb {
             moved[palm.0] *= palm.1;
         }
         dst[i] = put(frame.to_camera(moved));
@@ -173,7 +179,7 @@ pub fn augment(
                 }
             }
             let moved = kin.joints();
-            let (aux_src, aux_dst) = auxiliary(&kin.frame, d.palm);
+            let (aux_src, aux_dst) = auxiliary(&kin.frame, d.palm, config.fixed_thumb_points);
             let src: Vec<[f64; 3]> = hand.iter().chain(&aux_src).copied().collect();
             let dst: Vec<[f64; 3]> = moved.iter().chain(&aux_dst).copied().collect();
             let Ok(tps) = ThinPlateSpline::fit(&src, &dst) else {
@@ -387,6 +393,25 @@ mod tests {
         let g = s.generate(21, i);
         let t = CropTransform::new(s.config().camera, palm_centre(&g.joints), CropSpec::default()).unwrap();
         (Crop::new(s.depth(), t), g.joints, g.visible.to_vec())
+    }
+
+    /// The forearm's points never move; the thumb's three move with the palm's stretch unless
+    /// `fixed_thumb_points` (the paper's "fixed points").
+    #[test]
+    fn thumb_points_follow_the_palm_unless_fixed() {
+        let frame =
+            HandFrame { origin: Vector3::new(10.0, -20.0, 600.0), axes: nalgebra::Matrix3::identity() };
+        let stretch = (0, 1.2);
+        let (src, moving) = auxiliary(&frame, stretch, false);
+        let (src_fixed, fixed) = auxiliary(&frame, stretch, true);
+        assert_eq!(src, src_fixed);
+        assert_eq!(&moving[..5], &src[..5], "forearm points stay");
+        assert_eq!(fixed, src, "every point stays when the thumb's are fixed");
+        for i in 5..8 {
+            // Hand x is scaled by 1.2 about the wrist: 16 mm -> 19.2 mm, 30 -> 36.
+            let dx = moving[i][0] - src[i][0];
+            assert!((dx - 0.2 * (src[i][0] - 10.0)).abs() < 1e-9, "point {i}: {dx}");
+        }
     }
 
     #[test]
