@@ -13,19 +13,11 @@ use handtree_core::{JointLayout, Rng};
 use handtree_data::SynthConfig;
 use handtree_data::synth::hand_model::joints;
 use handtree_data::synth::pose_sampler::{sample_pose, sample_shape};
+use nalgebra::Vector3;
 
-type V = [f64; 3];
-
-fn sub(a: V, b: V) -> V {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn cross(a: V, b: V) -> V {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-}
-fn cosine(a: V, b: V) -> f64 {
-    let dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-    let n = |v: V| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-    dot / (n(a) * n(b)).max(1e-12)
+/// The cosine of the angle between `a` and `b` (0 for a zero vector).
+fn cosine(a: Vector3<f64>, b: Vector3<f64>) -> f64 {
+    a.dot(&b) / (a.norm() * b.norm()).max(1e-12)
 }
 
 fn main() {
@@ -49,18 +41,18 @@ fn main() {
             let pose = sample_pose(&mut rng, &config.pose);
             let hand = joints(&shape, &pose);
             for chain in &chains {
-                let f: [V; 4] = chain.map(|j| {
-                    let p = hand[j];
-                    [p.x + sigma * rng.normal(), p.y + sigma * rng.normal(), p.z + sigma * rng.normal()]
+                let f: [Vector3<f64>; 4] = chain.map(|j| {
+                    hand[j] + Vector3::new(sigma * rng.normal(), sigma * rng.normal(), sigma * rng.normal())
                 });
-                let g = finger_dynamics(f, &params);
+                let g = finger_dynamics(f.map(|p| [p.x, p.y, p.z]), &params);
                 counts[g.state.code() as usize] += 1;
                 if g.state == FingerState::Coplanar {
                     coplanar += 1;
                     let [a, b, c, d] = f;
-                    let abd = cross(sub(b, a), sub(d, b));
-                    let bcd = cross(sub(c, b), sub(d, c));
-                    if cosine(abd, g.axis) < params.rho || cosine(bcd, g.axis) < params.rho {
+                    let axis = Vector3::from(g.axis);
+                    let abd = (b - a).cross(&(d - b));
+                    let bcd = (c - b).cross(&(d - c));
+                    if cosine(abd, axis) < params.rho || cosine(bcd, axis) < params.rho {
                         violated += 1;
                     }
                 }

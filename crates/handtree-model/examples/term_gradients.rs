@@ -11,6 +11,7 @@ use handtree_model::batch::BatchTensors;
 use handtree_model::held_out::training_samples;
 use handtree_model::loss::loss;
 use handtree_model::model::Model;
+use handtree_model::optimizer::Sgd;
 use handtree_model::run_dir::RunDir;
 use tch::{Device, Kind, Tensor};
 
@@ -40,12 +41,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for data in &set.batches {
         let bt = BatchTensors::new(data, Device::Cpu, Kind::Float);
         for (g, c) in grads.iter_mut().zip(&configs) {
-            for p in &params {
-                let mut grad = p.grad();
-                if grad.defined() {
-                    let _ = grad.zero_();
-                }
-            }
+            Sgd::zero_grad(&params);
             let out = model.net.forward(&bt.input, false);
             let objective = loss(&out, &bt, &model.config.model, c).objective;
             if !objective.requires_grad() {

@@ -77,6 +77,14 @@ pub fn sample_batches(config: &RunConfig, n: usize) -> Vec<BatchData> {
         .collect()
 }
 
+/// The parameters of `vs` and their optimiser, as training makes it (`train.decay_biases`).
+fn optimiser(vs: &nn::VarStore, config: &RunConfig) -> (Vec<Tensor>, Sgd) {
+    let named: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    let params = named.iter().map(|(_, t)| t.shallow_clone()).collect();
+    let t = &config.train;
+    (params, Sgd::for_named(&named, t.momentum, t.weight_decay, t.decay_biases))
+}
+
 /// Milliseconds of each of `repeats` training steps (forward, loss, backward, SGD) on
 /// pre-made batches, in the config's training precision; `simple_loss` replaces the
 /// constrained loss by the summed squared error of the global pose (what the PyTorch reference
@@ -85,8 +93,7 @@ pub fn train_steps(config: &RunConfig, device: Device, repeats: usize, simple_lo
     let batches: Vec<BatchTensors> =
         sample_batches(config, 4).iter().map(|b| BatchTensors::new(b, device, Kind::Float)).collect();
     let (vs, net) = network(config, device);
-    let params = vs.trainable_variables();
-    let mut sgd = Sgd::new(&params, config.train.momentum, config.train.weight_decay);
+    let (params, mut sgd) = optimiser(&vs, config);
     let mut times = Vec::with_capacity(repeats);
     for i in 0..repeats + 3 {
         let b = &batches[i % batches.len()];
@@ -134,8 +141,7 @@ pub fn pipeline_images_per_second(
         Shard::WHOLE,
     );
     let (vs, net) = network(config, device);
-    let params = vs.trainable_variables();
-    let mut sgd = Sgd::new(&params, config.train.momentum, config.train.weight_decay);
+    let (params, mut sgd) = optimiser(&vs, config);
     let mut start = Instant::now();
     for i in 0..steps + 3 {
         if i == 3 {

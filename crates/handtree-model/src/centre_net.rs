@@ -80,6 +80,11 @@ impl CentreConfig {
         CropSpec { cube_mm: self.cube_mm, size: self.input_size }
     }
 
+    /// Times the fine pass runs at test time (0 without one).
+    pub fn fine_passes(&self) -> usize {
+        self.fine.as_ref().map_or(0, |f| f.passes)
+    }
+
     /// The fine pass's crop, where there is one (same pixels as the coarse crop).
     pub fn fine_spec(&self) -> Option<CropSpec> {
         self.fine.as_ref().map(|f| CropSpec { cube_mm: f.cube_mm, size: self.input_size })
@@ -292,8 +297,7 @@ impl CentreNet {
     /// Refined centres (camera mm) of frames `depth[i]` from their coarse estimates: the coarse
     /// pass, then the fine pass `fine.passes` times.
     pub fn refine(&self, frames: &[(&DepthImage, [f64; 3])], camera: &CameraIntrinsics) -> Vec<[f64; 3]> {
-        let passes = self.config.fine.as_ref().map_or(0, |f| f.passes);
-        self.refine_each_pass(frames, camera, passes).pop().unwrap_or_default()
+        self.refine_each_pass(frames, camera, self.config.fine_passes()).pop().unwrap_or_default()
     }
 
     /// The centres after each pass: the coarse pass's, then those of `fine_passes` fine passes
@@ -330,10 +334,10 @@ impl CentreNet {
         fine: &CentreTrainingSet,
         seed: u64,
     ) -> Result<(f64, Option<f64>), tch::TchError> {
-        let c = self.config.clone();
-        let coarse_mse = self.coarse.train(&c, coarse, seed)?;
+        let c = &self.config;
+        let coarse_mse = self.coarse.train(c, coarse, seed)?;
         let fine_mse = match &mut self.fine {
-            Some(pass) if !fine.is_empty() => Some(pass.train(&c, fine, seed ^ 0xF1AE)?),
+            Some(pass) if !fine.is_empty() => Some(pass.train(c, fine, seed ^ 0xF1AE)?),
             _ => None,
         };
         Ok((coarse_mse, fine_mse))
@@ -489,9 +493,8 @@ mod tests {
             assert!((0..3).all(|k| (got[k] - want[k]).abs() < 1.0), "{got:?} vs {want:?}");
         }
         assert_eq!(net.refine(&[(&img, coarse)], &cam)[0], each[2][0]);
-        let dir = std::env::temp_dir().join(format!("handtree-centre-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("centre.safetensors");
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("centre.safetensors");
         net.save(&path).unwrap();
         let loaded = CentreNet::load(&config, &path, Device::Cpu).unwrap();
         assert_eq!(loaded.refine(&[(&img, coarse)], &cam), net.refine(&[(&img, coarse)], &cam));
@@ -508,6 +511,5 @@ mod tests {
         CentreNet::load(&old, &path, Device::Cpu).unwrap();
         let e = CentreNet::load(&config, &path, Device::Cpu).unwrap_err();
         assert!(e.contains("no tensor centre_fine."), "{e}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

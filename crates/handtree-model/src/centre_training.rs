@@ -108,7 +108,7 @@ pub fn train_centre_net(
         let passes = match &net {
             Some(net) => {
                 let pairs: Vec<_> = read.iter().map(|(d, c, _)| (d, *c)).collect();
-                net.refine_each_pass(&pairs, &camera, config.fine.as_ref().map_or(0, |f| f.passes))
+                net.refine_each_pass(&pairs, &camera, config.fine_passes())
             }
             None => vec![read.iter().map(|(_, c, _)| *c).collect()],
         };

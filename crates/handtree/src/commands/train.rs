@@ -203,11 +203,11 @@ impl Observer for Progress {
         }
     }
     fn centred(&mut self, r: &CentreReport) {
-        let show = |e: &Option<handtree_data::CentreErrorStats>| {
-            e.map(|e| format!("{:.1} mm median, {:.1} mm p90", e.median_mm, e.p90_mm))
-                .unwrap_or_else(|| "-".into())
+        let stats = |e: handtree_data::CentreErrorStats| {
+            format!("{:.1} mm median, {:.1} mm p90", e.median_mm, e.p90_mm)
         };
-        let coarse = r.coarse_error.map(|_| format!(" (coarse pass alone {})", show(&r.coarse_error)));
+        let show = |e: &Option<handtree_data::CentreErrorStats>| e.map(stats).unwrap_or_else(|| "-".into());
+        let coarse = r.coarse_error.map(|e| format!(" (coarse pass alone {})", stats(e)));
         self.say(format!(
             "centres ({:.0} s): depth estimate {}; test-time centre{} {}{} (calibration frames)",
             r.seconds,
