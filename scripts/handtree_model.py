@@ -81,7 +81,9 @@ class HandTree(nn.Module):
                 m["local"], m["local_out"] = Hidden(f, h, p), nn.Linear(h, head["local"])
             if head["global"]:
                 m["global"] = Hidden(f, h, p)
-            if head["quaternion"]:
+            if head["quaternion"] == "paper":  # two hidden layers; a global head beside it
+                m["quat"], m["quat2"] = Hidden(f, h, p), nn.Linear(h, 4)
+            elif head["quaternion"]:  # "compact": one hidden layer, also fused
                 m["quat1"], m["quat2"] = nn.Linear(f, h), nn.Linear(h, 4)
             self.heads[head["part"]] = m
         fu = d["fusion"]
@@ -106,11 +108,12 @@ class HandTree(nn.Module):
                 local[head["part"]] = m["local_out"](m["local"](f))
             if "global" in m:
                 fused.append(m["global"](f))
-            if "quat1" in m:
-                qf = torch.relu(m["quat1"](f))
+            if "quat2" in m:
+                qf = m["quat"](f) if "quat" in m else torch.relu(m["quat1"](f))
                 q = m["quat2"](qf)
                 q = q / torch.sqrt((q * q).sum(1, keepdim=True) + 1e-12)
-                fused.append(qf)
+                if "quat1" in m:
+                    fused.append(qf)
         g = None
         if self.fusion is not None:
             z = nn.functional.dropout(torch.cat(fused, 1), self.d["dropout"], self.training)

@@ -1,6 +1,6 @@
 //! Data augmentation of hand crops (paper, "Data augmentation"): the standard rigid set (random
 //! scale and in-plane rotation) and the paper's non-rigid one: the hand's kinematic parameters
-//! are deformed (palm stretched along the hand's x or y axis, fingers' lengths scaled, joint
+//! are deformed (palm stretched along the hand's x or y axis or both, fingers' lengths scaled, joint
 //! angles perturbed, then an in-plane rotation), and the depth is warped to match by a 3D
 //! thin-plate spline from the old joints to the new ones, plus auxiliary points that keep the
 //! forearm in place and the thumb's base from extrapolating. The warped point cloud is
@@ -26,6 +26,19 @@ pub enum AugmentMode {
     NonRigid,
 }
 
+/// How the non-rigid augmentation stretches the palm (paper section 4.3: "palm can be stretched
+/// in the direction of x or y. We stretch each direction by a random factor").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum PalmStretch {
+    /// Along one of the hand's x and y axes, chosen at random, by one factor (the first
+    /// sentence's reading; runs from before the setting).
+    #[default]
+    OneAxis,
+    /// Along both axes, each by its own factor (the second sentence's reading).
+    EachAxis,
+}
+
 /// Parameters of the augmentation (ranges are uniform).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -34,8 +47,10 @@ pub struct AugmentConfig {
     pub mode: AugmentMode,
     /// In-plane rotation range (degrees, ±): the paper's two sets use 30 and 90.
     pub rotation_deg: f64,
-    /// Non-rigid: palm stretch factor range (along the hand's x or y axis, chosen at random).
+    /// Non-rigid: palm stretch factor range (see `palm_stretch` for the axes).
     pub palm_scale: [f64; 2],
+    /// Non-rigid: which of the hand's axes the palm is stretched along.
+    pub palm_stretch: PalmStretch,
     /// Non-rigid: finger length factor range (per finger).
     pub finger_scale: [f64; 2],
     /// Non-rigid: joint angle perturbation (degrees, ±, flexion and abduction per bone).
@@ -57,6 +72,7 @@ impl Default for AugmentConfig {
             mode: AugmentMode::Off,
             rotation_deg: 90.0,
             palm_scale: [0.85, 1.05],
+            palm_stretch: PalmStretch::OneAxis,
             finger_scale: [0.85, 1.05],
             angle_deg: 7.5,
             scale: [0.9, 1.05],
@@ -85,8 +101,8 @@ thread_local! {
 /// What one augmentation did (for tests and pictures).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Deformation {
-    /// Palm stretch: axis (0 = x, 1 = y) and factor; (0, 1.0) if none.
-    pub palm: (usize, f64),
+    /// Palm stretch factors along the hand's x and y axes (1.0: not stretched).
+    pub palm: [f64; 2],
     /// Finger length factors (thumb, index, middle, ring, pinky).
     pub fingers: [f64; 5],
     /// In-plane rotation (radians).
@@ -99,7 +115,7 @@ pub struct Deformation {
 /// the camera: the arm does not move), and at the base of the thumb (moving with the palm
 /// unless `fixed_thumb`, so the spline does not extrapolate there). Returns (sources, targets)
 /// in camera mm.
-fn auxiliary(frame: &HandFrame, palm: (usize, f64), fixed_thumb: bool) -> ([[f64; 3]; 8], [[f64; 3]; 8]) {
+fn auxiliary(frame: &HandFrame, palm: [f64; 2], fixed_thumb: bool) -> ([[f64; 3]; 8], [[f64; 3]; 8]) {
     let fixed =
         [[-25.0, -5.0, 0.0], [25.0, -5.0, 0.0], [0.0, -45.0, 0.0], [-22.0, -45.0, 0.0], [22.0, -45.0, 0.0]];
     let thumb_base = [[16.0, 14.0, 12.0], [16.0, 14.0, -12.0], [30.0, 10.0, 0.0]];
@@ -111,7 +127,8 @@ fn auxiliary(frame: &HandFrame, palm: (usize, f64), fixed_thumb: bool) -> ([[f64
         src[i] = put(frame.to_camera(h));
         let mut moved = h;
         if i >= fixed.len() && !fixed_thumb {
-            moved[palm.0] *= palm.1;
+            moved.x *= palm[0];
+            moved.y *= palm[1];
         }
         dst[i] = put(frame.to_camera(moved));
     }
@@ -147,7 +164,7 @@ pub fn augment(
     rng: &mut Rng,
 ) -> Deformation {
     let rotation = rng.uniform(-config.rotation_deg, config.rotation_deg).to_radians();
-    let mut d = Deformation { palm: (0, 1.0), fingers: [1.0; 5], rotation, scale: 1.0 };
+    let mut d = Deformation { palm: [1.0; 2], fingers: [1.0; 5], rotation, scale: 1.0 };
     let centre = Vector3::from(crop.transform().centre());
     match config.mode {
         AugmentMode::Off => return d,
@@ -158,7 +175,7 @@ pub fn augment(
         }
         AugmentMode::NonRigid => {
             let rigid_only = |crop: &mut Crop, joints: &mut [[f64; 3]], d: &mut Deformation| {
-                d.palm = (0, 1.0);
+                d.palm = [1.0; 2];
                 d.fingers = [1.0; 5];
                 warp(crop, None, centre, d.rotation, 1.0);
                 in_plane_joints(joints, centre, d.rotation, 1.0);
@@ -168,8 +185,17 @@ pub fn augment(
                 return d;
             };
             let mut kin = Kinematics::of(&hand);
-            d.palm = (rng.below(2), rng.uniform(config.palm_scale[0], config.palm_scale[1]));
-            kin.stretch_palm(d.palm.0, d.palm.1);
+            let factor = |rng: &mut Rng| rng.uniform(config.palm_scale[0], config.palm_scale[1]);
+            match config.palm_stretch {
+                PalmStretch::OneAxis => {
+                    let axis = rng.below(2);
+                    d.palm[axis] = factor(rng);
+                }
+                PalmStretch::EachAxis => d.palm = [factor(rng), factor(rng)],
+            }
+            for (axis, &f) in d.palm.iter().enumerate() {
+                kin.stretch_palm(axis, f);
+            }
             for f in Finger::ALL {
                 d.fingers[f as usize] = rng.uniform(config.finger_scale[0], config.finger_scale[1]);
                 kin.scale_finger(f, d.fingers[f as usize]);
@@ -401,7 +427,7 @@ mod tests {
     fn thumb_points_follow_the_palm_unless_fixed() {
         let frame =
             HandFrame { origin: Vector3::new(10.0, -20.0, 600.0), axes: nalgebra::Matrix3::identity() };
-        let stretch = (0, 1.2);
+        let stretch = [1.2, 1.0];
         let (src, moving) = auxiliary(&frame, stretch, false);
         let (src_fixed, fixed) = auxiliary(&frame, stretch, true);
         assert_eq!(src, src_fixed);
@@ -411,6 +437,48 @@ mod tests {
             // Hand x is scaled by 1.2 about the wrist: 16 mm -> 19.2 mm, 30 -> 36.
             let dx = moving[i][0] - src[i][0];
             assert!((dx - 0.2 * (src[i][0] - 10.0)).abs() < 1e-9, "point {i}: {dx}");
+        }
+    }
+
+    /// One axis: one factor drawn, the other 1; each axis: both drawn. The joints are the
+    /// kinematics' with the palm stretched by exactly the factors reported.
+    #[test]
+    fn the_palm_is_stretched_along_the_axes_drawn() {
+        for stretch in [PalmStretch::OneAxis, PalmStretch::EachAxis] {
+            let config = AugmentConfig {
+                mode: AugmentMode::NonRigid,
+                palm_stretch: stretch,
+                rotation_deg: 0.0,
+                angle_deg: 0.0,
+                finger_scale: [1.0, 1.0],
+                ..AugmentConfig::default()
+            };
+            let mut rigid = 0;
+            for i in 0..10 {
+                let (mut crop, mut joints, _) = sample(i, SensorEffects::NONE);
+                let mut kin = Kinematics::of(&joints);
+                let d = augment(&config, &mut crop, canonical(), &mut joints, &mut Rng::stream(3, i));
+                if d.palm == [1.0; 2] {
+                    // A hand whose spline system is singular keeps the rigid part only.
+                    rigid += 1;
+                    continue;
+                }
+                let drawn = d.palm.iter().filter(|&&f| f != 1.0).count();
+                assert_eq!(
+                    drawn,
+                    if stretch == PalmStretch::OneAxis { 1 } else { 2 },
+                    "{stretch:?} {i}: {d:?}"
+                );
+                assert!(d.palm.iter().all(|f| (0.85..=1.05).contains(f)), "{d:?}");
+                kin.stretch_palm(0, d.palm[0]);
+                kin.stretch_palm(1, d.palm[1]);
+                for (a, b) in joints.iter().zip(kin.joints()) {
+                    for k in 0..3 {
+                        assert!((a[k] - b[k]).abs() < 1e-9, "{stretch:?} {i}: {a:?} vs {b:?}");
+                    }
+                }
+            }
+            assert!(rigid <= 1, "{stretch:?}: {rigid} of 10 hands kept rigid");
         }
     }
 
@@ -528,7 +596,7 @@ mod tests {
             let before = j3.clone();
             let (mut c3, nyu14) = (crop0.clone(), JointLayout::Nyu14.hand());
             let d = augment(&config, &mut c3, nyu14, &mut j3, &mut Rng::stream(4, i));
-            assert_eq!((d.palm, d.fingers), ((0, 1.0), [1.0; 5]), "rigid only");
+            assert_eq!((d.palm, d.fingers), ([1.0; 2], [1.0; 5]), "rigid only");
             let centre = Vector3::from(c3.transform().centre());
             for (a, b) in before.iter().zip(&j3) {
                 let r = |p: &[f64; 3]| (Vector3::from(*p) - centre).norm();

@@ -88,7 +88,7 @@ pub fn write_sample(
     layout: &HandLayout,
     joints: &[[f64; 3]],
     dynamics: &DynamicsParams,
-    template: &PalmTemplate,
+    (template, viewpoint): (&PalmTemplate, &[usize]),
     scratch: &mut SampleScratch,
 ) {
     let s = batch.input_size;
@@ -131,11 +131,11 @@ pub fn write_sample(
         o[5] = g.second_bend as u8 as f32;
     }
     let mut palm = [[0.0; 3]; 8];
-    assert!(layout.palm.len() <= palm.len(), "at most 8 palm joints");
-    for (o, &j) in palm.iter_mut().zip(layout.palm) {
+    assert!(viewpoint.len() <= palm.len(), "at most 8 viewpoint joints");
+    for (o, &j) in palm.iter_mut().zip(viewpoint) {
         *o = joints[j];
     }
-    let q = template.quaternion_to(&palm[..layout.palm.len()]);
+    let q = template.quaternion_to(&palm[..viewpoint.len()]);
     batch.quaternion[b * 4..(b + 1) * 4].copy_from_slice(&q.map(|x| x as f32));
 }
 

@@ -41,6 +41,7 @@ fn spec(config: &RunConfig) -> BatchSpec {
         crop: config.model.crop_spec(),
         dynamics: config.loss.dynamics_params,
         template: template(),
+        viewpoint: config.model.viewpoint_joints(),
         layout: config.model.joints,
     }
 }

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use handtree_core::{Dataset, DynamicsParams, JointLayout};
 
 use crate::centre_net::CentreConfig;
-pub use crate::model_config::{Architecture, ModelConfig, TreeNode};
+pub use crate::model_config::{Architecture, ModelConfig, PalmHead, TreeNode, ViewpointPalm};
 use crate::precision::Precision;
 use handtree_data::SynthConfig;
 use handtree_data::augment::{AugmentConfig, AugmentMode};
@@ -392,6 +392,8 @@ impl RunConfig {
                     viewpoint: true,
                     fusion: true,
                     palm_from_viewpoint: false,
+                    palm_head: PalmHead::Compact,
+                    viewpoint_palm: ViewpointPalm::All,
                 },
                 loss,
                 train: TrainConfig {
@@ -436,6 +438,8 @@ impl RunConfig {
                     viewpoint: true,
                     fusion: true,
                     palm_from_viewpoint: false,
+                    palm_head: PalmHead::Compact,
+                    viewpoint_palm: ViewpointPalm::All,
                 },
                 loss,
                 train: TrainConfig {
@@ -542,6 +546,44 @@ impl RunConfig {
         Ok(c)
     }
 
+    /// The configuration with `KEY=VALUE` overrides applied (`--set` of `handtree train` and
+    /// `handtree ablation`): KEY is a dotted path into the TOML (`augment.palm_stretch`,
+    /// `model.hidden`, `loss.constrain`), VALUE a TOML value (a bare word is a string). A key
+    /// the configuration does not have, or a value of the wrong type, is an error naming it;
+    /// the result is validated.
+    pub fn with_overrides(self, sets: &[String]) -> Result<Self, ConfigError> {
+        if sets.is_empty() {
+            return Ok(self);
+        }
+        let bad = |set: &str, m: &str| ConfigError::Invalid(format!("--set {set}: {m}"));
+        let mut table = toml::Table::try_from(&self).expect("a configuration always serialises");
+        for set in sets {
+            let (key, text) = set.split_once('=').ok_or_else(|| bad(set, "expected KEY=VALUE"))?;
+            let path: Vec<&str> = key.trim().split('.').collect();
+            if path.iter().any(|k| k.is_empty()) {
+                return Err(bad(set, "empty key"));
+            }
+            let text = text.trim();
+            let value = match toml::from_str::<toml::Table>(&format!("v = {text}")) {
+                Ok(mut t) => t.remove("v").expect("parsed"),
+                Err(_) => toml::Value::String(text.to_string()),
+            };
+            let (leaf, parents) = path.split_last().expect("not empty");
+            let mut at = &mut table;
+            for k in parents {
+                let entry = at.entry(k.to_string()).or_insert_with(|| toml::Value::Table(Default::default()));
+                at = entry.as_table_mut().ok_or_else(|| bad(set, &format!("{k} is not a table")))?;
+            }
+            at.insert(leaf.to_string(), value);
+        }
+        // Every table of the configuration denies unknown fields: a misspelt key fails here.
+        let c: RunConfig = table.try_into().map_err(|e: toml::de::Error| {
+            ConfigError::Invalid(format!("--set {}: {}", sets.join(" "), e.message()))
+        })?;
+        c.validate()?;
+        Ok(c)
+    }
+
     /// The configuration as TOML.
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("a configuration always serialises")
@@ -566,6 +608,14 @@ impl RunConfig {
         }
         if m.palm_from_viewpoint && !m.viewpoint {
             return bad("palm_from_viewpoint needs viewpoint".into());
+        }
+        if m.viewpoint_joints().len() < 3 {
+            return bad(format!(
+                "viewpoint_palm {:?}: the {} layout leaves {} palm joints; a viewpoint needs 3",
+                m.viewpoint_palm,
+                m.joints,
+                m.viewpoint_joints().len()
+            ));
         }
         if !m.fusion && m.viewpoint && !m.local_palm {
             return bad(
@@ -614,6 +664,30 @@ mod tests {
         assert_eq!((t.steps, t.lr_steps.clone(), t.plan_from_minutes), (25 + 1900, vec![1444], false));
         t.plan_steps(30, -5.0, 0.1);
         assert_eq!(t.steps, 31, "a spent budget still ends after the current step");
+    }
+
+    #[test]
+    fn overrides_set_dotted_keys_and_refuse_unknown_ones() {
+        let c = RunConfig::preset(Preset::Cpu);
+        let sets =
+            ["loss.constrain=branches", "model.hidden = 64", "augment.rotation_deg=30", "train.minutes=0"]
+                .map(String::from);
+        let o = c.clone().with_overrides(&sets).unwrap();
+        assert_eq!(o.loss.constrain, Constrained::Branches);
+        assert_eq!((o.model.hidden, o.augment.rotation_deg, o.train.minutes), (64, 30.0, 0.0));
+        assert_eq!(o.data, c.data, "the rest is untouched");
+        for (set, says) in [
+            ("loss.constrian=branches", "constrian"),
+            ("augment.palm_scale.x=1", "not a table"),
+            ("loss.constrain=everywhere", "--set"),
+            ("model.hidden=\"wide\"", "--set"),
+            ("model.dropout=1.5", "dropout"),
+            ("hidden", "KEY=VALUE"),
+            ("name.x=1", "not a table"),
+        ] {
+            let e = c.clone().with_overrides(&[set.to_string()]).unwrap_err().to_string();
+            assert!(e.contains(says), "{set}: {e}");
+        }
     }
 
     #[test]

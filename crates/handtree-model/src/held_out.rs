@@ -86,7 +86,7 @@ impl HeldOut {
                     layout,
                     j,
                     &spec.dynamics,
-                    &spec.template,
+                    (&spec.template, &spec.viewpoint),
                     &mut scratch,
                 );
                 let p = layout.palm_centre(j);
@@ -125,6 +125,7 @@ pub fn batch_spec(config: &RunConfig, template: PalmTemplate) -> BatchSpec {
         crop: config.model.crop_spec(),
         dynamics: config.loss.dynamics_params,
         template,
+        viewpoint: config.model.viewpoint_joints(),
         layout: config.model.joints,
     }
 }

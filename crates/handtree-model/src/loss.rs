@@ -162,12 +162,13 @@ pub fn quaternion_matrix(q: &Tensor) -> Tensor {
 
 /// The final pose: the constrained pose, with its palm joints taken from the viewpoint (the
 /// template rotated by the quaternion, placed at the predicted palm's centroid) when the model
-/// is 7:6+palm. `template`: `[P, 3]` centred palm (the layout's P palm joints), normalised units.
+/// is 7:6+palm. `template`: `[P, 3]` centred palm (the P joints of `model.viewpoint_joints()`),
+/// normalised units.
 pub fn final_pose(out: &Outputs, model: &ModelConfig, template: &Tensor) -> Tensor {
     let pose = constrained_pose(out, model);
     match (&out.quaternion, model.palm_from_viewpoint) {
         (Some(q), true) => {
-            let palm_idx = index(model.joints.hand().palm, pose.device());
+            let palm_idx = index(&model.viewpoint_joints(), pose.device());
             let centroid = pose.index_select(1, &palm_idx).mean_dim([1i64].as_slice(), true, None); // [B, 1, 3]
             let r = quaternion_matrix(q); // [B, 3, 3]
             let palm = template.to_kind(pose.kind()).matmul(&r.transpose(1, 2)) + centroid; // [B, P, 3]

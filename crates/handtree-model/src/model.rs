@@ -118,12 +118,14 @@ impl Model {
         let net = TreeNet::new(&vs.root(), &config.model).map_err(TrainError::Run)?;
         let half = config.model.cube_mm / 2.0;
         let flat: Vec<f64> = template.points.iter().flat_map(|p| p.map(|x| x / half)).collect();
-        if template.points.len() != config.model.joints.hand().palm.len() {
+        let viewpoint = config.model.viewpoint_joints();
+        if template.points.len() != viewpoint.len() {
             return Err(TrainError::Run(format!(
-                "the palm template has {} joints, the {} layout's palm {}",
+                "the palm template has {} joints, the {} layout's viewpoint ({:?}) {}",
                 template.points.len(),
                 config.model.joints,
-                config.model.joints.hand().palm.len()
+                config.model.viewpoint_palm,
+                viewpoint.len()
             )));
         }
         let template_tensor = Tensor::from_slice(&flat).view([-1, 3]).to_kind(Kind::Float).to_device(device);

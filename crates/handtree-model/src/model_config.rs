@@ -17,6 +17,37 @@ pub enum Architecture {
     FcBranching,
 }
 
+/// Which palm joints the viewpoint's rigid template covers: the joints whose rotation from the
+/// template is the palm branch's quaternion target (paper section 3.1), and those method 7 places
+/// by rotating the template.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ViewpointPalm {
+    /// Every palm joint of the layout (canonical: wrist, thumb CMC, index and pinky MCP); runs
+    /// from before the setting.
+    #[default]
+    All,
+    /// The palm joints without the thumb's (the canonical thumb CMC, the palm's most mobile
+    /// joint, which a rigid template places wherever the palm's rotation puts it): the
+    /// quaternion is fitted to the rest, and method 7 takes the thumb's palm joint from the
+    /// fused pose. Needs three palm joints besides the thumb's.
+    WithoutThumb,
+}
+
+/// The palm branch's heads where it regresses the viewpoint (methods 4+).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PalmHead {
+    /// One hidden layer on the palm's feature vector, whose output both gives the quaternion
+    /// and feeds the fusion network; runs from before the setting.
+    #[default]
+    Compact,
+    /// As the paper's text gives every branch (section 3.1): a local head of two hidden
+    /// layers with dropout between them giving the quaternion, and a global head of two more
+    /// feeding the fusion network.
+    Paper,
+}
+
 /// A node of the tree: conv blocks applied to its parent's output. A node without children is a
 /// leaf; a leaf names the part it serves (a finger or the palm).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -66,9 +97,30 @@ pub struct ModelConfig {
     pub fusion: bool,
     /// The final pose takes its palm joints from the quaternion (7:6+palm).
     pub palm_from_viewpoint: bool,
+    /// The palm branch's heads where it regresses the viewpoint.
+    #[serde(default)]
+    pub palm_head: PalmHead,
+    /// The palm joints the viewpoint covers (see [`ModelConfig::viewpoint_joints`]).
+    #[serde(default)]
+    pub viewpoint_palm: ViewpointPalm,
 }
 
 impl ModelConfig {
+    /// The joints of the layout the viewpoint covers, in the palm's order: the palm template's
+    /// joints, the quaternion's target and method 7's rigidly placed joints.
+    pub fn viewpoint_joints(&self) -> Vec<usize> {
+        let hand = self.joints.hand();
+        match self.viewpoint_palm {
+            ViewpointPalm::All => hand.palm.to_vec(),
+            ViewpointPalm::WithoutThumb => hand
+                .palm
+                .iter()
+                .copied()
+                .filter(|&j| hand.finger_of(j) != Some(handtree_core::Finger::Thumb))
+                .collect(),
+        }
+    }
+
     /// The crop the network reads.
     pub fn crop_spec(&self) -> CropSpec {
         CropSpec { cube_mm: self.cube_mm, size: self.input_size }

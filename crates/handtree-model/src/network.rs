@@ -10,7 +10,7 @@
 use tch::nn;
 use tch::{Kind, Tensor};
 
-use crate::model_config::{Architecture, ModelConfig};
+use crate::model_config::{Architecture, ModelConfig, PalmHead};
 use crate::onnx::{Attribute, GraphBuilder};
 use crate::precision::Precision;
 pub use crate::tree_layout::{PARTS, Part, TreeLayout};
@@ -90,12 +90,38 @@ impl Hidden {
     }
 }
 
+/// The palm's viewpoint head (see [`PalmHead`]): hidden layers, then the quaternion's output
+/// layer.
+#[derive(Debug)]
+enum QuaternionHead {
+    /// `quat1` (FC + ReLU; its output also feeds the fusion), `quat2`.
+    Compact(nn::Linear, nn::Linear),
+    /// `quat` (two FC layers, dropout between), `quat2`.
+    Paper(Hidden, nn::Linear),
+}
+
+impl QuaternionHead {
+    fn output(&self) -> &nn::Linear {
+        match self {
+            Self::Compact(_, out) | Self::Paper(_, out) => out,
+        }
+    }
+}
+
 /// The heads of one part.
 #[derive(Debug)]
 struct PartHeads {
     local: Option<(Hidden, nn::Linear)>,
     global: Option<Hidden>,
-    quaternion: Option<(nn::Linear, nn::Linear)>,
+    quaternion: Option<QuaternionHead>,
+}
+
+impl PartHeads {
+    /// Whether these heads feed the fusion network (a global head, or the compact viewpoint
+    /// head's hidden layer).
+    fn feeds_fusion(&self) -> bool {
+        self.global.is_some() || matches!(self.quaternion, Some(QuaternionHead::Compact(..)))
+    }
 }
 
 /// What one forward pass produces. Poses are joint offsets from the crop centre, normalised by
@@ -162,6 +188,10 @@ impl TreeNet {
             let p = &heads_root / part.name();
             let is_palm = part == Part::Palm;
             let quaternion = (is_palm && config.viewpoint).then(|| {
+                let hidden = match config.palm_head {
+                    PalmHead::Compact => Err(nn::linear(&p / "quat1", f, h, Default::default())),
+                    PalmHead::Paper => Ok(Hidden::new(&p / "quat", f, h)),
+                };
                 let q2 = output_layer(&p / "quat2", h, 4);
                 tch::no_grad(|| {
                     q2.bs
@@ -170,13 +200,17 @@ impl TreeNet {
                         .shallow_clone()
                         .copy_(&Tensor::from_slice(&[1.0f32, 0.0, 0.0, 0.0]))
                 });
-                (nn::linear(&p / "quat1", f, h, Default::default()), q2)
+                match hidden {
+                    Err(q1) => QuaternionHead::Compact(q1, q2),
+                    Ok(hidden) => QuaternionHead::Paper(hidden, q2),
+                }
             });
             let local = (local_heads && !(is_palm && config.viewpoint)).then(|| {
                 let out = 3 * part.local_joints(config.joints.hand(), config.local_palm).len() as i64;
                 (Hidden::new(&p / "local", f, h), output_layer(&p / "local_out", h, out))
             });
-            let global = (config.fusion && quaternion.is_none()).then(|| Hidden::new(&p / "global", f, h));
+            let compact_viewpoint = matches!(quaternion, Some(QuaternionHead::Compact(..)));
+            let global = (config.fusion && !compact_viewpoint).then(|| Hidden::new(&p / "global", f, h));
             heads.push(PartHeads { local, global, quaternion });
         }
         // Baselines with one leaf feed the fusion once, not once per part.
@@ -186,10 +220,7 @@ impl TreeNet {
             }
         }
         let fusion = config.fusion.then(|| {
-            let inputs: i64 = heads
-                .iter()
-                .map(|ph| if ph.global.is_some() || ph.quaternion.is_some() { h } else { 0 })
-                .sum();
+            let inputs: i64 = heads.iter().map(|ph| if ph.feeds_fusion() { h } else { 0 }).sum();
             let p = root / "fusion";
             (
                 nn::linear(&p / "fc", inputs, config.fusion_hidden, Default::default()),
@@ -261,14 +292,15 @@ impl TreeNet {
             .map(|(slot, (part, h))| {
                 let local =
                     h.local.as_ref().map(|_| 3 * part.local_joints(self.config.joints.hand(), self.config.local_palm).len());
-                serde_json::json!({"part": part.name(), "leaf": l.part_leaf[slot], "local": local, "global": h.global.is_some(), "quaternion": h.quaternion.is_some()})
+                let quaternion = h.quaternion.as_ref().map(|q| match q {
+                    QuaternionHead::Compact(..) => "compact",
+                    QuaternionHead::Paper(..) => "paper",
+                });
+                serde_json::json!({"part": part.name(), "leaf": l.part_leaf[slot], "local": local, "global": h.global.is_some(), "quaternion": quaternion})
             })
             .collect();
-        let fused: i64 = self
-            .heads
-            .iter()
-            .map(|h| if h.global.is_some() || h.quaternion.is_some() { self.config.hidden } else { 0 })
-            .sum();
+        let fused: i64 =
+            self.heads.iter().map(|h| if h.feeds_fusion() { self.config.hidden } else { 0 }).sum();
         serde_json::json!({
             "input_size": self.config.input_size,
             "dropout": self.config.dropout,
@@ -334,12 +366,17 @@ impl TreeNet {
             if let Some(g) = &heads.global {
                 fused.push(g.forward(feat, dropout, train, k));
             }
-            if let Some((q1, q2)) = &heads.quaternion {
-                let qf = k.linear(q1, feat).relu(); // [B, H]: the viewpoint features fused below
-                let q = k.output(k.linear(q2, &qf));
+            if let Some(head) = &heads.quaternion {
+                let qf = match head {
+                    QuaternionHead::Compact(q1, _) => k.linear(q1, feat).relu(), // [B, H]
+                    QuaternionHead::Paper(hidden, _) => hidden.forward(feat, dropout, train, k),
+                };
+                let q = k.output(k.linear(head.output(), &qf));
                 let norm = (q.square().sum_dim_intlist([1i64].as_slice(), true, None) + 1e-12).sqrt();
                 quaternion = Some(&q / norm);
-                fused.push(qf);
+                if matches!(head, QuaternionHead::Compact(..)) {
+                    fused.push(qf); // the compact head's features are the palm's fused ones
+                }
             }
         }
         let global = self.fusion.as_ref().map(|(fc, out)| {
@@ -397,11 +434,18 @@ impl TreeNet {
             if let Some(hidden) = &heads.global {
                 fused.push(onnx_hidden(g, feat, hidden, &format!("heads.{part}.global")));
             }
-            if let Some((q1, q2)) = &heads.quaternion {
-                let name = format!("heads.{part}.quat1");
-                let qf = onnx_linear(g, feat, q1, &name);
-                let qf = g.relu(&qf, &name);
-                let q = onnx_linear(g, &qf, q2, &format!("heads.{part}.quat2"));
+            if let Some(head) = &heads.quaternion {
+                let qf = match head {
+                    QuaternionHead::Compact(q1, _) => {
+                        let name = format!("heads.{part}.quat1");
+                        let qf = onnx_linear(g, feat, q1, &name);
+                        g.relu(&qf, &name)
+                    }
+                    QuaternionHead::Paper(hidden, _) => {
+                        onnx_hidden(g, feat, hidden, &format!("heads.{part}.quat"))
+                    }
+                };
+                let q = onnx_linear(g, &qf, head.output(), &format!("heads.{part}.quat2"));
                 // q / sqrt(sum(q^2) + 1e-12), as forward() normalises it.
                 let sq = g.node("Mul", &[&q, &q], &[]);
                 let axes = g.int64s("quaternion.axes", &[1]);
@@ -411,7 +455,9 @@ impl TreeNet {
                 let norm = g.node("Sqrt", &[&sum], &[]);
                 let unit = g.node("Div", &[&q, &norm], &[]);
                 g.output(&unit, "quaternion", 4);
-                fused.push(qf);
+                if matches!(head, QuaternionHead::Compact(..)) {
+                    fused.push(qf);
+                }
             }
         }
         if let Some((fc, out)) = &self.fusion {
@@ -488,5 +534,46 @@ mod tests {
                 assert!(out.local.iter().all(Option::is_none));
             }
         }
+    }
+
+    /// The paper's palm heads: two hidden layers to the quaternion and a global head of two
+    /// more into the fusion; the compact head's one layer feeds both. Either way the fusion
+    /// reads one hidden vector per part.
+    #[test]
+    fn the_palm_heads_are_the_ones_configured() {
+        let names = |palm_head| {
+            let mut c = RunConfig::preset(Preset::Tiny).with_variant(Variant::M4Fusion).unwrap();
+            c.model.palm_head = palm_head;
+            let vs = nn::VarStore::new(Device::Cpu);
+            let net = TreeNet::new(&vs.root(), &c.model).unwrap();
+            let mut names: Vec<String> =
+                vs.variables().into_keys().filter(|n| n.starts_with("heads.palm.")).collect();
+            names.sort();
+            let h = c.model.hidden;
+            assert_eq!(vs.variables()["fusion.fc.weight"].size(), [c.model.fusion_hidden, 6 * h]);
+            let s = c.model.input_size as i64;
+            let out = net.forward(&Tensor::rand([2, 1, s, s], (KIND, Device::Cpu)), false);
+            let q = out.quaternion.unwrap();
+            assert_eq!(q.size(), [2, 4]);
+            let norm = q.square().sum(Kind::Float).double_value(&[]);
+            assert!((norm - 2.0).abs() < 1e-5, "unit quaternions: {norm}");
+            names
+        };
+        let compact = names(PalmHead::Compact);
+        assert_eq!(
+            compact,
+            [
+                "heads.palm.quat1.bias",
+                "heads.palm.quat1.weight",
+                "heads.palm.quat2.bias",
+                "heads.palm.quat2.weight"
+            ]
+        );
+        let paper = names(PalmHead::Paper);
+        let want: Vec<String> = ["global.fc1", "global.fc2", "quat.fc1", "quat.fc2", "quat2"]
+            .iter()
+            .flat_map(|l| [format!("heads.palm.{l}.bias"), format!("heads.palm.{l}.weight")])
+            .collect();
+        assert_eq!(paper, want);
     }
 }

@@ -77,6 +77,8 @@ pub struct BatchSpec {
     pub dynamics: DynamicsParams,
     /// The palm template (quaternion targets).
     pub template: PalmTemplate,
+    /// The joints the template covers (`ModelConfig::viewpoint_joints`).
+    pub viewpoint: Vec<usize>,
     /// The joint layout of the labels (the frames' and the network's).
     pub layout: JointLayout,
 }
@@ -133,7 +135,7 @@ pub fn make_batch(
             layout,
             &sample.joints,
             &spec.dynamics,
-            &spec.template,
+            (&spec.template, &spec.viewpoint),
             scratch,
         );
     }
@@ -236,6 +238,7 @@ mod tests {
             crop,
             dynamics: DynamicsParams::default(),
             template,
+            viewpoint: JointLayout::Canonical21.hand().palm.to_vec(),
             layout: JointLayout::Canonical21,
         }
     }

@@ -88,14 +88,19 @@ pub fn learning_rate(c: &crate::config::TrainConfig, step: usize) -> f64 {
     c.lr * c.lr_gamma.powi(c.lr_steps.iter().filter(|&&s| step >= s).count() as i32)
 }
 
-/// The palm template: the mean palm of the first `n` training frames.
-fn template_from(frames: &dyn LabelledFrames, n: usize) -> Result<PalmTemplate, TrainError> {
+/// The palm template: the mean of the `viewpoint` joints (`ModelConfig::viewpoint_joints`) of
+/// the first `n` training frames.
+fn template_from(
+    frames: &dyn LabelledFrames,
+    n: usize,
+    viewpoint: &[usize],
+) -> Result<PalmTemplate, TrainError> {
     let n = frames.len().map_or(n, |len| n.min(len));
     let mut reader = frames.reader();
-    let layout = frames.layout().hand();
     let mut palms = Vec::with_capacity(n);
     for i in 0..n as u64 {
-        palms.push(layout.palm_of(reader.read(i)?.joints));
+        let joints = reader.read(i)?.joints;
+        palms.push(viewpoint.iter().map(|&j| joints[j]).collect());
     }
     Ok(PalmTemplate::mean_of(&palms))
 }
@@ -261,7 +266,7 @@ fn prepare(
     let template = if resume {
         read_template(&run.template())?
     } else {
-        let template = template_from(&*frames.train, 256)?;
+        let template = template_from(&*frames.train, 256, &config.model.viewpoint_joints())?;
         write_atomic(&run.config(), config.to_toml().as_bytes()).map_err(|e| run_err(&run.config(), e))?;
         let t = serde_json::to_string_pretty(&template).expect("JSON");
         write_atomic(&run.template(), t.as_bytes()).map_err(|e| run_err(&run.template(), e))?;

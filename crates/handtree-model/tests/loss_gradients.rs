@@ -85,7 +85,7 @@ impl Plane {
             layout,
             joints,
             &dynamics,
-            &template,
+            (&template, JointLayout::Canonical21.hand().palm),
             &mut SampleScratch::default(),
         );
         BatchTensors::new(&batch, Device::Cpu, Kind::Double)

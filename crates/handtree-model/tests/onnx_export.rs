@@ -4,7 +4,7 @@
 //! (scripts/setup-torch.sh installs it) unless HANDTREE_REQUIRE_ORT is set, as CI sets it.
 
 use handtree_model::benchmark::sample_batches;
-use handtree_model::config::{Preset, RunConfig, Variant};
+use handtree_model::config::{PalmHead, Preset, RunConfig, Variant};
 use handtree_model::network::TreeNet;
 use handtree_model::onnx_engine::{OrtNet, available};
 use handtree_model::precision::Precision;
@@ -71,8 +71,19 @@ fn every_variant_runs_the_same_in_onnx_runtime_as_in_libtorch() {
     if !ort_or_skip() {
         return;
     }
-    for v in Variant::ALL {
+    // Every variant, and the viewpoint variants with the paper's palm heads besides.
+    let configs = Variant::ALL.into_iter().flat_map(|v| {
         let c = RunConfig::preset(Preset::Tiny).with_variant(v).unwrap();
+        let paper = c.model.viewpoint.then(|| {
+            let mut p = c.clone();
+            p.model.palm_head = PalmHead::Paper;
+            p.name += " (paper palm head)";
+            p
+        });
+        std::iter::once(c).chain(paper)
+    });
+    for c in configs {
+        let v = &c.name;
         let batch = 3;
         let s = c.model.input_size;
         let input: Vec<f32> = (0..batch * s * s).map(|i| ((i * 7919) % 997) as f32 / 997.0 - 0.5).collect();
@@ -104,11 +115,18 @@ fn venv_python() -> Option<std::path::PathBuf> {
 
 #[test]
 fn exported_files_give_libtorchs_outputs_in_pytorch_and_in_onnx_runtime() {
+    for palm_head in [PalmHead::Compact, PalmHead::Paper] {
+        exported_files_match(palm_head);
+    }
+}
+
+fn exported_files_match(palm_head: PalmHead) {
     use handtree_core::PalmTemplate;
     use handtree_model::export::{ExportFormat, export};
     use handtree_model::model::Model;
     let mut c = RunConfig::preset(Preset::Tiny).with_variant(Variant::M7Palm).unwrap();
     c.model.fusion = true;
+    c.model.palm_head = palm_head;
     let palm = PalmTemplate::mean_of(&[vec![
         [0.0, 0.0, 0.0],
         [24.0, 22.0, 8.0],

@@ -5,11 +5,11 @@
 //! predicted palm's centroid), local poses are averaged joint by joint, the quaternion's matrix
 //! is the rotation's, and `loss()` assembles the paper's weights on the (c/2)^2 scale.
 
-use handtree_core::{Crop, CropSpec, CropTransform, JointLayout, PalmTemplate};
+use handtree_core::{Crop, CropSpec, CropTransform, Finger, JointLayout, PalmTemplate};
 use handtree_data::synth::layouts::labels_in;
 use handtree_data::{SynthConfig, Synthesizer};
 use handtree_model::batch::{BatchData, BatchTensors, SampleScratch, write_sample};
-use handtree_model::config::{Preset, RunConfig, Variant};
+use handtree_model::config::{Preset, RunConfig, Variant, ViewpointPalm};
 use handtree_model::loss::{appearance, assemble_local, final_pose, loss, quaternion_matrix};
 use handtree_model::network::{Outputs, PARTS, TreeNet};
 use nalgebra::{Quaternion, UnitQuaternion};
@@ -23,14 +23,17 @@ fn batch_of(layout: JointLayout, c: &RunConfig, kind: Kind) -> (BatchTensors, Pa
     let samples: Vec<_> = (0..3).map(|i| (synth.generate(8, i), synth.depth().clone())).collect();
     let spec = CropSpec { cube_mm: c.model.cube_mm, size: c.model.input_size };
     let labels: Vec<Vec<[f64; 3]>> = samples.iter().map(|(s, _)| labels_in(layout, &s.joints)).collect();
-    let palms: Vec<Vec<[f64; 3]>> = labels.iter().map(|l| hand.palm_of(l)).collect();
+    let viewpoint = c.model.viewpoint_joints();
+    let palms: Vec<Vec<[f64; 3]>> =
+        labels.iter().map(|l| viewpoint.iter().map(|&j| l[j]).collect()).collect();
     let template = PalmTemplate::mean_of(&palms);
     let mut batch = BatchData::new(samples.len(), spec.size, spec.cube_mm, hand.len());
     for (b, ((_, depth), l)) in samples.iter().zip(&labels).enumerate() {
         let t = CropTransform::new(SynthConfig::default().camera, hand.palm_centre(l), spec).unwrap();
         let crop = Crop::new(depth, t);
         let dynamics = &c.loss.dynamics_params;
-        write_sample(&mut batch, b, &crop, hand, l, dynamics, &template, &mut SampleScratch::default());
+        let scratch = &mut SampleScratch::default();
+        write_sample(&mut batch, b, &crop, hand, l, dynamics, (&template, &viewpoint), scratch);
     }
     (BatchTensors::new(&batch, Device::Cpu, kind), template)
 }
@@ -45,33 +48,45 @@ fn config(layout: JointLayout) -> RunConfig {
 
 #[test]
 fn every_layout_trains_through_the_network_and_the_loss() {
-    for layout in JointLayout::ALL {
+    let layouts = JointLayout::ALL
+        .into_iter()
+        .flat_map(|l| [(l, ViewpointPalm::All), (l, ViewpointPalm::WithoutThumb)]);
+    for (layout, viewpoint_palm) in layouts {
         let hand = layout.hand();
-        let c = config(layout);
+        let mut c = config(layout);
+        c.model.viewpoint_palm = viewpoint_palm;
+        if c.validate().is_err() {
+            // Too few palm joints besides the thumb's (NYU 14): refused by the configuration.
+            assert!(hand.palm.iter().filter(|&&j| hand.finger_of(j) != Some(Finger::Thumb)).count() < 3);
+            continue;
+        }
+        let viewpoint = c.model.viewpoint_joints();
+        let what = format!("{layout} {viewpoint_palm:?}");
         let (bt, template) = batch_of(layout, &c, Kind::Float);
         let vs = nn::VarStore::new(Device::Cpu);
         let net = TreeNet::new(&vs.root(), &c.model).unwrap();
         let out = net.forward(&bt.input, true);
         let n = bt.input.size()[0];
-        assert_eq!(out.global.as_ref().unwrap().size(), [n, 3 * hand.len() as i64], "{layout}");
+        assert_eq!(out.global.as_ref().unwrap().size(), [n, 3 * hand.len() as i64], "{what}");
         for (slot, local) in out.local.iter().enumerate() {
             if let Some(l) = local {
                 let joints = PARTS[slot].local_joints(hand, c.model.local_palm).len() as i64;
-                assert_eq!(l.size(), [n, 3 * joints], "{layout} {}", PARTS[slot].name());
+                assert_eq!(l.size(), [n, 3 * joints], "{what} {}", PARTS[slot].name());
             }
         }
         let l = loss(&out, &bt, &c.model, &c.loss);
         let v = l.values();
-        assert!(v.total.is_finite() && v.total > 0.0, "{layout}: {v:?}");
+        assert!(v.total.is_finite() && v.total > 0.0, "{what}: {v:?}");
         // L_dyn's targets are "free" where the layout has no four-joint fingers: no loss.
         if hand.dynamics.is_none() {
-            assert_eq!(v.dynamics, 0.0, "{layout}");
+            assert_eq!(v.dynamics, 0.0, "{what}");
         }
         l.objective.backward();
         let grads: f64 =
             vs.trainable_variables().iter().map(|t| t.grad().abs().sum(Kind::Double).double_value(&[])).sum();
-        assert!(grads.is_finite() && grads > 0.0, "{layout}");
-        // Method 7: only the palm joints come from the viewpoint.
+        assert!(grads.is_finite() && grads > 0.0, "{what}");
+        // Method 7: only the viewpoint's joints come from it (every palm joint, or all but the
+        // thumb's).
         let half = c.model.cube_mm / 2.0;
         let flat: Vec<f64> = template.points.iter().flat_map(|p| p.map(|x| x / half)).collect();
         let t = Tensor::from_slice(&flat).view([-1, 3]).to_kind(Kind::Float);
@@ -82,9 +97,15 @@ fn every_layout_trains_through_the_network_and_the_loss() {
         let changed = (with_palm - plain).abs().sum_dim_intlist([0i64, 2].as_slice(), false, Kind::Float);
         let moved = |j: usize| changed.double_value(&[j as i64]) > 0.0;
         for j in 0..hand.len() {
-            assert!(!moved(j) || hand.palm.contains(&j), "{layout}: joint {j} changed");
+            assert!(!moved(j) || viewpoint.contains(&j), "{what}: joint {j} changed");
         }
-        assert!(hand.palm.iter().all(|&j| moved(j)), "{layout}: the palm comes from the viewpoint");
+        assert!(viewpoint.iter().all(|&j| moved(j)), "{what}: the palm comes from the viewpoint");
+        if viewpoint_palm == ViewpointPalm::WithoutThumb {
+            if layout == JointLayout::Canonical21 {
+                assert_eq!(viewpoint, [0, 5, 17], "wrist, index and pinky MCP: the thumb CMC is out");
+            }
+            assert!(viewpoint.iter().all(|&j| hand.finger_of(j) != Some(Finger::Thumb)), "{what}");
+        }
     }
 }
 

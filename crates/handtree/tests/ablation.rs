@@ -66,7 +66,7 @@ fn ablation_trains_each_method_and_reproduces_its_table() {
     again[methods] = "m1_local".into();
     let steps: Vec<u64> = steps_of(&a);
     again.extend(["--seed".into(), "2".into(), "--steps".into(), steps[0].to_string()]);
-    again.extend(["--train-frames".into(), "64".into()]);
+    again.extend(["--train-frames".into(), "64".into(), "--set".into(), "model.dropout=0.25".into()]);
     ok(&handtree(&again.iter().map(String::as_str).collect::<Vec<_>>()));
     assert_eq!(steps_of(&c), [steps[0]]);
     let other = table(&c);
@@ -74,6 +74,10 @@ fn ablation_trains_each_method_and_reproduces_its_table() {
     assert!(other[0].1 != first[0].1);
     let config = std::fs::read_to_string(c.join("m1_local/config.toml")).unwrap();
     assert!(config.contains("repeat = 64") && config.contains("seed = 2"), "{config}");
+    assert!(config.contains("dropout = 0.25"), "{config}");
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(c.join("ablation.json")).unwrap()).unwrap();
+    assert_eq!(rows[0]["settings"], serde_json::json!(["model.dropout=0.25"]));
 }
 
 /// The command: the cross-subject protocol is recorded in every row, method 6 trains
@@ -122,6 +126,7 @@ fn bad_arguments_are_refused_before_anything_is_written() {
         (vec!["--frames", "0"], "--frames"),
         (vec!["--preset", "huge"], "huge"),
         (vec!["--protocol", "nyu"], "nyu"),
+        (vec!["--set", "loss.nothing=1"], "loss.nothing"),
     ] {
         let mut a = vec!["ablation", "--out", o];
         if !args.contains(&"--preset") {

@@ -93,6 +93,13 @@ pub struct AblationArgs {
     /// extend a study that was trained in fp32.
     #[arg(long, value_parser = crate::commands::train::precision_arg())]
     precision: Option<handtree_model::Precision>,
+    /// A setting of every method's configuration, `KEY=VALUE` (a dotted path of config.toml,
+    /// as `handtree train --set`): to measure one decision against an earlier study at its
+    /// settings, e.g. `--set augment.palm_stretch=each_axis`. Applied last, so it also wins
+    /// over the study's own settings (`--set train.minutes=0` lifts the time cap). Recorded in
+    /// ablation.json.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
     /// Device.
     #[command(flatten)]
     device: DeviceArg,
@@ -111,6 +118,8 @@ struct Row {
     method: String,
     label: String,
     seed: u64,
+    /// Steps the method's training actually ran (fewer than planned where the time cap
+    /// stopped it).
     steps: usize,
     mean_error_mm: f64,
     success_20mm: f64,
@@ -120,6 +129,8 @@ struct Row {
     /// Minutes its training took (all sessions of the run, from its metrics log).
     train_minutes: f64,
     parameters: i64,
+    /// The `--set` overrides every method was trained with (empty: the preset's settings).
+    settings: Vec<String>,
 }
 
 /// Runs `handtree ablation`.
@@ -160,6 +171,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
         if let Some(p) = args.precision {
             config.train.precision = p;
         }
+        let mut config = config.with_overrides(&args.sets)?;
         match &mut config.data {
             DataConfig::Synth { repeat, protocol, .. } => {
                 *protocol = args.protocol;
@@ -209,6 +221,9 @@ pub fn run(args: AblationArgs) -> Result<()> {
         config.train.lr_steps = vec![steps * 3 / 4];
         // A safety cap for slow machines; the step count stays the plan.
         config.train.minutes = tree_minutes_for_steps * cost * 3.0;
+        // --set comes last: `--set train.minutes=0` lifts the cap (for studies measured beside
+        // other work, whose results must not depend on the machine's load).
+        let config = config.with_overrides(&args.sets)?;
         let dir = args.out.join(variant.name());
         let run = RunDir::new(&dir);
         if !run.model().is_file() {
@@ -239,10 +254,16 @@ pub fn run(args: AblationArgs) -> Result<()> {
             &model.localiser(),
             &batch_spec(&model.config, model.template.clone()),
         )?;
-        let (images_per_s, train_minutes) = match run.metrics_points().last() {
-            Some(p) => (p.images as f64 / p.seconds, p.seconds / 60.0),
-            None => (f64::NAN, f64::NAN),
+        let (images_per_s, train_minutes, steps_done) = match run.metrics_points().last() {
+            Some(p) => (p.images as f64 / p.seconds, p.seconds / 60.0, p.step),
+            None => (f64::NAN, f64::NAN, 0),
         };
+        if steps_done < steps {
+            eprintln!(
+                "warning: {label} stopped at step {steps_done} of {steps} (the study's time cap: rerun with \
+                 `--set train.minutes=0` on a loaded machine); its row says so"
+            );
+        }
         train_total += train_minutes;
         // Method 7's network is method 6's: score it with the palm from the fused pose first.
         let mut model = model;
@@ -261,7 +282,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
                 method: variant.name().to_string(),
                 label: label.clone(),
                 seed: model.config.train.seed,
-                steps: model.config.train.steps,
+                steps: steps_done,
                 mean_error_mm: score.mean_error_mm,
                 success_20mm: score.success_max_at(&thresholds, 20.0).unwrap_or(f64::NAN),
                 success_40mm: score.success_max_at(&thresholds, 40.0).unwrap_or(f64::NAN),
@@ -269,6 +290,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
                 images_per_s,
                 train_minutes,
                 parameters: parameter_count(&model.vs),
+                settings: args.sets.clone(),
             });
             println!("{label}: {:.2} mm", score.mean_error_mm);
             scores.push(score);
@@ -306,7 +328,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
     }
     let _ = writeln!(
         md,
-        "\n{} steps of {} per method ({} images) on {}, seed {}, held-out set: {} synthetic frames, protocol {}. Budget {:.1} min: \
+        "\n{} steps of {} per method ({} images) on {}, seed {}, held-out set: {} synthetic frames, protocol {}{}. Budget {:.1} min: \
          training took {:.1} min (all methods, all sessions), this invocation {:.1} min (scoring and \
          charts included).",
         steps,
@@ -319,6 +341,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
         args.seed.unwrap_or(base.train.seed),
         args.frames,
         args.protocol,
+        if args.sets.is_empty() { String::new() } else { format!(", settings {}", args.sets.join(" ")) },
         args.budget,
         train_total,
         start.elapsed().as_secs_f64() / 60.0

@@ -81,11 +81,12 @@ pub fn run(args: AugmentArgs) -> Result<()> {
             let (mut c, mut j) = (crop.clone(), joints);
             let mut rng = Rng::stream(args.seed ^ 0xA06, (i * args.per + k) as u64);
             let d = augment(&config, &mut c, JointLayout::Canonical21.hand(), &mut j, &mut rng);
-            let palm = if d.palm.1 != 1.0 {
-                format!(" palm {} x{:.2}", ["x", "y"][d.palm.0], d.palm.1)
-            } else {
-                String::new()
-            };
+            let palm: String = ["x", "y"]
+                .iter()
+                .zip(d.palm)
+                .filter(|(_, f)| *f != 1.0)
+                .map(|(axis, f)| format!(" palm {axis} x{f:.2}"))
+                .collect();
             tiles.push(tile(&c, &j, &format!("{:+.0}deg{palm}", d.rotation.to_degrees())));
         }
     }

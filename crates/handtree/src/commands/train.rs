@@ -86,6 +86,10 @@ pub struct TrainArgs {
     /// that dies or hangs stops the others within it.
     #[arg(long, default_value_t = 300.0)]
     pub dist_timeout: f64,
+    /// Any other setting, as `KEY=VALUE` with KEY a dotted path of config.toml
+    /// (`--set augment.palm_stretch=each_axis --set loss.appearance=0.01`); applied last.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
     /// Device.
     #[command(flatten)]
     pub device: DeviceArg,
@@ -139,6 +143,7 @@ impl TrainArgs {
         if let Some(p) = self.precision {
             c.train.precision = p;
         }
+        let c = c.with_overrides(&self.sets)?;
         c.validate()?;
         Ok(c)
     }
