@@ -16,6 +16,7 @@ pub mod labelled_frames;
 pub mod mat_v5;
 pub mod msra;
 pub mod nyu;
+pub mod oni;
 pub mod png_depth;
 pub mod sample;
 pub mod synth;

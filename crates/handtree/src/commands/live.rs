@@ -21,9 +21,12 @@ pub struct LiveArgs {
     #[arg(long, default_value = "runs/demo")]
     model: PathBuf,
     /// The depth source: a folder to replay (NYU's format, as `handtree synth --sequence`
-    /// writes; or a dataset root, whose test split is played), or `kinect` / `kinect:N` for a
-    /// Kinect v1 through libfreenect (a binary built with `--features libfreenect`; its depth
-    /// is described by NYU's camera unless --camera says otherwise).
+    /// writes; or a dataset root, whose test split is played); `kinect` / `kinect:N` for a
+    /// Kinect v1 through libfreenect (a binary built with `--features libfreenect`); an
+    /// OpenNI2 recording `FILE.oni` (played at its recorded rate), `openni2` for the first
+    /// OpenNI2 camera or `openni2:URI` for one by its URI (a binary built with `--features
+    /// openni2`). Cameras and recordings at 640x480 are described by NYU's camera unless
+    /// --camera says otherwise.
     #[arg(long)]
     source: PathBuf,
     /// File format and camera of the source.
@@ -33,8 +36,8 @@ pub struct LiveArgs {
     /// height and depth_scale_mm (millimetres per raw depth unit).
     #[arg(long)]
     camera: Option<PathBuf>,
-    /// Replay rate (frames/s; 0: as fast as the path runs). A late path drops frames, as a
-    /// camera would.
+    /// Replay rate of a folder or an OpenNI2 recording (frames/s; 0: as fast as the path runs,
+    /// every frame). A late path drops frames, as a camera would.
     #[arg(long, default_value_t = 30.0)]
     fps: f64,
     /// The page's port on 127.0.0.1.
@@ -93,9 +96,10 @@ pub fn run(args: LiveArgs) -> Result<()> {
         bail!("--fps must be 0 (full speed) or a positive rate");
     }
     let sensor = args.camera.as_deref().map(Sensor::read).transpose()?;
-    let mut source: Box<dyn DepthSource> = match kinect_index(&args.source)? {
-        Some(index) => open_kinect(index, sensor)?,
-        None => {
+    let mut source: Box<dyn DepthSource> = match SourceKind::of(&args.source)? {
+        SourceKind::Kinect(index) => open_kinect(index, sensor)?,
+        SourceKind::OpenNi2(uri) => open_openni2(uri.as_deref(), sensor, args.fps)?,
+        SourceKind::Folder => {
             let replay = ReplaySource::open(&args.source, args.dataset, args.fps)?;
             Box::new(match sensor {
                 Some(s) => replay.with_sensor(s),
@@ -146,17 +150,45 @@ pub fn run(args: LiveArgs) -> Result<()> {
     Ok(())
 }
 
-/// The device index of a `kinect` / `kinect:N` source (`None`: a folder; an existing folder of
-/// that name is a folder).
-fn kinect_index(source: &std::path::Path) -> Result<Option<i32>> {
-    let Some(name) = source.to_str().filter(|_| !source.exists()) else { return Ok(None) };
-    match name.strip_prefix("kinect") {
-        Some("") => Ok(Some(0)),
-        Some(rest) => match rest.strip_prefix(':').map(str::parse::<i32>) {
-            Some(Ok(i)) if i >= 0 => Ok(Some(i)),
-            _ => bail!("--source {name}: a Kinect is `kinect` or `kinect:N` (N = 0, 1, ...)"),
-        },
-        None => Ok(None),
+/// What `--source` names.
+#[derive(Debug, PartialEq)]
+enum SourceKind {
+    /// A folder of frames (or a dataset root) to replay.
+    Folder,
+    /// Kinect v1 number N through libfreenect.
+    Kinect(i32),
+    /// An OpenNI2 camera by URI (`None`: the first found) or a `.oni` recording by path.
+    OpenNi2(Option<String>),
+}
+
+impl SourceKind {
+    /// `kinect`, `kinect:N`, `openni2`, `openni2:URI`, an existing `.oni` file, else a folder
+    /// (an existing folder named like a camera is a folder).
+    fn of(source: &std::path::Path) -> Result<Self> {
+        if source.is_file() && source.extension().is_some_and(|e| e.eq_ignore_ascii_case("oni")) {
+            return Ok(Self::OpenNi2(Some(source.to_string_lossy().into_owned())));
+        }
+        let Some(name) = source.to_str().filter(|_| !source.exists()) else { return Ok(Self::Folder) };
+        if let Some(rest) = name.strip_prefix("kinect") {
+            return match rest {
+                "" => Ok(Self::Kinect(0)),
+                _ => match rest.strip_prefix(':').map(str::parse::<i32>) {
+                    Some(Ok(i)) if i >= 0 => Ok(Self::Kinect(i)),
+                    _ => bail!("--source {name}: a Kinect is `kinect` or `kinect:N` (N = 0, 1, ...)"),
+                },
+            };
+        }
+        if let Some(rest) = name.strip_prefix("openni2") {
+            return match rest.strip_prefix(':') {
+                None if rest.is_empty() => Ok(Self::OpenNi2(None)),
+                Some(uri) if !uri.is_empty() => Ok(Self::OpenNi2(Some(uri.to_string()))),
+                _ => bail!("--source {name}: an OpenNI2 camera is `openni2` or `openni2:URI`"),
+            };
+        }
+        if source.extension().is_some_and(|e| e.eq_ignore_ascii_case("oni")) {
+            bail!("--source {name}: no such recording");
+        }
+        Ok(Self::Folder)
     }
 }
 
@@ -172,4 +204,44 @@ fn open_kinect(index: i32, _sensor: Option<Sensor>) -> Result<Box<dyn DepthSourc
         "--source kinect:{index}: this binary was built without the Kinect source; install \
          libfreenect-dev (Debian) and build with `cargo build --release --features libfreenect`"
     )
+}
+
+#[cfg(feature = "openni2")]
+fn open_openni2(uri: Option<&str>, sensor: Option<Sensor>, fps: f64) -> Result<Box<dyn DepthSource>> {
+    Ok(Box::new(handtree_data::oni::OpenNi2Source::open(uri, sensor, fps)?))
+}
+
+#[cfg(not(feature = "openni2"))]
+fn open_openni2(uri: Option<&str>, _sensor: Option<Sensor>, _fps: f64) -> Result<Box<dyn DepthSource>> {
+    bail!(
+        "--source {}: this binary was built without the OpenNI2 source; install libopenni2-dev \
+         (Debian) and build with `cargo build --release --features openni2`",
+        uri.unwrap_or("openni2")
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::SourceKind;
+    use std::path::Path;
+
+    #[test]
+    fn sources_are_named_as_documented() {
+        let dir = tempfile::tempdir().unwrap();
+        let oni = dir.path().join("rec.oni");
+        std::fs::write(&oni, b"").unwrap();
+        let kind = |s: &str| SourceKind::of(Path::new(s)).map_err(|e| e.to_string());
+        assert_eq!(kind("kinect"), Ok(SourceKind::Kinect(0)));
+        assert_eq!(kind("kinect:2"), Ok(SourceKind::Kinect(2)));
+        assert!(kind("kinect:x").unwrap_err().contains("kinect:N"));
+        assert_eq!(kind("openni2"), Ok(SourceKind::OpenNi2(None)));
+        assert_eq!(kind("openni2:1d27/0601@1/3"), Ok(SourceKind::OpenNi2(Some("1d27/0601@1/3".into()))));
+        assert!(kind("openni2:").unwrap_err().contains("openni2:URI"));
+        assert_eq!(
+            kind(oni.to_str().unwrap()),
+            Ok(SourceKind::OpenNi2(Some(oni.to_string_lossy().into_owned())))
+        );
+        assert!(kind("missing.oni").unwrap_err().contains("no such recording"));
+        assert_eq!(kind(dir.path().to_str().unwrap()), Ok(SourceKind::Folder));
+    }
 }

@@ -54,6 +54,11 @@ pub struct SynthArgs {
     /// With --sequence: frames from one key pose to the next (45: 1.5 s at 30 frames/s).
     #[arg(long, default_value_t = 45, requires = "sequence")]
     keyframe_every: usize,
+    /// With --sequence: also write each split as an OpenNI2 recording (`train.oni`,
+    /// `test.oni` beside the folders; 30 frames/s), which `handtree live --source` and
+    /// OpenNI2's own tools play as a camera.
+    #[arg(long, requires = "sequence")]
+    oni: bool,
 }
 
 /// The distribution `args` ask for.
@@ -124,10 +129,26 @@ pub fn run(args: SynthArgs) -> Result<()> {
             count as f64 / secs,
             100.0 * summary.occluded_fraction
         );
+        if args.oni {
+            let path = args.out.join(format!("{name}.oni"));
+            write_oni(&dir, count, &path)?;
+            println!("{name}: wrote {} (OpenNI2, 640x480 depth in mm, 30 frames/s)", path.display());
+        }
     }
     let sheet = args.out.join("contact_sheet.png");
     write_contact_sheet(&config, args.seed, 36, &sheet)?;
     println!("wrote {} (train/, test/, contact_sheet.png, synth.json)", args.out.display());
+    Ok(())
+}
+
+/// The `count` frames of a split folder `dir`, in order, as an OpenNI2 recording at `path`.
+fn write_oni(dir: &Path, count: usize, path: &Path) -> Result<()> {
+    let sensor = handtree_data::Sensor::of_dataset(Dataset::Synth);
+    let mut w = handtree_data::oni::OniWriter::create(path, &sensor, 30)?;
+    for k in 0..count {
+        w.push(&handtree_data::nyu::read_depth(&dir.join(handtree_data::nyu::depth_file_name(0, k)))?)?;
+    }
+    w.finish()?;
     Ok(())
 }
 
