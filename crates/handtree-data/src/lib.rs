@@ -18,6 +18,8 @@ pub mod msra;
 pub mod nyu;
 pub mod oni;
 pub mod png_depth;
+#[cfg(feature = "realsense")]
+pub mod realsense;
 pub mod sample;
 pub mod synth;
 

@@ -25,8 +25,10 @@ pub struct LiveArgs {
     /// Kinect v1 through libfreenect (a binary built with `--features libfreenect`); an
     /// OpenNI2 recording `FILE.oni` (played at its recorded rate), `openni2` for the first
     /// OpenNI2 camera or `openni2:URI` for one by its URI (a binary built with `--features
-    /// openni2`). Cameras and recordings at 640x480 are described by NYU's camera unless
-    /// --camera says otherwise.
+    /// openni2`); a RealSense recording `FILE.bag` / `FILE.db3`, `realsense` for the first
+    /// RealSense camera or `realsense:SERIAL` (a binary built with `--features realsense`).
+    /// Kinect and OpenNI2 frames at 640x480 are described by NYU's camera, RealSense frames by
+    /// their stream's intrinsics, unless --camera says otherwise.
     #[arg(long)]
     source: PathBuf,
     /// File format and camera of the source.
@@ -99,6 +101,7 @@ pub fn run(args: LiveArgs) -> Result<()> {
     let mut source: Box<dyn DepthSource> = match SourceKind::of(&args.source)? {
         SourceKind::Kinect(index) => open_kinect(index, sensor)?,
         SourceKind::OpenNi2(uri) => open_openni2(uri.as_deref(), sensor, args.fps)?,
+        SourceKind::RealSense(target) => open_realsense(target.as_deref(), sensor, args.fps)?,
         SourceKind::Folder => {
             let replay = ReplaySource::open(&args.source, args.dataset, args.fps)?;
             Box::new(match sensor {
@@ -159,14 +162,23 @@ enum SourceKind {
     Kinect(i32),
     /// An OpenNI2 camera by URI (`None`: the first found) or a `.oni` recording by path.
     OpenNi2(Option<String>),
+    /// A RealSense camera by serial number (`None`: the first found) or a `.bag` / `.db3`
+    /// recording by path.
+    RealSense(Option<String>),
 }
 
 impl SourceKind {
-    /// `kinect`, `kinect:N`, `openni2`, `openni2:URI`, an existing `.oni` file, else a folder
-    /// (an existing folder named like a camera is a folder).
+    /// `kinect`, `kinect:N`, `openni2`, `openni2:URI`, `realsense`, `realsense:SERIAL`, an
+    /// existing `.oni`, `.bag` or `.db3` file, else a folder (an existing folder named like a
+    /// camera is a folder).
     fn of(source: &std::path::Path) -> Result<Self> {
-        if source.is_file() && source.extension().is_some_and(|e| e.eq_ignore_ascii_case("oni")) {
-            return Ok(Self::OpenNi2(Some(source.to_string_lossy().into_owned())));
+        let ext = |e: &str| source.extension().is_some_and(|x| x.eq_ignore_ascii_case(e));
+        let path = || Some(source.to_string_lossy().into_owned());
+        if source.is_file() && ext("oni") {
+            return Ok(Self::OpenNi2(path()));
+        }
+        if source.is_file() && (ext("bag") || ext("db3")) {
+            return Ok(Self::RealSense(path()));
         }
         let Some(name) = source.to_str().filter(|_| !source.exists()) else { return Ok(Self::Folder) };
         if let Some(rest) = name.strip_prefix("kinect") {
@@ -185,7 +197,14 @@ impl SourceKind {
                 _ => bail!("--source {name}: an OpenNI2 camera is `openni2` or `openni2:URI`"),
             };
         }
-        if source.extension().is_some_and(|e| e.eq_ignore_ascii_case("oni")) {
+        if let Some(rest) = name.strip_prefix("realsense") {
+            return match rest.strip_prefix(':') {
+                None if rest.is_empty() => Ok(Self::RealSense(None)),
+                Some(serial) if !serial.is_empty() => Ok(Self::RealSense(Some(serial.to_string()))),
+                _ => bail!("--source {name}: a RealSense camera is `realsense` or `realsense:SERIAL`"),
+            };
+        }
+        if ext("oni") || ext("bag") || ext("db3") {
             bail!("--source {name}: no such recording");
         }
         Ok(Self::Folder)
@@ -220,6 +239,20 @@ fn open_openni2(uri: Option<&str>, _sensor: Option<Sensor>, _fps: f64) -> Result
     )
 }
 
+#[cfg(feature = "realsense")]
+fn open_realsense(target: Option<&str>, sensor: Option<Sensor>, fps: f64) -> Result<Box<dyn DepthSource>> {
+    Ok(Box::new(handtree_data::realsense::RealSenseSource::open(target, sensor, fps)?))
+}
+
+#[cfg(not(feature = "realsense"))]
+fn open_realsense(target: Option<&str>, _sensor: Option<Sensor>, _fps: f64) -> Result<Box<dyn DepthSource>> {
+    bail!(
+        "--source {}: this binary was built without the RealSense source; build with `cargo build \
+         --release --features realsense` (librealsense2 is loaded when the source opens: docs/live.md)",
+        target.unwrap_or("realsense")
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::SourceKind;
@@ -242,6 +275,16 @@ mod tests {
             Ok(SourceKind::OpenNi2(Some(oni.to_string_lossy().into_owned())))
         );
         assert!(kind("missing.oni").unwrap_err().contains("no such recording"));
+        assert_eq!(kind("realsense"), Ok(SourceKind::RealSense(None)));
+        assert_eq!(kind("realsense:123622270732"), Ok(SourceKind::RealSense(Some("123622270732".into()))));
+        assert!(kind("realsense:").unwrap_err().contains("realsense:SERIAL"));
+        let bag = dir.path().join("rec.db3");
+        std::fs::write(&bag, b"").unwrap();
+        assert_eq!(
+            kind(bag.to_str().unwrap()),
+            Ok(SourceKind::RealSense(Some(bag.to_string_lossy().into_owned())))
+        );
+        assert!(kind("missing.bag").unwrap_err().contains("no such recording"));
         assert_eq!(kind(dir.path().to_str().unwrap()), Ok(SourceKind::Folder));
     }
 }
