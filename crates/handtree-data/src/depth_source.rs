@@ -54,6 +54,27 @@ impl Sensor {
         Self { fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy, width, height, depth_scale_mm: 1.0 }
     }
 
+    /// The camera of a live stream of `width` x `height` frames: `given` (a `--camera` file)
+    /// where its size is the stream's, else `default` (`None`: the stream needs a file). The
+    /// error says what does not fit, for the caller to name the source.
+    pub fn for_stream(
+        given: Option<Sensor>,
+        width: usize,
+        height: usize,
+        default: impl FnOnce() -> Option<Sensor>,
+    ) -> Result<Sensor, String> {
+        match given {
+            Some(s) if (s.width, s.height) != (width, height) => Err(format!(
+                "the camera file says {}x{}; the depth stream is {width}x{height}",
+                s.width, s.height
+            )),
+            Some(s) => Ok(s),
+            None => default().ok_or_else(|| {
+                format!("its depth stream is {width}x{height}: give its intrinsics with --camera")
+            }),
+        }
+    }
+
     /// A sensor from a TOML file (the fields of [`Sensor`]); errors name the file.
     pub fn read(path: &Path) -> Result<Self, DataError> {
         let text = read_text(path)?;

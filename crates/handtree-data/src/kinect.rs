@@ -175,15 +175,11 @@ mod device {
         /// Opens device `index` (0: the first Kinect) in its 11-bit depth mode and starts its
         /// depth stream; frames are described by `sensor` (default: NYU's Kinect v1 intrinsics,
         /// the camera the NYU-trained and synthetic models expect).
-        pub fn open(index: i32, sensor: Sensor) -> Result<Self, DataError> {
+        pub fn open(index: i32, sensor: Option<Sensor>) -> Result<Self, DataError> {
             let what = format!("kinect:{index}");
             let fail = |msg: String| DataError::format(std::path::Path::new(&what), msg);
-            if sensor.width != KINECT_WIDTH || sensor.height != KINECT_HEIGHT {
-                return Err(fail(format!(
-                    "the camera file says {}x{}; a Kinect v1 depth frame is {KINECT_WIDTH}x{KINECT_HEIGHT}",
-                    sensor.width, sensor.height
-                )));
-            }
+            let nyu = || Some(Sensor::of_dataset(handtree_core::Dataset::Nyu));
+            let sensor = Sensor::for_stream(sensor, KINECT_WIDTH, KINECT_HEIGHT, nyu).map_err(&fail)?;
             let mut ctx = std::ptr::null_mut();
             // SAFETY: plain libfreenect calls on pointers it returned; each failure path undoes
             // what succeeded before it.

@@ -488,21 +488,14 @@ mod device {
                     )));
                 }
                 let (width, height) = (mode.width.max(0) as usize, mode.height.max(0) as usize);
-                let sensor = match sensor {
-                    Some(s) if (s.width, s.height) != (width, height) => {
+                let nyu = || {
+                    ((width, height) == (640, 480)).then(|| Sensor::of_dataset(handtree_core::Dataset::Nyu))
+                };
+                let sensor = match Sensor::for_stream(sensor, width, height, nyu) {
+                    Ok(s) => s,
+                    Err(m) => {
                         close(device, stream);
-                        return Err(fail(format!(
-                            "the camera file says {}x{}; the depth stream is {width}x{height}",
-                            s.width, s.height
-                        )));
-                    }
-                    Some(s) => s,
-                    None if (width, height) == (640, 480) => Sensor::of_dataset(handtree_core::Dataset::Nyu),
-                    None => {
-                        close(device, stream);
-                        return Err(fail(format!(
-                            "its depth stream is {width}x{height}: give its intrinsics with --camera"
-                        )));
+                        return Err(fail(m));
                     }
                 };
                 let recorded = is_file.then(|| {

@@ -242,6 +242,16 @@ fn call<T>(api: &Api, f: impl FnOnce(ErrSlot) -> T) -> Result<T, String> {
     Err(msg)
 }
 
+/// The stream type and pixel format of a stream profile.
+fn stream_of(api: &Api, profile: *const c_void) -> Result<(c_int, c_int), String> {
+    let (mut stream, mut format, mut index, mut uid, mut rate) = (0, 0, 0, 0, 0);
+    // SAFETY: `profile` is a live stream profile; the outputs are plain ints.
+    call(api, |e| unsafe {
+        (api.get_stream_profile_data)(profile, &mut stream, &mut format, &mut index, &mut uid, &mut rate, e)
+    })?;
+    Ok((stream, format))
+}
+
 /// A RealSense camera, or a recording played as one; frames in mm.
 pub struct RealSenseSource {
     api: &'static Api,
@@ -314,15 +324,8 @@ impl RealSenseSource {
             }
             let intrinsics = s.depth_intrinsics().map_err(&fail)?;
             let (width, height) = (intrinsics.width.max(0) as usize, intrinsics.height.max(0) as usize);
-            s.sensor = match sensor {
-                Some(c) if (c.width, c.height) != (width, height) => {
-                    return Err(fail(format!(
-                        "the camera file says {}x{}; the depth stream is {width}x{height}",
-                        c.width, c.height
-                    )));
-                }
-                Some(c) => c,
-                None => Sensor {
+            let own = || {
+                Some(Sensor {
                     fx: intrinsics.fx as f64,
                     fy: -(intrinsics.fy as f64),
                     cx: intrinsics.ppx as f64,
@@ -330,8 +333,9 @@ impl RealSenseSource {
                     width,
                     height,
                     depth_scale_mm: 1.0,
-                },
+                })
             };
+            s.sensor = Sensor::for_stream(sensor, width, height, own).map_err(&fail)?;
             Ok(s)
         }
     }
@@ -346,18 +350,7 @@ impl RealSenseSource {
                 let n = call(api, |e| (api.get_stream_profiles_count)(list, e))?;
                 for i in 0..n {
                     let p = call(api, |e| (api.get_stream_profile)(list, i, e))?;
-                    let (mut stream, mut format, mut index, mut uid, mut rate) = (0, 0, 0, 0, 0);
-                    call(api, |e| {
-                        (api.get_stream_profile_data)(
-                            p,
-                            &mut stream,
-                            &mut format,
-                            &mut index,
-                            &mut uid,
-                            &mut rate,
-                            e,
-                        )
-                    })?;
+                    let (stream, _) = stream_of(api, p)?;
                     if stream == STREAM_DEPTH {
                         let mut k = Intrinsics::default();
                         call(api, |e| (api.get_video_stream_intrinsics)(p, &mut k, e))?;
@@ -380,22 +373,7 @@ impl RealSenseSource {
             for i in 0..n {
                 let Ok(f) = call(api, |e| (api.extract_frame)(set, i, e)) else { continue };
                 let p = call(api, |e| (api.get_frame_stream_profile)(f, e)).unwrap_or(std::ptr::null());
-                let (mut stream, mut format, mut index, mut uid, mut rate) = (0, 0, 0, 0, 0);
-                let ok = !p.is_null()
-                    && call(api, |e| {
-                        (api.get_stream_profile_data)(
-                            p,
-                            &mut stream,
-                            &mut format,
-                            &mut index,
-                            &mut uid,
-                            &mut rate,
-                            e,
-                        )
-                    })
-                    .is_ok()
-                    && stream == STREAM_DEPTH
-                    && format == FORMAT_Z16;
+                let ok = !p.is_null() && stream_of(api, p).is_ok_and(|k| k == (STREAM_DEPTH, FORMAT_Z16));
                 if ok {
                     return f;
                 }

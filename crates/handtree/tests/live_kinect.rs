@@ -10,7 +10,7 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::Command;
 
 use common::{free_port, handtree, live_fixtures, ok, stderr};
@@ -25,10 +25,6 @@ fn fakenect_dir() -> PathBuf {
         .map(|e| e.path().join("fakenect"))
         .find(|p| p.join("libfreenect.so.0.5").exists() || p.join("libfreenect.so").exists())
         .expect("fakenect is not installed (apt install libfreenect-dev)")
-}
-
-fn lines(path: &Path) -> Vec<String> {
-    std::fs::read_to_string(path).unwrap().lines().map(str::to_string).collect()
 }
 
 #[test]
@@ -62,33 +58,10 @@ fn a_fakenect_recording_plays_through_live_as_the_same_frames() {
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(out.contains("Kinect 0 through libfreenect"), "{out}");
     assert!(out.contains("60 frames in"), "every recorded frame arrives: {out}");
-    ok(&handtree(&[
-        "live",
-        "--model",
-        run.to_str().unwrap(),
-        "--source",
-        plain.to_str().unwrap(),
-        "--fps",
-        "0",
-        "--port",
-        &port,
-        "--record",
-        rec_plain.to_str().unwrap(),
-    ]));
-    let (a, b) =
-        (lines(&rec_kinect.join("predictions_uvd.txt")), lines(&rec_plain.join("predictions_uvd.txt")));
-    assert!(a.len() > 40, "a hand in most frames: {}", a.len());
-    let first_difference = a.iter().zip(&b).position(|(x, y)| x != y);
-    assert!(
-        a.len() == b.len() && first_difference.is_none(),
-        "the Kinect source gives the frames it was recorded with: {} and {} predicted frames, first difference at {first_difference:?}",
-        a.len(),
-        b.len()
-    );
+    common::plain_replay(&run, &plain, &port, &rec_plain);
+    common::assert_same_predictions(&rec_kinect, &rec_plain, "the Kinect source");
     // A camera file of another size is refused, naming the source.
-    let cam = dir.path().join("cam.toml");
-    std::fs::write(&cam, "fx = 300.0\nfy = 300.0\ncx = 160.0\ncy = 120.0\nwidth = 320\nheight = 240\n")
-        .unwrap();
+    let cam = common::small_camera(dir.path());
     let o = Command::new(env!("CARGO_BIN_EXE_handtree"))
         .args([
             "live",

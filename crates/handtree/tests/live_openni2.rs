@@ -11,15 +11,11 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use common::{free_port, handtree, live_fixtures, ok, stderr};
 use handtree_data::oni::OniWriter;
 use handtree_data::{Sensor, nyu};
-
-fn lines(path: &Path) -> Vec<String> {
-    std::fs::read_to_string(path).unwrap().lines().map(str::to_string).collect()
-}
 
 #[test]
 fn an_oni_recording_plays_through_live_as_the_same_frames() {
@@ -57,32 +53,10 @@ fn an_oni_recording_plays_through_live_as_the_same_frames() {
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(out.contains("OpenNI2 recording") && out.contains("60 frames, 640x480"), "{out}");
     assert!(out.contains("60 frames in"), "every recorded frame arrives: {out}{}", stderr(&o));
-    ok(&handtree(&[
-        "live",
-        "--model",
-        run.to_str().unwrap(),
-        "--source",
-        seq.to_str().unwrap(),
-        "--fps",
-        "0",
-        "--port",
-        &port,
-        "--record",
-        rec_plain.to_str().unwrap(),
-    ]));
-    let (a, b) = (lines(&rec_oni.join("predictions_uvd.txt")), lines(&rec_plain.join("predictions_uvd.txt")));
-    assert!(a.len() > 40, "a hand in most frames: {}", a.len());
-    let first_difference = a.iter().zip(&b).position(|(x, y)| x != y);
-    assert!(
-        a.len() == b.len() && first_difference.is_none(),
-        "the OpenNI2 source gives the frames it was recorded with: {} and {} predicted frames, first difference at {first_difference:?}",
-        a.len(),
-        b.len()
-    );
+    common::plain_replay(&run, &seq, &port, &rec_plain);
+    common::assert_same_predictions(&rec_oni, &rec_plain, "the OpenNI2 source");
     // A camera file of another size is refused, naming the recording.
-    let cam = dir.path().join("cam.toml");
-    std::fs::write(&cam, "fx = 300.0\nfy = 300.0\ncx = 160.0\ncy = 120.0\nwidth = 320\nheight = 240\n")
-        .unwrap();
+    let cam = common::small_camera(dir.path());
     let o = handtree(&[
         "live",
         "--model",

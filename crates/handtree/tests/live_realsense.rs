@@ -17,10 +17,6 @@ use std::process::Command;
 use common::{free_port, handtree, live_fixtures, ok, stderr};
 use handtree_data::{Sensor, nyu};
 
-fn lines(path: &Path) -> Vec<String> {
-    std::fs::read_to_string(path).unwrap().lines().map(str::to_string).collect()
-}
-
 fn workspace() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
@@ -84,37 +80,15 @@ fn a_realsense_recording_plays_through_live_as_the_same_frames() {
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(out.contains("RealSense recording"), "{out}");
     assert!(out.contains("60 frames in"), "every recorded frame arrives: {out}{}", stderr(&o));
-    ok(&handtree(&[
-        "live",
-        "--model",
-        run_s,
-        "--source",
-        seq.to_str().unwrap(),
-        "--fps",
-        "0",
-        "--port",
-        &port,
-        "--record",
-        rec_plain.to_str().unwrap(),
-    ]));
-    let (a, b) = (lines(&rec_rs.join("predictions_uvd.txt")), lines(&rec_plain.join("predictions_uvd.txt")));
-    assert!(a.len() > 40, "a hand in most frames: {}", a.len());
-    let first_difference = a.iter().zip(&b).position(|(x, y)| x != y);
-    assert!(
-        a.len() == b.len() && first_difference.is_none(),
-        "the RealSense source gives the frames it was recorded with: {} and {} predicted frames, first difference at {first_difference:?}",
-        a.len(),
-        b.len()
-    );
+    common::plain_replay(&run, &seq, &port, &rec_plain);
+    common::assert_same_predictions(&rec_rs, &rec_plain, "the RealSense source");
     // Without --camera: the stream's own intrinsics, v up.
     let o = handtree(&["live", "--model", run_s, "--source", rec_s, "--fps", "0", "--port", &port]);
     ok(&o);
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(out.contains(&format!("fx {:.1}", camera.fx)), "{out}");
     // A camera file of another size is refused, naming the recording.
-    let small = dir.path().join("small.toml");
-    std::fs::write(&small, "fx = 300.0\nfy = 300.0\ncx = 160.0\ncy = 120.0\nwidth = 320\nheight = 240\n")
-        .unwrap();
+    let small = common::small_camera(dir.path());
     let o = handtree(&["live", "--model", run_s, "--source", rec_s, "--camera", small.to_str().unwrap()]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("seq.db3") && stderr(&o).contains("640x480"), "{}", stderr(&o));

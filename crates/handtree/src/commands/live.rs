@@ -213,7 +213,6 @@ impl SourceKind {
 
 #[cfg(feature = "libfreenect")]
 fn open_kinect(index: i32, sensor: Option<Sensor>) -> Result<Box<dyn DepthSource>> {
-    let sensor = sensor.unwrap_or_else(|| Sensor::of_dataset(handtree_core::Dataset::Nyu));
     Ok(Box::new(handtree_data::kinect::KinectSource::open(index, sensor)?))
 }
 

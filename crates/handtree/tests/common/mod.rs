@@ -57,3 +57,40 @@ pub fn live_fixtures(dir: &Path, frames: usize) -> (String, String) {
     ]));
     (run.to_str().unwrap().to_string(), seq.join("test").to_str().unwrap().to_string())
 }
+
+/// Replays `frames` (a folder) through `handtree live` with `run`, every frame (`--fps 0`),
+/// recording into `record`: the reference a camera source's recording is compared with.
+#[allow(dead_code)]
+pub fn plain_replay(run: &Path, frames: &Path, port: &str, record: &Path) {
+    let (run, frames, record) = (run.to_str().unwrap(), frames.to_str().unwrap(), record.to_str().unwrap());
+    ok(&handtree(&[
+        "live", "--model", run, "--source", frames, "--fps", "0", "--port", port, "--record", record,
+    ]));
+}
+
+/// Asserts that two `handtree live --record` folders predicted the same frames line for line
+/// (and a hand in most of them): `what` gave the frames it was recorded with.
+#[allow(dead_code)]
+pub fn assert_same_predictions(a: &Path, b: &Path, what: &str) {
+    let lines = |d: &Path| -> Vec<String> {
+        std::fs::read_to_string(d.join("predictions_uvd.txt")).unwrap().lines().map(str::to_string).collect()
+    };
+    let (a, b) = (lines(a), lines(b));
+    assert!(a.len() > 40, "a hand in most frames: {}", a.len());
+    let first_difference = a.iter().zip(&b).position(|(x, y)| x != y);
+    assert!(
+        a.len() == b.len() && first_difference.is_none(),
+        "{what} gives the frames it was recorded with: {} and {} predicted frames, first difference at {first_difference:?}",
+        a.len(),
+        b.len()
+    );
+}
+
+/// A 320x240 camera file in `dir`, for the sources' "a camera of another size is refused".
+#[allow(dead_code)]
+pub fn small_camera(dir: &Path) -> std::path::PathBuf {
+    let cam = dir.join("small.toml");
+    std::fs::write(&cam, "fx = 300.0\nfy = 300.0\ncx = 160.0\ncy = 120.0\nwidth = 320\nheight = 240\n")
+        .unwrap();
+    cam
+}
