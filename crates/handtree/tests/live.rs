@@ -86,12 +86,17 @@ fn live_streams_a_sequence_to_a_browser_and_records_it() {
     let mut err = String::new();
     std::io::Read::read_to_string(live.stderr.as_mut().unwrap(), &mut err).unwrap();
     assert!(status.success(), "live failed: {err}\n{rest}");
-    assert!(err.contains("frame 49 skipped") && err.contains("depth_1_0000050.png"), "{err}");
 
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(record.join("live.json")).unwrap()).unwrap();
     let n = |k: &str| summary[k].as_u64().unwrap();
-    assert_eq!(n("unreadable"), 1);
+    // At 30 frames/s a loaded machine may drop the damaged frame instead of reading it; when
+    // it was read, it was skipped with a warning naming it. (The full-speed session below
+    // reads every frame.)
+    assert!(n("unreadable") <= 1, "{summary}");
+    if n("unreadable") == 1 {
+        assert!(err.contains("frame 49 skipped") && err.contains("depth_1_0000050.png"), "{err}");
+    }
     assert_eq!(n("frames") + n("dropped") + n("unreadable"), 240, "{summary}");
     // A hand in most handled frames (how many are handled at 30 frames/s depends on the
     // machine's load: the rest are counted as dropped, checked above).
@@ -121,6 +126,36 @@ fn live_streams_a_sequence_to_a_browser_and_records_it() {
         .unwrap()
         .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with("depth_1_"));
     assert_eq!(recorded.count() as u64, n("predicted"));
+    // At full speed every frame is read: the damaged one is skipped with a warning naming it,
+    // and the stream goes on to the end.
+    let record = dir.path().join("rec-full");
+    let o = handtree(&[
+        "live",
+        "--model",
+        &run,
+        "--source",
+        &seq,
+        "--port",
+        &port.to_string(),
+        "--fps",
+        "0",
+        "--record",
+        record.to_str().unwrap(),
+    ]);
+    ok(&o);
+    assert!(
+        stderr(&o).contains("frame 49 skipped") && stderr(&o).contains("depth_1_0000050.png"),
+        "{}",
+        stderr(&o)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(record.join("live.json")).unwrap()).unwrap();
+    assert_eq!(
+        (summary["unreadable"].as_u64(), summary["dropped"].as_u64()),
+        (Some(1), Some(0)),
+        "{summary}"
+    );
+    assert_eq!(summary["frames"].as_u64(), Some(239), "{summary}");
 }
 
 #[test]
