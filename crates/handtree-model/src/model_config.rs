@@ -39,12 +39,13 @@ pub enum ViewpointPalm {
 #[serde(rename_all = "snake_case")]
 pub enum PalmHead {
     /// One hidden layer on the palm's feature vector, whose output both gives the quaternion
-    /// and feeds the fusion network; runs from before the setting.
+    /// and feeds the fusion network: what runs from before the setting have (hence the serde
+    /// default); 0.30 mm worse than `Paper` cross-subject (docs/training.md, decision 5).
     #[default]
     Compact,
     /// As the paper's text gives every branch (section 3.1): a local head of two hidden
     /// layers with dropout between them giving the quaternion, and a global head of two more
-    /// feeding the fusion network.
+    /// feeding the fusion network. The presets' choice.
     Paper,
 }
 
