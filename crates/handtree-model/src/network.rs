@@ -55,11 +55,18 @@ impl Compute {
 /// Padding of the blocks' 3x3 convs (px per side: "same" size before the 2x2 pool).
 const BLOCK_PADDING: i64 = 1;
 
-/// `t` (`[B, C, H, W]`) with channels_last strides: the same values, laid out channel-fastest.
-/// tch has no memory-format API; a permute to NHWC, a copy and the permute back give the
-/// strides PyTorch's `to(memory_format=torch.channels_last)` gives.
+/// `t` (`[B, C, H, W]`) with channels_last strides: the same values, laid out channel-fastest,
+/// with the strides PyTorch's `to(memory_format=torch.channels_last)` gives (`[HWC, 1, WC, C]`).
+/// tch has no memory-format API, so the values are copied into an NHWC tensor and viewed back
+/// as NCHW. Not `permute(..).contiguous()`: with one channel (the depth input, the first conv's
+/// weights) that permutation is already contiguous, no copy is made and the strides stay NCHW,
+/// which puts the first block, the largest maps, on libtorch's slow NCHW bf16 kernels and
+/// adds a layout conversion before the second conv.
 fn channels_last(t: &Tensor) -> Tensor {
-    t.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
+    let [b, c, h, w] = t.size()[..] else { panic!("channels_last takes [B, C, H, W], got {:?}", t.size()) };
+    let mut nhwc = Tensor::empty([b, h, w, c], (t.kind(), t.device()));
+    let _ = nhwc.copy_(&t.permute([0, 2, 3, 1]));
+    nhwc.permute([0, 3, 1, 2])
 }
 
 /// Two hidden FC layers with dropout between them (the paper's head).
@@ -509,6 +516,28 @@ mod tests {
     use super::*;
     use crate::config::{Preset, RunConfig, Variant};
     use tch::Device;
+
+    /// channels_last strides as PyTorch gives them, one channel included (where a permutation
+    /// alone keeps NCHW strides), and the values unchanged; after `set_precision(Bf16)` every
+    /// conv weight has them, the first conv's one input channel too.
+    #[test]
+    fn channels_last_strides_hold_for_one_channel() {
+        for (c, want) in [(1, [16, 1, 4, 1]), (3, [48, 1, 12, 3])] {
+            let t = Tensor::rand([2, c, 4, 4], (KIND, Device::Cpu));
+            let l = channels_last(&t);
+            assert_eq!(l.stride(), want, "{c} channel(s)");
+            assert_eq!(l.size(), t.size());
+            assert!(l.equal(&t));
+        }
+        let c = RunConfig::preset(Preset::Tiny);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let mut net = TreeNet::new(&vs.root(), &c.model).unwrap();
+        net.set_precision(Precision::Bf16, Device::Cpu);
+        for conv in net.blocks.iter().flatten().chain(&net.leaf_convs) {
+            let [o, i, h, w] = conv.ws.size()[..] else { unreachable!() };
+            assert_eq!(conv.ws.stride(), [h * w * i, 1, w * i, i], "weight {:?}", [o, i, h, w]);
+        }
+    }
 
     #[test]
     fn every_variant_builds_and_outputs_the_right_shapes() {

@@ -3,7 +3,7 @@
 //! buffers can be checkpointed and a resumed run continues exactly. The decay is per parameter,
 //! so that biases can be left undecayed (`train.decay_biases`).
 
-use tch::Tensor;
+use tch::{Kind, Tensor};
 
 /// The optimiser state: one momentum buffer per parameter, in the parameters' order.
 #[derive(Debug)]
@@ -14,6 +14,13 @@ pub struct Sgd {
     pub weight_decay: Vec<f64>,
     /// Momentum buffers.
     pub buffers: Vec<Tensor>,
+    /// The step's factors as 0-dim tensors of the parameters' kind (`addcmul_` multiplies by
+    /// them in the same pass that adds): each parameter's decay, made once; the gradients'
+    /// scale and minus the learning rate, refilled each step. They keep the step free of
+    /// temporaries the size of a parameter.
+    decays: Vec<Tensor>,
+    scale: Tensor,
+    neg_lr: Tensor,
 }
 
 impl Sgd {
@@ -40,7 +47,16 @@ impl Sgd {
     }
 
     fn with_decays(params: &[Tensor], momentum: f64, weight_decay: Vec<f64>) -> Self {
-        Self { momentum, weight_decay, buffers: params.iter().map(Tensor::zeros_like).collect() }
+        let kind = params.first().map_or(Kind::Float, Tensor::kind);
+        let factor = |x: f64| Tensor::from(x).to_kind(kind);
+        Self {
+            momentum,
+            decays: weight_decay.iter().map(|&d| factor(d)).collect(),
+            weight_decay,
+            buffers: params.iter().map(Tensor::zeros_like).collect(),
+            scale: factor(1.0),
+            neg_lr: factor(0.0),
+        }
     }
 
     /// Clears the gradients of `params`.
@@ -53,29 +69,42 @@ impl Sgd {
         }
     }
 
-    /// The global L2 norm of the gradients.
+    /// The global L2 norm of the gradients (each tensor's norm by libtorch's reduction, which
+    /// squares nothing into a copy; their squares summed in f64).
     pub fn grad_norm(params: &[Tensor]) -> f64 {
         params
             .iter()
             .map(|p| p.grad())
             .filter(Tensor::defined)
-            .map(|g| g.square().sum(tch::Kind::Double).double_value(&[]))
+            .map(|g| g.norm().double_value(&[]).powi(2))
             .sum::<f64>()
             .sqrt()
     }
 
     /// One update with learning rate `lr`; gradients are first scaled by `grad_scale`.
+    /// Four in-place passes per parameter and no temporaries: `b *= momentum`,
+    /// `b += grad_scale g`, `b += decay p`, `p += -lr b` (the gradients are left as they are).
     pub fn step(&mut self, params: &[Tensor], lr: f64, grad_scale: f64) {
         tch::no_grad(|| {
-            for ((p, b), &decay) in params.iter().zip(&mut self.buffers).zip(&self.weight_decay) {
+            let _ = self.scale.fill_(grad_scale);
+            let _ = self.neg_lr.fill_(-lr);
+            for ((p, b), (decay, &d)) in
+                params.iter().zip(&mut self.buffers).zip(self.decays.iter().zip(&self.weight_decay))
+            {
                 let g = p.grad();
                 if !g.defined() {
                     continue;
                 }
-                let d = g * grad_scale + p * decay;
-                let _ = b.g_mul_scalar_(self.momentum).g_add_(&d);
-                let mut p = p.shallow_clone();
-                let _ = p.g_sub_(&(&*b * lr));
+                let _ = b.g_mul_scalar_(self.momentum);
+                if grad_scale == 1.0 {
+                    let _ = b.g_add_(&g);
+                } else {
+                    let _ = b.addcmul_(&g, &self.scale);
+                }
+                if d != 0.0 {
+                    let _ = b.addcmul_(p, decay);
+                }
+                let _ = p.shallow_clone().addcmul_(b, &self.neg_lr);
             }
         });
     }
@@ -107,6 +136,25 @@ mod tests {
         for (i, w) in want.iter().enumerate() {
             assert!((p.double_value(&[i as i64]) - w).abs() < 1e-12);
         }
+    }
+
+    /// The gradient norm over tensors, and a scaled step (the clipping path): with momentum 0,
+    /// `p1 = p0 - lr (s g + wd p0)`; the gradients themselves stay unscaled.
+    #[test]
+    fn scaled_step_and_gradient_norm() {
+        let a = Tensor::from_slice(&[3.0f64, 0.0]).set_requires_grad(true);
+        let b = Tensor::from_slice(&[4.0f64]).set_requires_grad(true);
+        let params = vec![a.shallow_clone(), b.shallow_clone()];
+        let mut sgd = Sgd::new(&params, 0.0, 0.1);
+        Sgd::zero_grad(&params);
+        // grad a = (3, 0), grad b = (4): norm 5.
+        ((&a * &a).sum(tch::Kind::Double) * 0.5 + (&b * &b).sum(tch::Kind::Double) * 0.5).backward();
+        assert!((Sgd::grad_norm(&params) - 5.0).abs() < 1e-12);
+        sgd.step(&params, 0.5, 0.2);
+        // a0 = 3: 3 - 0.5 (0.2 * 3 + 0.1 * 3) = 2.55; b0 = 4: 4 - 0.5 (0.8 + 0.4) = 3.4.
+        assert!((a.double_value(&[0]) - 2.55).abs() < 1e-12 && a.double_value(&[1]) == 0.0);
+        assert!((b.double_value(&[0]) - 3.4).abs() < 1e-12);
+        assert!((a.grad().double_value(&[0]) - 3.0).abs() < 1e-12, "gradients are not scaled in place");
     }
 
     /// Without bias decay, a bias with no gradient keeps its value while a weight shrinks.
