@@ -34,6 +34,9 @@ def main():
     ap.add_argument("--precision", choices=["fp32", "bf16"], default="fp32",
                     help="training arithmetic: bf16 is CPU autocast with channels_last (the field's fast recipe)")
     ap.add_argument("--skip-latency", action="store_true")
+    ap.add_argument("--phases", action="store_true",
+                    help="also time the step's phases (forward, loss, zero, backward, step), as the "
+                         "step_phases example of handtree-model does")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     d = json.load(open(args.structure))
@@ -50,19 +53,35 @@ def main():
     if d["fusion"]:
         net.train()
         times = []
+        phases = {k: [] for k in ("forward", "loss", "zero", "backward", "step")}
         for i in range(args.repeats + 3):
             t = time.perf_counter()
+            marks = [t]
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
                 _, _, g = net(x)
+            if args.phases:
+                float(g[0, 0].detach())
+                marks.append(time.perf_counter())
             g = g.float()
             loss = ((g - target) ** 2).sum() / args.batch
+            if args.phases:
+                loss.item()
+                marks.append(time.perf_counter())
             opt.zero_grad()
+            marks.append(time.perf_counter())
             loss.backward()
+            marks.append(time.perf_counter())
             opt.step()
+            marks.append(time.perf_counter())
             loss.item()
             if i >= 3:
                 times.append((time.perf_counter() - t) * 1e3)
+                if args.phases:
+                    for k, (a, b) in zip(phases, zip(marks, marks[1:])):
+                        phases[k].append((b - a) * 1e3)
         out["train_step_ms"] = statistics.median(times)
+        if args.phases:
+            out["phases_ms"] = {k: round(statistics.median(v), 2) for k, v in phases.items()}
         out["images_per_s"] = args.batch / (out["train_step_ms"] / 1e3)
     if args.skip_latency:
         print(json.dumps(out))
