@@ -12,7 +12,7 @@ use crate::batch::{BatchData, BatchTensors, SampleScratch};
 use crate::config::{DataConfig, RunConfig};
 use crate::error::TrainError;
 use crate::loss::loss;
-use crate::network::TreeNet;
+use crate::network::{Outputs, TreeNet};
 use crate::optimizer::Sgd;
 use crate::pipeline::{Augment, Augmentation, BatchSpec, Pipeline, Shard, make_batch};
 use handtree_data::{CentreSource, LabelledFrames, Sample, SynthFrames};
@@ -86,6 +86,52 @@ fn optimiser(vs: &nn::VarStore, config: &RunConfig) -> (Vec<Tensor>, Sgd) {
     (params, Sgd::for_named(&named, t.momentum, t.weight_decay, t.decay_biases))
 }
 
+/// The PyTorch reference's objective: the squared error of the global pose (half-cube units)
+/// summed over joints, averaged over the batch.
+fn squared_error(out: &Outputs, b: &BatchTensors) -> Tensor {
+    let g = out.global.as_ref().expect("the reference times models with a global pose");
+    (g - b.joints.flatten(1, -1) / b.half_cube).square().sum(Kind::Float) / b.joints.size()[0] as f64
+}
+
+/// The phases of [`train_steps`]' squared-error step, in their order.
+pub const STEP_PHASES: [&str; 5] = ["forward", "loss", "zero", "backward", "step"];
+
+/// Milliseconds of each phase of each of `repeats` squared-error training steps (the step
+/// [`train_steps`] times with `simple_loss`), by [`STEP_PHASES`], and of each whole step: where
+/// a step's time goes, to compare with `scripts/reference_pytorch.py --phases`. Each phase ends
+/// by reading a value, so that its work is done when its clock stops.
+pub fn train_step_phases(config: &RunConfig, device: Device, repeats: usize) -> ([Vec<f64>; 5], Vec<f64>) {
+    let batches: Vec<BatchTensors> =
+        sample_batches(config, 4).iter().map(|b| BatchTensors::new(b, device, Kind::Float)).collect();
+    let (vs, net) = network(config, device);
+    let (params, mut sgd) = optimiser(&vs, config);
+    let (mut phases, mut totals): ([Vec<f64>; 5], Vec<f64>) = Default::default();
+    for i in 0..repeats + 3 {
+        let b = &batches[i % batches.len()];
+        let mut marks = [Instant::now(); 6];
+        let out = net.forward(&b.input, true);
+        let _ =
+            out.global.as_ref().expect("the reference times models with a global pose").double_value(&[0, 0]);
+        marks[1] = Instant::now();
+        let objective = squared_error(&out, b);
+        let _ = objective.double_value(&[]);
+        marks[2] = Instant::now();
+        Sgd::zero_grad(&params);
+        marks[3] = Instant::now();
+        objective.backward();
+        marks[4] = Instant::now();
+        sgd.step(&params, 1e-4, 1.0);
+        marks[5] = Instant::now();
+        if i >= 3 {
+            for (k, phase) in phases.iter_mut().enumerate() {
+                phase.push((marks[k + 1] - marks[k]).as_secs_f64() * 1e3);
+            }
+            totals.push((marks[5] - marks[0]).as_secs_f64() * 1e3);
+        }
+    }
+    (phases, totals)
+}
+
 /// Milliseconds of each of `repeats` training steps (forward, loss, backward, SGD) on
 /// pre-made batches, in the config's training precision; `simple_loss` replaces the
 /// constrained loss by the summed squared error of the global pose (what the PyTorch reference
@@ -101,8 +147,7 @@ pub fn train_steps(config: &RunConfig, device: Device, repeats: usize, simple_lo
         let t = Instant::now();
         let out = net.forward(&b.input, true);
         let objective = if simple_loss {
-            let g = out.global.as_ref().expect("the reference times models with a global pose");
-            (g - b.joints.flatten(1, -1) / b.half_cube).square().sum(Kind::Float) / b.joints.size()[0] as f64
+            squared_error(&out, b)
         } else {
             loss(&out, b, &config.model, &config.loss).objective
         };

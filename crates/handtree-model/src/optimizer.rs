@@ -10,15 +10,13 @@ use tch::{Kind, Tensor};
 pub struct Sgd {
     /// Momentum factor.
     pub momentum: f64,
-    /// L2 weight decay of each parameter, in the parameters' order.
-    pub weight_decay: Vec<f64>,
     /// Momentum buffers.
     pub buffers: Vec<Tensor>,
     /// The step's factors as 0-dim tensors of the parameters' kind (`addcmul_` multiplies by
-    /// them in the same pass that adds): each parameter's decay, made once; the gradients'
-    /// scale and minus the learning rate, refilled each step. They keep the step free of
-    /// temporaries the size of a parameter.
-    decays: Vec<Tensor>,
+    /// them in the same pass that adds), which keep the step free of temporaries the size of a
+    /// parameter: each parameter's L2 weight decay, made once (`None`: not decayed); the
+    /// gradients' scale and minus the learning rate, refilled each step.
+    decays: Vec<Option<Tensor>>,
     scale: Tensor,
     neg_lr: Tensor,
 }
@@ -51,8 +49,7 @@ impl Sgd {
         let factor = |x: f64| Tensor::from(x).to_kind(kind);
         Self {
             momentum,
-            decays: weight_decay.iter().map(|&d| factor(d)).collect(),
-            weight_decay,
+            decays: weight_decay.iter().map(|&d| (d != 0.0).then(|| factor(d))).collect(),
             buffers: params.iter().map(Tensor::zeros_like).collect(),
             scale: factor(1.0),
             neg_lr: factor(0.0),
@@ -88,20 +85,13 @@ impl Sgd {
         tch::no_grad(|| {
             let _ = self.scale.fill_(grad_scale);
             let _ = self.neg_lr.fill_(-lr);
-            for ((p, b), (decay, &d)) in
-                params.iter().zip(&mut self.buffers).zip(self.decays.iter().zip(&self.weight_decay))
-            {
+            for ((p, b), decay) in params.iter().zip(&mut self.buffers).zip(&self.decays) {
                 let g = p.grad();
                 if !g.defined() {
                     continue;
                 }
-                let _ = b.g_mul_scalar_(self.momentum);
-                if grad_scale == 1.0 {
-                    let _ = b.g_add_(&g);
-                } else {
-                    let _ = b.addcmul_(&g, &self.scale);
-                }
-                if d != 0.0 {
+                let _ = b.g_mul_scalar_(self.momentum).addcmul_(&g, &self.scale);
+                if let Some(decay) = decay {
                     let _ = b.addcmul_(p, decay);
                 }
                 let _ = p.shallow_clone().addcmul_(b, &self.neg_lr);
