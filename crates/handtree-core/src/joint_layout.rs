@@ -291,11 +291,19 @@ impl JointLayout {
     /// every joint of this layout is a canonical joint `from` labels (the canonical hand or MSRA
     /// from NYU 36, HANDS2017 from MSRA, ...).
     pub fn selection_from(self, from: JointLayout) -> Option<Vec<usize>> {
+        self.partial_selection_from(from).into_iter().collect()
+    }
+
+    /// Where each joint of this layout is in `from`'s, joint by joint: `None` for a joint that
+    /// `from` lacks (NYU's wrist sides and palm point in the canonical hand, say). Through NYU
+    /// 36 for NYU 14, else through the canonical hand. A model of one layout is scored on the
+    /// joints of another that it has (the real NYU frames' 11 finger joints of a canonical run).
+    pub fn partial_selection_from(self, from: JointLayout) -> Vec<Option<usize>> {
         if self == from {
-            return Some((0..self.len()).collect());
+            return (0..self.len()).map(Some).collect();
         }
         if (self, from) == (JointLayout::Nyu14, JointLayout::Nyu36) {
-            return Some(NYU14_OF_NYU36.to_vec());
+            return NYU14_OF_NYU36.iter().map(|&j| Some(j)).collect();
         }
         let (mine, theirs) = (&self.hand().canonical.canonical, &from.hand().canonical.canonical);
         (0..self.len()).map(|j| theirs[mine.iter().position(|&c| c == Some(j))?]).collect()
@@ -395,6 +403,18 @@ impl HandLayout {
 mod tests {
     use super::*;
     use crate::Skeleton;
+
+    #[test]
+    fn a_canonical_hand_has_nyus_eleven_finger_joints() {
+        let partial = JointLayout::Nyu14.partial_selection_from(JointLayout::Canonical21);
+        // The finger joints are there, the wrist sides and the palm point are not.
+        assert!(partial[..11].iter().all(Option::is_some));
+        assert_eq!(partial[11..], [None, None, None]);
+        // NYU 14's pinky tip is the canonical pinky tip.
+        assert_eq!(partial[0], Some(20));
+        assert_eq!(JointLayout::Nyu14.selection_from(JointLayout::Canonical21), None);
+        assert_eq!(JointLayout::Nyu14.selection_from(JointLayout::Nyu36), Some(NYU14_OF_NYU36.to_vec()));
+    }
 
     #[test]
     fn layouts_are_consistent() {

@@ -6,6 +6,7 @@ pub mod evaluation;
 pub mod metrics;
 pub mod overlay;
 pub mod plot;
+pub mod real_frames;
 pub mod report;
 pub mod result_file;
 
@@ -13,5 +14,6 @@ pub use evaluation::{
     EvalError, Evaluation, JointSubset, MethodScore, Prediction, evaluate, method_name_from_path,
 };
 pub use metrics::{JointErrors, default_thresholds, success_rate};
+pub use real_frames::{RealFrames, RealFramesError, RealScore};
 pub use report::ReportError;
 pub use result_file::{PoseTable, ResultFileError};

@@ -107,7 +107,14 @@ fn a_trained_run_predicts_and_is_scored() {
     ok(&handtree(&["train", "--preset", "tiny", "--steps", "60", "--out", run.to_str().unwrap()]));
     let o = handtree(&["eval", "--model", run.to_str().unwrap(), "--frames", "40"]);
     ok(&o);
-    assert!(String::from_utf8_lossy(&o.stdout).contains("tiny/full"));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("tiny/full"));
+    // The shipped real NYU frames, beside the synthetic score: a canonical hand is scored on
+    // NYU's 11 finger joints, six frames.
+    assert!(stdout.contains("real NYU frames (6, finger11)"), "{stdout}");
+    let real: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("report/real_nyu.json")).unwrap()).unwrap();
+    assert_eq!(real["per_frame_mm"].as_array().unwrap().len(), 6);
     for f in [
         "evaluation.json",
         "success_max.png",

@@ -87,6 +87,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
             e.median_mm, e.p90_mm
         );
     }
+    if let Some(real) = &report.real {
+        println!("    {} (a check, not a target)", real.line());
+    }
     println!(
         "report: {} (table.txt, success_max.png, per_joint.png, training_curve.png, predictions.png)",
         report.dir.display()

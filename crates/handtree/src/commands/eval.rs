@@ -66,6 +66,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
                 report.strategy, e.median_mm, e.p90_mm
             );
         }
+        if let Some(real) = &report.real {
+            println!("{} (a check, not a target)", real.line());
+        }
         println!("wrote {}", report.dir.display());
         return Ok(());
     }

@@ -14,6 +14,7 @@ pub mod export;
 pub mod launch;
 pub mod live;
 pub mod predict;
+pub mod real;
 pub mod run_report;
 pub mod synth;
 pub mod test;

@@ -12,14 +12,16 @@ use handtree_eval::overlay::{
     Skeleton2d, Style, caption, contact_sheet, crop_picture, draw_skeleton, png_bytes,
 };
 use handtree_eval::plot::line_chart;
-use handtree_eval::{Evaluation, MethodScore, PoseTable, default_thresholds};
+use handtree_eval::{Evaluation, MethodScore, PoseTable, RealScore, default_thresholds};
 use handtree_model::held_out::held_out;
+use handtree_model::inference::Predictor;
 use handtree_model::model::Engine;
 use handtree_model::run_dir::RunDir;
 use handtree_model::sources::RunFrames;
 
 use crate::commands::centres::{CentreArgs, Centres};
 use crate::commands::device::DeviceArg;
+use crate::commands::real::score_real_frames;
 
 /// What the report found.
 pub struct RunReport {
@@ -33,6 +35,8 @@ pub struct RunReport {
     pub strategy: CentreStrategy,
     /// With the int8 engine: the fp32 network's mean error on the same frames (mm).
     pub fp32_mean_mm: Option<f64>,
+    /// The run on the shipped real NYU frames (user's path), where the data is found.
+    pub real: Option<RealScore>,
 }
 
 /// The report folder of a run scored with `strategy`: `report/` on the user's path,
@@ -151,5 +155,10 @@ pub fn write_run_report(
         }))?;
         write_atomic(&dir.join("centres.json"), text.as_bytes())?;
     }
-    Ok(RunReport { evaluation, dir, centre_error, strategy, fp32_mean_mm })
+    // The real frames, on the user's path whatever `centres` said (they have no centres file).
+    if int8 {
+        model.use_engine(Engine::OnnxRuntimeInt8, &run)?;
+    }
+    let real = score_real_frames(&Predictor::from_model(model), &dir)?;
+    Ok(RunReport { evaluation, dir, centre_error, strategy, fp32_mean_mm, real })
 }
