@@ -1,6 +1,16 @@
-//! Hand centre estimation when no centres file is given: the hand is taken to be the nearest
-//! sizeable blob (the field's usual assumption, e.g. DeepPrior's), its centre the centre of mass
-//! of its points, refined a few times inside the cube.
+//! Hand centre estimation when no centres file is given. The field's usual assumption (e.g.
+//! DeepPrior's) is that the hand is the nearest sizeable blob; in a scene an object can be
+//! nearer, so the blobs are taken nearest first and the first one of a hand's size that is
+//! attached to an arm wins: a seen area of 3,000-45,000 mm^2 (a fist to an open hand
+//! with its forearm), and pixels where the blob runs on behind its depth band or out of the
+//! image (an arm; an object held up in front of the hand is neither). Failing that, the first
+//! blob of a hand's size, then the nearest one.
+//!
+//! The centre of a blob that holds a hand and some arm starts at its free end (the points within
+//! a hand's reach of the blob's point farthest from where the arm leaves it, or, with no arm
+//! seen leaving, of the bulkier end of the elongated blob), not at the centre of mass of hand and
+//! arm together, and is refined twice only as the centre of mass inside the cube (which slides
+//! along an arm); a compact blob's centre is its centre of mass, refined until it settles.
 
 use crate::camera::CameraIntrinsics;
 use crate::depth_image::DepthImage;
@@ -56,19 +66,22 @@ pub fn estimate_centre(
     p: &CentreParams,
 ) -> Result<[f64; 3], NoHand> {
     let no_hand = NoHand { min_pixels: p.min_pixels };
-    let near = nearest_surface(image, p).ok_or(no_hand)?;
-    let blob = nearest_blob(image, p, near);
-    if blob.len() < p.min_pixels {
-        return Err(no_hand);
-    }
-    let points = blob.iter().map(|&i| {
+    let blob = hand_blob(image, camera, p).ok_or(no_hand)?;
+    let point = |i: usize| {
         let (u, v) = (i % image.width(), i / image.width());
         camera.uvd_to_xyz([u as f64, v as f64, image.pixels()[i] as f64])
-    });
-    let mut centre = mean(points).ok_or(no_hand)?;
-    for _ in 0..p.iterations {
+    };
+    let points: Vec<[f64; 3]> = blob.pixels.iter().map(|&i| point(i)).collect();
+    let (mut centre, iterations) = match free_end(&points, blob.arm) {
+        Some(end) => {
+            let start = mean(points.iter().copied().filter(|q| distance(*q, end) <= HAND_REACH_MM));
+            (start.ok_or(no_hand)?, FREE_END_REFINEMENTS)
+        }
+        None => (mean(points.iter().copied()).ok_or(no_hand)?, p.iterations),
+    };
+    for _ in 0..iterations {
         let Some(next) = mean_inside_cube(image, camera, centre, p) else { break };
-        let moved = (0..3).map(|k| (next[k] - centre[k]).powi(2)).sum::<f64>().sqrt();
+        let moved = distance(next, centre);
         centre = next;
         if moved < 0.5 {
             break;
@@ -77,16 +90,195 @@ pub fn estimate_centre(
     Ok(centre)
 }
 
+/// The free end of a blob that holds a hand and some arm (camera mm): the point farthest from
+/// where the arm leaves it; with no arm seen leaving, the end of an elongated blob (along its
+/// main axis) with more of the blob within a hand's reach, the hand being bulkier than a
+/// forearm. `None` for a compact blob (no longer than [`ELONGATED_MM`] along its main axis):
+/// the hand alone.
+fn free_end(points: &[[f64; 3]], arm: Option<[f64; 3]>) -> Option<[f64; 3]> {
+    if let Some(arm) = arm {
+        return points.iter().copied().max_by(|a, b| distance(*a, arm).total_cmp(&distance(*b, arm)));
+    }
+    let mut moments = Moments::default();
+    points.iter().for_each(|&q| moments.add(q));
+    let m = mean(points.iter().copied())?;
+    let axis = moments.main_axis();
+    let along = |q: &[f64; 3]| (0..3).map(|k| (q[k] - m[k]) * axis[k]).sum::<f64>();
+    let lo = points.iter().min_by(|a, b| along(a).total_cmp(&along(b)))?;
+    let hi = points.iter().max_by(|a, b| along(a).total_cmp(&along(b)))?;
+    if along(hi) - along(lo) <= ELONGATED_MM {
+        return None;
+    }
+    // The hand's end holds more of the blob within a hand's reach than a forearm's does.
+    let mass = |end: &[f64; 3]| points.iter().filter(|q| distance(**q, *end) <= HAND_REACH_MM).count();
+    Some(if mass(lo) >= mass(hi) { *lo } else { *hi })
+}
+
 fn in_range(d: f32, p: &CentreParams) -> bool {
     d >= p.min_depth && d <= p.max_depth
 }
 
-/// The smallest depth d with at least `min_pixels` readings in [d, d + 20 mm].
-fn nearest_surface(image: &DepthImage, p: &CentreParams) -> Option<f32> {
+/// Most blobs examined, nearest first, before the estimate settles for what it has.
+const MAX_CANDIDATES: usize = 8;
+/// Seen area of a hand-sized blob (mm^2): an edge-on fist to an open hand with its forearm.
+const HAND_AREA_MM2: [f64; 2] = [3_000.0, 45_000.0];
+/// Pixels of a blob that must run on behind its band or out of the image for it to count as
+/// attached to an arm.
+const ATTACHED_PIXELS: usize = 8;
+/// How far behind the first hand-sized blob an attached one may be and still be taken for the
+/// hand behind a nearer object (mm): objects are held in front, bodies stand farther back.
+const MAX_BEHIND_MM: f32 = 300.0;
+/// Spread across its flattest axis under which a wide blob is a patch of a plane (mm): a wall or
+/// a table seen through the depth band, not a hand (whose fingers and palm curve by more).
+const FLAT_MM: f64 = 6.0;
+/// Length along its main axis beyond which a blob holds more than a hand (mm): a hand is
+/// about 190 mm long.
+const ELONGATED_MM: f64 = 250.0;
+/// Refinements of a free end's centre: the centre of mass inside the cube slides along an arm
+/// step by step, so a centre started at the hand's end takes only a few steps, towards the palm.
+/// (0-3 steps place the realistic scenes' centres alike, within 60 mm of the palm centre in
+/// 0.60-0.63 of frames, and today's in 0.84-0.87; on the real NYU frame 0-3 steps put it 41, 26,
+/// 20 and 16 mm from REN's centre.)
+const FREE_END_REFINEMENTS: usize = 2;
+/// Reach of a hand from its free end (mm): fingertip to wrist.
+const HAND_REACH_MM: f64 = 170.0;
+
+fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
+}
+
+/// A blob found by [`hand_blob`]: its pixels and, when attached to an arm, where the arm
+/// leaves it (the mean of those pixels' points, camera mm).
+struct Blob {
+    pixels: Vec<usize>,
+    near: f32,
+    hand_sized: bool,
+    arm: Option<[f64; 3]>,
+}
+
+/// The blob of the hand: blobs are taken nearest first (each the pixels within `band_mm`
+/// behind its nearest surface and connected to it), up to [`MAX_CANDIDATES`]; the first
+/// hand-sized one attached to an arm wins, else the first hand-sized one, else the nearest.
+fn hand_blob(image: &DepthImage, camera: &CameraIntrinsics, p: &CentreParams) -> Option<Blob> {
+    let (w, h) = (image.width(), image.height());
+    let mut claimed = vec![false; w * h];
+    let mut blobs: Vec<Blob> = Vec::new();
+    // Each search claims at least `min_pixels` pixels, so this ends; the bound keeps a frame of
+    // scattered noise from costing more than a few passes.
+    for _ in 0..4 * MAX_CANDIDATES {
+        if blobs.len() == MAX_CANDIDATES {
+            break;
+        }
+        let Some(near) = nearest_surface(image, p, &claimed) else { break };
+        let pixels = nearest_blob(image, p, near, &mut claimed);
+        if pixels.len() < p.min_pixels {
+            continue;
+        }
+        let blob = describe(image, camera, p, near, pixels);
+        let settled = blob.hand_sized && blob.arm.is_some();
+        blobs.push(blob);
+        if settled {
+            break;
+        }
+    }
+    // An attached blob far behind the first hand-sized one is a body, not the hand behind an
+    // object.
+    let first_sized = blobs.iter().position(|b| b.hand_sized);
+    let near_enough = |b: &Blob| first_sized.is_none_or(|f| b.near <= blobs[f].near + MAX_BEHIND_MM);
+    let pick = blobs
+        .iter()
+        .position(|b| b.hand_sized && b.arm.is_some() && near_enough(b))
+        .or(first_sized)
+        .unwrap_or(0);
+    (pick < blobs.len()).then(|| blobs.swap_remove(pick))
+}
+
+/// Whether a blob (nearest surface `near`) is of a hand's size, and where an arm leaves it:
+/// its pixels on the image's edge or next to a surface that runs on behind its band.
+fn describe(image: &DepthImage, cam: &CameraIntrinsics, p: &CentreParams, near: f32, pixels: Vec<usize>) -> Blob {
+    let (w, h) = (image.width(), image.height());
+    let px = image.pixels();
+    let (fx, fy) = (cam.fx.abs(), cam.fy.abs());
+    let mut area = 0.0;
+    let (mut leave, mut leaving) = ([0.0; 3], 0usize);
+    let mut moments = Moments::default();
+    for &i in &pixels {
+        let d = px[i] as f64;
+        area += d * d / (fx * fy);
+        let (u, v) = (i % w, i / w);
+        moments.add(cam.uvd_to_xyz([u as f64, v as f64, d]));
+        let on_edge = u == 0 || v == 0 || u + 1 == w || v + 1 == h;
+        let neighbours = [
+            (u > 0).then(|| i - 1),
+            (u + 1 < w).then_some(i + 1),
+            (v > 0).then(|| i - w),
+            (v + 1 < h).then_some(i + w),
+        ];
+        let runs_on = neighbours.into_iter().flatten().any(|n| {
+            in_range(px[n], p) && px[n] > near + p.band_mm && (px[n] - px[i]).abs() <= p.max_step_mm
+        });
+        if on_edge || runs_on {
+            let q = cam.uvd_to_xyz([u as f64, v as f64, d]);
+            (0..3).for_each(|k| leave[k] += q[k]);
+            leaving += 1;
+        }
+    }
+    let arm = (leaving >= ATTACHED_PIXELS).then(|| leave.map(|x| x / leaving as f64));
+    // A patch of a wall or table is flat and wide; a hand with its arm is neither.
+    let spread = moments.spread();
+    let flat = spread[0] < FLAT_MM && spread[1] > 60.0;
+    let hand_sized = (HAND_AREA_MM2[0]..=HAND_AREA_MM2[1]).contains(&area) && !flat;
+    Blob { pixels, near, hand_sized, arm }
+}
+
+/// Running sums of points for their covariance.
+#[derive(Default)]
+struct Moments {
+    n: f64,
+    sum: [f64; 3],
+    outer: [[f64; 3]; 3],
+}
+
+impl Moments {
+    fn add(&mut self, q: [f64; 3]) {
+        self.n += 1.0;
+        for r in 0..3 {
+            self.sum[r] += q[r];
+            for c in 0..3 {
+                self.outer[r][c] += q[r] * q[c];
+            }
+        }
+    }
+
+    /// The covariance (mm^2).
+    fn covariance(&self) -> [[f64; 3]; 3] {
+        let n = self.n.max(1.0);
+        std::array::from_fn(|r| std::array::from_fn(|c| self.outer[r][c] / n - self.sum[r] * self.sum[c] / (n * n)))
+    }
+
+    /// The unit direction of largest spread.
+    fn main_axis(&self) -> [f64; 3] {
+        let eigen = nalgebra::Matrix3::from_fn(|r, c| self.covariance()[r][c]).symmetric_eigen();
+        let k = eigen.eigenvalues.imax();
+        let v = eigen.eigenvectors.column(k);
+        [v[0], v[1], v[2]]
+    }
+
+    /// The standard deviations along the principal axes, smallest first (mm).
+    fn spread(&self) -> [f64; 3] {
+        let cov = nalgebra::Matrix3::from_fn(|r, c| self.covariance()[r][c]);
+        let mut e: Vec<f64> = cov.symmetric_eigenvalues().iter().map(|x| x.max(0.0).sqrt()).collect();
+        e.sort_by(f64::total_cmp);
+        [e[0], e[1], e[2]]
+    }
+}
+
+/// The smallest depth d with at least `min_pixels` unclaimed readings in [d, d + 20 mm].
+fn nearest_surface(image: &DepthImage, p: &CentreParams, claimed: &[bool]) -> Option<f32> {
     let bins = (p.max_depth - p.min_depth).ceil() as usize + 1;
     let mut hist = vec![0usize; bins];
-    for &d in image.pixels() {
-        if in_range(d, p) {
+    for (&d, &c) in image.pixels().iter().zip(claimed) {
+        if in_range(d, p) && !c {
             hist[(d - p.min_depth) as usize] += 1;
         }
     }
@@ -106,13 +298,13 @@ fn nearest_surface(image: &DepthImage, p: &CentreParams) -> Option<f32> {
     None
 }
 
-/// The largest 4-connected blob of pixels within `band_mm` behind `near`, grown from the pixels
-/// of the nearest 20 mm, with neighbour depth steps of at most `max_step_mm`.
-fn nearest_blob(image: &DepthImage, p: &CentreParams, near: f32) -> Vec<usize> {
+/// The largest 4-connected blob of unclaimed pixels within `band_mm` behind `near`, grown from
+/// the pixels of the nearest 20 mm, with neighbour depth steps of at most `max_step_mm`. Every
+/// blob grown from those seeds is claimed (so that the next search looks behind them).
+fn nearest_blob(image: &DepthImage, p: &CentreParams, near: f32, seen: &mut [bool]) -> Vec<usize> {
     let (w, h) = (image.width(), image.height());
     let px = image.pixels();
     let in_band = |d: f32| in_range(d, p) && d >= near && d <= near + p.band_mm;
-    let mut seen = vec![false; w * h];
     let mut best: Vec<usize> = Vec::new();
     let mut stack = Vec::new();
     for seed in 0..w * h {

@@ -1,5 +1,5 @@
-//! Hand localisation for a stream of frames: the nearest blob (as `hand_centre` finds it, the
-//! field's usual assumption), followed from frame to frame. While a hand is tracked, the next
+//! Hand localisation for a stream of frames: the hand-sized blob `hand_centre` finds (the
+//! nearest one attached to an arm), followed from frame to frame. While a hand is tracked, the next
 //! frame is searched only within a depth window around its last centre, so that an object
 //! passing in front does not take the hand's place; a centre that jumps further than a hand
 //! moves between frames, or a window with no hand, makes the tracker re-detect on the whole

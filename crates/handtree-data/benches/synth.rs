@@ -1,10 +1,13 @@
-//! Synthetic hands rendered per second (640x480 NYU camera, the hand's box only), on all cores
-//! with one synthesizer per thread, with and without sensor effects.
+//! Synthetic hands rendered per second (640x480 NYU camera), on all cores with one synthesizer
+//! per thread: the hand alone (its box only) with and without sensor effects, and the realistic
+//! scenes (the whole frame: arm, body, planes, objects), with the depth-only hand centre of each
+//! frame as training computes it.
 //! Run: `cargo bench -p handtree-data --bench synth`.
 
 use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use handtree_core::{CentreParams, estimate_centre};
 use handtree_data::{SynthConfig, Synthesizer};
 use rayon::prelude::*;
 
@@ -32,6 +35,26 @@ fn bench(c: &mut Criterion) {
         SynthConfig { sensor: handtree_data::synth::render::SensorEffects::NONE, ..SynthConfig::default() };
     g.bench_function("render_256_sensor", |b| b.iter(|| black_box(render_batch(&with_sensor, 1))));
     g.bench_function("render_256_exact", |b| b.iter(|| black_box(render_batch(&exact, 1))));
+    let realistic = SynthConfig::realistic();
+    g.bench_function("render_256_realistic", |b| b.iter(|| black_box(render_batch(&realistic, 1))));
+    for (name, config) in [("centre_256_hand_only", SynthConfig::default()), ("centre_256_realistic", realistic)] {
+        let frames: Vec<_> = (0..FRAMES)
+            .map(|i| {
+                let mut s = Synthesizer::new(config.clone());
+                s.generate(1, i as u64);
+                s.depth().clone()
+            })
+            .collect();
+        let camera = config.camera;
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                frames
+                    .par_iter()
+                    .map(|d| estimate_centre(d, &camera, &CentreParams::default()).map_or(0.0, |c| c[2]))
+                    .sum::<f64>()
+            })
+        });
+    }
     g.finish();
 }
 

@@ -34,4 +34,4 @@ pub use labelled_frames::{
 pub use nyu::{NyuDir, NyuLabels};
 pub use png_depth::{DepthPng, PngScratch, decode_depth_png, read_depth_png, write_depth_png};
 pub use sample::{CentreErrorStats, CentreSource, CentreStrategy, Sample, SampleError};
-pub use synth::{SynthConfig, SynthSample, SynthSet, Synthesizer};
+pub use synth::{SensorModel, SynthConfig, SynthSample, SynthSet, Synthesizer};

@@ -630,6 +630,9 @@ impl RunConfig {
             return bad("loss weights must be non-negative".into());
         }
         self.centre.validate().map_err(ConfigError::Invalid)?;
+        if let DataConfig::Synth { synth, .. } = &self.data {
+            synth.validate().map_err(|e| ConfigError::Invalid(format!("data.synth: {e}")))?;
+        }
         crate::tree_layout::TreeLayout::new(m).map(|_| ()).map_err(ConfigError::Invalid)
     }
 }

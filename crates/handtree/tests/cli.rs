@@ -332,3 +332,39 @@ fn augment_draws_a_grid() {
     let bytes = std::fs::read(&out).unwrap();
     assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
 }
+
+/// The realistic scenes and each sensor model through `handtree synth`; bad scene and sensor
+/// settings are refused naming the setting, exit 2, with nothing written.
+#[test]
+fn synth_writes_scenes_and_sensor_models_and_refuses_bad_settings() {
+    let dir = tempfile::tempdir().unwrap();
+    for sensor in ["kinect_v1", "time_of_flight", "coded_light", "active_stereo"] {
+        let out = dir.path().join(sensor);
+        let o = handtree(&[
+            "synth", "--scene", "realistic", "--sensor", sensor, "--count", "2", "--test", "1", "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{sensor}: {}", stderr(&o));
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("synth.json")).unwrap()).unwrap();
+        assert_eq!(json["config"]["sensor_models"][0], sensor);
+        assert!(out.join("test/labels_uvd.txt").is_file());
+    }
+    let bad = dir.path().join("bad");
+    let o = handtree(&["synth", "--sensor", "lidar", "--out", bad.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("unknown sensor model \"lidar\""), "{}", stderr(&o));
+    let o = handtree(&[
+        "train", "--preset", "tiny", "--scene", "realistic", "--set", "data.synth.scene.body=1.5", "--out",
+        bad.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("scene.body must be a probability"), "{}", stderr(&o));
+    let o = handtree(&[
+        "train", "--preset", "tiny", "--scene", "realistic", "--set", "data.synth.view.egocentric=2", "--out",
+        bad.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("view.egocentric"), "{}", stderr(&o));
+    assert!(!bad.exists(), "nothing is written on bad input");
+}

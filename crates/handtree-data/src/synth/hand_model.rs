@@ -187,9 +187,9 @@ fn rz(a: f64) -> Matrix3<f64> {
 }
 
 /// The hand's flesh in the hand frame: a tapered capsule per bone, the palm (a flattened
-/// ellipsoid closed by metacarpal, knuckle, thenar and wrist capsules) and a forearm stub.
-/// `out` is cleared and refilled (no allocation once it has grown).
-pub fn flesh(shape: &HandShape, joints: &[Vector3<f64>; JOINT_COUNT], out: &mut Vec<Primitive>) {
+/// ellipsoid closed by metacarpal, knuckle, thenar and wrist capsules) and, with `forearm`, a
+/// forearm stub. `out` is cleared and refilled (no allocation once it has grown).
+pub fn flesh(shape: &HandShape, joints: &[Vector3<f64>; JOINT_COUNT], forearm: bool, out: &mut Vec<Primitive>) {
     out.clear();
     let t = shape.thickness;
     let s = shape.palm;
@@ -220,8 +220,11 @@ pub fn flesh(shape: &HandShape, joints: &[Vector3<f64>; JOINT_COUNT], out: &mut 
     out.push(cone(v(12.0, 14.0, 3.0), joints[Finger::Thumb.chain()[1]], 15.0, 10.5));
     // Wrist and forearm stub, bent by the wrist angles.
     out.push(cone(v(-12.0, 2.0, 0.0), v(12.0, 2.0, 0.0), 15.0, 15.0));
-    // The forearm is long enough that its end stays outside a 300 mm cube around the palm.
-    out.push(cone(Vector3::zeros(), forearm_direction(shape) * 220.0 * s, 24.0, 29.0));
+    // The forearm is long enough that its end stays outside a 300 mm cube around the palm
+    // (a scene with the whole arm draws it instead: `scene::arm`).
+    if forearm {
+        out.push(cone(Vector3::zeros(), forearm_direction(shape) * 220.0 * s, 24.0, 29.0));
+    }
 }
 
 /// The unit direction of the forearm from the wrist (hand frame), bent by the wrist angles.

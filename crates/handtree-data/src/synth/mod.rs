@@ -3,13 +3,18 @@
 //! endless, deterministic, and can be generated in any order on any number of threads.
 //!
 //! Pipeline per sample: shape + pose ([`pose_sampler`]) -> joints and flesh in the hand frame
-//! ([`hand_model`]) -> viewpoint and placement -> exact z-buffer ([`render`]) -> sensor effects.
+//! ([`hand_model`]), mirrored for a left hand -> viewpoint and placement -> the scene around the
+//! hand ([`scene`]: arm, body, planes, objects, a second hand) -> exact z-buffer ([`render`]) ->
+//! sensor effects.
 
+pub mod fit;
 pub mod hand_model;
 pub mod layouts;
 pub mod pose_sampler;
 pub mod protocol;
 pub mod render;
+pub mod scene;
+pub mod sensor;
 pub mod writer;
 
 use std::path::PathBuf;
@@ -22,6 +27,9 @@ use crate::error::DataError;
 use crate::frames::{Frame, FrameSource};
 use hand_model::{HandPose, HandShape};
 use pose_sampler::{PoseMix, ShapeRange, ViewRange};
+pub use scene::SceneConfig;
+pub use sensor::SensorModel;
+use scene::{HandInView, Surroundings};
 use render::{Primitive, Renderer, SensorEffects};
 
 /// Everything that defines the synthetic distribution.
@@ -44,13 +52,44 @@ pub struct SynthConfig {
     pub distance_mm: [f64; 2],
     /// The palm centre projects into the central fraction of the image given here.
     pub image_fraction: f64,
-    /// Sensor effects; [`SensorEffects::NONE`] gives the exact z-buffer.
+    /// Sensor effects; [`SensorEffects::NONE`] gives the exact z-buffer. Used where
+    /// `sensor_models` is empty.
     pub sensor: SensorEffects,
+    /// Depth cameras as models ([`SensorModel`]): one is applied to every sample; with several,
+    /// one drawn per sample (the camera stays `camera`). Empty: the `sensor` effects. (Left out
+    /// of files when empty, as before the models.)
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub sensor_models: Vec<SensorModel>,
     /// How consecutive samples relate: independent draws, or one hand moving smoothly.
     /// (Left out of files when independent, so that older configurations read and compare
     /// unchanged.)
     #[serde(skip_serializing_if = "Motion::is_independent")]
     pub motion: Motion,
+    /// What surrounds the hand (left out of files when the hand is alone, as before scenes).
+    #[serde(skip_serializing_if = "SceneConfig::is_hand_only")]
+    pub scene: SceneConfig,
+    /// Which hands are drawn (left out of files for right hands only, as before).
+    #[serde(skip_serializing_if = "Chirality::is_right")]
+    pub chirality: Chirality,
+}
+
+/// Which hands a stream draws. A left hand is the right hand model mirrored (x, towards the
+/// thumb, negated in the hand frame): its labels keep their meaning, the thumb stays joint 1-4.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Chirality {
+    /// Right hands only.
+    #[default]
+    Right,
+    /// Left and right hands, even odds.
+    Both,
+}
+
+impl Chirality {
+    /// Whether only right hands are drawn.
+    pub fn is_right(&self) -> bool {
+        *self == Chirality::Right
+    }
 }
 
 /// How consecutive samples of a stream relate.
@@ -84,8 +123,45 @@ impl Default for SynthConfig {
             distance_mm: [550.0, 900.0],
             image_fraction: 0.6,
             sensor: SensorEffects::default(),
+            sensor_models: Vec::new(),
             motion: Motion::Independent,
+            scene: SceneConfig::HAND_ONLY,
+            chirality: Chirality::Right,
         }
+    }
+}
+
+impl SynthConfig {
+    /// Scenes as a depth camera sees them: the hand of either chirality with its whole arm, a
+    /// body, planes, objects and a second hand around it ([`SceneConfig::REALISTIC`]), in the
+    /// views of use ([`ViewRange::WIDE`]), with adult finger and palm thickness
+    /// ([`ShapeRange::ADULT`]), the Kinect-like sensor and NYU's camera.
+    pub fn realistic() -> Self {
+        Self {
+            scene: SceneConfig::REALISTIC,
+            chirality: Chirality::Both,
+            view: ViewRange::WIDE,
+            shape: ShapeRange::ADULT,
+            ..Self::default()
+        }
+    }
+
+    /// This distribution seen by one sensor model, with its camera (intrinsics and image size).
+    pub fn with_sensor(self, model: SensorModel) -> Self {
+        let (camera, width, height) = model.camera();
+        Self { camera, width, height, sensor_models: vec![model], ..self }
+    }
+
+    /// Checks the settings a user can get wrong (the scene's and the views' ranges, the
+    /// distances), naming the setting.
+    pub fn validate(&self) -> Result<(), String> {
+        self.scene.validate()?;
+        self.view.validate()?;
+        let [lo, hi] = self.distance_mm;
+        if !(lo.is_finite() && hi.is_finite() && lo >= 100.0 && lo <= hi) {
+            return Err(format!("distance_mm must be [low, high] with 100 <= low <= high, got {:?}", self.distance_mm));
+        }
+        Ok(())
     }
 }
 
@@ -104,11 +180,25 @@ struct Placement {
     pose: HandPose,
     rotation: Matrix3<f64>,
     target: Vector3<f64>,
+    /// A left hand: the hand model mirrored before `rotation`.
+    left: bool,
+    /// The view looks from behind the hand.
+    egocentric: bool,
+}
+
+impl Placement {
+    /// Camera from hand frame, the mirror of a left hand included (orthogonal, det -1 then).
+    fn transform(&self) -> Matrix3<f64> {
+        if self.left { self.rotation * Matrix3::from_diagonal(&Vector3::new(-1.0, 1.0, 1.0)) } else { self.rotation }
+    }
 }
 
 /// Seed salts of a sequence's streams: its shape, and its sensor noise per sample.
 const SEQUENCE_SHAPE: u64 = 0x5E9_0000_0000_5A9E;
 const SEQUENCE_SENSOR: u64 = 0x5E9_0000_0000_5E45;
+/// Seed salt of the scene around the hand (its own stream, so that a hand-only stream draws
+/// exactly what it drew before scenes existed).
+const SCENE: u64 = 0x5CE_0000_0000_0E0E;
 
 /// The Catmull-Rom spline through p0..p3 at t in [0, 1] between p1 and p2.
 fn catmull_rom(p: [f64; 4], t: f64) -> f64 {
@@ -148,13 +238,14 @@ pub struct Synthesizer {
     renderer: Renderer,
     flesh: Vec<Primitive>,
     placed: Vec<Primitive>,
+    surroundings: Surroundings,
 }
 
 impl Synthesizer {
     /// A synthesizer for `config`.
     pub fn new(config: SynthConfig) -> Self {
         let renderer = Renderer::new(config.camera, config.width, config.height);
-        Self { config, renderer, flesh: Vec::new(), placed: Vec::new() }
+        Self { config, renderer, flesh: Vec::new(), placed: Vec::new(), surroundings: Surroundings::default() }
     }
 
     /// The configuration.
@@ -174,6 +265,7 @@ impl Synthesizer {
             Motion::Independent => {
                 let mut rng = Rng::stream(seed, index);
                 let placement = self.draw(&mut rng, None);
+                self.draw_surroundings(&placement, &mut Rng::stream(seed ^ SCENE, index));
                 self.render_placement(&placement, &mut rng)
             }
             Motion::Sequence { keyframe_every } => {
@@ -201,7 +293,19 @@ impl Synthesizer {
                     .slerp(&quaternion(&keys[2].rotation), eased)
                     .to_rotation_matrix()
                     .into_inner();
-                let placement = Placement { shape, pose: pose.clamped(), rotation, target };
+                // One hand (its chirality the first key's) and one scene for the whole
+                // sequence, placed around the first key; the arm follows the hand to the
+                // body's fixed shoulder.
+                let anchor = self.draw(&mut Rng::stream(seed, 0), Some(shape));
+                self.draw_surroundings(&anchor, &mut Rng::stream(seed ^ SCENE, 0));
+                let placement = Placement {
+                    shape,
+                    pose: pose.clamped(),
+                    rotation,
+                    target,
+                    left: anchor.left,
+                    egocentric: keys[1].egocentric,
+                };
                 self.render_placement(&placement, &mut Rng::stream(seed ^ SEQUENCE_SENSOR, index))
             }
         }
@@ -213,14 +317,18 @@ impl Synthesizer {
         let shape = shape.unwrap_or_else(|| pose_sampler::sample_shape(rng, &c.shape));
         let pose = pose_sampler::sample_pose(rng, &c.pose);
         // The body is behind the hand: views whose forearm points at the camera are redrawn.
-        let forearm = hand_model::forearm_direction(&shape);
-        let mut rotation = pose_sampler::sample_rotation(rng, &c.view);
+        // A left hand with even odds where both are drawn (a sequence keeps its first key's).
+        let left = c.chirality == Chirality::Both && rng.chance(0.5);
+        let mirror = if left { Vector3::new(-1.0, 1.0, 1.0) } else { Vector3::new(1.0, 1.0, 1.0) };
+        let forearm = hand_model::forearm_direction(&shape).component_mul(&mirror);
+        let mut view = pose_sampler::sample_view(rng, &c.view);
         for _ in 0..64 {
-            if (rotation * forearm).z >= MAX_FOREARM_TOWARDS_CAMERA {
+            if view.egocentric || (view.rotation * forearm).z >= MAX_FOREARM_TOWARDS_CAMERA {
                 break;
             }
-            rotation = pose_sampler::sample_rotation(rng, &c.view);
+            view = pose_sampler::sample_view(rng, &c.view);
         }
+        let (rotation, egocentric) = (view.rotation, view.egocentric);
         // Place the palm centre at a random depth and image position.
         let cam = *self.renderer.camera();
         let z = rng.uniform(c.distance_mm[0], c.distance_mm[1]);
@@ -228,22 +336,82 @@ impl Synthesizer {
         let u = c.width as f64 * rng.uniform(0.5 - half, 0.5 + half);
         let v = c.height as f64 * rng.uniform(0.5 - half, 0.5 + half);
         let target = Vector3::new((u - cam.cx) * z / cam.fx, (v - cam.cy) * z / cam.fy, z);
-        Placement { shape, pose, rotation, target }
+        Placement { shape, pose, rotation, target, left, egocentric }
+    }
+
+    /// Where the hand of `p` is, for its surroundings (camera mm).
+    fn hand_in_view(&self, p: &Placement, joints_h: &[Vector3<f64>; JOINT_COUNT]) -> HandInView {
+        let r = p.transform();
+        let wrist = p.target - p.rotation * Vector3::new(0.0, 44.0, 0.0) * p.shape.palm;
+        HandInView {
+            palm: p.target,
+            wrist,
+            forearm: r * hand_model::forearm_direction(&p.shape),
+            scale: p.shape.palm,
+            lowest_y: joints_h.iter().map(|j| (r * j + wrist).y).fold(f64::NEG_INFINITY, f64::max),
+            left: p.left,
+            egocentric: p.egocentric,
+        }
+    }
+
+    /// Draws the scene around `p` into `self.surroundings` (nothing for a hand alone).
+    fn draw_surroundings(&mut self, p: &Placement, rng: &mut Rng) {
+        self.surroundings.primitives.clear();
+        self.surroundings.shoulder = None;
+        self.surroundings.second_hand_at = None;
+        if self.config.scene.is_hand_only() {
+            return;
+        }
+        let joints_h = hand_model::joints(&p.shape, &p.pose);
+        let hand = self.hand_in_view(p, &joints_h);
+        self.surroundings = scene::surroundings(&self.config.scene, rng, &hand);
+        // A second hand: its own shape, pose and view, the other chirality, with its arm.
+        if let Some(at) = self.surroundings.second_hand_at {
+            let mut other = self.draw(rng, None);
+            other.target = at;
+            other.left = !p.left;
+            let joints = hand_model::joints(&other.shape, &other.pose);
+            let arm = self.config.scene.arm;
+            hand_model::flesh(&other.shape, &joints, !arm, &mut self.flesh);
+            let (r, t) = (other.transform(), other.target - other.rotation * Vector3::new(0.0, 44.0, 0.0) * other.shape.palm);
+            let flesh: Vec<Primitive> = self.flesh.iter().map(|f| f.transformed(&r, &t)).collect();
+            self.surroundings.primitives.extend(flesh);
+            if arm {
+                let other_hand = self.hand_in_view(&other, &joints);
+                scene::arm(&other_hand, None, &mut self.surroundings.primitives);
+            }
+        }
     }
 
     /// Renders `p` (sensor effects drawn from `rng`) and returns its ground truth.
     fn render_placement(&mut self, p: &Placement, rng: &mut Rng) -> SynthSample {
         let joints_h = hand_model::joints(&p.shape, &p.pose);
         let palm_centre = Vector3::new(0.0, 44.0, 0.0) * p.shape.palm;
+        // The palm centre lies on the mirror plane (x = 0), so a left hand sits where a right one would.
         let t = p.target - p.rotation * palm_centre;
-        hand_model::flesh(&p.shape, &joints_h, &mut self.flesh);
+        let r = p.transform();
+        let arm = self.config.scene.arm;
+        hand_model::flesh(&p.shape, &joints_h, !arm, &mut self.flesh);
         self.placed.clear();
-        self.placed.extend(self.flesh.iter().map(|f| f.transformed(&p.rotation, &t)));
+        self.placed.extend(self.flesh.iter().map(|f| f.transformed(&r, &t)));
+        if arm {
+            let hand = self.hand_in_view(p, &joints_h);
+            scene::arm(&hand, self.surroundings.shoulder, &mut self.placed);
+        }
+        self.placed.extend_from_slice(&self.surroundings.primitives);
         self.renderer.render(&self.placed);
-        let sample = self.ground_truth(&p.shape, &p.pose, &p.rotation, &t, &joints_h);
-        if self.config.sensor != SensorEffects::NONE {
-            let fx = self.config.sensor;
-            self.renderer.apply_sensor(&fx, rng);
+        let sample = self.ground_truth(&p.shape, &p.pose, &r, &t, &joints_h);
+        match self.config.sensor_models.as_slice() {
+            [] if self.config.sensor != SensorEffects::NONE => {
+                let fx = self.config.sensor;
+                self.renderer.apply_sensor(&fx, rng);
+            }
+            [] => {}
+            [model] => self.renderer.apply_model(*model, rng),
+            models => {
+                let model = models[rng.below(models.len())];
+                self.renderer.apply_model(model, rng);
+            }
         }
         sample
     }

@@ -133,6 +133,20 @@ pub struct ShapeRange {
     pub wrist_deg: f64,
 }
 
+impl ShapeRange {
+    /// Small to large adults. Finger breadths at the PIP joint run from about 16 mm (small
+    /// women) to 23 mm (large men) in hand anthropometry, the model's nominal index PIP being
+    /// 17 mm: thickness 0.95-1.35 (palm thickness 25-35 mm likewise); palm and finger lengths as
+    /// the default (0.85-1.15 of a 190 mm hand).
+    pub const ADULT: ShapeRange = ShapeRange {
+        palm: [0.85, 1.15],
+        fingers: [0.85, 1.15],
+        finger_jitter: 0.04,
+        thickness: [0.95, 1.35],
+        wrist_deg: 30.0,
+    };
+}
+
 impl Default for ShapeRange {
     fn default() -> Self {
         Self {
@@ -177,6 +191,53 @@ pub enum ViewRange {
         /// Rotation about the camera's y axis (±).
         yaw_deg: f64,
     },
+    /// The views of use: a third-person camera at any in-plane rotation (fingers down and
+    /// sideways included) and out-of-plane turns up to side and edge-on views (uniform in each
+    /// range, degrees, as [`ViewRange::Around`]), and, with probability `egocentric`, a camera
+    /// above and behind the hand (a head-mounted one): the back of the hand towards it, the
+    /// fingers pointing away, the forearm coming from the camera's side.
+    Wide {
+        /// In-plane rotation range (±; 180 for every one).
+        roll_deg: f64,
+        /// Rotation about the camera's x axis (±).
+        pitch_deg: f64,
+        /// Rotation about the camera's y axis (±; 90 and beyond gives edge-on views).
+        yaw_deg: f64,
+        /// Probability of an egocentric view.
+        egocentric: f64,
+    },
+}
+
+impl ViewRange {
+    /// The views of use, as trained by the realistic scenes: every roll, up to 100 degrees of
+    /// yaw, 60 of pitch, one view in five egocentric.
+    pub const WIDE: ViewRange = ViewRange::Wide { roll_deg: 180.0, pitch_deg: 60.0, yaw_deg: 100.0, egocentric: 0.2 };
+
+    /// Checks the ranges: angles finite and non-negative, a probability in [0, 1].
+    pub fn validate(&self) -> Result<(), String> {
+        let (angles, p) = match *self {
+            ViewRange::Sphere => return Ok(()),
+            ViewRange::Around { roll_deg, pitch_deg, yaw_deg } => ([roll_deg, pitch_deg, yaw_deg], 0.0),
+            ViewRange::Wide { roll_deg, pitch_deg, yaw_deg, egocentric } => ([roll_deg, pitch_deg, yaw_deg], egocentric),
+        };
+        if angles.iter().any(|a| !a.is_finite() || *a < 0.0 || *a > 180.0) {
+            return Err(format!("view ranges must lie in [0, 180] degrees, got {angles:?}"));
+        }
+        if !(0.0..=1.0).contains(&p) {
+            return Err(format!("view.egocentric must be a probability in [0, 1], got {p}"));
+        }
+        Ok(())
+    }
+}
+
+/// A drawn view: the rotation from the hand frame to the (y-down) camera frame, and whether the
+/// camera looks from behind the hand (egocentric: the forearm comes towards the camera).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct View {
+    /// Camera from hand frame.
+    pub rotation: Matrix3<f64>,
+    /// An egocentric view.
+    pub egocentric: bool,
 }
 
 impl Default for ViewRange {
@@ -193,6 +254,20 @@ pub fn canonical_view() -> Matrix3<f64> {
 
 /// Draws a rotation from the hand frame to the (y-down) camera frame.
 pub fn sample_rotation(rng: &mut Rng, view: &ViewRange) -> Matrix3<f64> {
+    sample_view(rng, view).rotation
+}
+
+/// The turn about the camera's axes: roll (z), then yaw (y), then pitch (x), degrees.
+fn turned(roll: f64, pitch: f64, yaw: f64) -> Matrix3<f64> {
+    let r = Rotation3::from_axis_angle(&Vector3::z_axis(), roll.to_radians())
+        * Rotation3::from_axis_angle(&Vector3::y_axis(), yaw.to_radians())
+        * Rotation3::from_axis_angle(&Vector3::x_axis(), pitch.to_radians());
+    *r.matrix()
+}
+
+/// Draws a view.
+pub fn sample_view(rng: &mut Rng, view: &ViewRange) -> View {
+    let third_person = |rotation| View { rotation, egocentric: false };
     match *view {
         ViewRange::Sphere => {
             // Shoemake's uniform unit quaternion.
@@ -205,15 +280,58 @@ pub fn sample_rotation(rng: &mut Rng, view: &ViewRange) -> Matrix3<f64> {
                 a * (tau * u2).cos(),
                 b * (tau * u3).sin(),
             );
-            *UnitQuaternion::from_quaternion(q).to_rotation_matrix().matrix()
+            third_person(*UnitQuaternion::from_quaternion(q).to_rotation_matrix().matrix())
         }
         ViewRange::Around { roll_deg, pitch_deg, yaw_deg } => {
-            let mut angle = |r: f64| rng.uniform(-r, r).to_radians();
+            let mut angle = |r: f64| rng.uniform(-r, r);
             let (roll, pitch, yaw) = (angle(roll_deg), angle(pitch_deg), angle(yaw_deg));
-            let r = Rotation3::from_axis_angle(&Vector3::z_axis(), roll)
-                * Rotation3::from_axis_angle(&Vector3::y_axis(), yaw)
-                * Rotation3::from_axis_angle(&Vector3::x_axis(), pitch);
-            r.matrix() * canonical_view()
+            third_person(turned(roll, pitch, yaw) * canonical_view())
         }
+        ViewRange::Wide { roll_deg, pitch_deg, yaw_deg, egocentric } => {
+            if rng.chance(egocentric) {
+                // The back of the hand towards the camera (canonical view turned half about the
+                // camera's y axis), tipped so that the fingers point away and up in the image;
+                // then a roll and the forearm's pronation (a turn about the hand's own y axis).
+                let back = turned(0.0, 0.0, 180.0) * canonical_view();
+                let tip = rng.uniform(25.0, 75.0);
+                let roll = rng.uniform(-35.0, 35.0);
+                let pronation = Rotation3::from_axis_angle(&Vector3::y_axis(), rng.uniform(-70.0, 70.0).to_radians());
+                View { rotation: turned(roll, -tip, 0.0) * back * pronation.matrix(), egocentric: true }
+            } else {
+                let mut angle = |r: f64| rng.uniform(-r, r);
+                let (roll, pitch, yaw) = (angle(roll_deg), angle(pitch_deg), angle(yaw_deg));
+                third_person(turned(roll, pitch, yaw) * canonical_view())
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An egocentric view shows the back of the hand, fingers away from the camera and the
+    /// forearm coming towards it; the wide third-person views reach fingers-down rolls.
+    #[test]
+    fn egocentric_views_look_from_behind_the_hand() {
+        let mut rng = Rng::stream(3, 0);
+        let ego = ViewRange::Wide { roll_deg: 180.0, pitch_deg: 60.0, yaw_deg: 100.0, egocentric: 1.0 };
+        let mut fingers_down = false;
+        for _ in 0..200 {
+            let v = sample_view(&mut rng, &ego);
+            assert!(v.egocentric);
+            let fingers = v.rotation * Vector3::y();
+            let forearm = -fingers;
+            assert!(fingers.z > 0.3, "{fingers:?}");
+            assert!(forearm.z < -0.3, "{forearm:?}");
+            let third = sample_view(&mut rng, &ViewRange::WIDE);
+            if !third.egocentric && (third.rotation * Vector3::y()).y > 0.5 {
+                fingers_down = true; // y is down in the camera frame
+            }
+        }
+        assert!(fingers_down, "no fingers-down view in 200 wide draws");
+        assert!(ViewRange::Wide { roll_deg: 200.0, pitch_deg: 0.0, yaw_deg: 0.0, egocentric: 0.0 }.validate().is_err());
+        assert!(ViewRange::Wide { roll_deg: 10.0, pitch_deg: 0.0, yaw_deg: 0.0, egocentric: 1.5 }.validate().is_err());
+        assert!(ViewRange::WIDE.validate().is_ok());
     }
 }

@@ -1,6 +1,7 @@
-//! The depth renderer of the synthetic hands: exact ray casting of tapered capsules (round
-//! cones) and ellipsoids, each primitive visited only over its own image bounding box, into an
-//! exact z-buffer that covers the hand's box only; then optional sensor effects.
+//! The depth renderer of the synthetic scenes: exact ray casting of tapered capsules (round
+//! cones), ellipsoids and planes (a wall, a table), each primitive visited only over its own
+//! image bounding box (a plane: the whole image), into an exact z-buffer that covers the drawn
+//! box only; then optional sensor effects.
 //!
 //! Camera frame here: x right, y down, z forward (mm), positive focal lengths. A pixel's ray is
 //! `d = ((u - cx)/fx, (v - cy)/fy, 1)`, so a hit at ray parameter s has depth z = s.
@@ -31,6 +32,17 @@ pub enum Primitive {
         /// Semi-axis lengths along the axes.
         radii: Vector3<f64>,
     },
+    /// A plane through `point` with unit `normal` (a wall or a table top): seen wherever a
+    /// pixel's ray meets it at a depth of `near_z` or more (a table's front edge; 0 for a
+    /// wall) and in the camera's range.
+    Plane {
+        /// A point of the plane.
+        point: Vector3<f64>,
+        /// Its unit normal (either side).
+        normal: Vector3<f64>,
+        /// Nearest depth of the plane that exists (mm).
+        near_z: f64,
+    },
 }
 
 impl Primitive {
@@ -44,9 +56,20 @@ impl Primitive {
         Primitive::Ellipsoid { centre, axes, radii }
     }
 
-    /// The primitive moved by `p -> r p + t` (r a rotation).
+    /// A plane through `point` with normal `normal` (normalised here), seen from depth
+    /// `near_z` on.
+    pub fn plane(point: Vector3<f64>, normal: Vector3<f64>, near_z: f64) -> Self {
+        Primitive::Plane { point, normal: normal.normalize(), near_z }
+    }
+
+    /// The primitive moved by `p -> r p + t` (r orthogonal: a rotation, or a rotation and a
+    /// mirror for a left hand; an ellipsoid's axes stay orthonormal either way).
     pub fn transformed(&self, r: &Matrix3<f64>, t: &Vector3<f64>) -> Self {
         match *self {
+            Primitive::Plane { point, normal, near_z } => {
+                // The edge depth is kept as it is: it means a depth in the frame moved to.
+                Primitive::Plane { point: r * point + t, normal: r * normal, near_z }
+            }
             Primitive::RoundCone { a, b, ra, rb } => {
                 Primitive::RoundCone { a: r * a + t, b: r * b + t, ra, rb }
             }
@@ -62,9 +85,10 @@ impl Primitive {
         Prepared::new(self).hit(d.x as f32, d.y as f32).map(f64::from)
     }
 
-    /// Spheres that bound the primitive.
+    /// Spheres that bound the primitive (not called for planes, which are unbounded).
     fn bounds(&self) -> [(Vector3<f64>, f64); 2] {
         match *self {
+            Primitive::Plane { point, .. } => [(point, f64::INFINITY); 2],
             Primitive::RoundCone { a, b, ra, rb } => [(a, ra), (b, rb)],
             Primitive::Ellipsoid { centre, radii, .. } => {
                 let r = radii.max();
@@ -73,6 +97,10 @@ impl Primitive {
         }
     }
 }
+
+/// Farthest depth at which a plane is seen (mm): the range of the depth cameras simulated here;
+/// a wall or table beyond it, or its far part towards the horizon, has no reading.
+const PLANE_FAR_MM: f32 = 4500.0;
 
 /// A primitive prepared for ray casting from the camera centre, in f32.
 #[derive(Debug, Clone, Copy)]
@@ -90,6 +118,12 @@ enum Prepared {
         /// M C.
         k: [f32; 3],
         k2: f32, // |k|^2 - 1
+    },
+    Plane {
+        n: [f32; 3],
+        /// n . point: the hit is at s = np / (n . d).
+        np: f32,
+        near_z: f32,
     },
 }
 
@@ -166,6 +200,9 @@ impl Prepared {
                 let k = [dot(m[0], f(centre)), dot(m[1], f(centre)), dot(m[2], f(centre))];
                 Prepared::Ellipsoid { m, k, k2: dot(k, k) - 1.0 }
             }
+            Primitive::Plane { point, normal, near_z } => {
+                Prepared::Plane { n: f(normal), np: normal.dot(&point) as f32, near_z: near_z as f32 }
+            }
         }
     }
 
@@ -202,6 +239,11 @@ impl Prepared {
             Prepared::Ellipsoid { m, k, k2 } => {
                 let md = [dot(m[0], d), dot(m[1], d), dot(m[2], d)];
                 near_root(dot(md, md), dot(md, *k), *k2)
+            }
+            Prepared::Plane { n, np, near_z } => {
+                let nd = dot(*n, d);
+                let s = *np / nd;
+                (nd.abs() > 1e-9 && s > 0.0 && s >= *near_z && s < PLANE_FAR_MM).then_some(s)
             }
         }
     }
@@ -336,6 +378,27 @@ impl Renderer {
         self.prepared.clear();
         let mut all = PixelBox { u0: w, v0: h, u1: 0, v1: 0 };
         for p in primitives {
+            if let Primitive::Plane { .. } = p {
+                // 1/z along the rays is linear in the image, so the plane's nearest point in
+                // view is at a corner; no corner in front: not in view.
+                let prepared = Prepared::new(p);
+                let Primitive::Plane { point, normal, near_z } = *p else { unreachable!() };
+                let (np, n) = (normal.dot(&point), normal);
+                let (x0, x1, y0, y1) = (self.xs[0], self.xs[w - 1], self.ys[0], self.ys[h - 1]);
+                let near = [(x0, y0), (x1, y0), (x0, y1), (x1, y1)]
+                    .into_iter()
+                    .filter_map(|(x, y)| {
+                        let nd = n.x * x as f64 + n.y * y as f64 + n.z;
+                        let s = np / nd;
+                        (nd.abs() > 1e-9 && s > 0.0).then_some(s.max(near_z) as f32)
+                    })
+                    .fold(f32::INFINITY, f32::min);
+                if near.is_finite() {
+                    all = PixelBox { u0: 0, v0: 0, u1: w, v1: h };
+                    self.prepared.push((prepared, all, near));
+                }
+                continue;
+            }
             let mut bb = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
             let mut zmin = f64::INFINITY;
             let mut visible = true;
@@ -404,6 +467,12 @@ impl Renderer {
         }
         self.drawn = all;
         &self.image
+    }
+
+    /// Applies a sensor model to the last frame, inside the drawn box, drawing from `rng`.
+    pub fn apply_model(&mut self, model: super::sensor::SensorModel, rng: &mut Rng) {
+        let (area, focal) = (self.drawn, self.camera.fx);
+        model.apply(&mut self.image, area, focal, rng);
     }
 
     /// Applies sensor effects to the last frame, inside the drawn box, drawing from `rng`.
@@ -521,6 +590,23 @@ mod tests {
         assert!((rotated.hit(Vector3::new(0.0, 0.0, 1.0)).unwrap() - 460.0).abs() < 1e-3);
         // 30 mm to the side is now outside (the 10 mm axis lies along x).
         assert!(rotated.hit(Vector3::new(30.0 / 500.0, 0.0, 1.0)).is_none());
+    }
+
+    /// A wall 1 m away facing the camera fills the image at its exact depth along each ray; a
+    /// ball in front of it wins the depth test; a wall beyond the range is not seen.
+    #[test]
+    fn a_plane_fills_the_image_behind_nearer_surfaces() {
+        let cam = CameraIntrinsics { fx: 500.0, fy: 500.0, cx: 160.0, cy: 120.0 };
+        let mut r = Renderer::new(cam, 320, 240);
+        let wall = Primitive::plane(Vector3::new(0.0, 0.0, 1000.0), Vector3::new(0.0, 0.0, -1.0), 0.0);
+        let ball = Primitive::round_cone(Vector3::new(0.0, 0.0, 600.0), Vector3::new(0.0, 0.0, 600.0), 40.0, 40.0);
+        let img = r.render(&[wall, ball]);
+        assert!((img.at(0, 0) - 1000.0).abs() < 1e-3, "corner {}", img.at(0, 0));
+        assert!((img.at(160, 120) - 560.0).abs() < 1e-3);
+        assert!(img.pixels().iter().all(|&z| z > 0.0), "the wall covers every pixel");
+        let far = Primitive::plane(Vector3::new(0.0, 0.0, 6000.0), Vector3::new(0.0, 0.0, -1.0), 0.0);
+        let img = r.render(&[far]);
+        assert!(img.pixels().iter().all(|&z| z == 0.0), "beyond the range: no reading");
     }
 
     #[test]

@@ -35,6 +35,17 @@ pub struct SynthArgs {
     /// Viewpoints: `around` (near the palm-facing view) or `sphere` (every viewpoint).
     #[arg(long, default_value = "around", value_parser = ["around", "sphere"])]
     view: String,
+    /// What the camera sees: `hand-only` (the hand and a forearm stub on no background, right
+    /// hands, the views chosen by --view) or `realistic` (either hand with its whole arm, a body,
+    /// walls, tables, objects and a second hand around it, in the views of use).
+    #[arg(long, value_enum, default_value_t = SceneChoice::HandOnly)]
+    scene: SceneChoice,
+    /// Depth cameras as models: `kinect_v1` (structured light, NYU's camera), `time_of_flight`
+    /// (Azure Kinect class), `coded_light` (RealSense SR300/SR305, HANDS2017's camera, 1/8 mm
+    /// units), `active_stereo` (RealSense D4xx). One: its error pattern and its camera; several:
+    /// one drawn per frame, NYU's camera. Default: the Kinect-like effects of earlier versions.
+    #[arg(long, num_args = 1.., conflicts_with = "exact")]
+    sensor: Vec<handtree_data::SensorModel>,
     /// Render the exact z-buffer, without sensor noise and dropouts.
     #[arg(long)]
     exact: bool,
@@ -61,14 +72,38 @@ pub struct SynthArgs {
     oni: bool,
 }
 
+/// The synthetic distributions by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SceneChoice {
+    /// The hand alone ([`SynthConfig::default`]).
+    HandOnly,
+    /// Scenes as a depth camera sees them ([`SynthConfig::realistic`]).
+    Realistic,
+}
+
+impl SceneChoice {
+    /// The distribution.
+    pub fn config(self) -> SynthConfig {
+        match self {
+            SceneChoice::HandOnly => SynthConfig::default(),
+            SceneChoice::Realistic => SynthConfig::realistic(),
+        }
+    }
+}
+
 /// The distribution `args` ask for.
 fn config(args: &SynthArgs) -> SynthConfig {
-    let mut c = SynthConfig::default();
+    let mut c = args.scene.config();
     if args.view == "sphere" {
         c.view = ViewRange::Sphere;
     }
     if args.exact {
         c.sensor = handtree_data::synth::render::SensorEffects::NONE;
+    }
+    match args.sensor.as_slice() {
+        [] => {}
+        [one] => c = c.with_sensor(*one),
+        several => c.sensor_models = several.to_vec(),
     }
     if args.sequence {
         c.motion = Motion::Sequence { keyframe_every: args.keyframe_every.max(1) };

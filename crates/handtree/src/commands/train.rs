@@ -48,6 +48,11 @@ pub struct TrainArgs {
     /// Override the batch size.
     #[arg(long)]
     pub batch: Option<usize>,
+    /// The synthetic hands trained on: `hand-only` (the hand alone, the presets' default) or
+    /// `realistic` (scenes as a depth camera sees them: arm, body, planes, objects, either
+    /// hand, the views of use).
+    #[arg(long, value_enum, conflicts_with = "dataset")]
+    pub scene: Option<crate::commands::synth::SceneChoice>,
     /// Train on a dataset in its distributed folder layout under --root (docs/datasets.md)
     /// instead of the synthetic stream; validation uses its test split.
     #[arg(long, requires = "root")]
@@ -133,6 +138,9 @@ impl TrainArgs {
                 dedup_mm: self.dedup_mm,
             };
             c.model.joints = dataset.label_layout();
+        }
+        if let (Some(scene), DataConfig::Synth { synth, .. }) = (self.scene, &mut c.data) {
+            *synth = scene.config();
         }
         if let Some(j) = self.joints {
             c.model.joints = j;

@@ -1,0 +1,92 @@
+//! The realistic scenes: what surrounds the hand, left hands that keep their labels' meaning,
+//! and the depth-only hand centre finding the hand among a body, planes and nearer objects.
+
+use handtree_core::{CentreParams, JOINT_COUNT, estimate_centre, palm_centre};
+use handtree_data::synth::render::SensorEffects;
+use handtree_data::synth::{Chirality, SceneConfig, SynthConfig, Synthesizer};
+
+fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
+}
+
+/// Fraction of `n` frames whose depth-only centre lies within `mm` of the palm centre.
+fn found(config: &SynthConfig, n: u64, mm: f64) -> f64 {
+    let mut s = Synthesizer::new(config.clone());
+    let camera = config.camera;
+    let mut errors: Vec<f64> = (0..n)
+        .map(|i| {
+            let sample = s.generate(21, i);
+            let e = estimate_centre(s.depth(), &camera, &CentreParams::default())
+                .map_or(f64::INFINITY, |c| distance(c, palm_centre(&sample.joints)));
+            e
+        })
+        .collect();
+    errors.sort_by(f64::total_cmp);
+    errors.iter().filter(|&&e| e <= mm).count() as f64 / n as f64
+}
+
+/// A body behind every hand and an object nearer the camera than the hand in every frame: the
+/// coarse depth-only estimate (before the centre network refines it) still lands on the hand
+/// in most frames. Measured 2026-12-17 (300 frames each, within 60 / 100 mm of the palm
+/// centre): today's hand-only distribution 0.87 / 0.87; the hand with its forearm stub alone in
+/// the wide views 0.52 / 0.55; a body behind 0.69 / 0.73; a body and a nearer object 0.55 /
+/// 0.62; the realistic mix 0.62 / 0.67. The thresholds sit below those: a regression guard,
+/// and a reminder that the coarse estimate is the weak step in scenes.
+#[test]
+fn the_centre_finds_the_hand_among_a_body_and_a_nearer_object() {
+    let base = SynthConfig::realistic();
+    let alone = SynthConfig { scene: SceneConfig::HAND_ONLY, ..base.clone() };
+    let body = SynthConfig { scene: SceneConfig { body: 1.0, plane: 0.0, object: 0.0, second_hand: 0.0, ..SceneConfig::REALISTIC }, ..base.clone() };
+    let object = SynthConfig {
+        scene: SceneConfig { body: 1.0, plane: 0.0, object: 1.0, object_in_front: 1.0, second_hand: 0.0, ..SceneConfig::REALISTIC },
+        ..base.clone()
+    };
+    let today = SynthConfig::default();
+    let n = 300;
+    for (name, config, at_60, at_100) in
+        [("today's hand-only", &today, 0.8, 0.8), ("alone", &alone, 0.45, 0.48), ("body behind", &body, 0.62, 0.66), ("body + nearer object", &object, 0.48, 0.55), ("realistic", &base, 0.55, 0.6)]
+    {
+        let (a, b) = (found(config, n, 60.0), found(config, n, 100.0));
+        println!("hand found, {name}: {a:.3} within 60 mm, {b:.3} within 100 mm");
+        assert!(a >= at_60 && b >= at_100, "{name}: {a} / {b}");
+    }
+}
+
+/// A left hand is the right hand mirrored: the thumb is still joints 1-4 and lies on the other
+/// side of the palm (seen from the palm, a right thumb points one way, a left one the other).
+#[test]
+fn left_hands_keep_their_labels() {
+    let config = SynthConfig {
+        chirality: Chirality::Both,
+        sensor: SensorEffects::NONE,
+        ..SynthConfig::default()
+    };
+    let mut s = Synthesizer::new(config);
+    let (mut left, mut right) = (0, 0);
+    for i in 0..200 {
+        let j = s.generate(5, i).joints;
+        // The palm normal from the wrist's cross product of index and pinky MCP directions, and
+        // on which side of the palm the thumb lies relative to it.
+        let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+        let (index, pinky, thumb) = (sub(j[5], j[0]), sub(j[17], j[0]), sub(j[2], j[0]));
+        let n = [
+            index[1] * pinky[2] - index[2] * pinky[1],
+            index[2] * pinky[0] - index[0] * pinky[2],
+            index[0] * pinky[1] - index[1] * pinky[0],
+        ];
+        // Handedness: the sign of (index x pinky) . thumb flips between the two hands.
+        let side = n[0] * thumb[0] + n[1] * thumb[1] + n[2] * thumb[2];
+        if side > 0.0 { right += 1 } else { left += 1 }
+        assert_eq!(j.len(), JOINT_COUNT);
+    }
+    println!("handedness sign: {right} one way, {left} the other");
+    assert!(left > 60 && right > 60, "{left} / {right}");
+}
+
+/// Scene settings out of range are refused, naming the setting.
+#[test]
+fn scene_settings_out_of_range_are_refused() {
+    let bad = SynthConfig { scene: SceneConfig { object: 2.0, ..SceneConfig::REALISTIC }, ..SynthConfig::realistic() };
+    assert!(bad.validate().unwrap_err().contains("scene.object"));
+    assert!(SynthConfig::realistic().validate().is_ok() && SynthConfig::default().validate().is_ok());
+}
