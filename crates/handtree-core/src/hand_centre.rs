@@ -162,6 +162,7 @@ struct Blob {
 fn hand_blob(image: &DepthImage, camera: &CameraIntrinsics, p: &CentreParams) -> Option<Blob> {
     let (w, h) = (image.width(), image.height());
     let mut claimed = vec![false; w * h];
+    let mut bins = DepthBins::new(image, p);
     let mut blobs: Vec<Blob> = Vec::new();
     // Each search claims at least `min_pixels` pixels, so this ends; the bound keeps a frame of
     // scattered noise from costing more than a few passes.
@@ -169,8 +170,8 @@ fn hand_blob(image: &DepthImage, camera: &CameraIntrinsics, p: &CentreParams) ->
         if blobs.len() == MAX_CANDIDATES {
             break;
         }
-        let Some(near) = nearest_surface(image, p, &claimed) else { break };
-        let pixels = nearest_blob(image, p, near, &mut claimed);
+        let Some(near) = bins.nearest_surface(p.min_pixels) else { break };
+        let pixels = nearest_blob(image, p, near, &mut claimed, &mut bins);
         if pixels.len() < p.min_pixels {
             continue;
         }
@@ -193,18 +194,66 @@ fn hand_blob(image: &DepthImage, camera: &CameraIntrinsics, p: &CentreParams) ->
     (pick < blobs.len()).then(|| blobs.swap_remove(pick))
 }
 
+/// The count of a frame's unclaimed in-range readings per whole millimetre of depth, made in one
+/// pass and kept up to date as blobs claim pixels, so that each candidate search finds the next
+/// nearest surface without another pass over the frame.
+struct DepthBins {
+    min_depth: f32,
+    /// Unclaimed readings per bucket.
+    left: Vec<usize>,
+}
+
+impl DepthBins {
+    fn new(image: &DepthImage, p: &CentreParams) -> Self {
+        let mut left = vec![0usize; (p.max_depth - p.min_depth).ceil() as usize + 1];
+        for &d in image.pixels() {
+            if in_range(d, p) {
+                left[(d - p.min_depth) as usize] += 1;
+            }
+        }
+        Self { min_depth: p.min_depth, left }
+    }
+
+    /// The smallest depth d with at least `min_pixels` unclaimed readings in [d, d + 20 mm].
+    fn nearest_surface(&self, min_pixels: usize) -> Option<f32> {
+        const WINDOW: usize = 20;
+        let bins = self.left.len();
+        let mut count: usize = self.left.iter().take(WINDOW).sum();
+        for start in 0..bins {
+            if count >= min_pixels {
+                // The first non-empty bin of the window is the surface.
+                let first = (start..bins).find(|&b| self.left[b] > 0)?;
+                return Some(self.min_depth + first as f32);
+            }
+            count -= self.left[start];
+            if start + WINDOW < bins {
+                count += self.left[start + WINDOW];
+            }
+        }
+        None
+    }
+
+    /// Marks a reading of depth `d` claimed.
+    fn claim(&mut self, d: f32) {
+        self.left[(d - self.min_depth) as usize] -= 1;
+    }
+}
+
 /// Whether a blob (nearest surface `near`) is of a hand's size, and where an arm leaves it:
 /// its pixels on the image's edge or next to a surface that runs on behind its band.
 fn describe(image: &DepthImage, cam: &CameraIntrinsics, p: &CentreParams, near: f32, pixels: Vec<usize>) -> Blob {
     let (w, h) = (image.width(), image.height());
     let px = image.pixels();
     let (fx, fy) = (cam.fx.abs(), cam.fy.abs());
-    let mut area = 0.0;
+    let area: f64 = pixels.iter().map(|&i| (px[i] as f64).powi(2)).sum::<f64>() / (fx * fy);
+    if !(HAND_AREA_MM2[0]..=HAND_AREA_MM2[1]).contains(&area) {
+        // Not a hand whatever its shape: no need to look closer.
+        return Blob { pixels, near, hand_sized: false, arm: None };
+    }
     let (mut leave, mut leaving) = ([0.0; 3], 0usize);
     let mut moments = Moments::default();
     for &i in &pixels {
         let d = px[i] as f64;
-        area += d * d / (fx * fy);
         let (u, v) = (i % w, i / w);
         moments.add(cam.uvd_to_xyz([u as f64, v as f64, d]));
         let on_edge = u == 0 || v == 0 || u + 1 == w || v + 1 == h;
@@ -227,8 +276,7 @@ fn describe(image: &DepthImage, cam: &CameraIntrinsics, p: &CentreParams, near: 
     // A patch of a wall or table is flat and wide; a hand with its arm is neither.
     let spread = moments.spread();
     let flat = spread[0] < FLAT_MM && spread[1] > 60.0;
-    let hand_sized = (HAND_AREA_MM2[0]..=HAND_AREA_MM2[1]).contains(&area) && !flat;
-    Blob { pixels, near, hand_sized, arm }
+    Blob { pixels, near, hand_sized: !flat, arm }
 }
 
 /// Running sums of points for their covariance.
@@ -273,35 +321,10 @@ impl Moments {
     }
 }
 
-/// The smallest depth d with at least `min_pixels` unclaimed readings in [d, d + 20 mm].
-fn nearest_surface(image: &DepthImage, p: &CentreParams, claimed: &[bool]) -> Option<f32> {
-    let bins = (p.max_depth - p.min_depth).ceil() as usize + 1;
-    let mut hist = vec![0usize; bins];
-    for (&d, &c) in image.pixels().iter().zip(claimed) {
-        if in_range(d, p) && !c {
-            hist[(d - p.min_depth) as usize] += 1;
-        }
-    }
-    const WINDOW: usize = 20;
-    let mut count: usize = hist.iter().take(WINDOW).sum();
-    for start in 0..bins {
-        if count >= p.min_pixels {
-            // The first non-empty bin of the window is the surface.
-            let first = (start..bins).find(|&b| hist[b] > 0)?;
-            return Some(p.min_depth + first as f32);
-        }
-        count -= hist[start];
-        if start + WINDOW < bins {
-            count += hist[start + WINDOW];
-        }
-    }
-    None
-}
-
 /// The largest 4-connected blob of unclaimed pixels within `band_mm` behind `near`, grown from
 /// the pixels of the nearest 20 mm, with neighbour depth steps of at most `max_step_mm`. Every
 /// blob grown from those seeds is claimed (so that the next search looks behind them).
-fn nearest_blob(image: &DepthImage, p: &CentreParams, near: f32, seen: &mut [bool]) -> Vec<usize> {
+fn nearest_blob(image: &DepthImage, p: &CentreParams, near: f32, seen: &mut [bool], bins: &mut DepthBins) -> Vec<usize> {
     let (w, h) = (image.width(), image.height());
     let px = image.pixels();
     let in_band = |d: f32| in_range(d, p) && d >= near && d <= near + p.band_mm;
@@ -313,6 +336,7 @@ fn nearest_blob(image: &DepthImage, p: &CentreParams, near: f32, seen: &mut [boo
         }
         let mut blob = Vec::new();
         seen[seed] = true;
+        bins.claim(px[seed]);
         stack.push(seed);
         while let Some(i) = stack.pop() {
             blob.push(i);
@@ -326,6 +350,7 @@ fn nearest_blob(image: &DepthImage, p: &CentreParams, near: f32, seen: &mut [boo
             for n in neighbours.into_iter().flatten() {
                 if !seen[n] && in_band(px[n]) && (px[n] - px[i]).abs() <= p.max_step_mm {
                     seen[n] = true;
+                    bins.claim(px[n]);
                     stack.push(n);
                 }
             }

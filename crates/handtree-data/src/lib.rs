@@ -17,6 +17,7 @@ pub mod mat_v5;
 pub mod msra;
 pub mod nyu;
 pub mod oni;
+pub mod overrides;
 pub mod png_depth;
 #[cfg(feature = "realsense")]
 pub mod realsense;

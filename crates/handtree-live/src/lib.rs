@@ -64,6 +64,10 @@ pub trait Observer {
     fn unreadable(&mut self, _index: u64, _error: &str) {}
 }
 
+/// A labelled frame counts as tracked when its predicted palm centre lies this near the
+/// labels' palm centre (mm).
+pub const TRACKED_MM: f64 = 30.0;
+
 /// What a session did.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct LiveSummary {
@@ -90,6 +94,11 @@ pub struct LiveSummary {
     pub mean_error_mm: Option<f64>,
     /// Frames the errors were measured on.
     pub scored_frames: u64,
+    /// Frames with labels, predicted or not.
+    pub labelled_frames: u64,
+    /// Labelled frames whose predicted palm centre lies within [`TRACKED_MM`] of the labels'
+    /// (a frame without a hand found counts as lost).
+    pub tracked_frames: u64,
     /// What the page last reported (frames drawn, its frame rate).
     pub page: PageStats,
     /// The inference engine.
@@ -195,6 +204,7 @@ pub fn run(
     let (mut rolling, mut all) = (Rolling::default(), Vec::new());
     let (mut frames, mut predicted, mut unreadable) = (0u64, 0u64, 0u64);
     let (mut error_sum, mut scored) = (0.0, 0u64);
+    let (mut labelled, mut tracked) = (0u64, 0u64);
     let mut bytes = Vec::new();
     let mut first: Option<Instant> = None;
     let mut last = Instant::now();
@@ -240,6 +250,9 @@ pub fn run(
             mean_error_mm: None,
         };
         let mut near_far = (400.0, 1600.0);
+        if let (Some(_), Some(_)) = (&scoring, &frame.labels) {
+            labelled += 1;
+        }
         if let (Some(p), Some(c)) = (&prediction, centre) {
             predicted += 1;
             let t = p.crop.transform();
@@ -257,6 +270,10 @@ pub fn run(
                 header.error_mm = Some(e);
                 error_sum += e;
                 scored += 1;
+                let (a, b) = (layout.hand().palm_centre(&pred), layout.hand().palm_centre(labels));
+                if (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt() <= TRACKED_MM {
+                    tracked += 1;
+                }
             }
             if let Some(r) = &mut recorder {
                 let labels = match (&record_labels, &frame.labels) {
@@ -311,6 +328,8 @@ pub fn run(
         stages: medians,
         mean_error_mm: (scored > 0).then(|| error_sum / scored as f64),
         scored_frames: scored,
+        labelled_frames: labelled,
+        tracked_frames: tracked,
         page: server.page_stats(),
         engine: engine.to_string(),
     };

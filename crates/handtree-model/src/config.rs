@@ -555,31 +555,7 @@ impl RunConfig {
         if sets.is_empty() {
             return Ok(self);
         }
-        let bad = |set: &str, m: &str| ConfigError::Invalid(format!("--set {set}: {m}"));
-        let mut table = toml::Table::try_from(&self).expect("a configuration always serialises");
-        for set in sets {
-            let (key, text) = set.split_once('=').ok_or_else(|| bad(set, "expected KEY=VALUE"))?;
-            let path: Vec<&str> = key.trim().split('.').collect();
-            if path.iter().any(|k| k.is_empty()) {
-                return Err(bad(set, "empty key"));
-            }
-            let text = text.trim();
-            let value = match toml::from_str::<toml::Table>(&format!("v = {text}")) {
-                Ok(mut t) => t.remove("v").expect("parsed"),
-                Err(_) => toml::Value::String(text.to_string()),
-            };
-            let (leaf, parents) = path.split_last().expect("not empty");
-            let mut at = &mut table;
-            for k in parents {
-                let entry = at.entry(k.to_string()).or_insert_with(|| toml::Value::Table(Default::default()));
-                at = entry.as_table_mut().ok_or_else(|| bad(set, &format!("{k} is not a table")))?;
-            }
-            at.insert(leaf.to_string(), value);
-        }
-        // Every table of the configuration denies unknown fields: a misspelt key fails here.
-        let c: RunConfig = table.try_into().map_err(|e: toml::de::Error| {
-            ConfigError::Invalid(format!("--set {}: {}", sets.join(" "), e.message()))
-        })?;
+        let c: RunConfig = handtree_data::overrides::with_overrides(&self, sets).map_err(ConfigError::Invalid)?;
         c.validate()?;
         Ok(c)
     }

@@ -366,5 +366,11 @@ fn synth_writes_scenes_and_sensor_models_and_refuses_bad_settings() {
     ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("view.egocentric"), "{}", stderr(&o));
+    let o = handtree(&["synth", "--scene", "realistic", "--set", "scene.body=3", "--out", bad.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("scene.body must be a probability in [0, 1], got 3"), "{}", stderr(&o));
+    let o = handtree(&["synth", "--set", "scene.bdy=1", "--out", bad.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--set scene.bdy=1"), "{}", stderr(&o));
     assert!(!bad.exists(), "nothing is written on bad input");
 }

@@ -102,6 +102,9 @@ fn live_streams_a_sequence_to_a_browser_and_records_it() {
     // machine's load: the rest are counted as dropped, checked above).
     assert!(n("frames") > 0 && n("predicted") * 10 >= n("frames") * 8, "{summary}");
     assert!(summary["mean_error_mm"].as_f64().unwrap().is_finite());
+    // Every handled frame of the replay has labels; the tracked ones are among the predicted.
+    assert_eq!(n("labelled_frames"), n("frames"), "{summary}");
+    assert!(n("tracked_frames") <= n("predicted"), "{summary}");
     assert!(summary["stages"]["infer_ms"].as_f64().unwrap() > 0.0);
     if browser.is_some() {
         let page = &summary["page"];

@@ -146,6 +146,15 @@ pub fn run(args: LiveArgs) -> Result<()> {
     if let Some(e) = s.mean_error_mm {
         println!("mean 3D error against the source's labels: {e:.2} mm over {} frames", s.scored_frames);
     }
+    if s.labelled_frames > 0 {
+        println!(
+            "tracked (palm centre within {:.0} mm of the labels'): {} of {} labelled frames ({:.1} %)",
+            handtree_live::TRACKED_MM,
+            s.tracked_frames,
+            s.labelled_frames,
+            100.0 * s.tracked_frames as f64 / s.labelled_frames as f64
+        );
+    }
     println!("page: {} frames shown, {:.1} frames/s at the end", s.page.shown, s.page.fps);
     if let Some(dir) = &args.record {
         println!("recorded into {} (predictions_uvd.txt, live.json)", dir.display());

@@ -49,6 +49,10 @@ pub struct SynthArgs {
     /// Render the exact z-buffer, without sensor noise and dropouts.
     #[arg(long)]
     exact: bool,
+    /// Any setting of the distribution, as `KEY=VALUE` with KEY a dotted path of synth.json's
+    /// `config` (`--set scene.body=1 --set scene.object_in_front=1`); applied last, validated.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
     /// Folder layout: `synth` (NYU's files, 21 canonical joints, one kinect), or a dataset's own
     /// (`nyu`: train/ and test/ with three kinects and 36 joints; `icvl`: Training/ and
     /// Testing/; `msra`: P0.. subject folders, --count frames over --subjects, no --test).
@@ -92,7 +96,7 @@ impl SceneChoice {
 }
 
 /// The distribution `args` ask for.
-fn config(args: &SynthArgs) -> SynthConfig {
+fn config(args: &SynthArgs) -> Result<SynthConfig> {
     let mut c = args.scene.config();
     if args.view == "sphere" {
         c.view = ViewRange::Sphere;
@@ -108,7 +112,11 @@ fn config(args: &SynthArgs) -> SynthConfig {
     if args.sequence {
         c.motion = Motion::Sequence { keyframe_every: args.keyframe_every.max(1) };
     }
-    c
+    if !args.sets.is_empty() {
+        c = handtree_data::overrides::with_overrides(&c, &args.sets).map_err(anyhow::Error::msg)?;
+    }
+    c.validate().map_err(|e| anyhow::anyhow!("the synthetic distribution: {e}"))?;
+    Ok(c)
 }
 
 /// Runs `handtree synth`.
@@ -116,7 +124,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
     if args.count == 0 && args.test == 0 {
         bail!("nothing to render: --count and --test are both 0");
     }
-    let base = config(&args);
+    let base = config(&args)?;
     let config = layouts::config_for(args.layout, &base);
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
     let json = serde_json::to_string_pretty(
