@@ -50,9 +50,18 @@ pub struct CentreConfig {
     /// centres them on the labels, a diagnostic (e.g. to test pure fitting capacity): such a
     /// network never sees the off-centre palms of test time.
     pub jitter: bool,
+    /// Largest measured offset drawn as jitter (mm, its length); larger ones (the estimate on
+    /// the wrong blob: no pose is read from such a crop) are left out. 0: every offset (the
+    /// default, and what runs from before the setting did). Left out of files when 0.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub jitter_max_mm: f64,
     /// The fine pass; absent (run folders from before it): the coarse pass alone.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fine: Option<FineConfig>,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl Default for CentreConfig {
@@ -69,6 +78,7 @@ impl Default for CentreConfig {
             train_frames: 4096,
             calibration_frames: 1024,
             jitter: true,
+            jitter_max_mm: 0.0,
             fine: Some(FineConfig::default()),
         }
     }
@@ -90,8 +100,18 @@ impl CentreConfig {
         self.fine.as_ref().map(|f| CropSpec { cube_mm: f.cube_mm, size: self.input_size })
     }
 
+    /// The jitter offsets to draw from `measured` (all of them, or those within
+    /// `jitter_max_mm`).
+    pub fn jitter_offsets(&self, measured: &[[f64; 3]]) -> Vec<[f64; 3]> {
+        let keep = |r: &&[f64; 3]| self.jitter_max_mm <= 0.0 || r.iter().map(|x| x * x).sum::<f64>().sqrt() <= self.jitter_max_mm;
+        measured.iter().filter(keep).copied().collect()
+    }
+
     /// Checks the values.
     pub fn validate(&self) -> Result<(), String> {
+        if !(self.jitter_max_mm.is_finite() && self.jitter_max_mm >= 0.0) {
+            return Err(format!("centre.jitter_max_mm {} must be 0 (no cap) or positive", self.jitter_max_mm));
+        }
         if let Some(f) = &self.fine
             && !(f.cube_mm > 0.0
                 && f.jitter_mm >= 0.0
@@ -419,6 +439,21 @@ impl CentreTrainingSet {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The cap leaves out the offsets longer than it (the estimate on another blob); 0 keeps all;
+    /// a negative or infinite cap is refused.
+    #[test]
+    fn the_jitter_cap_leaves_out_the_lost_centres() {
+        let measured = [[3.0, 4.0, 0.0], [30.0, 40.0, 0.0], [0.0, 0.0, 120.0]];
+        let all = CentreConfig::default();
+        assert_eq!(all.jitter_offsets(&measured).len(), 3);
+        let capped = CentreConfig { jitter_max_mm: 50.0, ..CentreConfig::default() };
+        assert_eq!(capped.jitter_offsets(&measured), vec![[3.0, 4.0, 0.0], [30.0, 40.0, 0.0]]);
+        for bad in [-1.0, f64::INFINITY, f64::NAN] {
+            let e = CentreConfig { jitter_max_mm: bad, ..CentreConfig::default() }.validate().unwrap_err();
+            assert!(e.contains("centre.jitter_max_mm"), "{e}");
+        }
+    }
 
     #[test]
     fn default_config_validates_and_bad_sizes_are_named() {

@@ -433,7 +433,7 @@ fn train_in(
         Arc::new(Augmentation { config: config.augment, layout: config.model.joints });
     let jitter = if config.centre.jitter {
         CentreSource::Jittered {
-            residuals: Arc::new(centre_report.residuals_mm.clone()),
+            residuals: Arc::new(config.centre.jitter_offsets(&centre_report.residuals_mm)),
             seed: config.train.seed,
         }
     } else {
