@@ -101,7 +101,7 @@ fn free_end(points: &[[f64; 3]], arm: Option<[f64; 3]>) -> Option<[f64; 3]> {
     }
     let mut moments = Moments::default();
     points.iter().for_each(|&q| moments.add(q));
-    let m = mean(points.iter().copied())?;
+    let m = moments.mean()?;
     let axis = moments.main_axis();
     let along = |q: &[f64; 3]| (0..3).map(|k| (q[k] - m[k]) * axis[k]).sum::<f64>();
     let lo = points.iter().min_by(|a, b| along(a).total_cmp(&along(b)))?;
@@ -143,7 +143,8 @@ const FREE_END_REFINEMENTS: usize = 2;
 /// Reach of a hand from its free end (mm): fingertip to wrist.
 const HAND_REACH_MM: f64 = 170.0;
 
-fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+/// The distance between two points (mm).
+pub(crate) fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
     (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
 }
 
@@ -253,9 +254,9 @@ fn describe(image: &DepthImage, cam: &CameraIntrinsics, p: &CentreParams, near: 
     let (mut leave, mut leaving) = ([0.0; 3], 0usize);
     let mut moments = Moments::default();
     for &i in &pixels {
-        let d = px[i] as f64;
         let (u, v) = (i % w, i / w);
-        moments.add(cam.uvd_to_xyz([u as f64, v as f64, d]));
+        let q = cam.uvd_to_xyz([u as f64, v as f64, px[i] as f64]);
+        moments.add(q);
         let on_edge = u == 0 || v == 0 || u + 1 == w || v + 1 == h;
         let neighbours = [
             (u > 0).then(|| i - 1),
@@ -267,7 +268,6 @@ fn describe(image: &DepthImage, cam: &CameraIntrinsics, p: &CentreParams, near: 
             in_range(px[n], p) && px[n] > near + p.band_mm && (px[n] - px[i]).abs() <= p.max_step_mm
         });
         if on_edge || runs_on {
-            let q = cam.uvd_to_xyz([u as f64, v as f64, d]);
             (0..3).for_each(|k| leave[k] += q[k]);
             leaving += 1;
         }
@@ -298,25 +298,28 @@ impl Moments {
         }
     }
 
+    /// The centre of mass, if any point was added.
+    fn mean(&self) -> Option<[f64; 3]> {
+        (self.n > 0.0).then(|| self.sum.map(|x| x / self.n))
+    }
+
     /// The covariance (mm^2).
-    fn covariance(&self) -> [[f64; 3]; 3] {
+    fn covariance(&self) -> nalgebra::Matrix3<f64> {
         let n = self.n.max(1.0);
-        std::array::from_fn(|r| std::array::from_fn(|c| self.outer[r][c] / n - self.sum[r] * self.sum[c] / (n * n)))
+        nalgebra::Matrix3::from_fn(|r, c| self.outer[r][c] / n - self.sum[r] * self.sum[c] / (n * n))
     }
 
     /// The unit direction of largest spread.
     fn main_axis(&self) -> [f64; 3] {
-        let eigen = nalgebra::Matrix3::from_fn(|r, c| self.covariance()[r][c]).symmetric_eigen();
-        let k = eigen.eigenvalues.imax();
-        let v = eigen.eigenvectors.column(k);
+        let eigen = self.covariance().symmetric_eigen();
+        let v = eigen.eigenvectors.column(eigen.eigenvalues.imax());
         [v[0], v[1], v[2]]
     }
 
     /// The standard deviations along the principal axes, smallest first (mm).
     fn spread(&self) -> [f64; 3] {
-        let cov = nalgebra::Matrix3::from_fn(|r, c| self.covariance()[r][c]);
-        let mut e: Vec<f64> = cov.symmetric_eigenvalues().iter().map(|x| x.max(0.0).sqrt()).collect();
-        e.sort_by(f64::total_cmp);
+        let mut e = self.covariance().symmetric_eigenvalues().map(|x| x.max(0.0).sqrt());
+        e.as_mut_slice().sort_by(f64::total_cmp);
         [e[0], e[1], e[2]]
     }
 }

@@ -7,7 +7,7 @@
 
 use crate::camera::CameraIntrinsics;
 use crate::depth_image::DepthImage;
-use crate::hand_centre::{CentreParams, estimate_centre};
+use crate::hand_centre::{CentreParams, distance, estimate_centre};
 
 /// How the tracker searches.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -61,10 +61,6 @@ impl Located {
 pub struct HandTracker {
     params: TrackerParams,
     last: Option<[f64; 3]>,
-}
-
-fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
-    (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
 }
 
 impl HandTracker {

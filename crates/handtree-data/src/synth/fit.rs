@@ -53,7 +53,7 @@ const SIDE_WEIGHT: f64 = 40.0;
 
 fn unpack(p: &DVector<f64>, left: bool) -> (Matrix3<f64>, Vector3<f64>, HandShape, HandPose) {
     let r = *Rotation3::new(Vector3::new(p[0], p[1], p[2])).matrix();
-    let mirror = if left { Matrix3::from_diagonal(&Vector3::new(-1.0, 1.0, 1.0)) } else { Matrix3::identity() };
+    let mirror = hand_model::mirror(left);
     let shape = HandShape { palm: p[6], fingers: [p[7]; 5], ..HandShape::default() };
     let pose = HandPose { angles: std::array::from_fn(|i| p[8 + i]) };
     (r * mirror, Vector3::new(p[3], p[4], p[5]), shape, pose)

@@ -227,6 +227,17 @@ pub fn flesh(shape: &HandShape, joints: &[Vector3<f64>; JOINT_COUNT], forearm: b
     }
 }
 
+/// The hand frame's mirror for a left hand (x, towards the thumb, negated; identity for a right
+/// hand): the left hand is the right hand model seen in a mirror, its labels unchanged.
+pub fn mirror(left: bool) -> Matrix3<f64> {
+    Matrix3::from_diagonal(&Vector3::new(if left { -1.0 } else { 1.0 }, 1.0, 1.0))
+}
+
+/// The palm centre in the hand frame (mm): where a placement puts the hand.
+pub fn palm_centre(shape: &HandShape) -> Vector3<f64> {
+    Vector3::new(0.0, 44.0, 0.0) * shape.palm
+}
+
 /// The unit direction of the forearm from the wrist (hand frame), bent by the wrist angles.
 pub fn forearm_direction(shape: &HandShape) -> Vector3<f64> {
     rz(shape.wrist[1]) * rx(shape.wrist[0]) * Vector3::new(0.0, -1.0, 0.0)

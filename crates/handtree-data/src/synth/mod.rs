@@ -189,7 +189,13 @@ struct Placement {
 impl Placement {
     /// Camera from hand frame, the mirror of a left hand included (orthogonal, det -1 then).
     fn transform(&self) -> Matrix3<f64> {
-        if self.left { self.rotation * Matrix3::from_diagonal(&Vector3::new(-1.0, 1.0, 1.0)) } else { self.rotation }
+        self.rotation * hand_model::mirror(self.left)
+    }
+
+    /// The wrist (the hand frame's origin) in the camera frame (mm). The palm centre lies on
+    /// the mirror plane (x = 0), so a left hand sits where a right one would.
+    fn wrist(&self) -> Vector3<f64> {
+        self.target - self.rotation * hand_model::palm_centre(&self.shape)
     }
 }
 
@@ -319,8 +325,7 @@ impl Synthesizer {
         // The body is behind the hand: views whose forearm points at the camera are redrawn.
         // A left hand with even odds where both are drawn (a sequence keeps its first key's).
         let left = c.chirality == Chirality::Both && rng.chance(0.5);
-        let mirror = if left { Vector3::new(-1.0, 1.0, 1.0) } else { Vector3::new(1.0, 1.0, 1.0) };
-        let forearm = hand_model::forearm_direction(&shape).component_mul(&mirror);
+        let forearm = hand_model::mirror(left) * hand_model::forearm_direction(&shape);
         let mut view = pose_sampler::sample_view(rng, &c.view);
         for _ in 0..64 {
             if view.egocentric || (view.rotation * forearm).z >= MAX_FOREARM_TOWARDS_CAMERA {
@@ -341,8 +346,7 @@ impl Synthesizer {
 
     /// Where the hand of `p` is, for its surroundings (camera mm).
     fn hand_in_view(&self, p: &Placement, joints_h: &[Vector3<f64>; JOINT_COUNT]) -> HandInView {
-        let r = p.transform();
-        let wrist = p.target - p.rotation * Vector3::new(0.0, 44.0, 0.0) * p.shape.palm;
+        let (r, wrist) = (p.transform(), p.wrist());
         HandInView {
             palm: p.target,
             wrist,
@@ -356,15 +360,13 @@ impl Synthesizer {
 
     /// Draws the scene around `p` into `self.surroundings` (nothing for a hand alone).
     fn draw_surroundings(&mut self, p: &Placement, rng: &mut Rng) {
-        self.surroundings.primitives.clear();
-        self.surroundings.shoulder = None;
-        self.surroundings.second_hand_at = None;
+        self.surroundings.clear();
         if self.config.scene.is_hand_only() {
             return;
         }
         let joints_h = hand_model::joints(&p.shape, &p.pose);
         let hand = self.hand_in_view(p, &joints_h);
-        self.surroundings = scene::surroundings(&self.config.scene, rng, &hand);
+        scene::surroundings(&self.config.scene, rng, &hand, &mut self.surroundings);
         // A second hand: its own shape, pose and view, the other chirality, with its arm.
         if let Some(at) = self.surroundings.second_hand_at {
             let mut other = self.draw(rng, None);
@@ -373,9 +375,8 @@ impl Synthesizer {
             let joints = hand_model::joints(&other.shape, &other.pose);
             let arm = self.config.scene.arm;
             hand_model::flesh(&other.shape, &joints, !arm, &mut self.flesh);
-            let (r, t) = (other.transform(), other.target - other.rotation * Vector3::new(0.0, 44.0, 0.0) * other.shape.palm);
-            let flesh: Vec<Primitive> = self.flesh.iter().map(|f| f.transformed(&r, &t)).collect();
-            self.surroundings.primitives.extend(flesh);
+            let (r, t) = (other.transform(), other.wrist());
+            self.surroundings.primitives.extend(self.flesh.iter().map(|f| f.transformed(&r, &t)));
             if arm {
                 let other_hand = self.hand_in_view(&other, &joints);
                 scene::arm(&other_hand, None, &mut self.surroundings.primitives);
@@ -386,10 +387,7 @@ impl Synthesizer {
     /// Renders `p` (sensor effects drawn from `rng`) and returns its ground truth.
     fn render_placement(&mut self, p: &Placement, rng: &mut Rng) -> SynthSample {
         let joints_h = hand_model::joints(&p.shape, &p.pose);
-        let palm_centre = Vector3::new(0.0, 44.0, 0.0) * p.shape.palm;
-        // The palm centre lies on the mirror plane (x = 0), so a left hand sits where a right one would.
-        let t = p.target - p.rotation * palm_centre;
-        let r = p.transform();
+        let (r, t) = (p.transform(), p.wrist());
         let arm = self.config.scene.arm;
         hand_model::flesh(&p.shape, &joints_h, !arm, &mut self.flesh);
         self.placed.clear();

@@ -142,9 +142,19 @@ pub fn elbow(hand: &HandInView) -> Vector3<f64> {
     e
 }
 
-/// Draws the surroundings of `hand` from `rng`.
-pub fn surroundings(config: &SceneConfig, rng: &mut Rng, hand: &HandInView) -> Surroundings {
-    let mut out = Surroundings::default();
+impl Surroundings {
+    /// Nothing around the hand (the primitives' storage is kept).
+    pub fn clear(&mut self) {
+        self.primitives.clear();
+        self.second_hand_at = None;
+        self.shoulder = None;
+    }
+}
+
+/// Draws the surroundings of `hand` from `rng` into `out` (cleared first; no allocation once its
+/// storage has grown).
+pub fn surroundings(config: &SceneConfig, rng: &mut Rng, hand: &HandInView, out: &mut Surroundings) {
+    out.clear();
     let elbow = elbow(hand);
     // The body: a torso facing the camera (turned up to 30 degrees, leaning up to 10), the arm's
     // shoulder on its outer top corner, a head above it.
@@ -230,7 +240,6 @@ pub fn surroundings(config: &SceneConfig, rng: &mut Rng, hand: &HandInView) -> S
                 + Vector3::new(side * rng.uniform(170.0, 320.0), rng.uniform(-90.0, 90.0), rng.uniform(-80.0, 160.0)),
         );
     }
-    out
 }
 
 /// The arm of a hand placed as `hand` (camera mm): the forearm from the wrist to the elbow and
@@ -286,7 +295,8 @@ mod tests {
     fn the_body_stands_behind_the_hand() {
         let config = SceneConfig { body: 1.0, ..SceneConfig::REALISTIC };
         for i in 0..50 {
-            let s = surroundings(&config, &mut Rng::stream(9, i), &hand());
+            let mut s = Surroundings::default();
+            surroundings(&config, &mut Rng::stream(9, i), &hand(), &mut s);
             let Primitive::Ellipsoid { centre, radii, .. } = s.primitives[0] else { panic!("no torso first") };
             let front = centre.z - radii.z;
             assert!((700.0 + 150.0 - 1e-9..=700.0 + 600.0 + 1e-9).contains(&front), "{front}");
@@ -296,7 +306,8 @@ mod tests {
 
     #[test]
     fn the_hand_alone_has_no_surroundings() {
-        let s = surroundings(&SceneConfig::HAND_ONLY, &mut Rng::stream(1, 0), &hand());
+        let mut s = Surroundings { shoulder: Some(Vector3::zeros()), ..Surroundings::default() };
+        surroundings(&SceneConfig::HAND_ONLY, &mut Rng::stream(1, 0), &hand(), &mut s);
         assert!(s.primitives.is_empty() && s.shoulder.is_none() && s.second_hand_at.is_none());
         assert!(SceneConfig::HAND_ONLY.is_hand_only() && !SceneConfig::REALISTIC.is_hand_only());
     }
