@@ -26,6 +26,9 @@ impl CameraIntrinsics {
     pub const ICVL: Self = Self { fx: 240.99, fy: 240.96, cx: 160.0, cy: 120.0 };
     /// MSRA 2015 (320x240).
     pub const MSRA: Self = Self { fx: 241.42, fy: 241.42, cx: 160.0, cy: 120.0 };
+    /// HANDS2017 (BigHand2.2M's Intel RealSense SR300, 640x480), as the challenge gives it; its
+    /// xyz labels have y down.
+    pub const HANDS2017: Self = Self { fx: 475.065948, fy: 475.065857, cx: 315.944855, cy: 245.287079 };
 
     /// Pixel + depth (u px, v px, d mm) to camera coordinates (x, y, z mm).
     #[inline]

@@ -20,6 +20,8 @@ pub enum Dataset {
     Icvl,
     /// MSRA 2015 (Sun et al.): 320x240, 21 joints.
     Msra,
+    /// HANDS2017 (Yuan et al., BigHand2.2M's frames): SR300, 640x480 16-bit PNGs in mm, 21 joints.
+    Hands2017,
     /// handtree's synthetic hands: NYU's camera and file format, the canonical 21 joints.
     Synth,
 }
@@ -49,6 +51,12 @@ const MSRA_21_SHORT: [&str; 21] = [
     "T1", "T2", "T3", "T4",
 ];
 
+/// HANDS2017's short labels: wrist, the five MCPs (thumb first), then per finger PIP, DIP, TIP.
+const HANDS_21_SHORT: [&str; 21] = [
+    "W", "T1", "I1", "M1", "R1", "P1", "T2", "T3", "T4", "I2", "I3", "I4", "M2", "M3", "M4", "R2", "R3",
+    "R4", "P2", "P3", "P4",
+];
+
 /// The canonical hand's short labels: wrist, then thumb, index, middle, ring, pinky (4 each).
 const SYNTH_21_SHORT: [&str; 21] = [
     "W", "T1", "T2", "T3", "T4", "I1", "I2", "I3", "I4", "M1", "M2", "M3", "M4", "R1", "R2", "R3", "R4",
@@ -63,7 +71,8 @@ pub const NYU_PAPER_11: [usize; 11] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10];
 
 impl Dataset {
     /// All known datasets.
-    pub const ALL: [Dataset; 4] = [Dataset::Nyu, Dataset::Icvl, Dataset::Msra, Dataset::Synth];
+    pub const ALL: [Dataset; 5] =
+        [Dataset::Nyu, Dataset::Icvl, Dataset::Msra, Dataset::Hands2017, Dataset::Synth];
 
     /// The lower-case name used on the command line and in files.
     pub fn name(self) -> &'static str {
@@ -71,6 +80,7 @@ impl Dataset {
             Dataset::Nyu => "nyu",
             Dataset::Icvl => "icvl",
             Dataset::Msra => "msra",
+            Dataset::Hands2017 => "hands2017",
             Dataset::Synth => "synth",
         }
     }
@@ -81,24 +91,27 @@ impl Dataset {
             Dataset::Nyu => CameraIntrinsics::NYU_EVAL,
             Dataset::Icvl => CameraIntrinsics::ICVL,
             Dataset::Msra => CameraIntrinsics::MSRA,
+            Dataset::Hands2017 => CameraIntrinsics::HANDS2017,
             Dataset::Synth => CameraIntrinsics::NYU,
         }
     }
 
     /// The dataset's own camera, for reading and cropping its frames, in the convention of its
-    /// xyz labels: NYU and MSRA label y up (negative `fy`), ICVL labels uvd only (y down).
+    /// xyz labels: NYU and MSRA label y up (negative `fy`), ICVL labels uvd only (y down),
+    /// HANDS2017 labels xyz with y down.
     pub fn camera(self) -> CameraIntrinsics {
         match self {
             Dataset::Nyu | Dataset::Synth => CameraIntrinsics::NYU,
             Dataset::Icvl => CameraIntrinsics::ICVL,
             Dataset::Msra => CameraIntrinsics { fy: -CameraIntrinsics::MSRA.fy, ..CameraIntrinsics::MSRA },
+            Dataset::Hands2017 => CameraIntrinsics::HANDS2017,
         }
     }
 
     /// Image size (width, height) of the dataset's frames.
     pub fn image_size(self) -> (usize, usize) {
         match self {
-            Dataset::Nyu | Dataset::Synth => (640, 480),
+            Dataset::Nyu | Dataset::Synth | Dataset::Hands2017 => (640, 480),
             Dataset::Icvl | Dataset::Msra => (320, 240),
         }
     }
@@ -106,18 +119,19 @@ impl Dataset {
     /// The cube (mm) the field usually crops this dataset with (DeepPrior++ and successors).
     pub fn default_cube_mm(self) -> f64 {
         match self {
-            Dataset::Nyu | Dataset::Synth => 300.0,
+            Dataset::Nyu | Dataset::Synth | Dataset::Hands2017 => 300.0,
             Dataset::Icvl | Dataset::Msra => 200.0,
         }
     }
 
     /// The joint layout of the dataset's label files (what a run trains on by default):
-    /// NYU's 36, ICVL's 16, MSRA's 21, the canonical 21.
+    /// NYU's 36, ICVL's 16, MSRA's 21, HANDS2017's 21, the canonical 21.
     pub fn label_layout(self) -> JointLayout {
         match self {
             Dataset::Nyu => JointLayout::Nyu36,
             Dataset::Icvl => JointLayout::Icvl16,
             Dataset::Msra => JointLayout::Msra21,
+            Dataset::Hands2017 => JointLayout::Hands21,
             Dataset::Synth => JointLayout::Canonical21,
         }
     }
@@ -128,6 +142,7 @@ impl Dataset {
             Dataset::Nyu => JointLayout::Nyu14,
             Dataset::Icvl => JointLayout::Icvl16,
             Dataset::Msra => JointLayout::Msra21,
+            Dataset::Hands2017 => JointLayout::Hands21,
             Dataset::Synth => JointLayout::Canonical21,
         }
     }
@@ -139,6 +154,7 @@ impl Dataset {
             Dataset::Nyu => &NYU_14_SHORT,
             Dataset::Icvl => &ICVL_16_SHORT,
             Dataset::Msra => &MSRA_21_SHORT,
+            Dataset::Hands2017 => &HANDS_21_SHORT,
             Dataset::Synth => &SYNTH_21_SHORT,
         };
         let layout = self.eval_layout().hand();
@@ -156,7 +172,7 @@ impl fmt::Display for Dataset {
 
 /// A dataset name that handtree does not know.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown dataset {0:?} (known: nyu, icvl, msra, synth)")]
+#[error("unknown dataset {0:?} (known: nyu, icvl, msra, hands2017, synth)")]
 pub struct UnknownDataset(pub String);
 
 impl FromStr for Dataset {
@@ -182,6 +198,7 @@ mod tests {
         assert_eq!("NYU".parse::<Dataset>().unwrap(), Dataset::Nyu);
         let err = "hands17".parse::<Dataset>().unwrap_err();
         assert!(err.to_string().contains("hands17"));
+        assert_eq!("HANDS2017".parse::<Dataset>().unwrap(), Dataset::Hands2017);
     }
 
     #[test]
@@ -189,6 +206,7 @@ mod tests {
         assert_eq!(Dataset::Nyu.eval_joints().len(), 14);
         assert_eq!(Dataset::Icvl.eval_joints().len(), 16);
         assert_eq!(Dataset::Msra.eval_joints().len(), 21);
+        assert_eq!(Dataset::Hands2017.eval_joints()[1].name, "thumb_mcp");
         assert!(NYU_PAPER_11.iter().all(|&i| i < 14));
         let nyu = Dataset::Nyu.eval_joints();
         assert_eq!((nyu[0].name, nyu[0].finger), ("pinky_tip", Some(Finger::Pinky)));

@@ -242,7 +242,13 @@ impl DepthBins {
 
 /// Whether a blob (nearest surface `near`) is of a hand's size, and where an arm leaves it:
 /// its pixels on the image's edge or next to a surface that runs on behind its band.
-fn describe(image: &DepthImage, cam: &CameraIntrinsics, p: &CentreParams, near: f32, pixels: Vec<usize>) -> Blob {
+fn describe(
+    image: &DepthImage,
+    cam: &CameraIntrinsics,
+    p: &CentreParams,
+    near: f32,
+    pixels: Vec<usize>,
+) -> Blob {
     let (w, h) = (image.width(), image.height());
     let px = image.pixels();
     let (fx, fy) = (cam.fx.abs(), cam.fy.abs());
@@ -327,7 +333,13 @@ impl Moments {
 /// The largest 4-connected blob of unclaimed pixels within `band_mm` behind `near`, grown from
 /// the pixels of the nearest 20 mm, with neighbour depth steps of at most `max_step_mm`. Every
 /// blob grown from those seeds is claimed (so that the next search looks behind them).
-fn nearest_blob(image: &DepthImage, p: &CentreParams, near: f32, seen: &mut [bool], bins: &mut DepthBins) -> Vec<usize> {
+fn nearest_blob(
+    image: &DepthImage,
+    p: &CentreParams,
+    near: f32,
+    seen: &mut [bool],
+    bins: &mut DepthBins,
+) -> Vec<usize> {
     let (w, h) = (image.width(), image.height());
     let px = image.pixels();
     let in_band = |d: f32| in_range(d, p) && d >= near && d <= near + p.band_mm;

@@ -5,11 +5,16 @@
 //! The tree network's branches, the palm viewpoint, L_app and L_dyn all follow from a
 //! [`HandLayout`] (paper section 3.1: "the local pose of a finger is its joints plus the palm
 //! joints"), so a run trains on a dataset's own joints and writes its predictions in them.
+//!
+//! This is the one table of every dataset's joints. Two layouts share a joint when both place
+//! it on the same canonical joint ([`HandLayout::canonical`]), or, for a joint the canonical
+//! hand lacks (NYU's wrist sides, the palm point), when both give it the same name. The union
+//! of them all, [`JointLayout::Union24`], lets one run write every dataset's result files.
 
 use std::fmt;
 use std::str::FromStr;
 
-use crate::skeleton::{Finger, JOINT_COUNT, JointMap, Joints};
+use crate::skeleton::{Finger, JOINT_COUNT, Joints};
 
 /// A joint layout by name. One list: [`JointLayout::ALL`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
@@ -33,6 +38,11 @@ pub enum JointLayout {
     /// HANDS2017's 21 joints: MSRA's, in another order (wrist, MCPs, then PIP, DIP, TIP per finger).
     #[serde(rename = "hands21")]
     Hands21,
+    /// The union of the joints the datasets evaluate: the canonical 21, then NYU's two wrist
+    /// sides and the palm point (which is also ICVL's palm joint). A run in this layout writes
+    /// NYU's 14, ICVL's 16, MSRA's 21 and HANDS2017's 21 ([`JointLayout::selection_from`]).
+    #[serde(rename = "union24")]
+    Union24,
 }
 
 /// A joint layout's structure.
@@ -51,9 +61,36 @@ pub struct HandLayout {
     /// The four-joint chains (MCP, PIP, DIP, tip) of index, middle, ring and pinky on which
     /// L_dyn acts (paper section 3.3); `None`: the layout's fingers lack the joints.
     pub dynamics: Option<[[usize; 4]; 4]>,
-    /// Where each canonical joint is in this layout.
-    pub canonical: JointMap,
+    /// For each canonical joint (`Skeleton` order), its index in this layout; `None`: the
+    /// layout does not label it. Joints of the layout that no canonical joint maps to are the
+    /// dataset's own (NYU's wrist sides, palm points and second knuckle points, ICVL's palm).
+    pub canonical: [Option<usize>; JOINT_COUNT],
 }
+
+/// A canonical map where the layout labels every canonical joint.
+const fn all(ids: [usize; JOINT_COUNT]) -> [Option<usize>; JOINT_COUNT] {
+    let mut out = [None; JOINT_COUNT];
+    let mut i = 0;
+    while i < JOINT_COUNT {
+        out[i] = Some(ids[i]);
+        i += 1;
+    }
+    out
+}
+
+/// The canonical map of a layout that lacks some canonical joints, given as (canonical, own).
+const fn some(pairs: &[(usize, usize)]) -> [Option<usize>; JOINT_COUNT] {
+    let mut out = [None; JOINT_COUNT];
+    let mut i = 0;
+    while i < pairs.len() {
+        out[pairs[i].0] = Some(pairs[i].1);
+        i += 1;
+    }
+    out
+}
+
+const IDENTITY: [Option<usize>; JOINT_COUNT] =
+    all([0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20]);
 
 const NYU36_NAMES: [&str; 36] = [
     "pinky_tip",
@@ -154,6 +191,33 @@ const MSRA21_NAMES: [&str; 21] = [
     "thumb_tip",
 ];
 
+const UNION24_NAMES: [&str; 24] = [
+    "wrist",
+    "thumb_cmc",
+    "thumb_mcp",
+    "thumb_ip",
+    "thumb_tip",
+    "index_mcp",
+    "index_pip",
+    "index_dip",
+    "index_tip",
+    "middle_mcp",
+    "middle_pip",
+    "middle_dip",
+    "middle_tip",
+    "ring_mcp",
+    "ring_pip",
+    "ring_dip",
+    "ring_tip",
+    "pinky_mcp",
+    "pinky_pip",
+    "pinky_dip",
+    "pinky_tip",
+    "wrist_ulnar",
+    "wrist_radial",
+    "palm",
+];
+
 const HANDS21_NAMES: [&str; 21] = [
     "wrist",
     "thumb_mcp",
@@ -187,7 +251,16 @@ const CANONICAL: HandLayout = HandLayout {
     fingers: [&[1, 2, 3, 4], &[5, 6, 7, 8], &[9, 10, 11, 12], &[13, 14, 15, 16], &[17, 18, 19, 20]],
     palm: &[0, 1, 5, 17],
     dynamics: Some([[5, 6, 7, 8], [9, 10, 11, 12], [13, 14, 15, 16], [17, 18, 19, 20]]),
-    canonical: JointMap::CANONICAL,
+    canonical: IDENTITY,
+};
+
+const UNION24: HandLayout = HandLayout {
+    layout: JointLayout::Union24,
+    names: &UNION24_NAMES,
+    fingers: CANONICAL.fingers,
+    palm: &[0, 1, 5, 17, 21, 22, 23],
+    dynamics: CANONICAL.dynamics,
+    canonical: IDENTITY,
 };
 
 const NYU36: HandLayout = HandLayout {
@@ -202,7 +275,10 @@ const NYU36: HandLayout = HandLayout {
     ],
     palm: &[30, 31, 32, 33, 34, 35],
     dynamics: Some([[23, 21, 19, 18], [17, 15, 13, 12], [11, 9, 7, 6], [5, 3, 1, 0]]),
-    canonical: JointMap::NYU_36,
+    // Per finger (pinky 0-5, ring 6-11, middle 12-17, index 18-23, thumb 24-29): KNU3_A (tip),
+    // KNU3_B (DIP), KNU2_A, KNU2_B (PIP), KNU1_A, KNU1_B (MCP); the thumb's CMC is TH_KNU1_B,
+    // its MCP TH_KNU2_B, its IP TH_KNU3_B. Palm 30-35, PALM_6 = 35 the middle of the wrist.
+    canonical: all([35, 29, 27, 25, 24, 23, 21, 19, 18, 17, 15, 13, 12, 11, 9, 7, 6, 5, 3, 1, 0]),
 };
 
 const NYU14: HandLayout = HandLayout {
@@ -211,7 +287,20 @@ const NYU14: HandLayout = HandLayout {
     fingers: [&[10, 9, 8], &[7, 6], &[5, 4], &[3, 2], &[1, 0]],
     palm: &[11, 12, 13],
     dynamics: None,
-    canonical: JointMap::NYU_14,
+    // Tips, PIPs, the thumb's IP and MCP; the wrist sides and the palm point are NYU's own.
+    canonical: some(&[
+        (2, 10),
+        (3, 9),
+        (4, 8),
+        (6, 7),
+        (8, 6),
+        (10, 5),
+        (12, 4),
+        (14, 3),
+        (16, 2),
+        (18, 1),
+        (20, 0),
+    ]),
 };
 
 const ICVL16: HandLayout = HandLayout {
@@ -220,7 +309,25 @@ const ICVL16: HandLayout = HandLayout {
     fingers: [&[1, 2, 3], &[4, 5, 6], &[7, 8, 9], &[10, 11, 12], &[13, 14, 15]],
     palm: &[0, 1, 4, 13],
     dynamics: None,
-    canonical: JointMap::ICVL_16,
+    // Roots are MCPs (the thumb's: its MCP), mids PIPs (the thumb's: its IP); no wrist, no
+    // DIPs; the palm joint is ICVL's own (NYU's palm point by name).
+    canonical: some(&[
+        (2, 1),
+        (3, 2),
+        (4, 3),
+        (5, 4),
+        (6, 5),
+        (8, 6),
+        (9, 7),
+        (10, 8),
+        (12, 9),
+        (13, 10),
+        (14, 11),
+        (16, 12),
+        (17, 13),
+        (18, 14),
+        (20, 15),
+    ]),
 };
 
 const MSRA21: HandLayout = HandLayout {
@@ -229,7 +336,8 @@ const MSRA21: HandLayout = HandLayout {
     fingers: [&[17, 18, 19, 20], &[1, 2, 3, 4], &[5, 6, 7, 8], &[9, 10, 11, 12], &[13, 14, 15, 16]],
     palm: &[0, 17, 1, 13],
     dynamics: Some([[1, 2, 3, 4], [5, 6, 7, 8], [9, 10, 11, 12], [13, 14, 15, 16]]),
-    canonical: JointMap::MSRA_21,
+    // Wrist, index, middle, ring, little, thumb (MCP, PIP, DIP, TIP).
+    canonical: all([0, 17, 18, 19, 20, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16]),
 };
 
 const HANDS21: HandLayout = HandLayout {
@@ -238,18 +346,19 @@ const HANDS21: HandLayout = HandLayout {
     fingers: [&[1, 6, 7, 8], &[2, 9, 10, 11], &[3, 12, 13, 14], &[4, 15, 16, 17], &[5, 18, 19, 20]],
     palm: &[0, 1, 2, 5],
     dynamics: Some([[2, 9, 10, 11], [3, 12, 13, 14], [4, 15, 16, 17], [5, 18, 19, 20]]),
-    canonical: JointMap::HANDS17_21,
+    canonical: all([0, 1, 6, 7, 8, 2, 9, 10, 11, 3, 12, 13, 14, 4, 15, 16, 17, 5, 18, 19, 20]),
 };
 
 impl JointLayout {
     /// Every layout, in the order the CLI lists them.
-    pub const ALL: [JointLayout; 6] = [
+    pub const ALL: [JointLayout; 7] = [
         JointLayout::Canonical21,
         JointLayout::Nyu36,
         JointLayout::Nyu14,
         JointLayout::Icvl16,
         JointLayout::Msra21,
         JointLayout::Hands21,
+        JointLayout::Union24,
     ];
 
     /// The name used on the command line and in configs.
@@ -261,6 +370,7 @@ impl JointLayout {
             JointLayout::Icvl16 => "icvl16",
             JointLayout::Msra21 => "msra21",
             JointLayout::Hands21 => "hands21",
+            JointLayout::Union24 => "union24",
         }
     }
 
@@ -273,6 +383,7 @@ impl JointLayout {
             JointLayout::Icvl16 => &ICVL16,
             JointLayout::Msra21 => &MSRA21,
             JointLayout::Hands21 => &HANDS21,
+            JointLayout::Union24 => &UNION24,
         }
     }
 
@@ -287,26 +398,27 @@ impl JointLayout {
     }
 
     /// For each joint of this layout, its index in labels of layout `from`; `None` if `from`
-    /// lacks one of them. Identity; NYU 14 of NYU 36; and through the canonical hand, where
-    /// every joint of this layout is a canonical joint `from` labels (the canonical hand or MSRA
-    /// from NYU 36, HANDS2017 from MSRA, ...).
+    /// lacks one of them (see [`JointLayout::partial_selection_from`]): NYU 14 of NYU 36, the
+    /// canonical hand or MSRA from NYU 36, HANDS2017 from MSRA, every evaluated layout from
+    /// [`JointLayout::Union24`].
     pub fn selection_from(self, from: JointLayout) -> Option<Vec<usize>> {
         self.partial_selection_from(from).into_iter().collect()
     }
 
-    /// Where each joint of this layout is in `from`'s, joint by joint: `None` for a joint that
-    /// `from` lacks (NYU's wrist sides and palm point in the canonical hand, say). Through NYU
-    /// 36 for NYU 14, else through the canonical hand. A model of one layout is scored on the
-    /// joints of another that it has (the real NYU frames' 11 finger joints of a canonical run).
+    /// Where each joint of this layout is in `from`'s, joint by joint: the joint `from` places
+    /// on the same canonical joint, or, for a joint the canonical hand lacks, the joint of the
+    /// same name; `None` where `from` has neither (NYU's wrist sides and palm point in the
+    /// canonical hand, say). A model of one layout is scored on the joints of another that it
+    /// has (the real NYU frames' 11 finger joints of a canonical run).
     pub fn partial_selection_from(self, from: JointLayout) -> Vec<Option<usize>> {
-        if self == from {
-            return (0..self.len()).map(Some).collect();
-        }
-        if (self, from) == (JointLayout::Nyu14, JointLayout::Nyu36) {
-            return NYU14_OF_NYU36.iter().map(|&j| Some(j)).collect();
-        }
-        let (mine, theirs) = (&self.hand().canonical.canonical, &from.hand().canonical.canonical);
-        (0..self.len()).map(|j| theirs[mine.iter().position(|&c| c == Some(j))?]).collect()
+        let (mine, theirs) = (self.hand(), from.hand());
+        (0..self.len())
+            .map(|j| match mine.canonical.iter().position(|&c| c == Some(j)) {
+                Some(c) => theirs.canonical[c],
+                None => (0..theirs.len())
+                    .find(|&k| theirs.names[k] == mine.names[j] && !theirs.canonical.contains(&Some(k))),
+            })
+            .collect()
     }
 }
 
@@ -365,10 +477,9 @@ impl HandLayout {
     /// The canonical hand of `joints` (labels in this layout), where the layout labels all of
     /// it (canonical, NYU 36, MSRA 21): the non-rigid augmentation's kinematic model.
     pub fn canonical_hand(&self, joints: &[[f64; 3]]) -> Option<Joints> {
-        let mapped = self.canonical.to_canonical(joints);
         let mut out = [[0.0; 3]; JOINT_COUNT];
-        for (o, m) in out.iter_mut().zip(mapped) {
-            *o = m?;
+        for (o, c) in out.iter_mut().zip(self.canonical) {
+            *o = joints[c?];
         }
         Some(out)
     }
@@ -422,7 +533,12 @@ mod tests {
             let h = l.hand();
             assert_eq!(h.layout, l);
             assert_eq!(l.name().parse::<JointLayout>().unwrap(), l);
-            assert_eq!(h.canonical.source_joints, h.len(), "{l}");
+            // The canonical map is injective and in range.
+            let ids: Vec<usize> = h.canonical.iter().flatten().copied().collect();
+            assert!(ids.iter().all(|&i| i < h.len()), "{l}");
+            assert!(ids.iter().enumerate().all(|(k, i)| !ids[..k].contains(i)), "{l}: two joints in one");
+            // Names are unique.
+            assert!((0..h.len()).all(|j| !h.names[..j].contains(&h.names[j])), "{l}");
             assert!(h.palm.len() >= 3, "{l}: the viewpoint needs 3 palm joints");
             // Every joint is on a finger or the palm, and names fit the finger.
             for j in 0..h.len() {
@@ -433,14 +549,14 @@ mod tests {
                 }
             }
             // The canonical map agrees with the names.
-            for (c, i) in h.canonical.canonical.iter().enumerate() {
+            for (c, i) in h.canonical.iter().enumerate() {
                 if let (Some(i), Some(f)) = (i, crate::Skeleton::finger_of(c)) {
                     assert!(h.names[*i].starts_with(f.name()), "{l}: canonical {c} -> {}", h.names[*i]);
                 }
             }
             if let Some(d) = h.dynamics {
                 for (chain, f) in d.iter().zip(crate::finger_dynamics::DYNAMICS_FINGERS) {
-                    let want = f.chain().map(|c| h.canonical.canonical[c].unwrap());
+                    let want = f.chain().map(|c| h.canonical[c].unwrap());
                     assert_eq!(*chain, want, "{l}: the dynamics chains are the canonical fingers");
                 }
             }
@@ -480,6 +596,29 @@ mod tests {
         assert!(JointLayout::Msra21.selection_from(JointLayout::Nyu36).is_some());
         assert!(JointLayout::Nyu36.selection_from(JointLayout::Nyu14).is_none());
         assert!("nyu".parse::<JointLayout>().unwrap_err().to_string().contains("nyu36, nyu14"));
+    }
+
+    #[test]
+    fn the_union_writes_every_datasets_joints() {
+        for wanted in [JointLayout::Nyu14, JointLayout::Icvl16, JointLayout::Msra21, JointLayout::Hands21] {
+            let pick = wanted.selection_from(JointLayout::Union24).expect("the union has them");
+            for (j, &u) in pick.iter().enumerate() {
+                let (a, b) = (wanted.hand().names[j], UNION24_NAMES[u]);
+                let same_finger = a.split('_').next() == b.split('_').next();
+                assert!(same_finger || (a == "palm" && b == "palm"), "{wanted}: {a} from {b}");
+            }
+        }
+        let nyu = JointLayout::Nyu14.selection_from(JointLayout::Union24).unwrap();
+        assert_eq!(nyu[11..], [21, 22, 23], "wrist sides and palm point");
+        // ICVL's palm joint is NYU's palm point, by name; its finger roots are the canonical MCPs.
+        let icvl = JointLayout::Icvl16.selection_from(JointLayout::Nyu36).unwrap();
+        assert_eq!((icvl[0], icvl[4]), (32, 23));
+        // The union's first 21 joints are the canonical hand.
+        assert_eq!(JointLayout::Canonical21.selection_from(JointLayout::Union24), Some((0..21).collect()));
+        // A dataset's own joint is never matched by name to a canonical one: NYU 36 names its
+        // wrist middle `wrist`, which is canonical, and MSRA's `wrist` finds it through the map.
+        assert_eq!(JointLayout::Msra21.selection_from(JointLayout::Nyu36).unwrap()[0], 35);
+        assert!(JointLayout::Union24.selection_from(JointLayout::Msra21).is_none());
     }
 
     #[test]

@@ -37,5 +37,5 @@ pub use names::{UnknownName, parse_named};
 pub use normals::{depth_slope, surface_normals};
 pub use palm::{Palm, PalmTemplate, palm_centre, palm_of};
 pub use random::Rng;
-pub use skeleton::{Finger, JOINT_COUNT, JointMap, Joints, Skeleton};
+pub use skeleton::{Finger, JOINT_COUNT, Joints, Skeleton};
 pub use tps::{Points, ThinPlateSpline};

@@ -37,7 +37,9 @@ fn bench(c: &mut Criterion) {
     g.bench_function("render_256_exact", |b| b.iter(|| black_box(render_batch(&exact, 1))));
     let realistic = SynthConfig::realistic();
     g.bench_function("render_256_realistic", |b| b.iter(|| black_box(render_batch(&realistic, 1))));
-    for (name, config) in [("centre_256_hand_only", SynthConfig::default()), ("centre_256_realistic", realistic)] {
+    for (name, config) in
+        [("centre_256_hand_only", SynthConfig::default()), ("centre_256_realistic", realistic)]
+    {
         let frames: Vec<_> = (0..FRAMES)
             .map(|i| {
                 let mut s = Synthesizer::new(config.clone());

@@ -19,13 +19,18 @@ fn main() {
         let sample = s.generate(21, i);
         let truth = palm_centre(&sample.joints);
         let est = estimate_centre(s.depth(), &camera, &CentreParams::default()).ok();
-        let err = est.map_or(f64::INFINITY, |c| (0..3).map(|k| (c[k] - truth[k]).powi(2)).sum::<f64>().sqrt());
+        let err =
+            est.map_or(f64::INFINITY, |c| (0..3).map(|k| (c[k] - truth[k]).powi(2)).sum::<f64>().sqrt());
         if err > 100.0 {
             let path = out.join(format!("frame_{i:04}.png"));
-            handtree_data::write_depth_png(&path, s.depth(), handtree_data::DepthPng::NyuRgb8).expect("write");
+            handtree_data::write_depth_png(&path, s.depth(), handtree_data::DepthPng::NyuRgb8)
+                .expect("write");
             let t = camera.xyz_to_uvd(truth);
             let e = est.map(|c| camera.xyz_to_uvd(c)).unwrap_or([0.0; 3]);
-            list += &format!("frame_{i:04}.png {:.0} {:.0} {:.0} {:.0} {:.0} {:.0} {err:.0}\n", t[0], t[1], t[2], e[0], e[1], e[2]);
+            list += &format!(
+                "frame_{i:04}.png {:.0} {:.0} {:.0} {:.0} {:.0} {:.0} {err:.0}\n",
+                t[0], t[1], t[2], e[0], e[1], e[2]
+            );
         }
     }
     std::fs::write(out.join("failures.txt"), list).expect("write the list");

@@ -9,22 +9,25 @@
 
 use std::path::PathBuf;
 
-use handtree_core::{CameraIntrinsics, Dataset, JointMap};
+use handtree_core::{CameraIntrinsics, Dataset, JointLayout};
 use handtree_data::read_depth;
 use handtree_data::synth::SensorModel;
 use handtree_data::synth::fit::{FitTargets, compare, fit_hand};
 use nalgebra::Vector3;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let dir = std::env::args().nth(1).map(PathBuf::from).unwrap_or_else(|| {
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../data/nyu/real")
-    });
+    let dir = std::env::args()
+        .nth(1)
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../data/nyu/real"));
     let names = std::fs::read_to_string(dir.join("frames.txt"))?;
     let labels = std::fs::read_to_string(dir.join("labels_uvd.txt"))?;
     let nyu = Dataset::Nyu.camera();
     // The renderer's camera: y down.
     let camera = CameraIntrinsics { fx: nyu.fx.abs(), fy: nyu.fy.abs(), ..nyu };
-    let to_xyz = |u: f64, v: f64, d: f64| Vector3::new((u - camera.cx) * d / camera.fx, (v - camera.cy) * d / camera.fy, d);
+    let to_xyz = |u: f64, v: f64, d: f64| {
+        Vector3::new((u - camera.cx) * d / camera.fx, (v - camera.cy) * d / camera.fy, d)
+    };
     // The renderer's settings compared: (name, finger and palm thickness, sensor).
     let settings = [
         ("today: thickness 1.0, Kinect-like effects", 1.0, None),
@@ -41,17 +44,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for (line, name) in labels.lines().zip(names.lines()) {
         let values: Vec<f64> = line.split_whitespace().map(str::parse).collect::<Result<_, _>>()?;
         if values.len() != 42 {
-            return Err(format!("{}: a line of {} values, not 42", dir.join("labels_uvd.txt").display(), values.len()).into());
+            return Err(format!(
+                "{}: a line of {} values, not 42",
+                dir.join("labels_uvd.txt").display(),
+                values.len()
+            )
+            .into());
         }
         let nyu14: Vec<Vector3<f64>> = values.chunks(3).map(|p| to_xyz(p[0], p[1], p[2])).collect();
-        let mut joints: [Option<Vector3<f64>>; 21] = std::array::from_fn(|c| JointMap::NYU_14.canonical[c].map(|i| nyu14[i]));
+        let mut joints: [Option<Vector3<f64>>; 21] =
+            std::array::from_fn(|c| JointLayout::Nyu14.hand().canonical[c].map(|i| nyu14[i]));
         // NYU's wrist sides (ulnar 11, radial 12): their midpoint is the wrist, their direction
         // points to the thumb's side.
         joints[0] = Some((nyu14[11] + nyu14[12]) / 2.0);
         let targets = FitTargets { joints, thumb_side: Some((nyu14[12] - nyu14[11]).normalize()) };
         let Some(hand) = fit_hand(&targets) else { continue };
         let real = read_depth(Dataset::Nyu, &dir.join(name))?;
-        let mut row = format!("{name:30} {:>12.1}  {:6}", hand.rms_mm, if hand.left { "left" } else { "right" });
+        let mut row =
+            format!("{name:30} {:>12.1}  {:6}", hand.rms_mm, if hand.left { "left" } else { "right" });
         for (k, (_, thickness, sensor)) in settings.iter().enumerate() {
             let mut hand = hand;
             hand.shape.thickness = *thickness;

@@ -217,7 +217,7 @@ pub fn augment(
             // The canonical joints move exactly as the kinematics say; the layout's others
             // (NYU's extra knuckle and palm points) as the spline moves the depth around them.
             for (j, p) in joints.iter_mut().enumerate() {
-                *p = match layout.canonical.canonical.iter().position(|&c| c == Some(j)) {
+                *p = match layout.canonical.iter().position(|&c| c == Some(j)) {
                     Some(c) => moved[c],
                     None => tps.map(*p),
                 };
@@ -563,7 +563,7 @@ mod tests {
             // An NYU-36 labelling of the canonical hand: canonical joints where NYU has them,
             // the extra points midway along the bones.
             let mut labels = vec![[0.0; 3]; 36];
-            for (c, j) in nyu.canonical.canonical.iter().enumerate() {
+            for (c, j) in nyu.canonical.iter().enumerate() {
                 labels[j.unwrap()] = hand[c];
             }
             for f in nyu.fingers {
@@ -579,7 +579,7 @@ mod tests {
             let (mut c2, mut j2) = (crop0.clone(), labels.clone());
             augment(&config, &mut c2, nyu, &mut j2, &mut Rng::stream(4, i));
             assert_eq!(c1, c2, "the same depth warp");
-            for (c, j) in nyu.canonical.canonical.iter().enumerate() {
+            for (c, j) in nyu.canonical.iter().enumerate() {
                 assert_eq!(j2[j.unwrap()], j1[c]);
             }
             for f in nyu.fingers {

@@ -6,6 +6,9 @@
 //! - ICVL: `Training/labels.txt` + `Training/Depth/...`; `Testing/test_seq_1.txt`,
 //!   `Testing/test_seq_2.txt` + `Testing/Depth/...` (the field's 1596 test frames, in order).
 //! - MSRA 2015: `P0`..`P8/<gesture>/NNNNNN_depth.bin` + `joint.txt`; leave one subject out.
+//! - HANDS2017: `training/Training_Annotation.txt` + `training/images/`; the test frames
+//!   `frame/BoundingBox.txt` + `frame/images/`, labelled by `frame/Test_Annotation.txt` where a
+//!   copy has it, else the training file's last 5 % are the labelled test split (`hands2017`).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -14,6 +17,7 @@ use handtree_core::Dataset;
 
 use crate::error::DataError;
 use crate::frames::{FrameSource, IcvlSet, MsraSet};
+use crate::hands2017::{self, Hands2017Set};
 use crate::icvl;
 use crate::msra::SUBJECTS;
 use crate::nyu::{NyuDir, depth_file_name};
@@ -95,6 +99,21 @@ pub fn open_splits(dataset: Dataset, root: &Path, test_subject: Option<usize>) -
                 test: split(test, &root.join(format!("P{k}"))),
             })
         }
+        Dataset::Hands2017 => {
+            let annotation = root.join(hands2017::TRAINING_ANNOTATION);
+            let all = Hands2017Set::open(&annotation, &root.join(hands2017::TRAINING_IMAGES))?;
+            let test_labels = root.join(hands2017::TEST_ANNOTATION);
+            if test_labels.is_file() {
+                let test = Hands2017Set::open(&test_labels, &root.join(hands2017::TEST_IMAGES))?;
+                return Ok(Splits { train: split(all, &annotation), test: split(test, &test_labels) });
+            }
+            let (train, test) = all.split_tail(hands2017::HELD_OUT_FRACTION)?;
+            let name = |what: &str| format!("{} ({what})", annotation.display());
+            Ok(Splits {
+                train: Split { frames: Arc::new(train), name: name("all but its last 5 %") },
+                test: Split { frames: Arc::new(test), name: name("its last 5 %, held out") },
+            })
+        }
     }
 }
 
@@ -122,7 +141,8 @@ pub struct TestFrame {
 /// labels are not needed. NYU: every frame of `test/joint_data.mat` where there is one, else the
 /// `test/depth_1_*.png` there by frame number (line = frame number); ICVL: the frames
 /// `Testing/test_seq_{1,2}.txt` list; MSRA: the frames of subject `test_subject` (lines count
-/// over all subjects in the field's order, as REN's centres file does).
+/// over all subjects in the field's order, as REN's centres file does); HANDS2017: the frames
+/// `frame/BoundingBox.txt` lists.
 pub fn test_frames(
     dataset: Dataset,
     root: &Path,
@@ -170,6 +190,11 @@ pub fn test_frames(
                 .into_iter()
                 .map(|i| TestFrame { path: all.frames[i].path.clone(), line: i + 1 })
                 .collect())
+        }
+        Dataset::Hands2017 => {
+            let images = root.join(hands2017::TEST_IMAGES);
+            let names = hands2017::read_frame_list(&root.join(hands2017::TEST_FRAMES))?;
+            Ok(numbered(names.iter().map(|n| images.join(n)).collect()))
         }
     }
 }

@@ -170,6 +170,7 @@ impl ReplaySource {
             Dataset::Nyu | Dataset::Synth => path.join("test").is_dir(),
             Dataset::Icvl => path.join("Testing").is_dir(),
             Dataset::Msra => path.join("P0").is_dir(),
+            Dataset::Hands2017 => path.join(crate::hands2017::TEST_FRAMES).is_file(),
         };
         let (paths, labels) = if nyu_format && path.join("joint_data.mat").is_file() {
             let dir = NyuDir::open(path, 0)?;

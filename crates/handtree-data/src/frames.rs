@@ -205,5 +205,6 @@ pub fn read_depth(dataset: Dataset, path: &Path) -> Result<DepthImage, DataError
         Dataset::Nyu | Dataset::Synth => nyu::read_depth(path),
         Dataset::Icvl => icvl::read_depth(path),
         Dataset::Msra => msra::read_bin(path),
+        Dataset::Hands2017 => crate::hands2017::read_depth(path),
     }
 }

@@ -87,18 +87,27 @@ pub struct SynthFrames {
     pub seed: u64,
     /// Cycle the first `repeat` frames (0: endless).
     pub repeat: u64,
+    /// The joints labelled: any layout, each joint placed on the hand model where its dataset
+    /// defines it (`synth::layouts::labels_in`).
+    pub layout: JointLayout,
 }
 
 impl SynthFrames {
-    /// The training stream of `seed` (cycling its first `repeat` frames unless 0).
+    /// The training stream of `seed` (cycling its first `repeat` frames unless 0), labelled
+    /// with the canonical hand.
     pub fn train(config: SynthConfig, seed: u64, repeat: usize) -> Self {
-        Self { config, seed, repeat: repeat as u64 }
+        Self { config, seed, repeat: repeat as u64, layout: JointLayout::Canonical21 }
     }
 
     /// The fixed held-out stream of `seed`: the frames `handtree synth --seed seed` writes to
     /// `test/`, never coinciding with a training frame.
     pub fn test(config: SynthConfig, seed: u64) -> Self {
-        Self { config, seed: seed ^ TEST_STREAM_SALT, repeat: 0 }
+        Self { config, seed: seed ^ TEST_STREAM_SALT, repeat: 0, layout: JointLayout::Canonical21 }
+    }
+
+    /// The same stream labelled in `layout`.
+    pub fn labelled(self, layout: JointLayout) -> Self {
+        Self { layout, ..self }
     }
 }
 
@@ -112,8 +121,7 @@ impl FrameReader for SynthReader<'_> {
     fn read(&mut self, index: u64) -> Result<LabelledFrame<'_>, SourceError> {
         let index = if self.source.repeat > 0 { index % self.source.repeat } else { index };
         let s = self.synth.generate(self.source.seed, index);
-        self.joints.clear();
-        self.joints.extend_from_slice(&s.joints);
+        crate::synth::layouts::labels_into(self.source.layout, &s.joints, &mut self.joints);
         Ok(LabelledFrame { depth: self.synth.depth(), joints: &self.joints })
     }
 }
@@ -126,7 +134,7 @@ impl LabelledFrames for SynthFrames {
         self.config.camera
     }
     fn layout(&self) -> JointLayout {
-        JointLayout::Canonical21
+        self.layout
     }
     fn frame_name(&self, index: u64) -> String {
         format!("synthetic stream {:#x}, frame {index}", self.seed)

@@ -1,4 +1,4 @@
-//! Datasets on disk: readers and writers of NYU, ICVL and MSRA 2015 (depth frames, labels),
+//! Datasets on disk: readers and writers of NYU, ICVL, MSRA 2015 and HANDS2017 (depth frames, labels),
 //! centres files, lazy dataset views that read frames on demand and in parallel, and the
 //! procedural synthetic hands.
 //! Every error names the file, and the line where one applies.
@@ -10,8 +10,10 @@ pub mod dataset_root;
 pub mod depth_source;
 pub mod error;
 pub mod frames;
+pub mod hands2017;
 pub mod icvl;
 pub mod kinect;
+pub mod label_lines;
 pub mod labelled_frames;
 pub mod mat_v5;
 pub mod msra;

@@ -11,7 +11,8 @@ use serde::de::DeserializeOwned;
 /// tables deny unknown fields, so a misspelt key fails here).
 pub fn with_overrides<T: Serialize + DeserializeOwned>(config: &T, sets: &[String]) -> Result<T, String> {
     let bad = |set: &str, m: &str| format!("--set {set}: {m}");
-    let mut table = toml::Table::try_from(config).map_err(|e| format!("the configuration does not serialise: {e}"))?;
+    let mut table =
+        toml::Table::try_from(config).map_err(|e| format!("the configuration does not serialise: {e}"))?;
     for set in sets {
         let (key, text) = set.split_once('=').ok_or_else(|| bad(set, "expected KEY=VALUE"))?;
         let path: Vec<&str> = key.trim().split('.').collect();
@@ -41,12 +42,17 @@ mod tests {
 
     #[test]
     fn sets_a_nested_value_and_refuses_unknown_keys() {
-        let c = with_overrides(&SynthConfig::realistic(), &["scene.body=1.0".into(), "distance_mm=[400.0, 600.0]".into()])
-            .unwrap();
+        let c = with_overrides(
+            &SynthConfig::realistic(),
+            &["scene.body=1.0".into(), "distance_mm=[400.0, 600.0]".into()],
+        )
+        .unwrap();
         assert_eq!(c.scene.body, 1.0);
         assert_eq!(c.distance_mm, [400.0, 600.0]);
         let e = with_overrides(&SynthConfig::default(), &["scene.bdy=1".into()]).unwrap_err();
         assert!(e.contains("--set scene.bdy=1") && e.contains("bdy"), "{e}");
-        assert!(with_overrides(&SynthConfig::default(), &["scene".into()]).unwrap_err().contains("KEY=VALUE"));
+        assert!(
+            with_overrides(&SynthConfig::default(), &["scene".into()]).unwrap_err().contains("KEY=VALUE")
+        );
     }
 }

@@ -36,16 +36,30 @@ fn found(config: &SynthConfig, n: u64, mm: f64) -> f64 {
 fn the_centre_finds_the_hand_among_a_body_and_a_nearer_object() {
     let base = SynthConfig::realistic();
     let alone = SynthConfig { scene: SceneConfig::HAND_ONLY, ..base.clone() };
-    let body = SynthConfig { scene: SceneConfig { body: 1.0, plane: 0.0, object: 0.0, second_hand: 0.0, ..SceneConfig::REALISTIC }, ..base.clone() };
+    let body = SynthConfig {
+        scene: SceneConfig { body: 1.0, plane: 0.0, object: 0.0, second_hand: 0.0, ..SceneConfig::REALISTIC },
+        ..base.clone()
+    };
     let object = SynthConfig {
-        scene: SceneConfig { body: 1.0, plane: 0.0, object: 1.0, object_in_front: 1.0, second_hand: 0.0, ..SceneConfig::REALISTIC },
+        scene: SceneConfig {
+            body: 1.0,
+            plane: 0.0,
+            object: 1.0,
+            object_in_front: 1.0,
+            second_hand: 0.0,
+            ..SceneConfig::REALISTIC
+        },
         ..base.clone()
     };
     let today = SynthConfig::default();
     let n = 300;
-    for (name, config, at_60, at_100) in
-        [("today's hand-only", &today, 0.8, 0.8), ("alone", &alone, 0.45, 0.48), ("body behind", &body, 0.62, 0.66), ("body + nearer object", &object, 0.48, 0.55), ("realistic", &base, 0.55, 0.6)]
-    {
+    for (name, config, at_60, at_100) in [
+        ("today's hand-only", &today, 0.8, 0.8),
+        ("alone", &alone, 0.45, 0.48),
+        ("body behind", &body, 0.62, 0.66),
+        ("body + nearer object", &object, 0.48, 0.55),
+        ("realistic", &base, 0.55, 0.6),
+    ] {
         let (a, b) = (found(config, n, 60.0), found(config, n, 100.0));
         println!("hand found, {name}: {a:.3} within 60 mm, {b:.3} within 100 mm");
         assert!(a >= at_60 && b >= at_100, "{name}: {a} / {b}");
@@ -56,11 +70,8 @@ fn the_centre_finds_the_hand_among_a_body_and_a_nearer_object() {
 /// side of the palm (seen from the palm, a right thumb points one way, a left one the other).
 #[test]
 fn left_hands_keep_their_labels() {
-    let config = SynthConfig {
-        chirality: Chirality::Both,
-        sensor: SensorEffects::NONE,
-        ..SynthConfig::default()
-    };
+    let config =
+        SynthConfig { chirality: Chirality::Both, sensor: SensorEffects::NONE, ..SynthConfig::default() };
     let mut s = Synthesizer::new(config);
     let (mut left, mut right) = (0, 0);
     for i in 0..200 {
@@ -76,7 +87,11 @@ fn left_hands_keep_their_labels() {
         ];
         // Handedness: the sign of (index x pinky) . thumb flips between the two hands.
         let side = n[0] * thumb[0] + n[1] * thumb[1] + n[2] * thumb[2];
-        if side > 0.0 { right += 1 } else { left += 1 }
+        if side > 0.0 {
+            right += 1
+        } else {
+            left += 1
+        }
         assert_eq!(j.len(), JOINT_COUNT);
     }
     println!("handedness sign: {right} one way, {left} the other");
@@ -86,7 +101,10 @@ fn left_hands_keep_their_labels() {
 /// Scene settings out of range are refused, naming the setting.
 #[test]
 fn scene_settings_out_of_range_are_refused() {
-    let bad = SynthConfig { scene: SceneConfig { object: 2.0, ..SceneConfig::REALISTIC }, ..SynthConfig::realistic() };
+    let bad = SynthConfig {
+        scene: SceneConfig { object: 2.0, ..SceneConfig::REALISTIC },
+        ..SynthConfig::realistic()
+    };
     assert!(bad.validate().unwrap_err().contains("scene.object"));
     assert!(SynthConfig::realistic().validate().is_ok() && SynthConfig::default().validate().is_ok());
 }

@@ -109,9 +109,16 @@ impl RealFrames {
 
     /// Scores predictions (camera mm, one list per frame in the run's `layout`) against the
     /// labels, on NYU's 14 joints where the layout has them all, else on the 11 finger joints.
-    pub fn score(&self, layout: JointLayout, predicted: &[Vec<[f64; 3]>]) -> Result<RealScore, RealFramesError> {
+    pub fn score(
+        &self,
+        layout: JointLayout,
+        predicted: &[Vec<[f64; 3]>],
+    ) -> Result<RealScore, RealFramesError> {
         if predicted.len() != self.paths.len() {
-            return Err(RealFramesError::Predictions { predicted: predicted.len(), frames: self.paths.len() });
+            return Err(RealFramesError::Predictions {
+                predicted: predicted.len(),
+                frames: self.paths.len(),
+            });
         }
         let partial = JointLayout::Nyu14.partial_selection_from(layout);
         let (name, scored): (&'static str, Vec<usize>) = if partial.iter().all(Option::is_some) {

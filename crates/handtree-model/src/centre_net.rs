@@ -103,14 +103,19 @@ impl CentreConfig {
     /// The jitter offsets to draw from `measured` (all of them, or those within
     /// `jitter_max_mm`).
     pub fn jitter_offsets(&self, measured: &[[f64; 3]]) -> Vec<[f64; 3]> {
-        let keep = |r: &&[f64; 3]| self.jitter_max_mm <= 0.0 || r.iter().map(|x| x * x).sum::<f64>().sqrt() <= self.jitter_max_mm;
+        let keep = |r: &&[f64; 3]| {
+            self.jitter_max_mm <= 0.0 || r.iter().map(|x| x * x).sum::<f64>().sqrt() <= self.jitter_max_mm
+        };
         measured.iter().filter(keep).copied().collect()
     }
 
     /// Checks the values.
     pub fn validate(&self) -> Result<(), String> {
         if !(self.jitter_max_mm.is_finite() && self.jitter_max_mm >= 0.0) {
-            return Err(format!("centre.jitter_max_mm {} must be 0 (no cap) or positive", self.jitter_max_mm));
+            return Err(format!(
+                "centre.jitter_max_mm {} must be 0 (no cap) or positive",
+                self.jitter_max_mm
+            ));
         }
         if let Some(f) = &self.fine
             && !(f.cube_mm > 0.0

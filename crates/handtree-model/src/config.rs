@@ -113,12 +113,16 @@ impl TrainConfig {
     /// validation and checkpoints); `lr_steps` keep their fractions of the total.
     pub fn plan_steps(&mut self, step: usize, seconds_left: f64, seconds_per_step: f64) {
         let more = (0.95 * seconds_left.max(0.0) / seconds_per_step.max(1e-6)) as usize;
-        let total = (step + more).max(step + 1);
+        self.set_steps((step + more).max(step + 1));
+        self.plan_from_minutes = false;
+    }
+
+    /// Sets the run's length to `total` steps; `lr_steps` keep their fractions of it.
+    pub fn set_steps(&mut self, total: usize) {
         let old = self.steps.max(1) as f64;
         self.lr_steps =
             self.lr_steps.iter().map(|&s| ((s as f64 / old) * total as f64).round() as usize).collect();
         self.steps = total;
-        self.plan_from_minutes = false;
     }
 }
 
@@ -555,7 +559,8 @@ impl RunConfig {
         if sets.is_empty() {
             return Ok(self);
         }
-        let c: RunConfig = handtree_data::overrides::with_overrides(&self, sets).map_err(ConfigError::Invalid)?;
+        let c: RunConfig =
+            handtree_data::overrides::with_overrides(&self, sets).map_err(ConfigError::Invalid)?;
         c.validate()?;
         Ok(c)
     }

@@ -4,7 +4,6 @@
 
 use std::sync::Arc;
 
-use handtree_core::JointLayout;
 use handtree_data::{DatasetFrames, LabelledFrames, SourceError, SynthFrames, open_splits};
 
 use crate::config::{DataConfig, RunConfig};
@@ -21,25 +20,17 @@ pub struct RunFrames {
 }
 
 impl RunFrames {
-    /// Opens the data `config` names, labelled in the run's joint layout. A synthetic run's
-    /// held-out frames are the fixed test stream of its seed, drawn from its protocol's
+    /// Opens the data `config` names, labelled in the run's joint layout (synthetic hands are
+    /// labelled in any layout, `union24` included). A synthetic run's held-out frames are the fixed test stream of its seed, drawn from its protocol's
     /// held-out distribution.
     pub fn open(config: &RunConfig) -> Result<Self, TrainError> {
         let layout = config.model.joints;
         Ok(match &config.data {
             DataConfig::Synth { synth, repeat, protocol } => {
-                if layout != JointLayout::Canonical21 {
-                    return Err(SourceError::Layout {
-                        source_name: "the synthetic stream".into(),
-                        labels: JointLayout::Canonical21,
-                        wanted: layout,
-                    }
-                    .into());
-                }
                 let (train, held_out) = protocol.distributions(synth);
                 Self {
-                    train: Arc::new(SynthFrames::train(train, config.train.seed, *repeat)),
-                    held_out: Arc::new(SynthFrames::test(held_out, config.train.seed)),
+                    train: Arc::new(SynthFrames::train(train, config.train.seed, *repeat).labelled(layout)),
+                    held_out: Arc::new(SynthFrames::test(held_out, config.train.seed).labelled(layout)),
                     dedup: None,
                 }
             }

@@ -341,7 +341,16 @@ fn synth_writes_scenes_and_sensor_models_and_refuses_bad_settings() {
     for sensor in ["kinect_v1", "time_of_flight", "coded_light", "active_stereo"] {
         let out = dir.path().join(sensor);
         let o = handtree(&[
-            "synth", "--scene", "realistic", "--sensor", sensor, "--count", "2", "--test", "1", "--out",
+            "synth",
+            "--scene",
+            "realistic",
+            "--sensor",
+            sensor,
+            "--count",
+            "2",
+            "--test",
+            "1",
+            "--out",
             out.to_str().unwrap(),
         ]);
         assert!(o.status.success(), "{sensor}: {}", stderr(&o));
@@ -355,18 +364,33 @@ fn synth_writes_scenes_and_sensor_models_and_refuses_bad_settings() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("unknown sensor model \"lidar\""), "{}", stderr(&o));
     let o = handtree(&[
-        "train", "--preset", "tiny", "--scene", "realistic", "--set", "data.synth.scene.body=1.5", "--out",
+        "train",
+        "--preset",
+        "tiny",
+        "--scene",
+        "realistic",
+        "--set",
+        "data.synth.scene.body=1.5",
+        "--out",
         bad.to_str().unwrap(),
     ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("scene.body must be a probability"), "{}", stderr(&o));
     let o = handtree(&[
-        "train", "--preset", "tiny", "--scene", "realistic", "--set", "data.synth.view.egocentric=2", "--out",
+        "train",
+        "--preset",
+        "tiny",
+        "--scene",
+        "realistic",
+        "--set",
+        "data.synth.view.egocentric=2",
+        "--out",
         bad.to_str().unwrap(),
     ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("view.egocentric"), "{}", stderr(&o));
-    let o = handtree(&["synth", "--scene", "realistic", "--set", "scene.body=3", "--out", bad.to_str().unwrap()]);
+    let o =
+        handtree(&["synth", "--scene", "realistic", "--set", "scene.body=3", "--out", bad.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("scene.body must be a probability in [0, 1], got 3"), "{}", stderr(&o));
     let o = handtree(&["synth", "--set", "scene.bdy=1", "--out", bad.to_str().unwrap()]);

@@ -157,6 +157,80 @@ fn icvl_fixture_trains_and_tests_in_the_fields_order() {
 }
 
 #[test]
+fn hands2017_fixture_trains_tests_and_evaluates() {
+    let dir = tempfile::tempdir().unwrap();
+    let (d, run) = (dir.path().join("hands2017"), dir.path().join("run"));
+    fixture("hands2017", &d, &["--count", "60", "--test", "9"]);
+    ok(&train("hands2017", &d, &run, "20", &[]));
+    let out = dir.path().join("hands2017.txt");
+    ok(&handtree(&["test", "--model", s(&run), "--dataset", "hands2017", "--root", s(&d), "--out", s(&out)]));
+    let lines = lines_of(&out);
+    assert_eq!(lines.len(), 9, "the frames frame/BoundingBox.txt lists");
+    assert!(lines.iter().all(|l| l.len() == 63), "21 joints");
+    let gt = d.join("hands2017_test_groundtruth_label.txt");
+    let o = handtree(&[
+        "eval",
+        "--dataset",
+        "hands2017",
+        "--gt",
+        s(&gt),
+        "--pred",
+        s(&out),
+        "--out",
+        s(&dir.path().join("eval")),
+    ]);
+    ok(&o);
+    let out_text = String::from_utf8_lossy(&o.stdout);
+    assert!(out_text.contains("hands2017 (21 joints"), "{out_text}");
+    // Without the test labels, the training file's tail is the labelled test split.
+    std::fs::remove_file(d.join("frame/Test_Annotation.txt")).unwrap();
+    let run2 = dir.path().join("run2");
+    let o = train("hands2017", &d, &run2, "5", &[]);
+    ok(&o);
+    // A line with the wrong count names the file and the line.
+    let labels = d.join("training/Training_Annotation.txt");
+    let text = std::fs::read_to_string(&labels).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    lines[4] = lines[4].rsplit_once('\t').unwrap().0.to_string();
+    std::fs::write(&labels, lines.join("\n")).unwrap();
+    let run3 = dir.path().join("run3");
+    refused(
+        &train("hands2017", &d, &run3, "5", &[]),
+        &["Training_Annotation.txt:5:", "expected 63 values, found 62"],
+    );
+    assert!(!run3.exists());
+}
+
+/// One synthetic run in the union of the datasets' joints writes every dataset's result files.
+#[test]
+fn a_union_run_writes_every_datasets_result_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    ok(&handtree(&["train", "--preset", "tiny", "--joints", "union24", "--steps", "10", "--out", s(&run)]));
+    for (layout, extra, joints) in [
+        ("nyu", &["--count", "1", "--test", "3"][..], 14),
+        ("icvl", &["--count", "1", "--test", "3"][..], 16),
+        ("msra", &["--subjects", "2", "--count", "4"][..], 21),
+        ("hands2017", &["--count", "1", "--test", "3"][..], 21),
+    ] {
+        let d = dir.path().join(layout);
+        fixture(layout, &d, extra);
+        let out = dir.path().join(format!("{layout}.txt"));
+        let mut args =
+            vec!["test", "--model", s(&run), "--dataset", layout, "--root", s(&d), "--out", s(&out)];
+        if layout == "msra" {
+            args.extend_from_slice(&["--test-subject", "1"]);
+        }
+        ok(&handtree(&args));
+        let lines = lines_of(&out);
+        assert!(
+            !lines.is_empty() && lines.iter().all(|l| l.len() == 3 * joints),
+            "{layout}: {joints} joints"
+        );
+    }
+}
+
+#[test]
 fn msra_crossval_writes_every_fold_and_the_mean() {
     let dir = tempfile::tempdir().unwrap();
     let (m, cv) = (dir.path().join("m"), dir.path().join("cv"));

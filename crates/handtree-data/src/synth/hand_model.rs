@@ -189,7 +189,12 @@ fn rz(a: f64) -> Matrix3<f64> {
 /// The hand's flesh in the hand frame: a tapered capsule per bone, the palm (a flattened
 /// ellipsoid closed by metacarpal, knuckle, thenar and wrist capsules) and, with `forearm`, a
 /// forearm stub. `out` is cleared and refilled (no allocation once it has grown).
-pub fn flesh(shape: &HandShape, joints: &[Vector3<f64>; JOINT_COUNT], forearm: bool, out: &mut Vec<Primitive>) {
+pub fn flesh(
+    shape: &HandShape,
+    joints: &[Vector3<f64>; JOINT_COUNT],
+    forearm: bool,
+    out: &mut Vec<Primitive>,
+) {
     out.clear();
     let t = shape.thickness;
     let s = shape.palm;

@@ -17,15 +17,29 @@ use rayon::prelude::*;
 
 use super::{SynthConfig, SynthSample, Synthesizer, TEST_STREAM_SALT};
 use crate::error::DataError;
+use crate::hands2017;
 use crate::icvl::{self, IcvlLabel};
 use crate::msra::{self, GESTURES, SUBJECTS};
 use crate::nyu::{self, NyuLabels};
 
 /// The labels of a canonical hand (camera mm) in `layout`.
 pub fn labels_in(layout: JointLayout, hand: &Joints) -> Vec<[f64; 3]> {
+    let mut out = Vec::new();
+    labels_into(layout, hand, &mut out);
+    out
+}
+
+/// [`labels_in`] into `out` (cleared first; no allocation once it has the capacity): the
+/// synthetic stream's labels in a run's layout.
+pub fn labels_into(layout: JointLayout, hand: &Joints, out: &mut Vec<[f64; 3]>) {
     let h = layout.hand();
-    let mut out = vec![[f64::NAN; 3]; h.len()];
-    for (c, j) in h.canonical.canonical.iter().enumerate() {
+    out.clear();
+    if layout == JointLayout::Canonical21 {
+        out.extend_from_slice(hand);
+        return;
+    }
+    out.resize(h.len(), [f64::NAN; 3]);
+    for (c, j) in h.canonical.iter().enumerate() {
         if let Some(j) = j {
             out[*j] = hand[c];
         }
@@ -60,16 +74,18 @@ pub fn labels_in(layout: JointLayout, hand: &Joints) -> Vec<[f64; 3]> {
             }
         };
     }
-    out
 }
 
 /// The synthetic distribution seen through `dataset`'s camera and image size (ICVL and MSRA
-/// sensors are closer to the hand: 250-450 mm).
+/// sensors are closer to the hand: 250-450 mm; HANDS2017's 300-600 mm).
 pub fn config_for(dataset: Dataset, base: &SynthConfig) -> SynthConfig {
     let (width, height) = dataset.image_size();
     let mut c = SynthConfig { width, height, camera: dataset.camera(), ..base.clone() };
-    if matches!(dataset, Dataset::Icvl | Dataset::Msra) {
-        c.distance_mm = [250.0, 450.0];
+    match dataset {
+        Dataset::Icvl | Dataset::Msra => c.distance_mm = [250.0, 450.0],
+        // BigHand's frames: the hand at arm's length from a head- or table-mounted SR300.
+        Dataset::Hands2017 => c.distance_mm = [300.0, 600.0],
+        Dataset::Nyu | Dataset::Synth => {}
     }
     c
 }
@@ -242,6 +258,65 @@ pub fn write_msra(
                 })
                 .collect();
             msra::write_joints(&dir.join("joint.txt"), &joints)?;
+        }
+    }
+    Ok(())
+}
+
+/// HANDS2017 (see `hands2017`): `root/training/` with `count` frames (`images/image_D*.png`,
+/// `Training_Annotation.txt`, 21 joints xyz mm), and `root/frame/` with `test` frames
+/// (`images/`, `BoundingBox.txt`) and their labels in `Test_Annotation.txt`; and
+/// `root/hands2017_test_groundtruth_label.txt`, the test labels in the field's uvd format.
+pub fn write_hands2017(
+    root: &Path,
+    base: &SynthConfig,
+    seed: u64,
+    count: usize,
+    test: usize,
+) -> Result<(), DataError> {
+    let config = config_for(Dataset::Hands2017, base);
+    let sets = [
+        ("training", hands2017::TRAINING_ANNOTATION, seed, count),
+        ("frame", hands2017::TEST_ANNOTATION, seed ^ TEST_STREAM_SALT, test),
+    ];
+    for (split, annotation, seed, n) in sets {
+        if n == 0 {
+            continue;
+        }
+        let images = root.join(split).join("images");
+        std::fs::create_dir_all(&images).map_err(|e| DataError::io(&images, e))?;
+        let samples = render(&config, seed, n, &|i, s| {
+            hands2017::write_depth(&images.join(hands2017::image_name(i)), s.depth())
+        })?;
+        let labels: Vec<_> = samples
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let l = labels_in(JointLayout::Hands21, &s.joints);
+                (hands2017::image_name(i), std::array::from_fn(|j| l[j]))
+            })
+            .collect();
+        hands2017::write_annotation(&root.join(annotation), &labels)?;
+        if split == "frame" {
+            let uvd: Vec<Vec<[f64; 3]>> = labels
+                .iter()
+                .map(|(_, xyz)| xyz.iter().map(|&p| config.camera.xyz_to_uvd(p)).collect())
+                .collect();
+            let boxes: Vec<(String, [f64; 4])> = labels
+                .iter()
+                .zip(&uvd)
+                .map(|((name, _), f)| {
+                    let (u, v) = (f.iter().map(|p| p[0]), f.iter().map(|p| p[1]));
+                    let lo = |it: &mut dyn Iterator<Item = f64>| it.fold(f64::INFINITY, f64::min) - 20.0;
+                    let hi = |it: &mut dyn Iterator<Item = f64>| it.fold(f64::NEG_INFINITY, f64::max) + 20.0;
+                    (
+                        name.clone(),
+                        [lo(&mut u.clone()), lo(&mut v.clone()), hi(&mut u.clone()), hi(&mut v.clone())],
+                    )
+                })
+                .collect();
+            hands2017::write_frame_list(&root.join(hands2017::TEST_FRAMES), &boxes)?;
+            write_ground_truth(&root.join("hands2017_test_groundtruth_label.txt"), &uvd)?;
         }
     }
     Ok(())

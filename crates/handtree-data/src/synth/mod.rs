@@ -27,10 +27,10 @@ use crate::error::DataError;
 use crate::frames::{Frame, FrameSource};
 use hand_model::{HandPose, HandShape};
 use pose_sampler::{PoseMix, ShapeRange, ViewRange};
-pub use scene::SceneConfig;
-pub use sensor::SensorModel;
-use scene::{HandInView, Surroundings};
 use render::{Primitive, Renderer, SensorEffects};
+pub use scene::SceneConfig;
+use scene::{HandInView, Surroundings};
+pub use sensor::SensorModel;
 
 /// Everything that defines the synthetic distribution.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -159,7 +159,10 @@ impl SynthConfig {
         self.view.validate()?;
         let [lo, hi] = self.distance_mm;
         if !(lo.is_finite() && hi.is_finite() && lo >= 100.0 && lo <= hi) {
-            return Err(format!("distance_mm must be [low, high] with 100 <= low <= high, got {:?}", self.distance_mm));
+            return Err(format!(
+                "distance_mm must be [low, high] with 100 <= low <= high, got {:?}",
+                self.distance_mm
+            ));
         }
         Ok(())
     }
@@ -251,7 +254,13 @@ impl Synthesizer {
     /// A synthesizer for `config`.
     pub fn new(config: SynthConfig) -> Self {
         let renderer = Renderer::new(config.camera, config.width, config.height);
-        Self { config, renderer, flesh: Vec::new(), placed: Vec::new(), surroundings: Surroundings::default() }
+        Self {
+            config,
+            renderer,
+            flesh: Vec::new(),
+            placed: Vec::new(),
+            surroundings: Surroundings::default(),
+        }
     }
 
     /// The configuration.

@@ -211,14 +211,17 @@ pub enum ViewRange {
 impl ViewRange {
     /// The views of use, as trained by the realistic scenes: every roll, up to 100 degrees of
     /// yaw, 60 of pitch, one view in five egocentric.
-    pub const WIDE: ViewRange = ViewRange::Wide { roll_deg: 180.0, pitch_deg: 60.0, yaw_deg: 100.0, egocentric: 0.2 };
+    pub const WIDE: ViewRange =
+        ViewRange::Wide { roll_deg: 180.0, pitch_deg: 60.0, yaw_deg: 100.0, egocentric: 0.2 };
 
     /// Checks the ranges: angles finite and non-negative, a probability in [0, 1].
     pub fn validate(&self) -> Result<(), String> {
         let (angles, p) = match *self {
             ViewRange::Sphere => return Ok(()),
             ViewRange::Around { roll_deg, pitch_deg, yaw_deg } => ([roll_deg, pitch_deg, yaw_deg], 0.0),
-            ViewRange::Wide { roll_deg, pitch_deg, yaw_deg, egocentric } => ([roll_deg, pitch_deg, yaw_deg], egocentric),
+            ViewRange::Wide { roll_deg, pitch_deg, yaw_deg, egocentric } => {
+                ([roll_deg, pitch_deg, yaw_deg], egocentric)
+            }
         };
         if angles.iter().any(|a| !a.is_finite() || *a < 0.0 || *a > 180.0) {
             return Err(format!("view ranges must lie in [0, 180] degrees, got {angles:?}"));
@@ -295,7 +298,8 @@ pub fn sample_view(rng: &mut Rng, view: &ViewRange) -> View {
                 let back = turned(0.0, 0.0, 180.0) * canonical_view();
                 let tip = rng.uniform(25.0, 75.0);
                 let roll = rng.uniform(-35.0, 35.0);
-                let pronation = Rotation3::from_axis_angle(&Vector3::y_axis(), rng.uniform(-70.0, 70.0).to_radians());
+                let pronation =
+                    Rotation3::from_axis_angle(&Vector3::y_axis(), rng.uniform(-70.0, 70.0).to_radians());
                 View { rotation: turned(roll, -tip, 0.0) * back * pronation.matrix(), egocentric: true }
             } else {
                 let mut angle = |r: f64| rng.uniform(-r, r);
@@ -330,8 +334,16 @@ mod tests {
             }
         }
         assert!(fingers_down, "no fingers-down view in 200 wide draws");
-        assert!(ViewRange::Wide { roll_deg: 200.0, pitch_deg: 0.0, yaw_deg: 0.0, egocentric: 0.0 }.validate().is_err());
-        assert!(ViewRange::Wide { roll_deg: 10.0, pitch_deg: 0.0, yaw_deg: 0.0, egocentric: 1.5 }.validate().is_err());
+        assert!(
+            ViewRange::Wide { roll_deg: 200.0, pitch_deg: 0.0, yaw_deg: 0.0, egocentric: 0.0 }
+                .validate()
+                .is_err()
+        );
+        assert!(
+            ViewRange::Wide { roll_deg: 10.0, pitch_deg: 0.0, yaw_deg: 0.0, egocentric: 1.5 }
+                .validate()
+                .is_err()
+        );
         assert!(ViewRange::WIDE.validate().is_ok());
     }
 }

@@ -599,7 +599,8 @@ mod tests {
         let cam = CameraIntrinsics { fx: 500.0, fy: 500.0, cx: 160.0, cy: 120.0 };
         let mut r = Renderer::new(cam, 320, 240);
         let wall = Primitive::plane(Vector3::new(0.0, 0.0, 1000.0), Vector3::new(0.0, 0.0, -1.0), 0.0);
-        let ball = Primitive::round_cone(Vector3::new(0.0, 0.0, 600.0), Vector3::new(0.0, 0.0, 600.0), 40.0, 40.0);
+        let ball =
+            Primitive::round_cone(Vector3::new(0.0, 0.0, 600.0), Vector3::new(0.0, 0.0, 600.0), 40.0, 40.0);
         let img = r.render(&[wall, ball]);
         assert!((img.at(0, 0) - 1000.0).abs() < 1e-3, "corner {}", img.at(0, 0));
         assert!((img.at(160, 120) - 560.0).abs() < 1e-3);

@@ -80,7 +80,10 @@ impl SceneConfig {
         }
         let [lo, hi] = self.body_behind_mm;
         if !(50.0..=2000.0).contains(&lo) || !(50.0..=2000.0).contains(&hi) || lo > hi {
-            return Err(format!("scene.body_behind_mm must be [low, high] within 50-2000 mm, got {:?}", self.body_behind_mm));
+            return Err(format!(
+                "scene.body_behind_mm must be [low, high] within 50-2000 mm, got {:?}",
+                self.body_behind_mm
+            ));
         }
         Ok(())
     }
@@ -161,9 +164,11 @@ pub fn surroundings(config: &SceneConfig, rng: &mut Rng, hand: &HandInView, out:
     let mut torso_back = None;
     if !hand.egocentric && rng.chance(config.body) {
         let behind = rng.uniform(config.body_behind_mm[0], config.body_behind_mm[1]);
-        let (half_w, half_h, half_d) = (rng.uniform(150.0, 210.0), rng.uniform(240.0, 300.0), rng.uniform(90.0, 125.0));
+        let (half_w, half_h, half_d) =
+            (rng.uniform(150.0, 210.0), rng.uniform(240.0, 300.0), rng.uniform(90.0, 125.0));
         let side = if hand.left { 1.0 } else { -1.0 } * if rng.chance(0.8) { 1.0 } else { -1.0 };
-        let facing = turn(Vector3::y(), rng.uniform(-30.0, 30.0)) * turn(Vector3::x(), rng.uniform(-10.0, 10.0));
+        let facing =
+            turn(Vector3::y(), rng.uniform(-30.0, 30.0)) * turn(Vector3::x(), rng.uniform(-10.0, 10.0));
         let front_z = hand.palm.z + behind;
         // The shoulder lies beside and above the elbow; the torso hangs from it.
         let shoulder_offset = facing * Vector3::new(-side * half_w * 0.85, -half_h * 0.8, 0.0);
@@ -173,10 +178,15 @@ pub fn surroundings(config: &SceneConfig, rng: &mut Rng, hand: &HandInView, out:
             front_z + half_d,
         );
         out.shoulder = Some(centre + shoulder_offset);
-        out.primitives.push(Primitive::ellipsoid(centre, facing.transpose(), Vector3::new(half_w, half_h, half_d)));
+        out.primitives.push(Primitive::ellipsoid(
+            centre,
+            facing.transpose(),
+            Vector3::new(half_w, half_h, half_d),
+        ));
         // Neck and head.
         let neck = centre + facing * Vector3::new(0.0, -half_h, 0.0);
-        let head_r = Vector3::new(rng.uniform(70.0, 85.0), rng.uniform(90.0, 110.0), rng.uniform(85.0, 100.0));
+        let head_r =
+            Vector3::new(rng.uniform(70.0, 85.0), rng.uniform(90.0, 110.0), rng.uniform(85.0, 100.0));
         let head = neck + facing * Vector3::new(rng.uniform(-15.0, 15.0), -(head_r.y + 40.0), 0.0);
         out.primitives.push(Primitive::round_cone(neck, head, 50.0, 45.0));
         out.primitives.push(Primitive::ellipsoid(head, facing.transpose(), head_r));
@@ -186,11 +196,15 @@ pub fn surroundings(config: &SceneConfig, rng: &mut Rng, hand: &HandInView, out:
     if rng.chance(config.plane) {
         if rng.chance(0.5) {
             let z = (hand.palm.z + rng.uniform(250.0, 1400.0)).max(torso_back.map_or(0.0, |b| b + 40.0));
-            let normal = turn(Vector3::x(), rng.uniform(-20.0, 20.0)) * turn(Vector3::y(), rng.uniform(-25.0, 25.0)) * Vector3::new(0.0, 0.0, -1.0);
+            let normal = turn(Vector3::x(), rng.uniform(-20.0, 20.0))
+                * turn(Vector3::y(), rng.uniform(-25.0, 25.0))
+                * Vector3::new(0.0, 0.0, -1.0);
             out.primitives.push(Primitive::plane(Vector3::new(hand.palm.x, hand.palm.y, z), normal, 0.0));
         } else {
             let below = hand.lowest_y + rng.uniform(30.0, 250.0);
-            let normal = turn(Vector3::x(), rng.uniform(-25.0, 10.0)) * turn(Vector3::z(), rng.uniform(-15.0, 15.0)) * Vector3::new(0.0, -1.0, 0.0);
+            let normal = turn(Vector3::x(), rng.uniform(-25.0, 10.0))
+                * turn(Vector3::z(), rng.uniform(-15.0, 15.0))
+                * Vector3::new(0.0, -1.0, 0.0);
             let point = Vector3::new(hand.palm.x, below, hand.palm.z);
             // The camera stays above the table (by 50 mm at least): a tilted plane would
             // otherwise rise in front of the camera. Its front edge lies 0-300 mm in front of
@@ -229,7 +243,8 @@ pub fn surroundings(config: &SceneConfig, rng: &mut Rng, hand: &HandInView, out:
             _ => Primitive::ellipsoid(
                 at,
                 axes,
-                Vector3::new(rng.uniform(30.0, 90.0), rng.uniform(30.0, 90.0), rng.uniform(15.0, 60.0)) * size,
+                Vector3::new(rng.uniform(30.0, 90.0), rng.uniform(30.0, 90.0), rng.uniform(15.0, 60.0))
+                    * size,
             ),
         });
     }
@@ -237,7 +252,11 @@ pub fn surroundings(config: &SceneConfig, rng: &mut Rng, hand: &HandInView, out:
         let side = if rng.chance(0.5) { 1.0 } else { -1.0 };
         out.second_hand_at = Some(
             hand.palm
-                + Vector3::new(side * rng.uniform(170.0, 320.0), rng.uniform(-90.0, 90.0), rng.uniform(-80.0, 160.0)),
+                + Vector3::new(
+                    side * rng.uniform(170.0, 320.0),
+                    rng.uniform(-90.0, 90.0),
+                    rng.uniform(-80.0, 160.0),
+                ),
         );
     }
 }
@@ -297,7 +316,9 @@ mod tests {
         for i in 0..50 {
             let mut s = Surroundings::default();
             surroundings(&config, &mut Rng::stream(9, i), &hand(), &mut s);
-            let Primitive::Ellipsoid { centre, radii, .. } = s.primitives[0] else { panic!("no torso first") };
+            let Primitive::Ellipsoid { centre, radii, .. } = s.primitives[0] else {
+                panic!("no torso first")
+            };
             let front = centre.z - radii.z;
             assert!((700.0 + 150.0 - 1e-9..=700.0 + 600.0 + 1e-9).contains(&front), "{front}");
             assert!(s.shoulder.is_some());
@@ -314,8 +335,14 @@ mod tests {
 
     #[test]
     fn bad_settings_are_refused() {
-        assert!(SceneConfig { body: 1.5, ..SceneConfig::REALISTIC }.validate().unwrap_err().contains("scene.body"));
-        let e = SceneConfig { body_behind_mm: [600.0, 150.0], ..SceneConfig::REALISTIC }.validate().unwrap_err();
+        assert!(
+            SceneConfig { body: 1.5, ..SceneConfig::REALISTIC }
+                .validate()
+                .unwrap_err()
+                .contains("scene.body")
+        );
+        let e =
+            SceneConfig { body_behind_mm: [600.0, 150.0], ..SceneConfig::REALISTIC }.validate().unwrap_err();
         assert!(e.contains("body_behind_mm"), "{e}");
         assert!(SceneConfig::REALISTIC.validate().is_ok());
     }

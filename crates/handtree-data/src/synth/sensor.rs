@@ -43,8 +43,12 @@ const EDGE_MM: f32 = 40.0;
 
 impl SensorModel {
     /// Every model.
-    pub const ALL: [SensorModel; 4] =
-        [SensorModel::KinectV1, SensorModel::TimeOfFlight, SensorModel::CodedLight, SensorModel::ActiveStereo];
+    pub const ALL: [SensorModel; 4] = [
+        SensorModel::KinectV1,
+        SensorModel::TimeOfFlight,
+        SensorModel::CodedLight,
+        SensorModel::ActiveStereo,
+    ];
 
     /// The model's name on the command line and in files.
     pub fn name(self) -> &'static str {
@@ -61,12 +65,18 @@ impl SensorModel {
     pub fn camera(self) -> (CameraIntrinsics, usize, usize) {
         match self {
             SensorModel::KinectV1 => (CameraIntrinsics::NYU, 640, 480),
-            SensorModel::TimeOfFlight => (CameraIntrinsics { fx: 504.0, fy: -504.0, cx: 320.0, cy: 288.0 }, 640, 576),
-            // HANDS2017's SR300 intrinsics.
-            SensorModel::CodedLight => {
-                (CameraIntrinsics { fx: 475.065948, fy: -475.065857, cx: 315.944855, cy: 245.287079 }, 640, 480)
+            SensorModel::TimeOfFlight => {
+                (CameraIntrinsics { fx: 504.0, fy: -504.0, cx: 320.0, cy: 288.0 }, 640, 576)
             }
-            SensorModel::ActiveStereo => (CameraIntrinsics { fx: 383.0, fy: -383.0, cx: 320.0, cy: 240.0 }, 640, 480),
+            // HANDS2017's SR300 intrinsics.
+            SensorModel::CodedLight => (
+                CameraIntrinsics { fy: -CameraIntrinsics::HANDS2017.fy, ..CameraIntrinsics::HANDS2017 },
+                640,
+                480,
+            ),
+            SensorModel::ActiveStereo => {
+                (CameraIntrinsics { fx: 383.0, fy: -383.0, cx: 320.0, cy: 240.0 }, 640, 480)
+            }
         }
     }
 
@@ -324,7 +334,10 @@ mod tests {
             let read = img.pixels().iter().filter(|&&z| z > 0.0).count();
             assert!(read > img.pixels().len() * 6 / 10, "{model:?}: {read}");
             let unit = model.depth_unit_mm() as f32;
-            assert!(img.pixels().iter().all(|&z| ((z / unit) - (z / unit).round()).abs() < 1e-3), "{model:?}");
+            assert!(
+                img.pixels().iter().all(|&z| ((z / unit) - (z / unit).round()).abs() < 1e-3),
+                "{model:?}"
+            );
             let wall: Vec<f32> = img.pixels().iter().copied().filter(|&z| z > 850.0).collect();
             let mean = wall.iter().sum::<f32>() / wall.len() as f32;
             assert!((mean - 900.0).abs() < 3.0, "{model:?}: wall at {mean}");

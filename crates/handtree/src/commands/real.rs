@@ -20,7 +20,9 @@ pub fn real_frames_dir() -> Option<std::path::PathBuf> {
 /// `None` where the data is not found or the run lacks NYU's finger joints (said on stderr).
 pub fn score_real_frames(predictor: &Predictor, report_dir: &std::path::Path) -> Result<Option<RealScore>> {
     let Some(dir) = real_frames_dir() else {
-        eprintln!("note: data/nyu/real not found: no real-frame check (set HANDTREE_DATA to the project's data/)");
+        eprintln!(
+            "note: data/nyu/real not found: no real-frame check (set HANDTREE_DATA to the project's data/)"
+        );
         return Ok(None);
     };
     let frames = RealFrames::open(&dir)?;

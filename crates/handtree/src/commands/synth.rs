@@ -1,7 +1,7 @@
 //! `handtree synth`: synthetic hands written to disk, a training split and a fixed test split,
 //! with a contact sheet to look at: in NYU's file format with the canonical 21 joints (the
 //! default), or in a public dataset's exact folder layout, file formats, joints and camera
-//! (`--layout nyu|icvl|msra`), for `train --dataset`, `test` and `crossval`.
+//! (`--layout nyu|icvl|msra|hands2017`), for `train --dataset`, `test` and `crossval`.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -55,7 +55,8 @@ pub struct SynthArgs {
     sets: Vec<String>,
     /// Folder layout: `synth` (NYU's files, 21 canonical joints, one kinect), or a dataset's own
     /// (`nyu`: train/ and test/ with three kinects and 36 joints; `icvl`: Training/ and
-    /// Testing/; `msra`: P0.. subject folders, --count frames over --subjects, no --test).
+    /// Testing/; `msra`: P0.. subject folders, --count frames over --subjects, no --test;
+    /// `hands2017`: training/ and frame/, 21 joints in xyz mm, 16-bit PNGs).
     #[arg(long, default_value = "synth")]
     layout: Dataset,
     /// MSRA: subjects to write (1-9).
@@ -138,6 +139,9 @@ pub fn run(args: SynthArgs) -> Result<()> {
             Dataset::Nyu => layouts::write_nyu(&args.out, &base, args.seed, args.count, args.test)?,
             Dataset::Icvl => layouts::write_icvl(&args.out, &base, args.seed, args.count, args.test)?,
             Dataset::Msra => layouts::write_msra(&args.out, &base, args.seed, args.subjects, args.count)?,
+            Dataset::Hands2017 => {
+                layouts::write_hands2017(&args.out, &base, args.seed, args.count, args.test)?
+            }
             Dataset::Synth => unreachable!("handled below"),
         }
         write_contact_sheet(&config, args.seed, 36, &args.out.join("contact_sheet.png"))?;

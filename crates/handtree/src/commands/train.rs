@@ -36,7 +36,7 @@ pub struct TrainArgs {
     /// Continue the run in --out from its last checkpoint.
     #[arg(long)]
     pub resume: bool,
-    /// Override the number of steps.
+    /// Override the number of steps (the learning-rate drops keep their fractions of the run).
     #[arg(long)]
     pub steps: Option<usize>,
     /// Stop after this many minutes (a checkpoint is written).
@@ -65,7 +65,8 @@ pub struct TrainArgs {
     #[arg(long)]
     pub test_subject: Option<usize>,
     /// The joints the run learns and predicts (default: the dataset's labels: nyu36, icvl16,
-    /// msra21; canonical21 for synthetic hands).
+    /// msra21; canonical21 for synthetic hands, which can be labelled in any layout:
+    /// union24 writes every dataset's result files).
     #[arg(long, value_parser = layout_arg())]
     pub joints: Option<JointLayout>,
     /// The paper's redundancy removal on the training frames: frames within this many mm
@@ -112,8 +113,7 @@ impl TrainArgs {
             None => RunConfig::preset(self.preset).with_variant(self.variant)?,
         };
         if let Some(s) = self.steps {
-            c.train.steps = s;
-            c.train.lr_steps = c.train.lr_steps.iter().map(|&x| x.min(s * 3 / 4)).collect();
+            c.train.set_steps(s);
         }
         if let Some(m) = self.minutes {
             c.train.minutes = m;

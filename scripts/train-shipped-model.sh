@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Trains the model shipped in models/handtree-synth-v1 (docs/model.md) and assembles its folder.
+#
+#   scripts/train-shipped-model.sh [RUN_FOLDER]        # default runs/synth-v1
+#
+# The cpu preset on the realistic scenes, labelled in the union of the datasets' joints
+# (union24: writes NYU's 14, ICVL's 16, MSRA's and HANDS2017's 21). Interrupted, it is run again
+# with the same arguments: the training resumes from its last checkpoint (`train --resume`).
+# STEPS (default 14000) sets the run's length; the learning-rate drop stays at 3/4 of it.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+RUN=${1:-runs/synth-v1}
+STEPS=${STEPS:-14000}
+MODEL=models/handtree-synth-v1
+HANDTREE=${HANDTREE:-target/release/handtree}
+
+if [[ -f "$RUN/checkpoint.safetensors" && ! -f "$RUN/model.safetensors" ]]; then
+  "$HANDTREE" train --out "$RUN" --resume
+elif [[ ! -f "$RUN/model.safetensors" ]]; then
+  "$HANDTREE" train --preset cpu --scene realistic --joints union24 --steps "$STEPS" --seed 1 \
+    --set centre.steps=3000 --set centre.train_frames=16384 \
+    --set train.eval_every=1000 --set train.checkpoint_every=500 \
+    --out "$RUN"
+fi
+
+# The int8 graph is made (calibrated on the run's training crops) the first time its engine runs.
+"$HANDTREE" eval --model "$RUN" --engine onnxruntime-int8 >/dev/null
+
+tmp=$(mktemp -d "${MODEL}.tmpXXXXXX")
+for f in config.toml model.safetensors centre.safetensors centre.json palm_template.json \
+  model_int8.onnx metrics.jsonl; do
+  cp "$RUN/$f" "$tmp/"
+done
+mkdir -p "$tmp/report"
+for f in evaluation.json table.txt real_nyu.json centres.json; do
+  [[ -f "$RUN/report/$f" ]] && cp "$RUN/report/$f" "$tmp/report/"
+done
+rm -rf "$MODEL"
+mv "$tmp" "$MODEL"
+du -sh "$MODEL"
