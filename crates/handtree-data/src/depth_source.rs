@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::dataset_root::test_frames;
 use crate::error::{DataError, read_text};
-use crate::frames::read_depth;
+use crate::frames::read_camera_depth;
 use crate::nyu::NyuDir;
 
 /// A camera: its intrinsics (in the convention of the labels and predictions) and the scale of
@@ -89,6 +89,11 @@ impl Sensor {
         Ok(s)
     }
 
+    /// The camera file's text ([`Sensor::read`] reads it back).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a sensor is plain numbers")
+    }
+
     /// The intrinsics.
     pub fn camera(&self) -> CameraIntrinsics {
         CameraIntrinsics { fx: self.fx, fy: self.fy, cx: self.cx, cy: self.cy }
@@ -143,8 +148,9 @@ pub trait DepthSource: Send {
 pub struct ReplaySource {
     paths: Vec<PathBuf>,
     labels: Option<(JointLayout, Vec<Vec<[f64; 3]>>)>,
-    dataset: Dataset,
     sensor: Sensor,
+    /// What the sensor is called in messages (a camera file, or the dataset's camera).
+    camera_name: String,
     fps: f64,
     origin: Option<Instant>,
     next: usize,
@@ -155,9 +161,10 @@ pub struct ReplaySource {
 impl ReplaySource {
     /// Opens `path`: a folder in NYU's format with `joint_data.mat` (labelled), as `handtree
     /// synth` writes and NYU's own `test/` is; a dataset root (`dataset` names it) whose test
-    /// split is played in the field's order; or any folder of depth files in `dataset`'s format
-    /// (`.png`, MSRA's `.bin`), in natural order of their names, without labels. `fps` is the
-    /// rate (frames/s; 0: as fast as the consumer takes them).
+    /// split is played in the field's order; or any folder of depth files (`.png`, read by what
+    /// they hold: 16-bit grey in the camera's unit or NYU's 8-bit RGB; MSRA's `.bin`), in
+    /// natural order of their names, without labels. `fps` is the rate (frames/s; 0: as fast
+    /// as the consumer takes them).
     pub fn open(path: &Path, dataset: Dataset, fps: f64) -> Result<Self, DataError> {
         if !(fps.is_finite() && fps >= 0.0) {
             return Err(DataError::format(path, format!("replay rate {fps} frames/s is not a rate")));
@@ -190,8 +197,8 @@ impl ReplaySource {
         Ok(Self {
             paths,
             labels,
-            dataset,
             sensor,
+            camera_name: format!("{dataset}'s camera"),
             fps,
             origin: None,
             next: 0,
@@ -211,10 +218,14 @@ impl ReplaySource {
     }
 
     /// Plays the frames as seen by `sensor` (a camera file for a user's own recordings: its
-    /// intrinsics, and its depth unit applied to every frame).
-    pub fn with_sensor(mut self, sensor: Sensor) -> Self {
+    /// intrinsics, and its depth unit applied to every 16-bit frame), called `name` in messages.
+    /// The first frame is read to check that it is the camera's: a camera file of another size
+    /// is refused here, naming both (a later frame that is not is skipped and counted).
+    pub fn with_sensor(mut self, sensor: Sensor, name: &str) -> Result<Self, DataError> {
+        read_camera_depth(&self.paths[0], &sensor, name)?;
         self.sensor = sensor;
-        self
+        self.camera_name = name.to_string();
+        Ok(self)
     }
 }
 
@@ -284,12 +295,8 @@ impl DepthSource for ReplaySource {
         let index = self.next as u64;
         self.next += 1;
         let t0 = Instant::now();
-        match read_depth(self.dataset, path) {
-            Ok(mut depth) => {
-                if self.sensor.depth_scale_mm != 1.0 {
-                    let scale = self.sensor.depth_scale_mm as f32;
-                    depth.pixels_mut().iter_mut().for_each(|d| *d *= scale);
-                }
+        match read_camera_depth(path, &self.sensor, &self.camera_name) {
+            Ok(depth) => {
                 let labels = self.labels.as_ref().map(|(_, l)| l[index as usize].clone());
                 Next::Frame(DepthFrame { index, depth, labels, read_ms: t0.elapsed().as_secs_f64() * 1e3 })
             }
@@ -362,7 +369,8 @@ mod tests {
     fn a_plain_folder_plays_in_natural_order() {
         assert!(natural_key("f2.png") < natural_key("f10.png"));
         let dir = tempfile::tempdir().unwrap();
-        let mut depth = DepthImage::zeros(4, 3);
+        // Frames of ICVL's camera's size (a frame of another size is unreadable).
+        let mut depth = DepthImage::zeros(320, 240);
         for (name, d) in [("f10.png", 10.0), ("f2.png", 2.0), ("notes.txt", 0.0)] {
             depth.pixels_mut()[0] = d;
             if name.ends_with(".png") {

@@ -199,6 +199,39 @@ impl FrameSource for MsraSet {
     }
 }
 
+/// Reads a depth frame as a camera's software wrote it, by what the file is: a PNG of 16-bit
+/// grey (raw units, times `sensor.depth_scale_mm`) or of 8-bit RGB in NYU's encoding (mm), or
+/// MSRA's `.bin` (mm). The frame must be the camera's size; `camera` names the camera in that
+/// error (a camera file's path, or "nyu's camera").
+pub fn read_camera_depth(path: &Path, sensor: &crate::Sensor, camera: &str) -> Result<DepthImage, DataError> {
+    let depth = if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("bin")) {
+        msra::read_bin(path)?
+    } else {
+        let bytes = crate::error::read_file(path)?;
+        let kind = DepthPng::of_png(&bytes, path)?;
+        let mut depth = DepthImage::zeros(0, 0);
+        decode_depth_png(&bytes, kind, path, &mut depth, &mut PngScratch::default())?;
+        if kind == DepthPng::Gray16 && sensor.depth_scale_mm != 1.0 {
+            let scale = sensor.depth_scale_mm as f32;
+            depth.pixels_mut().iter_mut().for_each(|d| *d *= scale);
+        }
+        depth
+    };
+    if (depth.width(), depth.height()) != (sensor.width, sensor.height) {
+        return Err(DataError::format(
+            path,
+            format!(
+                "the frame is {}x{}, {camera} describes {}x{} frames",
+                depth.width(),
+                depth.height(),
+                sensor.width,
+                sensor.height
+            ),
+        ));
+    }
+    Ok(depth)
+}
+
 /// Reads one depth frame in `dataset`'s file format (NYU and synthetic PNG, ICVL 16-bit PNG, MSRA `.bin`).
 pub fn read_depth(dataset: Dataset, path: &Path) -> Result<DepthImage, DataError> {
     match dataset {

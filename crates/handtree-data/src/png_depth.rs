@@ -41,6 +41,25 @@ impl DepthPng {
         }
     }
 
+    /// What a PNG holds, from its header: NYU's 8-bit RGB or 16-bit grey; any other type is
+    /// refused with what it is. The readers of a camera's files (`read_camera_depth`) use it.
+    pub fn of_png(bytes: &[u8], path: &Path) -> Result<DepthPng, DataError> {
+        if bytes.len() < 33 || &bytes[..8] != b"\x89PNG\r\n\x1a\n" || &bytes[12..16] != b"IHDR" {
+            return Err(DataError::format(path, "not a PNG file"));
+        }
+        match (bytes[25], bytes[24]) {
+            (2, 8) => Ok(DepthPng::NyuRgb8),
+            (0, 16) => Ok(DepthPng::Gray16),
+            (colour, depth) => Err(DataError::format(
+                path,
+                format!(
+                    "a {} PNG is not a depth frame (depth PNGs are 16-bit grey, or 8-bit RGB in NYU's encoding)",
+                    describe_type(colour, depth)
+                ),
+            )),
+        }
+    }
+
     fn describe(self) -> &'static str {
         match self {
             DepthPng::NyuRgb8 => "8-bit RGB (NYU depth)",
@@ -255,16 +274,33 @@ fn unfilter_row<const BPP: usize>(filter: u8, cur: &mut [u8], prev: Option<&[u8]
 /// Writes `depth` as a depth PNG of the given kind, atomically. Depths are rounded to whole mm
 /// and must lie in 0..=65535.
 pub fn write_depth_png(path: &Path, depth: &DepthImage, kind: DepthPng) -> Result<(), DataError> {
+    write_depth_png_in(path, depth, kind, 1.0)
+}
+
+/// Writes `depth` (mm) as a 16-bit grey PNG in raw units of `unit_mm` millimetres, as a camera's
+/// software exports its frames (a RealSense SR300's 1/8 mm: `unit_mm` 0.125), atomically.
+pub fn write_raw_depth_png(path: &Path, depth: &DepthImage, unit_mm: f64) -> Result<(), DataError> {
+    write_depth_png_in(path, depth, DepthPng::Gray16, unit_mm)
+}
+
+fn write_depth_png_in(
+    path: &Path,
+    depth: &DepthImage,
+    kind: DepthPng,
+    unit_mm: f64,
+) -> Result<(), DataError> {
     let (w, h) = (depth.width(), depth.height());
     let mut data = Vec::with_capacity(w * h * kind.bpp());
+    let per_mm = 1.0 / unit_mm as f32;
     for (i, &d) in depth.pixels().iter().enumerate() {
-        if !(0.0..=65535.0).contains(&d) {
+        let raw = d * per_mm;
+        if !(0.0..=65535.0).contains(&raw) {
             return Err(DataError::format(
                 path,
-                format!("pixel {i}: depth {d} mm cannot be stored in a PNG"),
+                format!("pixel {i}: depth {d} mm cannot be stored in a PNG in units of {unit_mm} mm"),
             ));
         }
-        let [hi, lo] = (d.round() as u16).to_be_bytes();
+        let [hi, lo] = (raw.round() as u16).to_be_bytes();
         match kind {
             DepthPng::NyuRgb8 => data.extend_from_slice(&[0, hi, lo]),
             DepthPng::Gray16 => data.extend_from_slice(&[hi, lo]),
@@ -296,6 +332,45 @@ mod tests {
         let (w, h) = (37, 23);
         let mm = (0..w * h).map(|i| if i % 7 == 0 { 0.0 } else { (300 + (i * 37) % 2000) as f32 }).collect();
         DepthImage::from_mm(w, h, mm)
+    }
+
+    /// A camera's 16-bit frames in 1/8 mm read back to within half a unit by what they are, and
+    /// an NYU frame beside them by what it is; a palette PNG is refused by its type.
+    #[test]
+    fn camera_files_are_read_by_what_they_hold() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut depth = sample();
+        depth
+            .pixels_mut()
+            .iter_mut()
+            .enumerate()
+            .for_each(|(i, d)| *d += if *d > 0.0 { 0.37 * (i % 3) as f32 } else { 0.0 });
+        let sensor = crate::Sensor {
+            fx: 1.0,
+            fy: 1.0,
+            cx: 0.0,
+            cy: 0.0,
+            width: 37,
+            height: 23,
+            depth_scale_mm: 0.125,
+        };
+        let raw = dir.path().join("raw.png");
+        write_raw_depth_png(&raw, &depth, 0.125).unwrap();
+        let back = crate::frames::read_camera_depth(&raw, &sensor, "cam").unwrap();
+        for (a, b) in depth.pixels().iter().zip(back.pixels()) {
+            assert!((a - b).abs() <= 0.0625 + 1e-4, "{a} vs {b}");
+        }
+        let nyu = dir.path().join("nyu.png");
+        write_depth_png(&nyu, &depth, DepthPng::NyuRgb8).unwrap();
+        let back = crate::frames::read_camera_depth(&nyu, &sensor, "cam").unwrap();
+        assert!(
+            depth.pixels().iter().zip(back.pixels()).all(|(a, b)| (a.round() - b).abs() < 1e-6),
+            "mm, unscaled"
+        );
+        let mut bytes = std::fs::read(&nyu).unwrap();
+        bytes[25] = 3;
+        let err = DepthPng::of_png(&bytes, &nyu).unwrap_err().to_string();
+        assert!(err.contains("8-bit palette PNG is not a depth frame"), "{err}");
     }
 
     #[test]

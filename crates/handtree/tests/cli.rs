@@ -169,9 +169,10 @@ fn empty_and_missing_files_are_rejected() {
 
 #[test]
 fn unknown_dataset_is_rejected() {
-    let o = handtree(&["eval", "--dataset", "hands2017", "--gt", "x", "--pred", "y"]);
+    let o = handtree(&["eval", "--dataset", "hands2016", "--gt", "x", "--pred", "y"]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("unknown dataset \"hands2017\""), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains("unknown dataset \"hands2016\"") && err.contains("hands2017"), "{err}");
 }
 
 #[test]

@@ -11,11 +11,10 @@
 
 use std::path::Path;
 
-use handtree_core::{CameraIntrinsics, Dataset, HandFrame, JointLayout, Joints};
+use handtree_core::{CameraIntrinsics, Dataset, DepthImage, HandFrame, JointLayout, Joints};
 use nalgebra::Vector3;
-use rayon::prelude::*;
 
-use super::{SynthConfig, SynthSample, Synthesizer, TEST_STREAM_SALT};
+use super::{SynthConfig, SynthSample, TEST_STREAM_SALT};
 use crate::error::DataError;
 use crate::hands2017;
 use crate::icvl::{self, IcvlLabel};
@@ -95,19 +94,9 @@ fn render(
     config: &SynthConfig,
     seed: u64,
     count: usize,
-    write: &(dyn Fn(usize, &Synthesizer) -> Result<(), DataError> + Sync),
+    write: &(dyn Fn(usize, &DepthImage) -> Result<(), DataError> + Sync),
 ) -> Result<Vec<SynthSample>, DataError> {
-    (0..count)
-        .into_par_iter()
-        .map_init(
-            || Synthesizer::new(config.clone()),
-            |synth, i| {
-                let sample = synth.generate(seed, i as u64);
-                write(i, synth)?;
-                Ok(sample)
-            },
-        )
-        .collect()
+    super::writer::render_frames(config, seed, count, &|_| {}, write)
 }
 
 /// The seed of NYU kinect `k`'s frames (each kinect renders hands of its own).
@@ -149,7 +138,7 @@ pub fn write_nyu(
         let (mut uvd, mut xyz, mut evaluated) = (Vec::new(), Vec::new(), Vec::new());
         for k in 0..3 {
             let samples = render(&config, kinect_seed(seed, k), n, &|i, s| {
-                nyu::write_depth(&dir.join(nyu::depth_file_name(k, i)), s.depth())
+                nyu::write_depth(&dir.join(nyu::depth_file_name(k, i)), s)
             })?;
             for s in &samples {
                 let labels = labels_in(JointLayout::Nyu36, &s.joints);
@@ -197,7 +186,7 @@ pub fn write_icvl(
         std::fs::create_dir_all(&depth_dir).map_err(|e| DataError::io(&depth_dir, e))?;
         let image = |i: usize| format!("{seq}/image_{i:04}.png");
         let samples = render(&config, seed, n, &|i, s| {
-            icvl::write_depth(&root.join(split).join("Depth").join(image(i)), s.depth())
+            icvl::write_depth(&root.join(split).join("Depth").join(image(i)), s)
         })?;
         let labels: Vec<IcvlLabel> = samples
             .iter()
@@ -247,8 +236,8 @@ pub fn write_msra(
             let dir = root.join(format!("P{s}")).join(gesture);
             std::fs::create_dir_all(&dir).map_err(|e| DataError::io(&dir, e))?;
             let stream = seed ^ ((s * 64 + g) as u64).wrapping_mul(0x35A_0000_0000_0001);
-            let samples = render(&config, stream, n, &|i, synth| {
-                msra::write_bin(&dir.join(msra::bin_file_name(i)), synth.depth())
+            let samples = render(&config, stream, n, &|i, depth| {
+                msra::write_bin(&dir.join(msra::bin_file_name(i)), depth)
             })?;
             let joints: Vec<[[f64; 3]; 21]> = samples
                 .iter()
@@ -286,7 +275,7 @@ pub fn write_hands2017(
         let images = root.join(split).join("images");
         std::fs::create_dir_all(&images).map_err(|e| DataError::io(&images, e))?;
         let samples = render(&config, seed, n, &|i, s| {
-            hands2017::write_depth(&images.join(hands2017::image_name(i)), s.depth())
+            hands2017::write_depth(&images.join(hands2017::image_name(i)), s)
         })?;
         let labels: Vec<_> = samples
             .iter()
@@ -325,6 +314,7 @@ pub fn write_hands2017(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::synth::Synthesizer;
 
     #[test]
     fn every_layout_is_labelled_on_the_hand() {

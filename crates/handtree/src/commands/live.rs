@@ -14,6 +14,8 @@ use handtree_live::{FrameHeader, LiveOptions, Observer};
 use handtree_model::inference::Predictor;
 use handtree_model::model::Engine;
 
+use crate::commands::camera::{CameraArg, camera_name};
+
 /// Arguments of `handtree live`.
 #[derive(Args, Debug)]
 pub struct LiveArgs {
@@ -34,10 +36,9 @@ pub struct LiveArgs {
     /// File format and camera of the source.
     #[arg(long, default_value = "synth")]
     dataset: Dataset,
-    /// The camera, where it is not the dataset's: a TOML file with fx, fy, cx, cy, width,
-    /// height and depth_scale_mm (millimetres per raw depth unit).
-    #[arg(long)]
-    camera: Option<PathBuf>,
+    /// The source's camera.
+    #[command(flatten)]
+    camera: CameraArg,
     /// Replay rate of a folder or an OpenNI2 recording (frames/s; 0: as fast as the path runs,
     /// every frame). A late path drops frames, as a camera would.
     #[arg(long, default_value_t = 30.0)]
@@ -97,7 +98,7 @@ pub fn run(args: LiveArgs) -> Result<()> {
     if !(args.fps.is_finite() && args.fps >= 0.0) {
         bail!("--fps must be 0 (full speed) or a positive rate");
     }
-    let sensor = args.camera.as_deref().map(Sensor::read).transpose()?;
+    let sensor = args.camera.sensor()?;
     let mut source: Box<dyn DepthSource> = match SourceKind::of(&args.source)? {
         SourceKind::Kinect(index) => open_kinect(index, sensor)?,
         SourceKind::OpenNi2(uri) => open_openni2(uri.as_deref(), sensor, args.fps)?,
@@ -105,7 +106,7 @@ pub fn run(args: LiveArgs) -> Result<()> {
         SourceKind::Folder => {
             let replay = ReplaySource::open(&args.source, args.dataset, args.fps)?;
             Box::new(match sensor {
-                Some(s) => replay.with_sensor(s),
+                Some(s) => replay.with_sensor(s, &camera_name(args.camera.camera.as_deref()))?,
                 None => replay,
             })
         }

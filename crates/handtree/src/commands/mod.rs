@@ -3,6 +3,7 @@
 pub mod ablation;
 pub mod augment;
 pub mod bench;
+pub mod camera;
 pub mod centres;
 pub mod crop;
 pub mod crossval;

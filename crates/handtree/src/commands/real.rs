@@ -8,6 +8,7 @@ use handtree_data::CentreStrategy;
 use handtree_eval::{RealFrames, RealScore};
 use handtree_model::inference::Predictor;
 
+use crate::commands::camera::CameraArg;
 use crate::commands::predict::predict_files;
 use crate::project_data::project_data_dir;
 
@@ -28,7 +29,12 @@ pub fn score_real_frames(predictor: &Predictor, report_dir: &std::path::Path) ->
     let frames = RealFrames::open(&dir)?;
     let layout = predictor.model().config.model.joints;
     let localiser = predictor.model().localiser_for(CentreStrategy::Depth, None)?;
-    let predicted = predict_files(predictor, Dataset::Nyu, &frames.paths, &localiser)?;
+    let predicted = predict_files(
+        predictor,
+        &CameraArg::default().resolve(Some(Dataset::Nyu))?,
+        &frames.paths,
+        &localiser,
+    )?;
     let joints: Vec<Vec<[f64; 3]>> = predicted.into_iter().map(|p| p.joints).collect();
     let score = match frames.score(layout, &joints) {
         Ok(score) => score,

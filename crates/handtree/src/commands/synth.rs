@@ -11,7 +11,7 @@ use clap::Args;
 use handtree_core::{Crop, CropSpec, CropTransform, Dataset, palm_centre, write_atomic};
 use handtree_data::synth::layouts;
 use handtree_data::synth::pose_sampler::ViewRange;
-use handtree_data::synth::writer::write_split;
+use handtree_data::synth::writer::{SplitSummary, write_split};
 use handtree_data::synth::{Motion, SynthConfig, Synthesizer, TEST_STREAM_SALT};
 use handtree_eval::PoseTable;
 use handtree_eval::overlay::{contact_sheet, crop_with_skeleton, png_bytes};
@@ -46,6 +46,12 @@ pub struct SynthArgs {
     /// one drawn per frame, NYU's camera. Default: the Kinect-like effects of earlier versions.
     #[arg(long, num_args = 1.., conflicts_with = "exact")]
     sensor: Vec<handtree_data::SensorModel>,
+    /// Write each split as the one --sensor's software exports frames: 16-bit grey PNGs
+    /// `depth_<n>.png` in its raw depth unit (1/8 mm for coded_light), with `camera.toml`
+    /// (intrinsics, size, depth_scale_mm) for `predict --camera` and `live --camera`, and the
+    /// labels in `labels_uvd.txt`.
+    #[arg(long, conflicts_with = "layout")]
+    camera_files: bool,
     /// Render the exact z-buffer, without sensor noise and dropouts.
     #[arg(long)]
     exact: bool,
@@ -126,7 +132,13 @@ pub fn run(args: SynthArgs) -> Result<()> {
         bail!("nothing to render: --count and --test are both 0");
     }
     let base = config(&args)?;
-    let config = layouts::config_for(args.layout, &base);
+    let camera_unit = match (args.camera_files, args.sensor.as_slice()) {
+        (false, _) => None,
+        (true, [one]) => Some(one.depth_unit_mm()),
+        (true, _) => bail!("--camera-files writes one camera's files: give one --sensor"),
+    };
+    // A camera's files are seen through its own camera; a layout's through the dataset's.
+    let config = if camera_unit.is_some() { base.clone() } else { layouts::config_for(args.layout, &base) };
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
     let json = serde_json::to_string_pretty(
         &serde_json::json!({ "seed": args.seed, "layout": args.layout, "config": config }),
@@ -167,7 +179,11 @@ pub fn run(args: SynthArgs) -> Result<()> {
         );
         bar.set_prefix(name);
         let start = Instant::now();
-        let summary = write_synth_split(&dir, &config, seed, count, &|n| bar.set_position(n as u64))?;
+        let progress = |n: usize| bar.set_position(n as u64);
+        let summary = match camera_unit {
+            Some(unit) => write_camera_split(&dir, &config, unit, seed, count, &progress)?,
+            None => write_synth_split(&dir, &config, seed, count, &progress)?,
+        };
         bar.finish();
         let secs = start.elapsed().as_secs_f64();
         println!(
@@ -181,6 +197,19 @@ pub fn run(args: SynthArgs) -> Result<()> {
             write_oni(&dir, count, &path)?;
             println!("{name}: wrote {} (OpenNI2, 640x480 depth in mm, 30 frames/s)", path.display());
         }
+    }
+    if let Some(unit) = camera_unit {
+        let sensor = handtree_data::Sensor {
+            fx: config.camera.fx,
+            fy: config.camera.fy,
+            cx: config.camera.cx,
+            cy: config.camera.cy,
+            width: config.width,
+            height: config.height,
+            depth_scale_mm: unit,
+        };
+        let toml = toml_text(&sensor)?;
+        write_atomic(&args.out.join("camera.toml"), toml.as_bytes())?;
     }
     let sheet = args.out.join("contact_sheet.png");
     write_contact_sheet(&config, args.seed, 36, &sheet)?;
@@ -207,12 +236,43 @@ pub fn write_synth_split(
     seed: u64,
     count: usize,
     progress: &(dyn Fn(usize) + Sync),
-) -> Result<handtree_data::synth::writer::SplitSummary> {
+) -> Result<SplitSummary> {
     let summary = write_split(dir, config, seed, count, progress)?;
+    write_uvd_labels(dir, &summary)?;
+    Ok(summary)
+}
+
+/// The same frames as a camera's files in raw units of `unit_mm` (`depth_*.png`), with
+/// `labels_uvd.txt`.
+fn write_camera_split(
+    dir: &Path,
+    config: &SynthConfig,
+    unit_mm: f64,
+    seed: u64,
+    count: usize,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<SplitSummary> {
+    let summary =
+        handtree_data::synth::writer::write_camera_split(dir, config, unit_mm, seed, count, progress)?;
+    write_uvd_labels(dir, &summary)?;
+    Ok(summary)
+}
+
+/// A camera file's text.
+fn toml_text(sensor: &handtree_data::Sensor) -> Result<String> {
+    let mut text = String::from(
+        "# The camera of these frames (handtree synth --camera-files): pixels, and mm per raw unit.\n",
+    );
+    text.push_str(&sensor.to_toml());
+    Ok(text)
+}
+
+/// `labels_uvd.txt` of a written split: 21 canonical joints, u v d per line.
+fn write_uvd_labels(dir: &Path, summary: &SplitSummary) -> Result<()> {
     let uvd: Vec<[f64; 3]> = summary.samples.iter().flat_map(|s| s.uvd).collect();
     let labels = dir.join("labels_uvd.txt");
     PoseTable::new(21, uvd).write(&labels).with_context(|| format!("{}: cannot write", labels.display()))?;
-    Ok(summary)
+    Ok(())
 }
 
 /// Renders the first `n` training hands, crops each around its palm centre (the centroid of the

@@ -12,6 +12,7 @@ use handtree_data::{CentreStrategy, test_frames};
 use handtree_eval::PoseTable;
 use handtree_model::inference::Predictor;
 
+use crate::commands::camera::CameraArg;
 use crate::commands::centres::CentreArgs;
 use crate::commands::device::DeviceArg;
 use crate::commands::predict::predict_files;
@@ -25,9 +26,13 @@ pub struct TestArgs {
     /// The dataset whose test split and protocol to use.
     #[arg(long)]
     dataset: Dataset,
-    /// The dataset's root folder (NYU: holds test/; ICVL: Testing/; MSRA: P0..P8).
+    /// The dataset's root folder (NYU: holds test/; ICVL: Testing/; MSRA: P0..P8; HANDS2017:
+    /// frame/).
     #[arg(long)]
     root: PathBuf,
+    /// The frames' camera, where it is not the dataset's (a copy recorded with another sensor).
+    #[command(flatten)]
+    camera: CameraArg,
     /// MSRA: the subject held out (0-8).
     #[arg(long)]
     test_subject: Option<usize>,
@@ -49,7 +54,8 @@ pub fn run(args: TestArgs) -> Result<()> {
         bail!("--test-subject applies to MSRA's leave-one-subject-out protocol only");
     }
     let frames = test_frames(args.dataset, &args.root, args.test_subject)?;
-    let camera = args.dataset.camera();
+    let reader = args.camera.resolve(Some(args.dataset))?;
+    let camera = reader.camera();
     let last_line = frames.iter().map(|f| f.line).max().unwrap_or(0);
     let centres = args.centres.resolve(&camera, Some(last_line))?;
     if centres.strategy == CentreStrategy::GroundTruth {
@@ -75,7 +81,7 @@ pub fn run(args: TestArgs) -> Result<()> {
     let given = centres.given.map(|c| frames.iter().map(|f| c[f.line - 1]).collect());
     let localiser = predictor.model().localiser_for(centres.strategy, given)?;
     let paths: Vec<PathBuf> = frames.iter().map(|f| f.path.clone()).collect();
-    let predictions = predict_files(&predictor, args.dataset, &paths, &localiser)?;
+    let predictions = predict_files(&predictor, &reader, &paths, &localiser)?;
     let uvd: Vec<[f64; 3]> =
         predictions.iter().flat_map(|p| selection.iter().map(|&j| camera.xyz_to_uvd(p.joints[j]))).collect();
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
