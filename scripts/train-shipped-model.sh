@@ -26,6 +26,7 @@ fi
 # The int8 graph is made (calibrated on the run's training crops) the first time its engine runs.
 "$HANDTREE" eval --model "$RUN" --engine onnxruntime-int8 >/dev/null
 
+mkdir -p "$(dirname "$MODEL")"
 tmp=$(mktemp -d "${MODEL}.tmpXXXXXX")
 for f in config.toml model.safetensors centre.safetensors centre.json palm_template.json \
   model_int8.onnx metrics.jsonl; do
@@ -35,6 +36,8 @@ mkdir -p "$tmp/report"
 for f in evaluation.json table.txt real_nyu.json centres.json; do
   [[ -f "$RUN/report/$f" ]] && cp "$RUN/report/$f" "$tmp/report/"
 done
+# The checksums every verb checks before it uses the folder (`sha256sum -c SHA256SUMS` too).
+(cd "$tmp" && find . -type f ! -name SHA256SUMS -printf '%P\n' | sort | xargs sha256sum > SHA256SUMS)
 rm -rf "$MODEL"
 mv "$tmp" "$MODEL"
 du -sh "$MODEL"

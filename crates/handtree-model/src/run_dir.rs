@@ -2,7 +2,9 @@
 //! reads. Files: `config.toml` (the resolved configuration), `palm_template.json`,
 //! `centre.safetensors` + `centre.json` (the centre network and its measured errors),
 //! `checkpoint.safetensors` (weights, momentum, step, seconds), `model.safetensors` (final
-//! weights, PyTorch names), `metrics.jsonl`, `report/`. Every file is written atomically.
+//! weights, PyTorch names), `metrics.jsonl`, `report/`. Every file is written atomically. A
+//! folder that is shipped (the repository's `models/`) adds `SHA256SUMS` (`sha256sum`'s
+//! format), checked before it is used.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -55,6 +57,38 @@ impl RunDir {
     /// The palm template the quaternions are relative to.
     pub fn template(&self) -> PathBuf {
         self.dir.join("palm_template.json")
+    }
+    /// The checksums of a shipped folder's files, as `sha256sum` writes them.
+    pub fn checksums(&self) -> PathBuf {
+        self.dir.join("SHA256SUMS")
+    }
+
+    /// Checks every file `SHA256SUMS` lists: present, and of the listed SHA-256. The error
+    /// names the first file missing or changed (or the checksums file, missing or malformed).
+    pub fn verify_checksums(&self) -> Result<(), TrainError> {
+        use sha2::Digest;
+        let sums = self.checksums();
+        let text =
+            std::fs::read_to_string(&sums).map_err(|e| run_err(&sums, format!("cannot read ({e})")))?;
+        let mut files = 0;
+        for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+            let (hash, name) = line
+                .split_once("  ")
+                .filter(|(h, n)| h.len() == 64 && !n.is_empty() && !n.contains(".."))
+                .ok_or_else(|| run_err(&sums, format!("line {}: not `SHA256  FILE`", i + 1)))?;
+            let path = self.dir.join(name.trim_start_matches('*'));
+            let bytes =
+                std::fs::read(&path).map_err(|e| run_err(&path, format!("missing or unreadable ({e})")))?;
+            let found: String = sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+            if !found.eq_ignore_ascii_case(hash) {
+                return Err(run_err(&path, "corrupt: its SHA-256 is not the one in SHA256SUMS"));
+            }
+            files += 1;
+        }
+        if files == 0 {
+            return Err(run_err(&sums, "lists no files"));
+        }
+        Ok(())
     }
     /// The validation points of the metrics log, in order (none if there is no log yet; a line
     /// that does not parse, as one cut by a kill, is skipped).

@@ -75,7 +75,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let mut progress = Progress::new();
     let summary = train(&args.out, &config, false, device, &mut progress)?;
     println!("    {} steps at {:.0} images/s", summary.steps, summary.images_per_second);
-    let report = write_run_report(&args.out, &args.device, args.frames, &CentreArgs::depth())?;
+    let report = write_run_report(&args.out, &args.device, args.frames, &CentreArgs::depth(), None)?;
     println!(
         "3/3 held-out synthetic test set ({} frames), centres from the depth as a user has them:",
         args.frames

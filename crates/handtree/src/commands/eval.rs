@@ -9,16 +9,20 @@ use handtree_eval::{JointSubset, Prediction, evaluate};
 
 use crate::commands::centres::CentreArgs;
 use crate::commands::device::DeviceArg;
+use crate::commands::model_arg::ModelArg;
 use crate::commands::run_report::write_run_report;
 use crate::project_data::project_data_dir;
 
 /// Arguments of `handtree eval`.
 #[derive(Args, Debug)]
 pub struct EvalArgs {
-    /// Dataset: camera and joint layout of the files (nyu, icvl, msra, synth).
-    #[arg(long, required_unless_present = "model")]
+    /// Dataset: camera and joint layout of the files (nyu, icvl, msra, hands2017, synth).
+    /// Without it (and without --model), the shipped model is scored.
+    #[arg(long)]
     dataset: Option<Dataset>,
-    /// A trained run: score it on its held-out set and write RUN/report/.
+    /// A trained run: score it on its held-out set and write RUN/report/ (or --out). Without
+    /// it and without --dataset: the shipped model (models/handtree-synth-v1), its report
+    /// written to --out (default out/eval-handtree-synth-v1).
     #[arg(long, conflicts_with_all = ["gt", "preds", "dataset"])]
     model: Option<PathBuf>,
     /// Held-out samples scored with --model.
@@ -51,8 +55,17 @@ pub struct EvalArgs {
 
 /// Runs `handtree eval`.
 pub fn run(args: EvalArgs) -> Result<()> {
-    if let Some(run) = &args.model {
-        let report = write_run_report(run, &args.device, args.frames, &args.centres)?;
+    if args.model.is_some() || args.dataset.is_none() {
+        if !args.preds.is_empty() || args.gt.is_some() {
+            bail!("--pred and --gt score result files: give their --dataset");
+        }
+        let run = ModelArg { model: args.model.clone() }.resolve()?;
+        let out = match (&args.out, &args.model) {
+            (Some(out), _) => Some(out.clone()),
+            (None, None) => Some(PathBuf::from("out/eval-handtree-synth-v1")),
+            (None, Some(_)) => None,
+        };
+        let report = write_run_report(&run, &args.device, args.frames, &args.centres, out.as_deref())?;
         print!("{}", report.evaluation.table());
         if let (Some(fp32), Some(m)) = (report.fp32_mean_mm, report.evaluation.methods.first()) {
             println!(
@@ -72,7 +85,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         println!("wrote {}", report.dir.display());
         return Ok(());
     }
-    let dataset = args.dataset.expect("clap requires --dataset without --model");
+    let dataset = args.dataset.expect("without --dataset the model branch ran");
     let gt = match args.gt {
         Some(gt) => gt,
         None => default_ground_truth(dataset)?,

@@ -15,13 +15,14 @@ use handtree_model::inference::Predictor;
 use handtree_model::model::Engine;
 
 use crate::commands::camera::{CameraArg, camera_name};
+use crate::commands::model_arg::ModelArg;
 
 /// Arguments of `handtree live`.
 #[derive(Args, Debug)]
 pub struct LiveArgs {
-    /// The trained run (the demo's by default).
-    #[arg(long, default_value = "runs/demo")]
-    model: PathBuf,
+    /// The trained model.
+    #[command(flatten)]
+    model: ModelArg,
     /// The depth source: a folder to replay (NYU's format, as `handtree synth --sequence`
     /// writes; or a dataset root, whose test split is played); `kinect` / `kinect:N` for a
     /// Kinect v1 through libfreenect (a binary built with `--features libfreenect`); an
@@ -111,11 +112,12 @@ pub fn run(args: LiveArgs) -> Result<()> {
             })
         }
     };
+    let model = args.model.resolve()?;
     let engine = args.engine.unwrap_or_else(Engine::fastest);
-    let predictor = Predictor::load(&args.model, handtree_model::Device::Cpu, engine)
-        .with_context(|| format!("{}: cannot load the run", args.model.display()))?;
+    let predictor = Predictor::load(&model, handtree_model::Device::Cpu, engine)
+        .with_context(|| format!("{}: cannot load the run", model.display()))?;
     let engine_name = predictor.model().engine().name();
-    println!("{} with {} on {engine_name}", source.describe(), args.model.display());
+    println!("{} with {} on {engine_name}", source.describe(), model.display());
     let options = LiveOptions {
         port: args.port,
         record: args.record.clone(),

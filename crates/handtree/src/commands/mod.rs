@@ -14,6 +14,7 @@ pub mod eval;
 pub mod export;
 pub mod launch;
 pub mod live;
+pub mod model_arg;
 pub mod predict;
 pub mod real;
 pub mod run_report;

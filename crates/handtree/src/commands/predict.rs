@@ -17,13 +17,14 @@ use handtree_model::localiser::Localiser;
 use crate::commands::camera::{CameraArg, FrameCamera};
 use crate::commands::centres::CentreArgs;
 use crate::commands::device::DeviceArg;
+use crate::commands::model_arg::ModelArg;
 
 /// Arguments of `handtree predict`.
 #[derive(Args, Debug)]
 pub struct PredictArgs {
-    /// The trained run folder.
-    #[arg(long)]
-    model: PathBuf,
+    /// The trained model.
+    #[command(flatten)]
+    model: ModelArg,
     /// Depth frames: in --dataset's file format, or as a camera's software writes them.
     #[arg(long, num_args = 1.., required = true)]
     input: Vec<PathBuf>,
@@ -72,10 +73,11 @@ pub fn predict_files(
 
 /// Runs `handtree predict`.
 pub fn run(args: PredictArgs) -> Result<()> {
+    let model = args.model.resolve()?;
     let frames = args.camera.resolve(args.dataset)?;
     let camera = frames.camera();
     let centres = args.centres.resolve(&camera, Some(args.input.len()))?;
-    let predictor = Predictor::load(&args.model, args.device.device()?, args.device.engine)?;
+    let predictor = Predictor::load(&model, args.device.device()?, args.device.engine)?;
     if centres.strategy == CentreStrategy::GroundTruth {
         bail!("predict reads no labels: --centre ground-truth is for eval --model");
     }

@@ -56,6 +56,7 @@ pub fn write_run_report(
     device: &DeviceArg,
     frames: usize,
     centres: &CentreArgs,
+    out: Option<&Path>,
 ) -> Result<RunReport> {
     if frames == 0 {
         anyhow::bail!("--frames must be at least 1 (held-out frames to score)");
@@ -85,7 +86,7 @@ pub fn write_run_report(
     let name =
         format!("{}{}{}", model.config.name, if int8 { " [int8]" } else { "" }, strategy.diagnostic_label());
     let method = MethodScore::from_errors(&name, run_dir, &scores.errors, &default_thresholds());
-    let dir = report_dir(run_dir, strategy);
+    let dir = out.map_or_else(|| report_dir(run_dir, strategy), Path::to_path_buf);
     let gt_label = dir.join("labels_uvd.txt");
     let evaluation = Evaluation::from_scores(&data, layout, &gt_label, vec![method]);
     evaluation.write_report(&dir)?;

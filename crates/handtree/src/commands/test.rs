@@ -15,14 +15,15 @@ use handtree_model::inference::Predictor;
 use crate::commands::camera::CameraArg;
 use crate::commands::centres::CentreArgs;
 use crate::commands::device::DeviceArg;
+use crate::commands::model_arg::ModelArg;
 use crate::commands::predict::predict_files;
 
 /// Arguments of `handtree test`.
 #[derive(Args, Debug)]
 pub struct TestArgs {
-    /// The trained run folder.
-    #[arg(long)]
-    model: PathBuf,
+    /// The trained model.
+    #[command(flatten)]
+    model: ModelArg,
     /// The dataset whose test split and protocol to use.
     #[arg(long)]
     dataset: Dataset,
@@ -53,6 +54,7 @@ pub fn run(args: TestArgs) -> Result<()> {
     if args.test_subject.is_some() && args.dataset != Dataset::Msra {
         bail!("--test-subject applies to MSRA's leave-one-subject-out protocol only");
     }
+    let model = args.model.resolve()?;
     let frames = test_frames(args.dataset, &args.root, args.test_subject)?;
     let reader = args.camera.resolve(Some(args.dataset))?;
     let camera = reader.camera();
@@ -61,15 +63,15 @@ pub fn run(args: TestArgs) -> Result<()> {
     if centres.strategy == CentreStrategy::GroundTruth {
         bail!("test reads no labels: --centre ground-truth is for eval --model");
     }
-    let predictor = Predictor::load(&args.model, args.device.device()?, args.device.engine)
-        .with_context(|| format!("{}: cannot load the run", args.model.display()))?;
+    let predictor = Predictor::load(&model, args.device.device()?, args.device.engine)
+        .with_context(|| format!("{}: cannot load the run", model.display()))?;
     let wanted = args.dataset.eval_layout();
     let (layout, selection) = predictor.model().output_layout(wanted);
     if layout != wanted {
         bail!(
             "{}: the run predicts {} joints ({}); {}'s result files hold its {} evaluated joints ({wanted}): \
              train on the dataset's own joints (handtree train --dataset {} ...)",
-            args.model.display(),
+            model.display(),
             predictor.model().joint_count(),
             predictor.model().config.model.joints,
             args.dataset,
@@ -90,7 +92,7 @@ pub fn run(args: TestArgs) -> Result<()> {
     PoseTable::new(selection.len(), uvd).write(&args.out)?;
     println!(
         "{}: {} frames of {}'s test split, {} joints each (centres: {}{}); wrote {}",
-        args.model.display(),
+        model.display(),
         predictions.len(),
         args.dataset,
         selection.len(),

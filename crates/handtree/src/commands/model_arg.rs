@@ -1,0 +1,48 @@
+//! `--model RUN`, shared by the verbs that run a trained model (`predict`, `test`, `live`,
+//! `eval`): a run folder, or, when absent, the model shipped in the repository
+//! (`models/handtree-synth-v1`, docs/model.md), checked against its `SHA256SUMS` first.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Result, anyhow};
+use clap::Args;
+use handtree_model::run_dir::RunDir;
+
+/// The shipped model's folder, relative to the repository root.
+pub const SHIPPED_MODEL: &str = "models/handtree-synth-v1";
+
+/// How to get the shipped model back, for its errors.
+const RESTORE: &str = "restore it with `git checkout -- models/handtree-synth-v1` (a fresh clone \
+     has it), or train it again with scripts/train-shipped-model.sh (docs/model.md); or give \
+     --model RUN";
+
+/// The trained model a verb runs.
+#[derive(Args, Debug, Clone, Default)]
+pub struct ModelArg {
+    /// The trained run folder (default: the model shipped in models/handtree-synth-v1).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+}
+
+impl ModelArg {
+    /// The run folder: `--model`, or the shipped model (said once on stderr).
+    pub fn resolve(&self) -> Result<PathBuf> {
+        match &self.model {
+            Some(dir) => Ok(dir.clone()),
+            None => shipped_model(),
+        }
+    }
+}
+
+/// The shipped model's folder, checked: in the current folder's `models/`, else in the
+/// repository this binary was built from.
+pub fn shipped_model() -> Result<PathBuf> {
+    let built_from = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(SHIPPED_MODEL);
+    let dir =
+        [PathBuf::from(SHIPPED_MODEL), built_from].into_iter().find(|d| d.is_dir()).ok_or_else(|| {
+            anyhow!("no --model given, and the shipped model {SHIPPED_MODEL} is not here: {RESTORE}")
+        })?;
+    RunDir::new(&dir).verify_checksums().map_err(|e| anyhow!("the shipped model: {e}: {RESTORE}"))?;
+    eprintln!("no --model given: using the shipped model {} (docs/model.md)", dir.display());
+    Ok(dir)
+}
