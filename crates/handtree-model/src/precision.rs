@@ -77,9 +77,19 @@ impl std::str::FromStr for Precision {
     }
 }
 
-/// The CPU's bf16 hardware, read at run time.
+/// The CPU's vector and matrix hardware, read at run time: what decides the fast recipe
+/// (bf16 where AVX512-BF16 or AMX is present, fp32 on AVX2-only hosts), named beside every
+/// speed figure.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct CpuFeatures {
+    /// AVX2 (256-bit vectors, FMA): oneDNN's baseline fast kernels.
+    pub avx2: bool,
+    /// AVX-512 foundation (512-bit vectors).
+    pub avx512f: bool,
+    /// AVX512-VNNI (int8 dot products in 512-bit vectors).
+    pub avx512_vnni: bool,
+    /// AVX-VNNI (int8 dot products in 256-bit vectors).
+    pub avx_vnni: bool,
     /// AVX512-BF16 (bf16 dot products in vector registers).
     pub avx512_bf16: bool,
     /// AMX-BF16 (bf16 tile multiplies), which oneDNN uses for convolutions and matmuls.
@@ -100,6 +110,10 @@ impl CpuFeatures {
             // SAFETY: CPUID is available on every x86-64 CPU.
             let leaf7 = unsafe { std::arch::x86_64::__cpuid_count(7, 0) };
             Self {
+                avx2: std::arch::is_x86_feature_detected!("avx2"),
+                avx512f: std::arch::is_x86_feature_detected!("avx512f"),
+                avx512_vnni: std::arch::is_x86_feature_detected!("avx512vnni"),
+                avx_vnni: std::arch::is_x86_feature_detected!("avxvnni"),
                 avx512_bf16: std::arch::is_x86_feature_detected!("avx512bf16"),
                 amx_bf16: leaf7.edx & (1 << 22) != 0,
                 amx_int8: leaf7.edx & (1 << 25) != 0,
@@ -123,6 +137,37 @@ impl CpuFeatures {
         let present: Vec<&str> = names.iter().filter(|(on, _)| *on).map(|(_, n)| *n).collect();
         if present.is_empty() { "no bf16 or int8 hardware".into() } else { present.join(", ") }
     }
+
+    /// Every feature present, in the order of [`CpuFeatures::ALL_NAMES`].
+    pub fn names(self) -> Vec<&'static str> {
+        let on = [
+            self.avx2,
+            self.avx512f,
+            self.avx512_vnni,
+            self.avx_vnni,
+            self.avx512_bf16,
+            self.amx_bf16,
+            self.amx_int8,
+        ];
+        Self::ALL_NAMES.iter().zip(on).filter(|(_, on)| *on).map(|(n, _)| *n).collect()
+    }
+
+    /// The features [`CpuFeatures::names`] can report.
+    pub const ALL_NAMES: [&'static str; 7] =
+        ["AVX2", "AVX-512", "AVX512-VNNI", "AVX-VNNI", "AVX512-BF16", "AMX-BF16", "AMX-INT8"];
+}
+
+/// The CPU's model name as the OS reports it (`/proc/cpuinfo`), or "unknown CPU".
+pub fn cpu_model_name() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into())
 }
 
 #[cfg(test)]

@@ -15,6 +15,7 @@ use handtree_model::benchmark::{
     inference_latency, median, ort_inference_latency, pipeline_images_per_second, set_threads, train_steps,
 };
 use handtree_model::config::Preset;
+use handtree_model::precision::{CpuFeatures, cpu_model_name};
 use handtree_model::network::TreeNet;
 use handtree_model::{DataConfig, Precision, RunConfig};
 
@@ -56,6 +57,13 @@ pub fn run(args: BenchArgs) -> Result<()> {
             println!("{text}");
             results.insert(key.into(), value.into());
         };
+    let features = CpuFeatures::detect();
+    let (model_name, cores) = (cpu_model_name(), std::thread::available_parallelism().map_or(0, |n| n.get()));
+    println!("CPU: {model_name}, {cores} cores available ({})", features.names().join(", "));
+    results.insert(
+        "cpu".into(),
+        serde_json::json!({ "model": model_name, "cores": cores, "features": features.names() }),
+    );
     let (precision, why) = cpu.train.precision.resolve(device);
     println!("training precision: {precision} ({why})");
     results.insert("cpu_train_precision".into(), precision.name().into());

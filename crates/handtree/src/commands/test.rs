@@ -70,7 +70,8 @@ pub fn run(args: TestArgs) -> Result<()> {
     if layout != wanted {
         bail!(
             "{}: the run predicts {} joints ({}); {}'s result files hold its {} evaluated joints ({wanted}): \
-             train on the dataset's own joints (handtree train --dataset {} ...)",
+             use the shipped model (no --model), or train on joints that include them (handtree train \
+             --joints union24 ..., or --dataset {} ...)",
             model.display(),
             predictor.model().joint_count(),
             predictor.model().config.model.joints,
