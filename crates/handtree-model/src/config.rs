@@ -110,10 +110,19 @@ fn yes() -> bool {
 
 impl TrainConfig {
     /// Fixes the plan at `step`: `seconds_left` of budget at `seconds_per_step` (5 % kept for
-    /// validation and checkpoints); `lr_steps` keep their fractions of the total.
+    /// validation and checkpoints). The run plans once after its first steps and revises the
+    /// plan as its speed changes (a host that slows down, or speeds up); `lr_steps` still ahead
+    /// keep their fractions of the total, a drop already passed stays where it was.
     pub fn plan_steps(&mut self, step: usize, seconds_left: f64, seconds_per_step: f64) {
         let more = (0.95 * seconds_left.max(0.0) / seconds_per_step.max(1e-6)) as usize;
-        self.set_steps((step + more).max(step + 1));
+        let total = (step + more).max(step + 1);
+        let old = self.steps.max(1) as f64;
+        for s in &mut self.lr_steps {
+            if *s > step {
+                *s = (((*s as f64 / old) * total as f64).round() as usize).clamp(step + 1, total);
+            }
+        }
+        self.steps = total;
         self.plan_from_minutes = false;
     }
 
@@ -646,6 +655,13 @@ mod tests {
         (t.steps, t.lr_steps, t.plan_from_minutes) = (1000, vec![750], true);
         t.plan_steps(25, 200.0, 0.1);
         assert_eq!((t.steps, t.lr_steps.clone(), t.plan_from_minutes), (25 + 1900, vec![1444], false));
+        // Revised at step 1500 (the drop passed) at half the speed: the drop stays.
+        t.plan_steps(1500, 20.0, 0.2);
+        assert_eq!((t.steps, t.lr_steps.clone()), (1500 + 95, vec![1444]));
+        // Revised before the drop: it keeps its fraction of the new total.
+        t.lr_steps = vec![1580];
+        t.plan_steps(1550, 100.0, 0.2);
+        assert_eq!((t.steps, t.lr_steps.clone()), (1550 + 475, vec![2006]));
         t.plan_steps(30, -5.0, 0.1);
         assert_eq!(t.steps, 31, "a spent budget still ends after the current step");
     }

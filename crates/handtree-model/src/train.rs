@@ -468,7 +468,9 @@ fn train_in(
     let mut stopped_by_budget =
         start > 0 && step < config.train.steps && out_of_time(&config.train, elapsed_before);
     let mut window = (LossValues::default(), 0usize);
-    let mut plan_clock: Option<Instant> = None;
+    // The clock and step of the last plan (or of the speed measurement's start).
+    let planning = config.train.plan_from_minutes && config.train.minutes > 0.0;
+    let mut plan_clock: Option<(Instant, usize)> = None;
     while step < config.train.steps && !stopped_by_budget {
         let c = &config.train;
         let lr = learning_rate(c, step);
@@ -513,13 +515,20 @@ fn train_in(
         window.1 += 1;
         let seconds = elapsed_before + t0.elapsed().as_secs_f64();
         // A run planned from its budget measures its speed (rank 0's), then fixes its steps and
-        // lr drops.
-        if config.train.plan_from_minutes && config.train.minutes > 0.0 {
-            if step == start + PLAN_WARMUP {
-                plan_clock = Some(Instant::now());
-            } else if step == start + PLAN_WARMUP + PLAN_STEPS {
-                let per_step = plan_clock.map_or(1.0, |t| t.elapsed().as_secs_f64()) / PLAN_STEPS as f64;
-                config.train.plan_steps(step, config.train.minutes * 60.0 - seconds, per_step);
+        // lr drops, and revises them every tenth of the budget at the speed since the last plan.
+        if planning {
+            let budget = config.train.minutes * 60.0;
+            let due = match plan_clock {
+                None => step == start + PLAN_WARMUP,
+                Some((_, s0)) if s0 == start + PLAN_WARMUP => step == s0 + PLAN_STEPS,
+                Some((t, _)) => t.elapsed().as_secs_f64() >= budget / 10.0 && budget - seconds > budget / 10.0,
+            };
+            if due && plan_clock.is_none() {
+                plan_clock = Some((Instant::now(), step));
+            } else if let (true, Some((t, s0))) = (due, plan_clock) {
+                let per_step = t.elapsed().as_secs_f64() / (step - s0) as f64;
+                plan_clock = Some((Instant::now(), step));
+                config.train.plan_steps(step, budget - seconds, per_step);
                 if let Some(p) = parallel {
                     let mut plan: Vec<f64> = std::iter::once(config.train.steps)
                         .chain(config.train.lr_steps.iter().copied())
