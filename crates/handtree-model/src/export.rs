@@ -5,7 +5,9 @@
 //!
 //! Both give the network's raw outputs in half-cube units relative to the crop centre (x, y, z
 //! per joint; multiply by cube/2 mm): `global` for models with the fusion network, `local.<part>`
-//! and `quaternion` otherwise or besides. The input is the crop as [`crate::batch::network_input`]
+//! otherwise, and `quaternion` where the palm is taken from the viewpoint. The ONNX graph is the
+//! inference graph (`Heads::Pose`: a fused model's local heads, which only train, left out);
+//! the safetensors file has every head, and `handtree_model.py` computes every output. The input is the crop as [`crate::batch::network_input`]
 //! makes it: `[B, 1, S, S]`, depth relative to the centre divided by half the cube.
 
 use std::collections::HashMap;

@@ -43,6 +43,18 @@ pub struct LossValues {
 }
 
 impl LossValues {
+    /// Every term NaN: a loss that was not computed (an inference graph without the heads).
+    pub fn not_computed() -> Self {
+        Self {
+            total: f64::NAN,
+            local: f64::NAN,
+            global: f64::NAN,
+            appearance: f64::NAN,
+            dynamics: f64::NAN,
+            viewpoint: f64::NAN,
+        }
+    }
+
     /// The terms with their names, for messages and logs.
     pub fn named(&self) -> [(&'static str, f64); 6] {
         [

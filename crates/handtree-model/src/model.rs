@@ -17,7 +17,7 @@ use crate::error::{TrainError, run_err};
 use crate::held_out::HeldOut;
 use crate::localiser::Localiser;
 use crate::loss::{LossValues, final_pose, loss};
-use crate::network::{Outputs, TreeNet};
+use crate::network::{Heads, Outputs, TreeNet};
 use crate::onnx_engine::OrtNet;
 use crate::precision::Precision;
 use crate::run_dir::{RunDir, write_tensors_atomic};
@@ -278,9 +278,10 @@ impl Model {
     }
 
     /// The network's outputs (evaluation mode, fp32) for `n` crops of network input `input`
-    /// (`[n, 1, S, S]` row-major), on this model's engine and device.
-    fn infer(&self, input: &[f32], n: usize) -> Outputs {
-        if let Some(ort) = &self.ort {
+    /// (`[n, 1, S, S]` row-major): `heads` [`Heads::Pose`] on this model's engine and device,
+    /// [`Heads::All`] on libtorch.
+    fn infer(&self, input: &[f32], n: usize, heads: Heads) -> Outputs {
+        if let (Some(ort), Heads::Pose) = (&self.ort, heads) {
             match ort.run(input, n) {
                 Ok(out) => return out,
                 Err(e) => {
@@ -291,15 +292,24 @@ impl Model {
         }
         let s = self.config.model.input_size as i64;
         let x = Tensor::from_slice(input).view([n as i64, 1, s, s]).to_device(self.vs.device());
-        self.net.forward_with(&x, false, Precision::Fp32)
+        match heads {
+            Heads::All => self.net.forward_with(&x, false, Precision::Fp32),
+            Heads::Pose => self.net.forward_pose(&x),
+        }
     }
 
     /// Predicted poses `[B, J, 3]` (mm relative to the centre) and the loss, without gradients.
+    /// On libtorch every head runs and the loss is computed (training's validation); on ONNX
+    /// Runtime the inference graph runs, which lacks the heads the loss needs: its terms are NaN.
     pub fn evaluate(&self, data: &BatchData, batch: &BatchTensors) -> (Tensor, LossValues) {
         tch::no_grad(|| {
-            let out = self.infer(&data.input, data.size);
-            let l = loss(&out, batch, &self.config.model, &self.config.loss);
-            (final_pose(&out, &self.config.model, &self.template_tensor) * batch.half_cube, l.values())
+            let heads = if self.ort.is_some() { Heads::Pose } else { Heads::All };
+            let out = self.infer(&data.input, data.size, heads);
+            let values = match heads {
+                Heads::All => loss(&out, batch, &self.config.model, &self.config.loss).values(),
+                Heads::Pose => LossValues::not_computed(),
+            };
+            (final_pose(&out, &self.config.model, &self.template_tensor) * batch.half_cube, values)
         })
     }
 
@@ -332,7 +342,7 @@ impl Model {
             crate::batch::network_input(c, &mut input[k * s * s..(k + 1) * s * s]);
         }
         let pose = tch::no_grad(|| {
-            let out = self.infer(&input, crops.len());
+            let out = self.infer(&input, crops.len(), Heads::Pose);
             final_pose(&out, &self.config.model, &self.template_tensor) * (spec.cube_mm / 2.0)
         });
         let flat: Vec<f64> = Vec::try_from(pose.to_device(Device::Cpu).to_kind(Kind::Double).flatten(0, -1))

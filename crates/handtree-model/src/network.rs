@@ -143,6 +143,18 @@ pub struct Outputs {
     pub global: Option<Tensor>,
 }
 
+/// Which outputs a forward pass or an exported graph computes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Heads {
+    /// Every output: the local poses, the viewpoint and the global pose (training, the loss).
+    All,
+    /// What the final pose reads at inference ([`crate::loss::final_pose`]): the fused global
+    /// pose (methods 4-6), or the local poses where there is no fusion; the viewpoint only where
+    /// the palm is taken from it (7:6+palm). The local heads of a fused model are ~40 % of the
+    /// paper preset's FC weights, computed for nothing at inference.
+    Pose,
+}
+
 /// The network, its parameters in a [`nn::VarStore`].
 #[derive(Debug)]
 pub struct TreeNet {
@@ -330,9 +342,37 @@ impl TreeNet {
         self.forward_with(input, train, self.precision)
     }
 
+    /// Whether `heads` computes the local poses.
+    fn computes_local(&self, heads: Heads) -> bool {
+        heads == Heads::All || self.fusion.is_none()
+    }
+
+    /// Whether `heads` computes the viewpoint quaternion.
+    fn computes_quaternion(&self, heads: Heads) -> bool {
+        heads == Heads::All || self.config.palm_from_viewpoint
+    }
+
+    /// The outputs [`crate::loss::final_pose`] reads, in evaluation mode and fp32: what
+    /// inference runs (the same values as [`TreeNet::forward_with`]'s for those outputs).
+    pub fn forward_pose(&self, input: &Tensor) -> Outputs {
+        self.forward_heads(input, false, Precision::Fp32, Heads::Pose)
+    }
+
     /// [`TreeNet::forward`] in a given (resolved) precision: evaluation runs fp32, as a loaded
     /// run does, whatever the training computes in.
     pub fn forward_with(&self, input: &Tensor, train: bool, precision: Precision) -> Outputs {
+        self.forward_heads(input, train, precision, Heads::All)
+    }
+
+    fn forward_heads(
+        &self,
+        input: &Tensor,
+        train: bool,
+        precision: Precision,
+        heads_wanted: Heads,
+    ) -> Outputs {
+        let (want_local, want_quaternion) =
+            (self.computes_local(heads_wanted), self.computes_quaternion(heads_wanted));
         let dropout = self.config.dropout;
         let k = Compute { bf16: precision.is_bf16() };
         let input = match (k.bf16, input.device()) {
@@ -368,20 +408,27 @@ impl TreeNet {
                 heads
                     .local
                     .as_ref()
+                    .filter(|_| want_local)
                     .map(|(hidden, out)| k.output(k.linear(out, &hidden.forward(feat, dropout, train, k)))),
             );
             if let Some(g) = &heads.global {
                 fused.push(g.forward(feat, dropout, train, k));
             }
             if let Some(head) = &heads.quaternion {
+                let compact = matches!(head, QuaternionHead::Compact(..));
+                if !(want_quaternion || compact && self.fusion.is_some()) {
+                    continue;
+                }
                 let qf = match head {
                     QuaternionHead::Compact(q1, _) => k.linear(q1, feat).relu(), // [B, H]
                     QuaternionHead::Paper(hidden, _) => hidden.forward(feat, dropout, train, k),
                 };
-                let q = k.output(k.linear(head.output(), &qf));
-                let norm = (q.square().sum_dim_intlist([1i64].as_slice(), true, None) + 1e-12).sqrt();
-                quaternion = Some(&q / norm);
-                if matches!(head, QuaternionHead::Compact(..)) {
+                if want_quaternion {
+                    let q = k.output(k.linear(head.output(), &qf));
+                    let norm = (q.square().sum_dim_intlist([1i64].as_slice(), true, None) + 1e-12).sqrt();
+                    quaternion = Some(&q / norm);
+                }
+                if compact {
                     fused.push(qf); // the compact head's features are the palm's fused ones
                 }
             }
@@ -398,8 +445,11 @@ impl TreeNet {
     /// The network in evaluation mode (dropout is the identity there) as an ONNX graph, op for
     /// op as [`TreeNet::forward_with`] computes it in fp32: input `input` `[B, 1, S, S]`;
     /// outputs `local.<part>` (the parts with a local head), `quaternion` and `global` where
-    /// the model has them. Initializers carry the parameters' PyTorch names.
-    pub fn onnx_graph(&self, g: &mut GraphBuilder) {
+    /// the model has them and `heads_wanted` asks for them ([`Heads::Pose`]: what inference
+    /// reads). Initializers carry the parameters' PyTorch names.
+    pub fn onnx_graph(&self, g: &mut GraphBuilder, heads_wanted: Heads) {
+        let (want_local, want_quaternion) =
+            (self.computes_local(heads_wanted), self.computes_quaternion(heads_wanted));
         let s = self.config.input_size as i64;
         let input = g.input("input", [1, s, s]);
         let pool = [Attribute::Ints("kernel_shape", vec![2, 2]), Attribute::Ints("strides", vec![2, 2])];
@@ -433,7 +483,7 @@ impl TreeNet {
         for (slot, heads) in self.heads.iter().enumerate() {
             let feat = &features[self.layout.part_leaf[slot]];
             let part = PARTS[slot].name();
-            if let Some((hidden, out)) = &heads.local {
+            if let Some((hidden, out)) = heads.local.as_ref().filter(|_| want_local) {
                 let h = onnx_hidden(g, feat, hidden, &format!("heads.{part}.local"));
                 let y = onnx_linear(g, &h, out, &format!("heads.{part}.local_out"));
                 g.output(&y, &format!("local.{part}"), out.ws.size()[0]);
@@ -442,6 +492,10 @@ impl TreeNet {
                 fused.push(onnx_hidden(g, feat, hidden, &format!("heads.{part}.global")));
             }
             if let Some(head) = &heads.quaternion {
+                let compact = matches!(head, QuaternionHead::Compact(..));
+                if !(want_quaternion || compact && self.fusion.is_some()) {
+                    continue;
+                }
                 let qf = match head {
                     QuaternionHead::Compact(q1, _) => {
                         let name = format!("heads.{part}.quat1");
@@ -452,17 +506,19 @@ impl TreeNet {
                         onnx_hidden(g, feat, hidden, &format!("heads.{part}.quat"))
                     }
                 };
-                let q = onnx_linear(g, &qf, head.output(), &format!("heads.{part}.quat2"));
-                // q / sqrt(sum(q^2) + 1e-12), as forward() normalises it.
-                let sq = g.node("Mul", &[&q, &q], &[]);
-                let axes = g.int64s("quaternion.axes", &[1]);
-                let sum = g.node("ReduceSum", &[&sq, &axes], &[Attribute::Int("keepdims", 1)]);
-                let eps = g.weight("quaternion.eps", &[1], &[1e-12]);
-                let sum = g.node("Add", &[&sum, &eps], &[]);
-                let norm = g.node("Sqrt", &[&sum], &[]);
-                let unit = g.node("Div", &[&q, &norm], &[]);
-                g.output(&unit, "quaternion", 4);
-                if matches!(head, QuaternionHead::Compact(..)) {
+                if want_quaternion {
+                    let q = onnx_linear(g, &qf, head.output(), &format!("heads.{part}.quat2"));
+                    // q / sqrt(sum(q^2) + 1e-12), as forward() normalises it.
+                    let sq = g.node("Mul", &[&q, &q], &[]);
+                    let axes = g.int64s("quaternion.axes", &[1]);
+                    let sum = g.node("ReduceSum", &[&sq, &axes], &[Attribute::Int("keepdims", 1)]);
+                    let eps = g.weight("quaternion.eps", &[1], &[1e-12]);
+                    let sum = g.node("Add", &[&sum, &eps], &[]);
+                    let norm = g.node("Sqrt", &[&sum], &[]);
+                    let unit = g.node("Div", &[&q, &norm], &[]);
+                    g.output(&unit, "quaternion", 4);
+                }
+                if compact {
                     fused.push(qf);
                 }
             }

@@ -13,7 +13,7 @@ use ort::session::builder::GraphOptimizationLevel;
 use ort::value::TensorRef;
 use tch::{Kind, Tensor};
 
-use crate::network::{Outputs, PARTS, TreeNet};
+use crate::network::{Heads, Outputs, PARTS, TreeNet};
 use crate::onnx::{GraphBuilder, Mode, Range};
 
 /// Why ONNX Runtime cannot be used here.
@@ -72,19 +72,21 @@ pub fn available() -> Result<(), EngineError> {
     environment().map(|_| ())
 }
 
-/// The network as an ONNX model file's bytes (IR 8, opset 17).
+/// The network's inference graph as an ONNX model file's bytes (IR 8, opset 17): the outputs
+/// the final pose reads ([`Heads::Pose`]), which is what `predict`, `test` and `live` run.
 pub fn export(net: &TreeNet) -> Vec<u8> {
-    export_as(net, Mode::Float)
+    export_as(net, Mode::Float, Heads::Pose)
 }
 
-/// The network's graph in `mode` (fp32, calibration, or int8 QDQ), serialized.
-pub fn export_as(net: &TreeNet, mode: Mode) -> Vec<u8> {
+/// The network's graph in `mode` (fp32, calibration, or int8 QDQ) with the outputs `heads`
+/// asks for, serialized.
+pub fn export_as(net: &TreeNet, mode: Mode, heads: Heads) -> Vec<u8> {
     let doc = match mode {
         Mode::Int8(_) => "global-to-local tree CNN (Madadi et al.), int8 QDQ; outputs in half-cube units",
         _ => "global-to-local tree CNN (Madadi et al.); outputs in half-cube units",
     };
     let mut g = GraphBuilder::new(mode);
-    net.onnx_graph(&mut g);
+    net.onnx_graph(&mut g, heads);
     g.finish("handtree", doc)
 }
 
@@ -109,7 +111,7 @@ fn session(bytes: &[u8], threads: usize) -> Result<Session, EngineError> {
 /// after its ReLU) over the calibration crops `input` (`[n, 1, S, S]` row-major), by layer
 /// name: static quantisation's calibration, by min/max.
 pub fn calibrate(net: &TreeNet, input: &[f32]) -> Result<HashMap<String, Range>, EngineError> {
-    let mut session = session(&export_as(net, Mode::Calibrate), 1)?;
+    let mut session = session(&export_as(net, Mode::Calibrate, Heads::Pose), 1)?;
     let s = net.config().input_size as i64;
     let per = (s * s) as usize;
     assert!(!input.is_empty() && input.len().is_multiple_of(per), "calibration input of whole {s}x{s} crops");
@@ -131,14 +133,15 @@ pub fn calibrate(net: &TreeNet, input: &[f32]) -> Result<HashMap<String, Range>,
     Ok(ranges)
 }
 
-/// The int8 graph of `net`, its activations calibrated on the crops `calibration`
-/// (`[n, 1, S, S]` row-major).
+/// The int8 inference graph of `net` ([`Heads::Pose`]), its activations calibrated on the
+/// crops `calibration` (`[n, 1, S, S]` row-major).
 pub fn quantise(net: &TreeNet, calibration: &[f32]) -> Result<Vec<u8>, EngineError> {
-    Ok(export_as(net, Mode::Int8(calibrate(net, calibration)?)))
+    Ok(export_as(net, Mode::Int8(calibrate(net, calibration)?), Heads::Pose))
 }
 
 /// An ONNX Runtime session of a network, giving the same [`Outputs`] as
-/// `TreeNet::forward_with(.., Fp32)` in evaluation mode.
+/// `TreeNet::forward_with(.., Fp32)` in evaluation mode, for the outputs its graph has (the
+/// inference graph: those [`TreeNet::forward_pose`] computes).
 pub struct OrtNet {
     session: Mutex<Session>,
     /// The graph's outputs, named as `TreeNet::onnx_graph` names them.

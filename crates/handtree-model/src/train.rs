@@ -521,7 +521,9 @@ fn train_in(
             let due = match plan_clock {
                 None => step == start + PLAN_WARMUP,
                 Some((_, s0)) if s0 == start + PLAN_WARMUP => step == s0 + PLAN_STEPS,
-                Some((t, _)) => t.elapsed().as_secs_f64() >= budget / 10.0 && budget - seconds > budget / 10.0,
+                Some((t, _)) => {
+                    t.elapsed().as_secs_f64() >= budget / 10.0 && budget - seconds > budget / 10.0
+                }
             };
             if due && plan_clock.is_none() {
                 plan_clock = Some((Instant::now(), step));

@@ -1,12 +1,14 @@
 //! The ONNX export of every variant, run by ONNX Runtime, against the same network in libtorch:
 //! every output (local poses, quaternion, global pose) agrees to fp32 rounding, on random
-//! weights and on a batch of real crops. Skipped, saying so, where ONNX Runtime is not installed
+//! weights and on a batch of real crops; the inference graph (the outputs the final pose reads)
+//! predicts what the whole graph does, to 1e-5 mm. Skipped, saying so, where ONNX Runtime is not installed
 //! (scripts/setup-torch.sh installs it) unless HANDTREE_REQUIRE_ORT is set, as CI sets it.
 
 use handtree_model::benchmark::sample_batches;
 use handtree_model::config::{PalmHead, Preset, RunConfig, Variant};
-use handtree_model::network::TreeNet;
-use handtree_model::onnx_engine::{OrtNet, available};
+use handtree_model::network::{Heads, TreeNet};
+use handtree_model::onnx::Mode;
+use handtree_model::onnx_engine::{OrtNet, available, export_as};
 use handtree_model::precision::Precision;
 use tch::{Device, Kind, Tensor, nn};
 
@@ -43,7 +45,10 @@ fn compare(config: &RunConfig, input: &[f32], batch: usize) -> (f64, f64) {
     let s = config.model.input_size as i64;
     let x = Tensor::from_slice(input).view([batch as i64, 1, s, s]);
     let want = tch::no_grad(|| net.forward_with(&x, false, Precision::Fp32));
-    let got = OrtNet::new(&net, 1).unwrap().run(input, batch).unwrap();
+    let got = OrtNet::from_bytes(&export_as(&net, Mode::Float, Heads::All), s, 1)
+        .unwrap()
+        .run(input, batch)
+        .unwrap();
     let pairs: Vec<(&Tensor, &Tensor)> = want
         .local
         .iter()
@@ -89,6 +94,48 @@ fn every_variant_runs_the_same_in_onnx_runtime_as_in_libtorch() {
         let input: Vec<f32> = (0..batch * s * s).map(|i| ((i * 7919) % 997) as f32 / 997.0 - 0.5).collect();
         let (diff, largest) = compare(&c, &input, batch);
         assert!(diff <= 1e-5 * largest.max(1.0), "{v}: max difference {diff:e} (outputs up to {largest})");
+    }
+}
+
+/// Every variant's final pose (mm, a 300 mm cube) from the inference graph, in ONNX Runtime
+/// and in libtorch's `forward_pose`, against the whole graph's on the same engine.
+#[test]
+fn the_inference_graph_predicts_what_the_whole_graph_does() {
+    use handtree_model::loss::final_pose;
+    if !ort_or_skip() {
+        return;
+    }
+    for v in Variant::ALL {
+        let mut c = RunConfig::preset(Preset::Tiny).with_variant(v).unwrap();
+        if c.model.viewpoint {
+            c.model.palm_from_viewpoint = true;
+        }
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = TreeNet::new(&vs.root(), &c.model).unwrap();
+        randomise(&vs);
+        let (batch, s) = (3usize, c.model.input_size);
+        let input: Vec<f32> = (0..batch * s * s).map(|i| ((i * 7919) % 997) as f32 / 997.0 - 0.5).collect();
+        let x = Tensor::from_slice(&input).view([batch as i64, 1, s as i64, s as i64]);
+        // A palm template (normalised units) for the variants that take the palm from it.
+        let t = Tensor::randn([c.model.viewpoint_joints().len() as i64, 3], (Kind::Float, Device::Cpu)) * 0.3;
+        let mm = |o: &handtree_model::network::Outputs| final_pose(o, &c.model, &t) * 150.0;
+        // Each engine against its own whole graph (the engines differ by fp32 rounding).
+        let whole_torch = tch::no_grad(|| net.forward_with(&x, false, Precision::Fp32));
+        let whole_graph = OrtNet::from_bytes(&export_as(&net, Mode::Float, Heads::All), s as i64, 1)
+            .unwrap()
+            .run(&input, batch)
+            .unwrap();
+        let pose_graph = OrtNet::new(&net, 1).unwrap().run(&input, batch).unwrap();
+        let pose_torch = tch::no_grad(|| net.forward_pose(&x));
+        for (engine, whole, pose) in
+            [("ONNX Runtime", &whole_graph, &pose_graph), ("libtorch", &whole_torch, &pose_torch)]
+        {
+            let d = (mm(whole) - mm(pose)).abs().max().double_value(&[]);
+            assert!(d <= 1e-5, "{}: {engine}'s inference graph differs by {d:e} mm", c.name);
+        }
+        if c.model.fusion {
+            assert!(pose_graph.local.iter().all(Option::is_none), "{}: no local heads at inference", c.name);
+        }
     }
 }
 
@@ -196,8 +243,7 @@ fn exported_files_match(palm_head: PalmHead) {
 
 #[test]
 fn the_int8_graph_calibrated_on_crops_stays_near_fp32() {
-    use handtree_model::onnx::Mode;
-    use handtree_model::onnx_engine::{calibrate, export_as};
+    use handtree_model::onnx_engine::calibrate;
     if !ort_or_skip() {
         return;
     }
@@ -210,7 +256,7 @@ fn the_int8_graph_calibrated_on_crops_stays_near_fp32() {
     let ranges = calibrate(&net, &batches[0].input).unwrap();
     assert!(ranges.contains_key("input") && ranges.contains_key("fusion.fc"), "{:?}", ranges.keys());
     let s = c.model.input_size as i64;
-    let int8 = OrtNet::from_bytes(&export_as(&net, Mode::Int8(ranges)), s, 1).unwrap();
+    let int8 = OrtNet::from_bytes(&export_as(&net, Mode::Int8(ranges), Heads::Pose), s, 1).unwrap();
     let fp32 = OrtNet::new(&net, 1).unwrap();
     let test = &batches[1];
     let (a, b) = (fp32.run(&test.input, test.size).unwrap(), int8.run(&test.input, test.size).unwrap());

@@ -15,8 +15,8 @@ use handtree_model::benchmark::{
     inference_latency, median, ort_inference_latency, pipeline_images_per_second, set_threads, train_steps,
 };
 use handtree_model::config::Preset;
-use handtree_model::precision::{CpuFeatures, cpu_model_name};
 use handtree_model::network::TreeNet;
+use handtree_model::precision::{CpuFeatures, cpu_model_name};
 use handtree_model::{DataConfig, Precision, RunConfig};
 
 use crate::commands::synth::write_synth_split;
