@@ -42,7 +42,10 @@ pub enum LiveError {
 /// How a session runs.
 #[derive(Debug, Clone)]
 pub struct LiveOptions {
-    /// The page's port on 127.0.0.1 (0: any free port).
+    /// The address the page is served on: 127.0.0.1 by default; another (a LAN's) only when
+    /// asked, since the page has no authentication.
+    pub bind: std::net::IpAddr,
+    /// The page's port (0: any free port).
     pub port: u16,
     /// Where to record the frames with a hand, the predictions (and labels) in the field's
     /// format, and the session's summary.
@@ -188,7 +191,7 @@ pub fn run(
     let model = predictor.model();
     let own = model.config.model.joints;
     let hello = message::hello(own, &source.describe(), &model.config.name, engine);
-    let server = Server::start(options.port, hello)?;
+    let server = Server::start(options.bind, options.port, hello)?;
     observer.serving(&format!("http://{}/", server.address()));
     let sensor = source.sensor();
     let camera = sensor.camera();

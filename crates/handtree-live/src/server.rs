@@ -1,10 +1,10 @@
-//! The page's server on 127.0.0.1: plain HTTP for the bundled page (`/`, `/live.js`), the
+//! The page's server (on 127.0.0.1 unless told otherwise): plain HTTP for the bundled page (`/`, `/live.js`), the
 //! server's statistics (`GET /stats`) and the page's own (`POST /page-stats`), and a WebSocket
 //! (`/ws`) that streams frames. Every viewer has a thread that sends the newest frame when the
 //! previous one has gone out: a slow page skips frames (counted) instead of queueing them.
 
 use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::net::{IpAddr, SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
@@ -19,14 +19,18 @@ const SCRIPT: &str = include_str!("../assets/live.js");
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
     /// The port is taken.
-    #[error("port {port} on 127.0.0.1 is in use (choose another with --port)")]
+    #[error("port {port} on {bind} is in use (choose another with --port)")]
     PortInUse {
+        /// The address.
+        bind: IpAddr,
         /// The port.
         port: u16,
     },
     /// Another socket error.
-    #[error("cannot listen on 127.0.0.1:{port}: {error}")]
+    #[error("cannot listen on {bind}:{port}: {error}")]
     Listen {
+        /// The address.
+        bind: IpAddr,
         /// The port.
         port: u16,
         /// What failed.
@@ -81,17 +85,17 @@ pub struct Server {
 }
 
 impl Server {
-    /// Listens on 127.0.0.1:`port` (0: any free port) and serves in background threads.
+    /// Listens on `bind`:`port` (0: any free port) and serves in background threads.
     /// `hello` is sent to every viewer first.
-    pub fn start(port: u16, hello: String) -> Result<Self, ServeError> {
-        let listener = TcpListener::bind(("127.0.0.1", port)).map_err(|error| {
+    pub fn start(bind: IpAddr, port: u16, hello: String) -> Result<Self, ServeError> {
+        let listener = TcpListener::bind((bind, port)).map_err(|error| {
             if error.kind() == std::io::ErrorKind::AddrInUse {
-                ServeError::PortInUse { port }
+                ServeError::PortInUse { bind, port }
             } else {
-                ServeError::Listen { port, error }
+                ServeError::Listen { bind, port, error }
             }
         })?;
-        let address = listener.local_addr().map_err(|error| ServeError::Listen { port, error })?;
+        let address = listener.local_addr().map_err(|error| ServeError::Listen { bind, port, error })?;
         let shared = Arc::new(Shared { hello: Mutex::new(hello), ..Shared::default() });
         let accept = shared.clone();
         std::thread::spawn(move || {
@@ -296,6 +300,7 @@ fn stream_frames(mut ws: WebSocket<TcpStream>, shared: &Shared) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::net::Ipv4Addr;
 
     fn get(address: SocketAddr, path: &str) -> String {
         let mut s = TcpStream::connect(address).unwrap();
@@ -307,7 +312,7 @@ mod tests {
 
     #[test]
     fn serves_the_page_stats_and_frames_and_refuses_a_taken_port() {
-        let server = Server::start(0, r#"{"hello":1}"#.into()).unwrap();
+        let server = Server::start(Ipv4Addr::LOCALHOST.into(), 0, r#"{"hello":1}"#.into()).unwrap();
         let a = server.address();
         assert!(get(a, "/").contains("<canvas"));
         assert!(get(a, "/live.js").contains("WebSocket"));
@@ -333,7 +338,7 @@ mod tests {
         assert_eq!(ws.read().unwrap(), Message::Binary(Bytes::from(vec![1u8, 2, 3])));
         assert_eq!(server.viewers(), 1);
 
-        match Server::start(a.port(), String::new()) {
+        match Server::start(Ipv4Addr::LOCALHOST.into(), a.port(), String::new()) {
             Err(e @ ServeError::PortInUse { .. }) => assert!(e.to_string().contains(&a.port().to_string())),
             other => panic!("{:?}", other.err()),
         }

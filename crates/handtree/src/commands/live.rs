@@ -44,9 +44,14 @@ pub struct LiveArgs {
     /// every frame). A late path drops frames, as a camera would.
     #[arg(long, default_value_t = 30.0)]
     fps: f64,
-    /// The page's port on 127.0.0.1.
+    /// The page's port.
     #[arg(long, default_value_t = 8000)]
     port: u16,
+    /// The address to serve the page on: 127.0.0.1 (this machine only) unless given; an
+    /// address of a LAN (or 0.0.0.0, every interface) lets other machines watch, and the page
+    /// has no authentication.
+    #[arg(long, default_value = "127.0.0.1")]
+    bind: std::net::IpAddr,
     /// Record the frames with a hand, the predictions (and the source's labels) in the field's
     /// format, and live.json, into this folder.
     #[arg(long)]
@@ -118,7 +123,15 @@ pub fn run(args: LiveArgs) -> Result<()> {
         .with_context(|| format!("{}: cannot load the run", model.display()))?;
     let engine_name = predictor.model().engine().name();
     println!("{} with {} on {engine_name}", source.describe(), model.display());
+    if !args.bind.is_loopback() {
+        eprintln!(
+            "warning: serving the page on {}:{}: it has no authentication; anyone who can reach \
+             that address can watch the camera's frames",
+            args.bind, args.port
+        );
+    }
     let options = LiveOptions {
+        bind: args.bind,
         port: args.port,
         record: args.record.clone(),
         dataset: args.dataset,
