@@ -16,6 +16,9 @@
 use std::path::Path;
 
 use crate::batch::network_input;
+use crate::network::{onnx_conv, onnx_linear};
+use crate::onnx::{Attribute, GraphBuilder, Mode};
+use crate::onnx_engine::{EngineError, OrtSingle};
 use handtree_core::{CameraIntrinsics, Crop, CropSpec, CropTransform, DepthImage, Rng};
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig as _};
@@ -196,6 +199,8 @@ struct Pass {
     fc: nn::Linear,
     out: nn::Linear,
     spec: CropSpec,
+    /// The pass in ONNX Runtime, where inference runs there ([`CentreNet::use_onnx_runtime`]).
+    ort: Option<OrtSingle>,
 }
 
 impl Pass {
@@ -223,7 +228,29 @@ impl Pass {
             bias: true,
         };
         let out = nn::linear(&root / "out", config.hidden, 3, zero);
-        Self { vs, convs, fc, out, spec }
+        Self { vs, convs, fc, out, spec, ort: None }
+    }
+
+    /// The pass as an ONNX graph, op for op as [`Pass::forward`]: input `input` `[B, 1, S, S]`,
+    /// output `offset` `[B, 3]` (half-cube units); initializers under `name`.
+    fn onnx_graph(&self, name: &str) -> Vec<u8> {
+        let mut g = GraphBuilder::new(Mode::Float);
+        let s = self.spec.size as i64;
+        let mut x = g.input("input", [1, s, s]);
+        let pool = [Attribute::Ints("kernel_shape", vec![2, 2]), Attribute::Ints("strides", vec![2, 2])];
+        for (k, c) in self.convs.iter().enumerate() {
+            let layer = format!("{name}.conv{k}");
+            let y = onnx_conv(&mut g, &x, c, &layer, 1);
+            let y = g.relu(&y, &layer);
+            x = g.pass("MaxPool", &y, &pool);
+        }
+        let flat = g.pass("Flatten", &x, &[Attribute::Int("axis", 1)]);
+        let fc = format!("{name}.fc");
+        let h = onnx_linear(&mut g, &flat, &self.fc, &fc);
+        let h = g.relu(&h, &fc);
+        let y = onnx_linear(&mut g, &h, &self.out, &format!("{name}.out"));
+        g.output(&y, "offset", 3);
+        g.finish("handtree", "centre network pass: offset to the palm centre, half-cube units")
     }
 
     fn forward(&self, x: &Tensor) -> Tensor {
@@ -248,11 +275,25 @@ impl Pass {
                 valid[k] = true;
             }
         }
-        let x = Tensor::from_slice(&input).view([depths.len() as i64, 1, s as i64, s as i64]);
-        let off = tch::no_grad(|| self.forward(&x.to_device(self.vs.device())))
-            .to_device(Device::Cpu)
-            .to_kind(Kind::Double);
-        let off: Vec<f64> = Vec::try_from(off.flatten(0, -1)).expect("f64 offsets");
+        let mut from_ort = Vec::new();
+        let on_ort =
+            self.ort.as_ref().is_some_and(|ort| match ort.run_into(&input, depths.len(), &mut from_ort) {
+                Ok(()) => true,
+                Err(e) => {
+                    static SAID: std::sync::Once = std::sync::Once::new();
+                    SAID.call_once(|| eprintln!("warning: {e}; the centre network continues on libtorch"));
+                    false
+                }
+            });
+        let off: Vec<f64> = if on_ort {
+            from_ort.iter().map(|&v| v as f64).collect()
+        } else {
+            let x = Tensor::from_slice(&input).view([depths.len() as i64, 1, s as i64, s as i64]);
+            let off = tch::no_grad(|| self.forward(&x.to_device(self.vs.device())))
+                .to_device(Device::Cpu)
+                .to_kind(Kind::Double);
+            Vec::try_from(off.flatten(0, -1)).expect("f64 offsets")
+        };
         for ((c, o), valid) in centres.iter_mut().zip(off.chunks_exact(3)).zip(valid) {
             if valid {
                 *c = [c[0] + o[0] * half, c[1] + o[1] * half, c[2] + o[2] * half];
@@ -319,6 +360,27 @@ impl CentreNet {
         &self.config
     }
 
+    /// Runs the passes' inference in ONNX Runtime (fp32, `threads` intra-op threads), as the
+    /// pose network does on its ONNX engines, so that inference starts no libtorch thread
+    /// pool; the offsets agree with libtorch's to fp32 rounding.
+    pub fn use_onnx_runtime(&mut self, threads: usize) -> Result<(), EngineError> {
+        for (pass, name) in [(Some(&mut self.coarse), COARSE), (self.fine.as_mut(), FINE)] {
+            if let Some(pass) = pass {
+                let size = pass.spec.size as i64;
+                pass.ort = Some(OrtSingle::from_bytes(&pass.onnx_graph(name), size, threads)?);
+            }
+        }
+        Ok(())
+    }
+
+    /// Runs the passes' inference on libtorch.
+    pub fn use_libtorch(&mut self) {
+        self.coarse.ort = None;
+        if let Some(f) = &mut self.fine {
+            f.ort = None;
+        }
+    }
+
     /// Refined centres (camera mm) of frames `depth[i]` from their coarse estimates: the coarse
     /// pass, then the fine pass `fine.passes` times.
     pub fn refine(&self, frames: &[(&DepthImage, [f64; 3])], camera: &CameraIntrinsics) -> Vec<[f64; 3]> {
@@ -368,7 +430,9 @@ impl CentreNet {
         Ok((coarse_mse, fine_mse))
     }
 
-    fn variables(&self) -> Vec<(String, Tensor)> {
+    /// Every parameter of both passes by its name in `centre.safetensors` (shared tensors: writing
+    /// them changes the network).
+    pub fn variables(&self) -> Vec<(String, Tensor)> {
         let mut named: Vec<(String, Tensor)> = self.coarse.vs.variables().into_iter().collect();
         if let Some(f) = &self.fine {
             named.extend(f.vs.variables());

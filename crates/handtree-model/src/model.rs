@@ -211,9 +211,9 @@ impl Model {
         })
     }
 
-    /// Runs the pose network's inference on `engine` (a new model runs on libtorch); `run` is
-    /// the model's folder, where the int8 engine keeps its quantised graph. Returns the engine
-    /// used.
+    /// Runs the pose network's inference on `engine` (a new model runs on libtorch), and the
+    /// centre network's on ONNX Runtime (fp32) with an ONNX engine; `run` is the model's
+    /// folder, where the int8 engine keeps its quantised graph. Returns the engine used.
     pub fn use_engine(&mut self, engine: Engine, run: &RunDir) -> Result<Engine, TrainError> {
         let on_cpu = self.vs.device() == Device::Cpu;
         let threads = usize::try_from(tch::get_num_threads()).unwrap_or(1);
@@ -246,6 +246,16 @@ impl Model {
                 }
             },
         };
+        // The centre network follows the pose network onto ONNX Runtime (fp32), so that an ONNX
+        // engine's inference runs no libtorch thread pool.
+        if let Some(centre) = &mut self.centre {
+            match used {
+                Engine::OnnxRuntime | Engine::OnnxRuntimeInt8 => {
+                    centre.use_onnx_runtime(threads).map_err(|e| run_err(&run.centre_net(), e))?
+                }
+                _ => centre.use_libtorch(),
+            }
+        }
         (self.ort, self.engine) = (ort, used);
         Ok(used)
     }

@@ -540,12 +540,12 @@ pub(crate) fn tensor_values(t: &Tensor) -> Vec<f32> {
     Vec::<f32>::try_from(&flat).expect("fp32 values")
 }
 
-fn onnx_conv(g: &mut GraphBuilder, x: &str, c: &nn::Conv2D, name: &str, padding: i64) -> String {
+pub(crate) fn onnx_conv(g: &mut GraphBuilder, x: &str, c: &nn::Conv2D, name: &str, padding: i64) -> String {
     let bias = tensor_values(c.bs.as_ref().expect("convs have biases"));
     g.conv(x, name, &c.ws.size(), &tensor_values(&c.ws), &bias, padding)
 }
 
-fn onnx_linear(g: &mut GraphBuilder, x: &str, l: &nn::Linear, name: &str) -> String {
+pub(crate) fn onnx_linear(g: &mut GraphBuilder, x: &str, l: &nn::Linear, name: &str) -> String {
     let bias = tensor_values(l.bs.as_ref().expect("linears have biases"));
     g.gemm(x, name, &l.ws.size(), &tensor_values(&l.ws), &bias)
 }

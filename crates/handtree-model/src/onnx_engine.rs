@@ -139,6 +139,45 @@ pub fn quantise(net: &TreeNet, calibration: &[f32]) -> Result<Vec<u8>, EngineErr
     Ok(export_as(net, Mode::Int8(calibrate(net, calibration)?), Heads::Pose))
 }
 
+/// An ONNX Runtime session of a graph with one output (the centre network's passes): input
+/// `input` `[B, 1, S, S]`, output `[B, W]`.
+pub struct OrtSingle {
+    session: Mutex<Session>,
+    output: String,
+    input_size: i64,
+}
+
+impl std::fmt::Debug for OrtSingle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OrtSingle").field("output", &self.output).finish()
+    }
+}
+
+impl OrtSingle {
+    /// A session of `bytes` (an ONNX model with input `input` of side `size` and one output)
+    /// with `threads` intra-op threads.
+    pub fn from_bytes(bytes: &[u8], size: i64, threads: usize) -> Result<Self, EngineError> {
+        let session = session(bytes, threads)?;
+        let output = match session.outputs() {
+            [one] => one.name().to_string(),
+            other => return Err(runtime(format!("a one-output graph has {} outputs", other.len()))),
+        };
+        Ok(Self { session: Mutex::new(session), output, input_size: size })
+    }
+
+    /// The output for `input` (`[B, 1, S, S]` row-major), row-major, appended to `out`.
+    pub fn run_into(&self, input: &[f32], batch: usize, out: &mut Vec<f32>) -> Result<(), EngineError> {
+        let s = self.input_size;
+        assert_eq!(input.len() as i64, batch as i64 * s * s, "input of {batch} crops of {s}x{s}");
+        let x = TensorRef::from_array_view(([batch as i64, 1, s, s], input)).map_err(runtime)?;
+        let mut session = self.session.lock().expect("an unpoisoned session");
+        let results = session.run(ort::inputs!["input" => x]).map_err(runtime)?;
+        let (_, values) = results[self.output.as_str()].try_extract_tensor::<f32>().map_err(runtime)?;
+        out.extend_from_slice(values);
+        Ok(())
+    }
+}
+
 /// An ONNX Runtime session of a network, giving the same [`Outputs`] as
 /// `TreeNet::forward_with(.., Fp32)` in evaluation mode, for the outputs its graph has (the
 /// inference graph: those [`TreeNet::forward_pose`] computes).

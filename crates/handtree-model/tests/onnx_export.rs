@@ -267,3 +267,41 @@ fn the_int8_graph_calibrated_on_crops_stays_near_fp32() {
     assert!(err < 0.05 * spread, "int8 rms difference {err} against a spread of {spread}");
     assert!(err > 0.0, "the int8 graph computed exactly in fp32: nothing was quantised");
 }
+
+/// The centre network's passes in ONNX Runtime refine centres as libtorch does, to fp32 rounding.
+#[test]
+fn the_centre_network_refines_the_same_in_onnx_runtime() {
+    use handtree_data::{SynthConfig, Synthesizer};
+    use handtree_model::centre_net::{CentreConfig, CentreNet};
+    if !ort_or_skip() {
+        return;
+    }
+    let config = CentreConfig::default();
+    let mut net = CentreNet::new(&config, Device::Cpu);
+    tch::manual_seed(5);
+    tch::no_grad(|| {
+        for (_, mut t) in net.variables() {
+            let fan_in = t.size()[1..].iter().product::<i64>().max(1) as f64;
+            t.copy_(&(Tensor::randn(t.size(), (Kind::Float, Device::Cpu)) * (0.5 / fan_in).sqrt()));
+        }
+    });
+    let synth = SynthConfig::default();
+    let mut s = Synthesizer::new(synth.clone());
+    let frames: Vec<(handtree_core::DepthImage, [f64; 3])> = (0..4)
+        .map(|i| {
+            let sample = s.generate(11, i);
+            (s.depth().clone(), handtree_core::palm_centre(&sample.joints))
+        })
+        .collect();
+    let pairs: Vec<_> = frames.iter().map(|(d, c)| (d, [c[0] + 20.0, c[1] - 15.0, c[2] + 30.0])).collect();
+    let torch = net.refine(&pairs, &synth.camera);
+    net.use_onnx_runtime(1).unwrap();
+    let ort = net.refine(&pairs, &synth.camera);
+    let moved =
+        torch.iter().zip(&pairs).map(|(a, (_, b))| (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0, f64::max));
+    assert!(moved.fold(0.0, f64::max) > 1.0, "the random network moves the centres");
+    for (a, b) in torch.iter().zip(&ort) {
+        let d = (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0, f64::max);
+        assert!(d < 1e-3, "ONNX Runtime's centre differs by {d} mm");
+    }
+}

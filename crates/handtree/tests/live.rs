@@ -172,4 +172,7 @@ fn bad_live_arguments_are_refused_by_name() {
     std::fs::create_dir(&empty).unwrap();
     let o = handtree(&["live", "--source", empty.to_str().unwrap()]);
     assert!(stderr(&o).contains("no depth frames"), "{}", stderr(&o));
+    let o = handtree(&["live", "--source", empty.to_str().unwrap(), "--bind", "lan"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--bind") && stderr(&o).contains("invalid IP address"), "{}", stderr(&o));
 }
