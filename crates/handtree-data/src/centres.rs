@@ -23,7 +23,17 @@ pub fn read_centres(
     format: CentreFormat,
     camera: &CameraIntrinsics,
 ) -> Result<Vec<Option<[f64; 3]>>, DataError> {
-    let text = read_text(path)?;
+    parse_centres(&read_text(path)?, path, format, camera)
+}
+
+/// Parses a centres file's text (`path` names it in errors): one `a b c` line per frame, or
+/// `invalid` for a frame without a centre.
+pub fn parse_centres(
+    text: &str,
+    path: &Path,
+    format: CentreFormat,
+    camera: &CameraIntrinsics,
+) -> Result<Vec<Option<[f64; 3]>>, DataError> {
     let mut out = Vec::new();
     let mut v = Vec::with_capacity(3);
     for (i, line) in text.lines().enumerate() {

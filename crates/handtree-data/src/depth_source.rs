@@ -77,13 +77,18 @@ impl Sensor {
 
     /// A sensor from a TOML file (the fields of [`Sensor`]); errors name the file.
     pub fn read(path: &Path) -> Result<Self, DataError> {
-        let text = read_text(path)?;
-        let s: Sensor = toml::from_str(&text).map_err(|e| DataError::format(path, e.to_string()))?;
+        Self::parse(&read_text(path)?, path)
+    }
+
+    /// A sensor from a camera file's text (`path` names it in errors).
+    pub fn parse(text: &str, path: &Path) -> Result<Self, DataError> {
+        let s: Sensor = toml::from_str(text).map_err(|e| DataError::format(path, e.to_string()))?;
         let finite = [s.fx, s.fy, s.cx, s.cy, s.depth_scale_mm].iter().all(|v| v.is_finite());
-        if !finite || s.fx == 0.0 || s.fy == 0.0 || s.depth_scale_mm <= 0.0 || s.width == 0 || s.height == 0 {
+        let size_ok = (1..=16384).contains(&s.width) && (1..=16384).contains(&s.height);
+        if !finite || s.fx == 0.0 || s.fy == 0.0 || s.depth_scale_mm <= 0.0 || !size_ok {
             return Err(DataError::format(
                 path,
-                "fx, fy and depth_scale_mm must be finite and non-zero, the size positive",
+                "fx, fy and depth_scale_mm must be finite and non-zero, the size 1 to 16384 pixels a side",
             ));
         }
         Ok(s)

@@ -58,8 +58,13 @@ pub fn write_annotation(path: &Path, labels: &[LabelLine<HANDS2017_JOINTS>]) -> 
 
 /// Reads the test frames' names from `BoundingBox.txt` (the first field of each line).
 pub fn read_frame_list(path: &Path) -> Result<Vec<String>, DataError> {
+    parse_frame_list(&read_text(path)?, path)
+}
+
+/// Parses `BoundingBox.txt`'s text (`path` names it in errors).
+pub fn parse_frame_list(text: &str, path: &Path) -> Result<Vec<String>, DataError> {
     let names: Vec<String> =
-        read_text(path)?.lines().filter_map(|l| l.split_whitespace().next()).map(str::to_string).collect();
+        text.lines().filter_map(|l| l.split_whitespace().next()).map(str::to_string).collect();
     if names.is_empty() {
         return Err(DataError::format(path, "lists no frames"));
     }

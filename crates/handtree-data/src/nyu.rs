@@ -68,7 +68,12 @@ impl NyuLabels {
 
     /// Reads `joint_data.mat` (MATLAB v5, plain or compressed).
     pub fn read(path: &Path) -> Result<Self, DataError> {
-        let arrays = parse_mat(&crate::error::read_file(path)?, path)?;
+        Self::parse(&crate::error::read_file(path)?, path)
+    }
+
+    /// Parses `joint_data.mat`'s bytes; `path` names the file in errors.
+    pub fn parse(bytes: &[u8], path: &Path) -> Result<Self, DataError> {
+        let arrays = parse_mat(bytes, path)?;
         let find = |name: &str| {
             arrays.iter().find(|(n, _)| n == name).map(|(_, a)| a).ok_or_else(|| {
                 DataError::format(path, format!("no numeric array `{name}` (not an NYU joint_data.mat?)"))

@@ -1,0 +1,3 @@
+#![no_main]
+//! Fuzz target `png_nyu`: see `handtree_fuzz::run`.
+libfuzzer_sys::fuzz_target!(|data: &[u8]| handtree_fuzz::run("png_nyu", data));
