@@ -76,7 +76,20 @@ struct Shared {
     viewers: AtomicU64,
     skipped: AtomicU64,
     closing: AtomicBool,
+    /// Connections being served now (each has a thread), at most [`MAX_CONNECTIONS`].
+    connections: AtomicU64,
 }
+
+/// Connections served at once; one more is answered 503 and closed, so that a flood of idle
+/// connections cannot take a thread each without bound.
+pub const MAX_CONNECTIONS: u64 = 256;
+
+/// Page loads whose reports are kept (the ones that drew most).
+const MAX_PAGES: usize = 64;
+
+/// How long a viewer may take to accept a frame before it is dropped (a client that never
+/// reads holds its thread no longer than this, and never holds the others).
+const SEND_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// A running server; dropping it stops accepting and ends the viewers' threads.
 pub struct Server {
@@ -104,9 +117,17 @@ impl Server {
                     break;
                 }
                 let Ok(stream) = stream else { continue };
+                if accept.connections.fetch_add(1, Ordering::AcqRel) >= MAX_CONNECTIONS {
+                    accept.connections.fetch_sub(1, Ordering::AcqRel);
+                    let _ = stream.set_write_timeout(Some(Duration::from_millis(100)));
+                    let _ =
+                        respond(&stream, "503 Service Unavailable", "text/plain", b"too many connections");
+                    continue;
+                }
                 let shared = accept.clone();
                 std::thread::spawn(move || {
                     let _ = serve(stream, &shared);
+                    shared.connections.fetch_sub(1, Ordering::AcqRel);
                 });
             }
         });
@@ -178,24 +199,32 @@ impl Request {
     }
 }
 
-/// Reads one request (head at most 16 KiB, body at most 64 KiB).
+/// The largest request head read (request line and headers).
+const MAX_HEAD: u64 = 16 * 1024;
+
+/// Reads one request (head at most [`MAX_HEAD`] bytes, a longer line included; body at most
+/// 64 KiB). A malformed or oversized request is an `InvalidData` error.
 fn read_request(stream: &TcpStream) -> std::io::Result<Request> {
     let bad = |m: &str| std::io::Error::new(std::io::ErrorKind::InvalidData, m.to_string());
     let mut reader = BufReader::new(stream.try_clone()?);
+    let mut head = (&mut reader).take(MAX_HEAD);
     let mut line = String::new();
-    reader.read_line(&mut line)?;
+    let read_line = |head: &mut std::io::Take<&mut BufReader<TcpStream>>, line: &mut String| {
+        line.clear();
+        match head.read_line(line) {
+            Ok(_) if !line.ends_with('\n') => Err(bad("request head too large, or cut off")),
+            Ok(_) => Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::InvalidData => Err(bad("request head is not UTF-8")),
+            Err(e) => Err(e),
+        }
+    };
+    read_line(&mut head, &mut line)?;
     let mut parts = line.split_whitespace();
     let (method, path) = (parts.next().ok_or_else(|| bad("empty request"))?, parts.next().unwrap_or("/"));
     let (method, path) = (method.to_string(), path.to_string());
     let mut headers = Vec::new();
-    let mut size = line.len();
     loop {
-        line.clear();
-        reader.read_line(&mut line)?;
-        size += line.len();
-        if size > 16 * 1024 {
-            return Err(bad("request head too large"));
-        }
+        read_line(&mut head, &mut line)?;
         let l = line.trim_end();
         if l.is_empty() {
             break;
@@ -225,7 +254,14 @@ fn respond(mut stream: &TcpStream, status: &str, kind: &str, body: &[u8]) -> std
 
 fn serve(stream: TcpStream, shared: &Shared) -> std::io::Result<()> {
     stream.set_read_timeout(Some(Duration::from_secs(10)))?;
-    let request = read_request(&stream)?;
+    stream.set_write_timeout(Some(SEND_TIMEOUT))?;
+    let request = match read_request(&stream) {
+        Ok(r) => r,
+        Err(e) if e.kind() == std::io::ErrorKind::InvalidData => {
+            return respond(&stream, "400 Bad Request", "text/plain", e.to_string().as_bytes());
+        }
+        Err(e) => return Err(e),
+    };
     let path = request.path.split('?').next().unwrap_or("/");
     match (request.method.as_str(), path) {
         ("GET", "/") | ("GET", "/index.html") => {
@@ -240,7 +276,14 @@ fn serve(stream: TcpStream, shared: &Shared) -> std::io::Result<()> {
         }
         ("POST", "/page-stats") => match serde_json::from_slice::<PageReport>(&request.body) {
             Ok(p) => {
-                shared.pages.lock().expect("page stats").insert(p.id, p.stats);
+                let mut pages = shared.pages.lock().expect("page stats");
+                if pages.len() >= MAX_PAGES && !pages.contains_key(&p.id) {
+                    // Bounded: the report of the page load that drew least makes room.
+                    let least = pages.iter().min_by_key(|(_, s)| s.shown).map(|(id, _)| *id);
+                    least.map(|id| pages.remove(&id));
+                }
+                pages.insert(p.id, p.stats);
+                drop(pages);
                 respond(&stream, "204 No Content", "text/plain", b"")
             }
             Err(e) => respond(&stream, "400 Bad Request", "text/plain", e.to_string().as_bytes()),
@@ -342,5 +385,86 @@ mod tests {
             Err(e @ ServeError::PortInUse { .. }) => assert!(e.to_string().contains(&a.port().to_string())),
             other => panic!("{:?}", other.err()),
         }
+    }
+
+    /// Malformed traffic is refused and the server goes on: a request that is not a WebSocket
+    /// upgrade, a 1 MB request line, path traversal plain and percent-encoded, garbage after an
+    /// upgrade, 2,000 connect/disconnect cycles (scripts/live-soak.sh runs 10,000).
+    #[test]
+    fn malformed_traffic_is_refused_and_the_server_goes_on() {
+        let server = Server::start(Ipv4Addr::LOCALHOST.into(), 0, "{}".into()).unwrap();
+        let a = server.address();
+        assert!(get(a, "/ws").starts_with("HTTP/1.1 400"), "not an upgrade");
+        let mut s = TcpStream::connect(a).unwrap();
+        let long = format!("GET /{} HTTP/1.1\r\n\r\n", "a".repeat(1 << 20));
+        let _ = s.write_all(long.as_bytes()); // the server may close before all of it is sent
+        let mut out = String::new();
+        let _ = s.read_to_string(&mut out);
+        assert!(out.starts_with("HTTP/1.1 400") || out.is_empty(), "{}", &out[..out.len().min(80)]);
+        for path in
+            ["/../../etc/passwd", "/%2e%2e/%2e%2e/etc/passwd", "/..%2f..%2fetc%2fpasswd", "//etc/passwd"]
+        {
+            assert!(get(a, path).starts_with("HTTP/1.1 404"), "{path}");
+        }
+        // A viewer that sends garbage frames (bad mask, absurd lengths) is not read from.
+        let (mut ws, _) = tungstenite::connect(format!("ws://{a}/ws")).unwrap();
+        ws.read().unwrap();
+        ws.get_mut().write_all(&[0x82, 0x7f, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 1, 2]).unwrap();
+        // The short form of the soak script's 10,000 cycles.
+        for _ in 0..2_000 {
+            drop(TcpStream::connect(a).unwrap());
+        }
+        server.publish(vec![7]);
+        assert_eq!(ws.read().unwrap(), Message::Binary(Bytes::from(vec![7u8])));
+        assert!(get(a, "/").contains("<canvas"), "still serving");
+        let t0 = std::time::Instant::now();
+        while server.shared.connections.load(Ordering::Acquire) > 1 {
+            assert!(t0.elapsed() < Duration::from_secs(20), "closed connections are released");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// 32 viewers at once each get the frames; one that never reads stalls none of them.
+    #[test]
+    fn thirty_two_viewers_get_frames_and_a_stuck_one_stalls_nobody() {
+        let server = Server::start(Ipv4Addr::LOCALHOST.into(), 0, "{}".into()).unwrap();
+        let a = server.address();
+        // Connected, upgraded, never read: its socket buffers fill and its sends block.
+        let (stuck, _) = tungstenite::connect(format!("ws://{a}/ws")).unwrap();
+        let viewers: Vec<_> = (0..32)
+            .map(|_| {
+                let (mut ws, _) = tungstenite::connect(format!("ws://{a}/ws")).unwrap();
+                ws.read().unwrap();
+                std::thread::spawn(move || {
+                    let mut got = 0u32;
+                    loop {
+                        match ws.read() {
+                            Ok(Message::Binary(b)) if b[0] == 255 => return got + 1,
+                            Ok(Message::Binary(_)) => got += 1,
+                            Ok(_) => {}
+                            Err(e) => panic!("viewer: {e}"),
+                        }
+                    }
+                })
+            })
+            .collect();
+        let t0 = std::time::Instant::now();
+        while server.viewers() < 33 {
+            assert!(t0.elapsed() < Duration::from_secs(5));
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        // 300 frames of 64 KiB at 100 frames/s, then the last one.
+        for k in 0..300u32 {
+            let mut frame = vec![(k % 200) as u8; 64 * 1024];
+            frame[0] = (k % 200) as u8;
+            server.publish(frame);
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        server.publish(vec![255; 16]);
+        for v in viewers {
+            let got = v.join().unwrap();
+            assert!(got >= 150, "a viewer got {got} of 301 frames at 100 frames/s");
+        }
+        drop(stuck);
     }
 }
