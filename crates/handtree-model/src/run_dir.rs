@@ -206,6 +206,16 @@ impl Checkpoint {
 pub fn write_tensors_atomic(path: &Path, tensors: &[(String, Tensor)]) -> Result<(), TrainError> {
     let tmp = path.with_extension(format!("tmp{}", std::process::id()));
     let dense: Vec<(&str, Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t.contiguous())).collect();
-    Tensor::write_safetensors(&dense, &tmp).map_err(|e| run_err(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| run_err(path, e))
+    // Written, flushed to the disk, then renamed over the old file: a kill or a full disk at any
+    // moment leaves the previous file whole. A failed write's partial file is removed (on a
+    // full disk it would hold the space the next attempt needs), and the error names the file.
+    let written = Tensor::write_safetensors(&dense, &tmp)
+        .map_err(|e| e.to_string())
+        .and_then(|()| std::fs::File::open(&tmp).and_then(|f| f.sync_all()).map_err(|e| e.to_string()))
+        .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| e.to_string()));
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(run_err(path, format!("cannot write ({e}); the previous file, if any, is intact")));
+    }
+    Ok(())
 }

@@ -402,3 +402,122 @@ fn a_frame_without_a_hand_is_refused_by_name() {
     assert!(stderr(&o).contains("empty.png") && stderr(&o).contains("hand centre"), "{}", stderr(&o));
     assert!(!out.exists());
 }
+
+/// The short form of scripts/kill-resume.sh: kill -9 at moments drawn over the whole run
+/// (checkpoint writes included), then `--resume`, again and again: the run ends with the
+/// weights of an uninterrupted one.
+#[test]
+fn kill_minus_9_at_random_moments_then_resume_ends_with_the_same_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let t0 = std::time::Instant::now();
+    ok(&handtree(&["train", "--preset", "tiny", "--steps", STEPS, "--out", a.to_str().unwrap()]));
+    let whole = t0.elapsed();
+    // Moments spread over the run, from a fixed seed (a splitmix step per kill).
+    let mut state = 0x5EED_u64;
+    let mut kills = 0;
+    for _ in 0..4 {
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let unit =
+            ((state ^ (state >> 31)).wrapping_mul(0xBF58_476D_1CE4_E5B9) >> 11) as f64 / (1u64 << 53) as f64;
+        let mut args = vec!["train", "--preset", "tiny", "--steps", STEPS, "--out", b.to_str().unwrap()];
+        if b.join("config.toml").exists() {
+            args.push("--resume");
+        }
+        let mut child = Command::new(env!("CARGO_BIN_EXE_handtree"))
+            .args(&args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(whole.mul_f64(0.2 + 0.6 * unit));
+        if child.try_wait().unwrap().is_none() {
+            child.kill().unwrap(); // SIGKILL
+            kills += 1;
+        }
+        child.wait().unwrap();
+        if b.join("model.safetensors").exists() {
+            break;
+        }
+    }
+    let mut args = vec!["train", "--preset", "tiny", "--steps", STEPS, "--out", b.to_str().unwrap()];
+    if b.join("config.toml").exists() {
+        args.push("--resume");
+    }
+    if !b.join("model.safetensors").exists() {
+        ok(&handtree(&args));
+    }
+    assert!(kills > 0, "no kill landed before the run ended");
+    let same = std::fs::read(a.join("model.safetensors")).unwrap()
+        == std::fs::read(b.join("model.safetensors")).unwrap();
+    assert!(same, "after {kills} kills the resumed weights differ from the uninterrupted run's");
+    let leftovers: Vec<_> = std::fs::read_dir(&b)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty(), "temporary files left: {leftovers:?}");
+}
+
+/// Unmounts a tmpfs when dropped.
+struct Tmpfs(std::path::PathBuf);
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.0).status();
+    }
+}
+
+/// A run folder on a 1 MiB tmpfs fills it at its second checkpoint: a clear error naming the
+/// file, exit 2, and the last good checkpoint intact (it resumes elsewhere). Needs the right to
+/// mount (root, as CI runs); skipped, saying so, without it.
+#[test]
+fn a_full_disk_stops_the_run_naming_the_file_and_keeps_the_last_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let mnt = dir.path().join("small");
+    std::fs::create_dir(&mnt).unwrap();
+    let mounted = Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=1m", "tmpfs", mnt.to_str().unwrap()])
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !mounted {
+        eprintln!("skipped: cannot mount a tmpfs here (not root?)");
+        return;
+    }
+    let _guard = Tmpfs(mnt.clone());
+    let run = mnt.join("run");
+    let o = handtree(&["train", "--preset", "tiny", "--steps", STEPS, "--out", run.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains("No space left on device") && !err.contains("panicked"), "{err}");
+    assert!(
+        err.contains("checkpoint.safetensors")
+            || err.contains("metrics.jsonl")
+            || err.contains("model.safetensors"),
+        "{err}"
+    );
+    // The last good checkpoint resumes on a disk with room, and no partial file is left.
+    assert!(run.join("checkpoint.safetensors").is_file(), "{err}");
+    assert!(
+        !std::fs::read_dir(&run).unwrap().any(|e| e.unwrap().file_name().to_string_lossy().contains(".tmp"))
+    );
+    let moved = dir.path().join("moved");
+    std::fs::create_dir(&moved).unwrap();
+    for e in std::fs::read_dir(&run).unwrap() {
+        let e = e.unwrap();
+        if e.path().is_file() {
+            std::fs::copy(e.path(), moved.join(e.file_name())).unwrap();
+        }
+    }
+    ok(&handtree(&[
+        "train",
+        "--preset",
+        "tiny",
+        "--steps",
+        STEPS,
+        "--out",
+        moved.to_str().unwrap(),
+        "--resume",
+    ]));
+}

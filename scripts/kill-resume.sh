@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# kill -9 of a tiny training run at KILLS moments drawn over its length (checkpoint writes
+# included), each time resumed with --resume; at the end its weights must be bit-identical to
+# an uninterrupted run's. The long form of the test in crates/handtree/tests/train.rs.
+#
+#   scripts/kill-resume.sh [KILLS] [STEPS]     # default 20 kills of a 400-step tiny run
+set -euo pipefail
+cd "$(dirname "$0")/.."
+KILLS=${1:-20}
+STEPS=${2:-400}
+HANDTREE=${HANDTREE:-target/release/handtree}
+dir=$(mktemp -d)
+trap 'rm -rf "$dir"' EXIT
+start=$(date +%s.%N)
+"$HANDTREE" train --preset tiny --steps "$STEPS" --out "$dir/a" > /dev/null
+whole=$(echo "$(date +%s.%N) - $start" | bc)
+RANDOM=7
+landed=0
+for k in $(seq 1 "$KILLS"); do
+  [[ -f "$dir/b/model.safetensors" ]] && break
+  resume=(); [[ -f "$dir/b/config.toml" ]] && resume=(--resume)
+  "$HANDTREE" train --preset tiny --steps "$STEPS" --out "$dir/b" "${resume[@]}" > /dev/null 2>&1 &
+  pid=$!
+  sleep "$(echo "$whole * (0.1 + 0.8 * $RANDOM / 32767)" | bc -l)"
+  if kill -9 "$pid" 2>/dev/null; then landed=$((landed + 1)); fi
+  wait "$pid" 2>/dev/null || true
+done
+resume=(); [[ -f "$dir/b/config.toml" ]] && resume=(--resume)
+[[ -f "$dir/b/model.safetensors" ]] || "$HANDTREE" train --preset tiny --steps "$STEPS" --out "$dir/b" "${resume[@]}" > /dev/null
+a=$(sha256sum < "$dir/a/model.safetensors"); b=$(sha256sum < "$dir/b/model.safetensors")
+left=$(find "$dir/b" -name '*.tmp*' | wc -l)
+echo "kills landed: $landed of $KILLS; weights identical: $([[ $a == "$b" ]] && echo yes || echo NO); temporary files left: $left"
+[[ $a == "$b" && $left -eq 0 ]]
