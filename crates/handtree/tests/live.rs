@@ -176,3 +176,43 @@ fn bad_live_arguments_are_refused_by_name() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--bind") && stderr(&o).contains("invalid IP address"), "{}", stderr(&o));
 }
+
+/// A source whose frames turn bad mid-session (truncated, of another size, all zeros): the
+/// bad frames are skipped and counted (the empty one finds no hand), and the session goes on
+/// to its end.
+#[test]
+fn frames_that_turn_bad_mid_session_are_skipped_and_counted() {
+    let dir = tempfile::tempdir().unwrap();
+    let (run, seq) = live_fixtures(dir.path(), 24);
+    let seq = Path::new(&seq);
+    let frame = |n: usize| seq.join(format!("depth_1_{n:07}.png"));
+    let bytes = std::fs::read(frame(6)).unwrap();
+    std::fs::write(frame(6), &bytes[..bytes.len() / 2]).unwrap();
+    let tiny = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/png_nyu/tiny_8x6.png");
+    std::fs::copy(tiny, frame(9)).unwrap();
+    handtree_data::nyu::write_depth(&frame(12), &handtree_core::DepthImage::zeros(640, 480)).unwrap();
+    let record = dir.path().join("record");
+    let port = free_port().to_string();
+    let o = handtree(&[
+        "live",
+        "--model",
+        &run,
+        "--source",
+        seq.to_str().unwrap(),
+        "--fps",
+        "0",
+        "--port",
+        &port,
+        "--record",
+        record.to_str().unwrap(),
+    ]);
+    ok(&o);
+    let err = stderr(&o);
+    assert!(err.contains("depth_1_0000006.png") && err.contains("depth_1_0000009.png"), "{err}");
+    let live: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(record.join("live.json")).unwrap()).unwrap();
+    assert_eq!(live["unreadable"].as_u64(), Some(2), "{live}");
+    assert_eq!(live["frames"].as_u64(), Some(22), "{live}");
+    let predicted = live["predicted"].as_u64().unwrap();
+    assert!((15..=21).contains(&predicted), "the empty frame has no hand: {live}");
+}
