@@ -14,6 +14,7 @@
 //! cube; cone background off the hand), output `[B, 3]` (offset / half its cube, camera axes).
 
 use std::path::Path;
+use std::time::Instant;
 
 use crate::batch::network_input;
 use crate::network::{onnx_conv, onnx_linear};
@@ -58,6 +59,14 @@ pub struct CentreConfig {
     /// default, and what runs from before the setting did). Left out of files when 0.
     #[serde(skip_serializing_if = "is_zero")]
     pub jitter_max_mm: f64,
+    /// A time budget for the whole stage (seconds, from its start: reading the frames, both
+    /// passes' training, calibration): each pass measures its speed over its first steps and
+    /// trains no more steps than fit its share of what is left (its lr drop at 3/4 of those).
+    /// 0: `steps` whatever they take (the default; left out of files when 0). The demo gives
+    /// the stage a quarter of its minutes, so that a slower host still leaves the pose
+    /// network its share.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub max_seconds: f64,
     /// The fine pass; absent (run folders from before it): the coarse pass alone.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fine: Option<FineConfig>,
@@ -82,6 +91,7 @@ impl Default for CentreConfig {
             calibration_frames: 1024,
             jitter: true,
             jitter_max_mm: 0.0,
+            max_seconds: 0.0,
             fine: Some(FineConfig::default()),
         }
     }
@@ -119,6 +129,9 @@ impl CentreConfig {
                 "centre.jitter_max_mm {} must be 0 (no cap) or positive",
                 self.jitter_max_mm
             ));
+        }
+        if !(self.max_seconds.is_finite() && self.max_seconds >= 0.0) {
+            return Err(format!("centre.max_seconds {} must be 0 (no budget) or positive", self.max_seconds));
         }
         if let Some(f) = &self.fine
             && !(f.cube_mm > 0.0
@@ -301,15 +314,19 @@ impl Pass {
         }
     }
 
-    /// Trains on `set` for `config.steps` Adam steps, batches drawn from `seed`. Returns the
-    /// mean squared error (half-cube units) of the last 50 steps.
+    /// Trains on `set` for `config.steps` Adam steps (fewer where they would not end by
+    /// `deadline`), batches drawn from `seed`. Returns the mean squared error (half-cube units)
+    /// of the last 50 steps.
     fn train(
         &mut self,
         config: &CentreConfig,
         set: &CentreTrainingSet,
         seed: u64,
+        deadline: Option<Instant>,
     ) -> Result<f64, tch::TchError> {
         let c = config;
+        let mut steps = c.steps;
+        let t0 = Instant::now();
         let s = c.input_size as i64;
         let n = set.len();
         let mut opt = nn::Adam::default().build(&self.vs, c.lr)?;
@@ -319,9 +336,16 @@ impl Pass {
         let mut x = vec![0.0f32; c.batch * s2];
         let mut y = vec![0.0f32; c.batch * 3];
         let device = self.vs.device();
-        for step in 0..c.steps {
+        let mut step = 0;
+        while step < steps {
+            // A deadline fixes the steps once the speed is measured.
+            if let (Some(deadline), PLAN_AFTER) = (deadline, step) {
+                let per_step = t0.elapsed().as_secs_f64() / PLAN_AFTER as f64;
+                let left = deadline.saturating_duration_since(Instant::now()).as_secs_f64();
+                steps = steps.min(PLAN_AFTER + (left / per_step.max(1e-9)) as usize).max(PLAN_AFTER + 1);
+            }
             // The learning rate drops tenfold for the last quarter.
-            if step == c.steps * 3 / 4 {
+            if step == steps * 3 / 4 {
                 opt.set_lr(c.lr / 10.0);
             }
             for b in 0..c.batch {
@@ -334,14 +358,18 @@ impl Pass {
             let loss =
                 (self.forward(&xt) - yt).square().sum_dim_intlist(1, false, Kind::Float).mean(Kind::Float);
             opt.backward_step(&loss);
-            if step + 50 >= c.steps {
+            if step + 50 >= steps {
                 window += loss.double_value(&[]);
                 count += 1;
             }
+            step += 1;
         }
         Ok(window / count.max(1) as f64)
     }
 }
+
+/// Steps a pass with a deadline trains before it fixes its step count from their speed.
+const PLAN_AFTER: usize = 20;
 
 /// The tensor prefixes of the two passes in `centre.safetensors`.
 const COARSE: &str = "centre";
@@ -420,11 +448,17 @@ impl CentreNet {
         coarse: &CentreTrainingSet,
         fine: &CentreTrainingSet,
         seed: u64,
+        deadline: Option<Instant>,
     ) -> Result<(f64, Option<f64>), tch::TchError> {
         let c = &self.config;
-        let coarse_mse = self.coarse.train(c, coarse, seed)?;
+        // With a fine pass, the coarse one may use half of the time left.
+        let coarse_deadline = match (deadline, &self.fine) {
+            (Some(d), Some(_)) => Some(Instant::now() + d.saturating_duration_since(Instant::now()) / 2),
+            (d, _) => d,
+        };
+        let coarse_mse = self.coarse.train(c, coarse, seed, coarse_deadline)?;
         let fine_mse = match &mut self.fine {
-            Some(pass) if !fine.is_empty() => Some(pass.train(c, fine, seed ^ 0xF1AE)?),
+            Some(pass) if !fine.is_empty() => Some(pass.train(c, fine, seed ^ 0xF1AE, deadline)?),
             _ => None,
         };
         Ok((coarse_mse, fine_mse))
@@ -559,7 +593,7 @@ mod tests {
         for _ in 0..4 {
             set.push(&crop, coarse, [20.0, -10.0, 540.0]);
         }
-        let (mse, _) = net.train(&set, &CentreTrainingSet::default(), 1).unwrap();
+        let (mse, _) = net.train(&set, &CentreTrainingSet::default(), 1, None).unwrap();
         assert!(mse < 1e-4, "{mse}");
         let r = net.refine(&[(&img, coarse)], &cam)[0];
         assert!(
@@ -588,7 +622,7 @@ mod tests {
         let fine_crop = Crop::new(&img, CropTransform::new(cam, at, config.fine_spec().unwrap()).unwrap());
         let mut fine_set = CentreTrainingSet::default();
         fine_set.push(&fine_crop, at, [24.0, -10.0, 540.0]);
-        let (coarse_mse, fine_mse) = net.train(&coarse_set, &fine_set, 1).unwrap();
+        let (coarse_mse, fine_mse) = net.train(&coarse_set, &fine_set, 1, None).unwrap();
         assert!(coarse_mse < 1e-4 && fine_mse.unwrap() < 1e-4, "{coarse_mse} {fine_mse:?}");
         let each = net.refine_each_pass(&[(&img, coarse)], &cam, 2);
         assert_eq!(each.len(), 3, "coarse, then two fine passes");
@@ -615,5 +649,23 @@ mod tests {
         CentreNet::load(&old, &path, Device::Cpu).unwrap();
         let e = CentreNet::load(&config, &path, Device::Cpu).unwrap_err();
         assert!(e.contains("no tensor centre_fine."), "{e}");
+    }
+
+    /// A pass with a deadline trains the steps that fit it, not its configured count.
+    #[test]
+    fn a_deadline_cuts_the_steps_to_what_fits() {
+        let config = CentreConfig { steps: 100_000, fine: None, ..CentreConfig::default() };
+        let mut net = CentreNet::new(&config, Device::Cpu);
+        let spec = config.crop_spec();
+        let mut set = CentreTrainingSet::default();
+        let crop = handtree_data::Sample::blank(spec).crop;
+        for k in 0..8 {
+            set.push(&crop, [0.0, 0.0, 500.0], [k as f64, 0.0, 500.0]);
+        }
+        let t0 = Instant::now();
+        let deadline = t0 + std::time::Duration::from_millis(800);
+        net.train(&set, &CentreTrainingSet::default(), 1, Some(deadline)).unwrap();
+        let took = t0.elapsed().as_secs_f64();
+        assert!(took < 5.0, "100,000 steps were cut to the 0.8 s budget: {took:.1} s");
     }
 }

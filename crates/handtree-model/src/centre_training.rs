@@ -80,7 +80,11 @@ pub fn train_centre_net(
         }
         tch::manual_seed(crate::model::step_seed(seed, usize::MAX - 1) ^ 0xCE47);
         let mut net = CentreNet::new(config, device);
-        net.train(&coarse_set, &fine_set, seed)?;
+        // The budget covers the whole stage: what reading took is spent, calibration (a small
+        // share, at inference speed) is left a tenth.
+        let deadline = (config.max_seconds > 0.0)
+            .then(|| t0 + std::time::Duration::from_secs_f64(0.9 * config.max_seconds));
+        net.train(&coarse_set, &fine_set, seed, deadline)?;
         Some(net)
     } else {
         None

@@ -57,6 +57,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let scaled = |full: usize, least: usize| ((full as f64 * share) as usize).max(least);
     (k.steps, k.train_frames, k.calibration_frames) =
         (scaled(k.steps, 20), scaled(k.train_frames, 64), scaled(k.calibration_frames, 32));
+    // And is held to 30 % of the minutes (86 s of 300 on the AMX host, 139 s on 2 AVX2 cores
+    // before): on a slower host its passes train the steps that fit.
+    k.max_seconds = 0.3 * args.minutes * 60.0;
     config.name = "cpu/demo".into();
     if args.out.join("checkpoint.safetensors").exists() {
         std::fs::remove_dir_all(&args.out)?;
