@@ -461,10 +461,10 @@ mod tests {
             std::thread::sleep(Duration::from_millis(10));
         }
         server.publish(vec![255; 16]);
-        for v in viewers {
-            let got = v.join().unwrap();
-            assert!(got >= 150, "a viewer got {got} of 301 frames at 100 frames/s");
-        }
+        let mut counts: Vec<u32> = viewers.into_iter().map(|v| v.join().unwrap()).collect();
+        counts.sort_unstable();
+        eprintln!("frames per viewer of 301: min {}, median {}", counts[0], counts[16]);
+        assert!(counts[0] >= 150, "a viewer got {} of 301 frames at 100 frames/s", counts[0]);
         drop(stuck);
     }
 }
