@@ -3,7 +3,7 @@
 # run's centre network, no labels) on two synthetic held-out sets, 300 frames each of seed 77
 # (a seed no training stream uses): today's hand-only distribution and the realistic scenes;
 # and on the six real NYU frames (`handtree eval --model`, which also scores the run's own
-# held-out set). Prints one line per set.
+# held-out set, its report written to OUT/report). Prints one line per set.
 #
 #   scripts/score-distributions.sh runs/NAME [OUT]
 set -euo pipefail
@@ -16,8 +16,8 @@ for scene in hand-only realistic; do
   if [ ! -f "$held/test/labels_uvd.txt" ]; then
     "$bin" synth --scene "$scene" --count 0 --test 300 --seed 77 --out "$held" >/dev/null
   fi
-  "$bin" predict --model "$run" --input "$held"/test/depth_1_*.png --out "$out/$scene" >/dev/null
+  "$bin" predict --model "$run" --dataset synth --input "$held"/test/depth_1_*.png --out "$out/$scene" >/dev/null
   "$bin" eval --dataset synth --gt "$held/test/labels_uvd.txt" --pred "$scene=$out/$scene/predictions_uvd.txt" \
     --out "$out/$scene/eval" | grep -E "^$scene "
 done
-"$bin" eval --model "$run" --frames 1000 | grep -E "^real NYU"
+"$bin" eval --model "$run" --frames 1000 --out "$out/report" | grep -E "^real NYU"
