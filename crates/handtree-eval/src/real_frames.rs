@@ -84,6 +84,10 @@ pub struct RealScore {
     pub mean_mm: f64,
     /// The worst frame's mean error (mm).
     pub worst_frame_mm: f64,
+    /// Where the 14 joints were scored, the same on the 11 finger joints alone (the figure
+    /// runs without NYU's wrist sides and palm point are compared on).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub finger11: Option<Box<RealScore>>,
 }
 
 impl RealFrames {
@@ -128,29 +132,37 @@ impl RealFrames {
         } else {
             return Err(RealFramesError::Layout(layout));
         };
-        let camera = Dataset::Nyu.camera();
-        let mut truth = Vec::with_capacity(predicted.len() * scored.len());
-        let mut guess = Vec::with_capacity(truth.capacity());
-        for (f, joints) in predicted.iter().enumerate() {
-            let labels = self.labels.frame(f);
-            for &j in &scored {
-                truth.push(camera.uvd_to_xyz(labels[j]));
-                guess.push(joints[partial[j].expect("checked above")]);
+        let score_on = |name: &'static str, scored: &[usize]| {
+            let camera = Dataset::Nyu.camera();
+            let mut truth = Vec::with_capacity(predicted.len() * scored.len());
+            let mut guess = Vec::with_capacity(truth.capacity());
+            for (f, joints) in predicted.iter().enumerate() {
+                let labels = self.labels.frame(f);
+                for &j in scored {
+                    truth.push(camera.uvd_to_xyz(labels[j]));
+                    guess.push(joints[partial[j].expect("checked above")]);
+                }
             }
+            let errors = JointErrors::between(scored.len(), &truth, &guess);
+            let per_frame_mm = errors.frame_mean();
+            RealScore {
+                joints: name,
+                frames: self
+                    .paths
+                    .iter()
+                    .map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
+                    .collect(),
+                worst_frame_mm: per_frame_mm.iter().copied().fold(0.0, f64::max),
+                mean_mm: errors.mean(),
+                per_frame_mm,
+                finger11: None,
+            }
+        };
+        let mut score = score_on(name, &scored);
+        if name == "nyu14" {
+            score.finger11 = Some(Box::new(score_on("finger11", &NYU_PAPER_11)));
         }
-        let errors = JointErrors::between(scored.len(), &truth, &guess);
-        let per_frame_mm = errors.frame_mean();
-        Ok(RealScore {
-            joints: name,
-            frames: self
-                .paths
-                .iter()
-                .map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
-                .collect(),
-            worst_frame_mm: per_frame_mm.iter().copied().fold(0.0, f64::max),
-            mean_mm: errors.mean(),
-            per_frame_mm,
-        })
+        Ok(score)
     }
 }
 
@@ -158,14 +170,18 @@ impl RealScore {
     /// One line for a table: mean, worst frame and every frame (mm).
     pub fn line(&self) -> String {
         let frames: Vec<String> = self.per_frame_mm.iter().map(|e| format!("{e:.1}")).collect();
-        format!(
+        let line = format!(
             "real NYU frames ({}, {}): {:.1} mm mean, worst frame {:.1} mm [{}]",
             self.frames.len(),
             self.joints,
             self.mean_mm,
             self.worst_frame_mm,
             frames.join(" ")
-        )
+        );
+        match &self.finger11 {
+            Some(f) => format!("{line}; {}", f.line()),
+            None => line,
+        }
     }
 }
 
@@ -201,10 +217,17 @@ mod tests {
         let score = set.score(JointLayout::Canonical21, &[joints]).unwrap();
         assert!((score.mean_mm - 1.0).abs() < 1e-9 && (score.worst_frame_mm - 1.0).abs() < 1e-9);
         // An NYU-14 run is scored on all 14.
-        let nyu: Vec<[f64; 3]> = labels.iter().map(|&p| camera.uvd_to_xyz(p)).collect();
+        let mut nyu: Vec<[f64; 3]> = labels.iter().map(|&p| camera.uvd_to_xyz(p)).collect();
+        nyu[13][0] += 14.0; // the palm point off by 14 mm: 1 mm on the 14, nothing on the 11
         let score = set.score(JointLayout::Nyu14, &[nyu]).unwrap();
         assert_eq!(score.joints, "nyu14");
-        assert!(score.mean_mm < 1e-9);
+        assert!((score.mean_mm - 1.0).abs() < 1e-9, "{score:?}");
+        let fingers = score.finger11.as_ref().expect("the 11 finger joints beside the 14");
+        assert!(
+            fingers.mean_mm < 1e-9 && score.line().contains("; real NYU frames (1, finger11)"),
+            "{}",
+            score.line()
+        );
     }
 
     #[test]
