@@ -191,32 +191,17 @@ const MSRA21_NAMES: [&str; 21] = [
     "thumb_tip",
 ];
 
-const UNION24_NAMES: [&str; 24] = [
-    "wrist",
-    "thumb_cmc",
-    "thumb_mcp",
-    "thumb_ip",
-    "thumb_tip",
-    "index_mcp",
-    "index_pip",
-    "index_dip",
-    "index_tip",
-    "middle_mcp",
-    "middle_pip",
-    "middle_dip",
-    "middle_tip",
-    "ring_mcp",
-    "ring_pip",
-    "ring_dip",
-    "ring_tip",
-    "pinky_mcp",
-    "pinky_pip",
-    "pinky_dip",
-    "pinky_tip",
-    "wrist_ulnar",
-    "wrist_radial",
-    "palm",
-];
+/// The canonical hand's names, then NYU's wrist sides and palm point.
+const UNION24_NAMES: [&str; 24] = {
+    let mut out = [""; 24];
+    let mut i = 0;
+    while i < JOINT_COUNT {
+        out[i] = crate::skeleton::NAMES[i];
+        i += 1;
+    }
+    (out[21], out[22], out[23]) = ("wrist_ulnar", "wrist_radial", "palm");
+    out
+};
 
 const HANDS21_NAMES: [&str; 21] = [
     "wrist",

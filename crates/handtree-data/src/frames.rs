@@ -110,9 +110,7 @@ impl FrameSource for NyuDir {
         out: &mut DepthImage,
         scratch: &mut PngScratch,
     ) -> Result<(), DataError> {
-        let path = self.depth_path(i);
-        let bytes = crate::error::read_file(&path)?;
-        decode_depth_png(&bytes, DepthPng::NyuRgb8, &path, out, scratch)
+        crate::png_depth::read_depth_png_into(&self.depth_path(i), DepthPng::NyuRgb8, out, scratch)
     }
 }
 

@@ -22,7 +22,7 @@ use handtree_core::{CameraIntrinsics, DepthImage, JointLayout};
 use crate::error::{DataError, read_text};
 use crate::frames::FrameSource;
 use crate::label_lines::{self, LabelLine};
-use crate::png_depth::{DepthPng, PngScratch, decode_depth_png, read_depth_png, write_depth_png};
+use crate::png_depth::{DepthPng, PngScratch, read_depth_png, write_depth_png};
 
 /// Joints per HANDS2017 label.
 pub const HANDS2017_JOINTS: usize = 21;
@@ -148,9 +148,7 @@ impl FrameSource for Hands2017Set {
         out: &mut DepthImage,
         scratch: &mut PngScratch,
     ) -> Result<(), DataError> {
-        let path = self.depth_path(i);
-        let bytes = crate::error::read_file(&path)?;
-        decode_depth_png(&bytes, DepthPng::Gray16, &path, out, scratch)
+        crate::png_depth::read_depth_png_into(&self.depth_path(i), DepthPng::Gray16, out, scratch)
     }
 }
 

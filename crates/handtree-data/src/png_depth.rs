@@ -100,6 +100,18 @@ pub fn read_depth_png(path: &Path, kind: DepthPng) -> Result<DepthImage, DataErr
     Ok(out)
 }
 
+/// Reads a depth PNG of the given kind from `path` into `out`, reusing `out`'s and `scratch`'s
+/// buffers: what the training readers call per frame.
+pub fn read_depth_png_into(
+    path: &Path,
+    kind: DepthPng,
+    out: &mut DepthImage,
+    scratch: &mut PngScratch,
+) -> Result<(), DataError> {
+    let bytes = crate::error::read_file(path)?;
+    decode_depth_png(&bytes, kind, path, out, scratch)
+}
+
 /// Decodes a depth PNG into `out` (resized as needed). `path` only names the file in errors.
 pub fn decode_depth_png(
     bytes: &[u8],

@@ -181,7 +181,13 @@ pub fn run(args: SynthArgs) -> Result<()> {
         let start = Instant::now();
         let progress = |n: usize| bar.set_position(n as u64);
         let summary = match camera_unit {
-            Some(unit) => write_camera_split(&dir, &config, unit, seed, count, &progress)?,
+            Some(unit) => {
+                let s = handtree_data::synth::writer::write_camera_split(
+                    &dir, &config, unit, seed, count, &progress,
+                )?;
+                write_uvd_labels(&dir, &s)?;
+                s
+            }
             None => write_synth_split(&dir, &config, seed, count, &progress)?,
         };
         bar.finish();
@@ -238,22 +244,6 @@ pub fn write_synth_split(
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<SplitSummary> {
     let summary = write_split(dir, config, seed, count, progress)?;
-    write_uvd_labels(dir, &summary)?;
-    Ok(summary)
-}
-
-/// The same frames as a camera's files in raw units of `unit_mm` (`depth_*.png`), with
-/// `labels_uvd.txt`.
-fn write_camera_split(
-    dir: &Path,
-    config: &SynthConfig,
-    unit_mm: f64,
-    seed: u64,
-    count: usize,
-    progress: &(dyn Fn(usize) + Sync),
-) -> Result<SplitSummary> {
-    let summary =
-        handtree_data::synth::writer::write_camera_split(dir, config, unit_mm, seed, count, progress)?;
     write_uvd_labels(dir, &summary)?;
     Ok(summary)
 }
