@@ -227,23 +227,26 @@ pub fn inference_latency(config: &RunConfig, device: Device, repeats: usize) -> 
 }
 
 /// Milliseconds of each of `repeats` batch-1 forward passes of the same network (random weights)
-/// in ONNX Runtime with `threads` intra-op threads; `int8`: the int8 graph, calibrated on one
-/// batch of synthetic crops.
+/// in ONNX Runtime with `threads` intra-op threads: the inference graph (`Heads::Pose`, what
+/// `predict` runs) or the whole graph (`Heads::All`, for the difference); `int8`: the int8
+/// graph, calibrated on one batch of synthetic crops.
 pub fn ort_inference_latency(
     config: &RunConfig,
     threads: usize,
     repeats: usize,
     int8: bool,
+    heads: crate::network::Heads,
 ) -> Result<Vec<f64>, crate::onnx_engine::EngineError> {
-    use crate::onnx_engine::{OrtNet, quantise};
+    use crate::onnx::Mode;
+    use crate::onnx_engine::{OrtNet, calibrate, export_as};
     let vs = nn::VarStore::new(Device::Cpu);
     let net = TreeNet::new(&vs.root(), &config.model).expect("a valid model");
-    let ort = if int8 {
-        let bytes = quantise(&net, &sample_batches(config, 1)[0].input)?;
-        OrtNet::from_bytes(&bytes, config.model.input_size as i64, threads)?
+    let mode = if int8 {
+        Mode::Int8(calibrate(&net, &sample_batches(config, 1)[0].input, heads)?)
     } else {
-        OrtNet::new(&net, threads)?
+        Mode::Float
     };
+    let ort = OrtNet::from_bytes(&export_as(&net, mode, heads), config.model.input_size as i64, threads)?;
     let s = config.model.input_size;
     let x: Vec<f32> = (0..s * s).map(|i| ((i * 7919) % 997) as f32 / 997.0 - 0.5).collect();
     let mut times = Vec::with_capacity(repeats);

@@ -107,11 +107,11 @@ fn session(bytes: &[u8], threads: usize) -> Result<Session, EngineError> {
         .map_err(runtime)
 }
 
-/// The range of every quantisable activation of `net` (the input; each conv and gemm output
-/// after its ReLU) over the calibration crops `input` (`[n, 1, S, S]` row-major), by layer
+/// The range of every quantisable activation of `net`'s graph of `heads` (the input; each conv
+/// and gemm output after its ReLU) over the calibration crops `input` (`[n, 1, S, S]` row-major), by layer
 /// name: static quantisation's calibration, by min/max.
-pub fn calibrate(net: &TreeNet, input: &[f32]) -> Result<HashMap<String, Range>, EngineError> {
-    let mut session = session(&export_as(net, Mode::Calibrate, Heads::Pose), 1)?;
+pub fn calibrate(net: &TreeNet, input: &[f32], heads: Heads) -> Result<HashMap<String, Range>, EngineError> {
+    let mut session = session(&export_as(net, Mode::Calibrate, heads), 1)?;
     let s = net.config().input_size as i64;
     let per = (s * s) as usize;
     assert!(!input.is_empty() && input.len().is_multiple_of(per), "calibration input of whole {s}x{s} crops");
@@ -136,7 +136,7 @@ pub fn calibrate(net: &TreeNet, input: &[f32]) -> Result<HashMap<String, Range>,
 /// The int8 inference graph of `net` ([`Heads::Pose`]), its activations calibrated on the
 /// crops `calibration` (`[n, 1, S, S]` row-major).
 pub fn quantise(net: &TreeNet, calibration: &[f32]) -> Result<Vec<u8>, EngineError> {
-    Ok(export_as(net, Mode::Int8(calibrate(net, calibration)?), Heads::Pose))
+    Ok(export_as(net, Mode::Int8(calibrate(net, calibration, Heads::Pose)?), Heads::Pose))
 }
 
 /// An ONNX Runtime session of a graph with one output (the centre network's passes): input

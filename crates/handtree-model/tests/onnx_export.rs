@@ -253,7 +253,7 @@ fn the_int8_graph_calibrated_on_crops_stays_near_fp32() {
     let net = TreeNet::new(&vs.root(), &c.model).unwrap();
     randomise(&vs);
     // Calibrated on one batch, tested on the other.
-    let ranges = calibrate(&net, &batches[0].input).unwrap();
+    let ranges = calibrate(&net, &batches[0].input, Heads::Pose).unwrap();
     assert!(ranges.contains_key("input") && ranges.contains_key("fusion.fc"), "{:?}", ranges.keys());
     let s = c.model.input_size as i64;
     let int8 = OrtNet::from_bytes(&export_as(&net, Mode::Int8(ranges), Heads::Pose), s, 1).unwrap();

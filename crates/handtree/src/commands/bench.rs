@@ -15,7 +15,7 @@ use handtree_model::benchmark::{
     inference_latency, median, ort_inference_latency, pipeline_images_per_second, set_threads, train_steps,
 };
 use handtree_model::config::Preset;
-use handtree_model::network::TreeNet;
+use handtree_model::network::{Heads, TreeNet};
 use handtree_model::precision::{CpuFeatures, cpu_model_name};
 use handtree_model::{DataConfig, Precision, RunConfig};
 
@@ -160,14 +160,28 @@ pub fn run(args: BenchArgs) -> Result<()> {
             ),
         );
         let ms = if ort {
-            let ms = median(&ort_inference_latency(c, args.threads, args.repeats, false)?);
+            let ms = median(&ort_inference_latency(c, args.threads, args.repeats, false, Heads::Pose)?);
             println!(
                 "{name} preset, batch-1 inference, ONNX Runtime fp32 ({} threads): {ms:.2} ms ({:.0} frames/s), {:.2}x libtorch",
                 args.threads,
                 1e3 / ms,
                 torch / ms
             );
-            let int8 = median(&ort_inference_latency(c, args.threads, args.repeats, true)?);
+            // The whole graph (every head) against the inference graph, in this run.
+            for (int8, kind) in [(false, "fp32"), (true, "int8")] {
+                let pose = median(&ort_inference_latency(c, args.threads, args.repeats, int8, Heads::Pose)?);
+                let whole = median(&ort_inference_latency(c, args.threads, args.repeats, int8, Heads::All)?);
+                say(
+                    &mut results,
+                    &format!("{name}_latency_whole_graph_{kind}_ms"),
+                    whole,
+                    format!(
+                        "{name} preset, ONNX Runtime {kind}: whole graph {whole:.2} ms, inference graph {pose:.2} ms ({:.2}x)",
+                        whole / pose
+                    ),
+                );
+            }
+            let int8 = median(&ort_inference_latency(c, args.threads, args.repeats, true, Heads::Pose)?);
             say(
                 &mut results,
                 &format!("{name}_latency_int8_ms"),
@@ -197,7 +211,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             })
         };
         for threads in [1, args.threads] {
-            let ms = median(&ort_inference_latency(&paper, threads, args.repeats, false)?);
+            let ms = median(&ort_inference_latency(&paper, threads, args.repeats, false, Heads::Pose)?);
             say(
                 &mut results,
                 &format!("paper_latency_busy_core_{threads}_threads_ms"),
