@@ -7,11 +7,14 @@
 #
 #   scripts/fuzz.sh [RUNS] [TARGET...]    # default 200000 runs of every target
 #
+# MAX_SECONDS (default 600) bounds each target's time; the runs done are reported.
+#
 # Needs a nightly toolchain and cargo-fuzz (`cargo install cargo-fuzz`). Writes, per target,
 # a line "target runs crashes seconds" to fuzz/last-run.txt.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUNS=${1:-200000}
+MAX_SECONDS=${MAX_SECONDS:-600}
 shift || true
 TARGETS=("$@")
 if [[ ${#TARGETS[@]} -eq 0 ]]; then
@@ -19,14 +22,14 @@ if [[ ${#TARGETS[@]} -eq 0 ]]; then
 fi
 # The targets link libtorch (the run configuration's parser lives in the model crate).
 LIBTORCH_LIB=$(readlink -f .venv/libtorch/lib)
-export RUSTFLAGS="${RUSTFLAGS:-} -C link-arg=-Wl,-rpath,$LIBTORCH_LIB"
+export RUSTFLAGS="${RUSTFLAGS:+$RUSTFLAGS }-C link-arg=-Wl,-rpath,$LIBTORCH_LIB"
 : > fuzz/last-run.txt
 status=0
 for t in "${TARGETS[@]}"; do
   mkdir -p "fuzz/corpus/$t"
   start=$(date +%s)
-  if cargo +nightly fuzz run --release --sanitizer none "$t" "fuzz/corpus/$t" -- \
-      -runs="$RUNS" -timeout=10 -rss_limit_mb=2048 -max_len=1048576 -print_final_stats=1 \
+  if cargo +nightly fuzz run --sanitizer none "$t" "fuzz/corpus/$t" -- \
+      -runs="$RUNS" -max_total_time="$MAX_SECONDS" -timeout=10 -rss_limit_mb=2048 -max_len=1048576 -print_final_stats=1 \
       > "fuzz/$t.log" 2>&1; then
     crashes=0
   else
@@ -38,6 +41,6 @@ for t in "${TARGETS[@]}"; do
   done_runs=$(sed -n 's/^stat::number_of_executed_units: *//p' "fuzz/$t.log" | tail -1)
   echo "$t ${done_runs:-?} $crashes $secs" | tee -a fuzz/last-run.txt
   # Keep the smallest corpus that covers what this one covers.
-  cargo +nightly fuzz cmin --release --sanitizer none "$t" "fuzz/corpus/$t" > "fuzz/$t.cmin.log" 2>&1 || true
+  cargo +nightly fuzz cmin --sanitizer none "$t" "fuzz/corpus/$t" > "fuzz/$t.cmin.log" 2>&1 || true
 done
 exit $status
