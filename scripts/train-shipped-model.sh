@@ -28,6 +28,7 @@ fi
 
 mkdir -p "$(dirname "$MODEL")"
 tmp=$(mktemp -d "${MODEL}.tmpXXXXXX")
+chmod 755 "$tmp"
 for f in config.toml model.safetensors centre.safetensors centre.json palm_template.json \
   model_int8.onnx metrics.jsonl; do
   cp "$RUN/$f" "$tmp/"
