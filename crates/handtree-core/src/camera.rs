@@ -30,6 +30,18 @@ impl CameraIntrinsics {
     /// xyz labels have y down.
     pub const HANDS2017: Self = Self { fx: 475.065948, fy: 475.065857, cx: 315.944855, cy: 245.287079 };
 
+    /// The same camera in the convention handtree's networks predict in: y up (negative `fy`),
+    /// as NYU's and MSRA's labels are. Pixels and depths (uvd) map to the same points' x and z;
+    /// only y changes sign where `fy` was positive (ICVL, HANDS2017, a camera's own intrinsics).
+    pub fn y_up(self) -> Self {
+        Self { fy: -self.fy.abs(), ..self }
+    }
+
+    /// Whether `fy` is positive (y down): labels in this camera flip their y in [`Self::y_up`].
+    pub fn is_y_down(&self) -> bool {
+        self.fy > 0.0
+    }
+
     /// Pixel + depth (u px, v px, d mm) to camera coordinates (x, y, z mm).
     #[inline]
     pub fn uvd_to_xyz(&self, [u, v, d]: [f64; 3]) -> [f64; 3] {

@@ -122,6 +122,9 @@ impl FrameReader for SynthReader<'_> {
         let index = if self.source.repeat > 0 { index % self.source.repeat } else { index };
         let s = self.synth.generate(self.source.seed, index);
         crate::synth::layouts::labels_into(self.source.layout, &s.joints, &mut self.joints);
+        if self.source.config.camera.is_y_down() {
+            self.joints.iter_mut().for_each(|p| p[1] = -p[1]);
+        }
         Ok(LabelledFrame { depth: self.synth.depth(), joints: &self.joints })
     }
 }
@@ -130,8 +133,9 @@ impl LabelledFrames for SynthFrames {
     fn len(&self) -> Option<usize> {
         (self.repeat > 0).then_some(self.repeat as usize)
     }
+    /// The distribution's camera in the networks' convention (y up; NYU's already is).
     fn camera(&self) -> CameraIntrinsics {
-        self.config.camera
+        self.config.camera.y_up()
     }
     fn layout(&self) -> JointLayout {
         self.layout
@@ -206,7 +210,8 @@ impl DatasetFrames {
     /// the source's own labels).
     fn labels_into(&self, i: usize, all: &mut Vec<[f64; 3]>, out: &mut Vec<[f64; 3]>) {
         self.source.joints_into(i, all);
-        out.extend(self.selection.iter().map(|&j| all[j]));
+        let flip = if self.source.camera().is_y_down() { -1.0 } else { 1.0 };
+        out.extend(self.selection.iter().map(|&j| [all[j][0], flip * all[j][1], all[j][2]]));
     }
 
     /// The source frame of set frame `index`.
@@ -237,8 +242,10 @@ impl LabelledFrames for DatasetFrames {
     fn len(&self) -> Option<usize> {
         Some(self.frames.len())
     }
+    /// The source's camera in the networks' convention (y up): a y-down dataset (ICVL,
+    /// HANDS2017) has its labels' y flipped with it, so that every run learns one convention.
     fn camera(&self) -> CameraIntrinsics {
-        self.source.camera()
+        self.source.camera().y_up()
     }
     fn layout(&self) -> JointLayout {
         self.layout
@@ -272,5 +279,29 @@ mod tests {
         assert_eq!(r.read(2).unwrap().joints, a);
         assert_ne!(r.read(1).unwrap().joints, a);
         assert_ne!(test.reader().read(0).unwrap().joints, a);
+    }
+
+    /// A y-down dataset (ICVL's camera) is seen y up, its labels' y flipped with it: the same
+    /// pixels and depths.
+    #[test]
+    fn a_y_down_dataset_is_seen_y_up() {
+        let dir = tempfile::tempdir().unwrap();
+        crate::synth::layouts::write_icvl(dir.path(), &SynthConfig::default(), 4, 2, 2).unwrap();
+        let set = crate::frames::IcvlSet::open(
+            &dir.path().join("Training/labels.txt"),
+            &dir.path().join("Training/Depth"),
+        )
+        .unwrap();
+        let source_camera = set.camera();
+        let raw = set.joints(0);
+        let frames = DatasetFrames::new(Arc::new(set), "icvl", JointLayout::Icvl16).unwrap();
+        let (camera, mut reader) = (frames.camera(), frames.reader());
+        assert!(source_camera.is_y_down() && !camera.is_y_down());
+        let seen = reader.read(0).unwrap().joints.to_vec();
+        for (a, b) in raw.iter().zip(&seen) {
+            let (ua, ub) = (source_camera.xyz_to_uvd(*a), camera.xyz_to_uvd(*b));
+            assert!((0..3).all(|k| (ua[k] - ub[k]).abs() < 1e-9), "{ua:?} vs {ub:?}");
+            assert_eq!(a[1], -b[1]);
+        }
     }
 }

@@ -194,7 +194,8 @@ pub fn run(
     let server = Server::start(options.bind, options.port, hello)?;
     observer.serving(&format!("http://{}/", server.address()));
     let sensor = source.sensor();
-    let camera = sensor.camera();
+    // The networks' convention (y up): a source's positive fy gives the same pixels.
+    let camera = sensor.camera().y_up();
     predictor.warm_up(&camera, sensor.width, sensor.height);
     // The recording's joints: the dataset's evaluated ones where the run predicts them.
     let (_, selection) = model.output_layout(options.dataset.eval_layout());

@@ -49,6 +49,19 @@ fn a_cameras_16_bit_frames_run_through_predict_and_live() {
     let lines = std::fs::read_to_string(out.join("predictions_uvd.txt")).unwrap();
     assert_eq!(lines.lines().count(), 8);
     assert!(lines.lines().all(|l| l.split_whitespace().count() == 63), "canonical21");
+    // The same camera written as its intrinsics usually are, y down (positive fy): the same
+    // predictions (the networks work y up; uvd does not depend on it). Before, y flipped.
+    let y_down = dir.path().join("y_down.toml");
+    std::fs::write(&y_down, text.replace("fy = -475.065857", "fy = 475.065857")).unwrap();
+    let out2 = dir.path().join("pred_y_down");
+    let mut args = vec!["predict", "--model", s(&run), "--camera", s(&y_down), "--out", s(&out2), "--input"];
+    args.extend(inputs.iter().map(String::as_str));
+    ok(&handtree(&args));
+    assert_eq!(
+        std::fs::read_to_string(out2.join("predictions_uvd.txt")).unwrap(),
+        lines,
+        "fy's sign changed the predictions"
+    );
 
     // live: the folder replayed as the camera.
     let record = dir.path().join("live");

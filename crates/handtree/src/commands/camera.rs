@@ -68,9 +68,11 @@ impl CameraArg {
 }
 
 impl FrameCamera {
-    /// The intrinsics the frames are cropped and their predictions projected with.
+    /// The intrinsics the frames are cropped and their predictions projected with, in the
+    /// networks' convention (y up, [`CameraIntrinsics::y_up`]): a camera file's positive `fy`
+    /// gives the same uvd.
     pub fn camera(&self) -> CameraIntrinsics {
-        self.sensor.camera()
+        self.sensor.camera().y_up()
     }
 
     /// Reads one frame (depth in mm).
