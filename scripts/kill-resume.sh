@@ -21,7 +21,9 @@ for k in $(seq 1 "$KILLS"); do
   resume=(); [[ -f "$dir/b/config.toml" ]] && resume=(--resume)
   "$HANDTREE" train --preset tiny --steps "$STEPS" --out "$dir/b" "${resume[@]}" > /dev/null 2>&1 &
   pid=$!
-  sleep "$(echo "$whole * (0.1 + 0.8 * $RANDOM / 32767)" | bc -l)"
+  # Each attempt lives 3-13 % of an uninterrupted run (start-up included), so that the kills
+  # spread over the whole run and most of them land.
+  sleep "$(echo "$whole * (0.03 + 0.1 * $RANDOM / 32767)" | bc -l)"
   if kill -9 "$pid" 2>/dev/null; then landed=$((landed + 1)); fi
   wait "$pid" 2>/dev/null || true
 done
