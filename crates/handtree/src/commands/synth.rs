@@ -219,7 +219,12 @@ pub fn run(args: SynthArgs) -> Result<()> {
     }
     let sheet = args.out.join("contact_sheet.png");
     write_contact_sheet(&config, args.seed, 36, &sheet)?;
-    println!("wrote {} (train/, test/, contact_sheet.png, synth.json)", args.out.display());
+    let mut wrote: Vec<String> =
+        splits.iter().filter(|(_, _, n)| *n > 0).map(|(name, _, _)| format!("{name}/")).collect();
+    if camera_unit.is_some() {
+        wrote.push("camera.toml".into());
+    }
+    println!("wrote {} ({}, contact_sheet.png, synth.json)", args.out.display(), wrote.join(", "));
     Ok(())
 }
 
