@@ -188,8 +188,8 @@ fn frames_that_turn_bad_mid_session_are_skipped_and_counted() {
     let frame = |n: usize| seq.join(format!("depth_1_{n:07}.png"));
     let bytes = std::fs::read(frame(6)).unwrap();
     std::fs::write(frame(6), &bytes[..bytes.len() / 2]).unwrap();
-    let tiny = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/png_nyu/tiny_8x6.png");
-    std::fs::copy(tiny, frame(9)).unwrap();
+    let tiny = handtree_core::DepthImage::from_mm(8, 6, vec![500.0; 48]);
+    handtree_data::nyu::write_depth(&frame(9), &tiny).unwrap();
     handtree_data::nyu::write_depth(&frame(12), &handtree_core::DepthImage::zeros(640, 480)).unwrap();
     let record = dir.path().join("record");
     let port = free_port().to_string();
