@@ -108,14 +108,8 @@ fn nyu_fixture_trains_and_the_real_frame_is_scored_beside_a2j() {
     assert_eq!(lines.len(), 1);
     assert_eq!(lines[0].len(), 42, "NYU's 14 joints");
     // The frame's ground truth and A2J's prediction: line 1 of the shipped files.
-    let first_line = |p: PathBuf, name: &str| {
-        let text = std::fs::read_to_string(p).unwrap();
-        let path = dir.path().join(name);
-        std::fs::write(&path, format!("{}\n", text.lines().next().unwrap())).unwrap();
-        path
-    };
-    let g = first_line(data_nyu().join("nyu_test_groundtruth_label.txt"), "g.txt");
-    let a2j = first_line(data_nyu().join("results/ICCV19_NYU_A2J.txt"), "a2j.txt");
+    let g = common::first_line_of(&data_nyu().join("nyu_test_groundtruth_label.txt"), dir.path(), "g.txt");
+    let a2j = common::first_line_of(&data_nyu().join("results/ICCV19_NYU_A2J.txt"), dir.path(), "a2j.txt");
     let report = dir.path().join("report");
     let o = handtree(&[
         "eval",

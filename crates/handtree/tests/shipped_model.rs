@@ -43,14 +43,10 @@ fn the_shipped_model_serves_every_verb() {
     let o = handtree(&["test", "--dataset", "nyu", "--root", s(&root), "--out", s(&ours)]);
     ok(&o);
     said_once(&o);
-    let first_line = |p: PathBuf, name: &str| {
-        let text = std::fs::read_to_string(p).unwrap();
-        let path = dir.path().join(name);
-        std::fs::write(&path, format!("{}\n", text.lines().next().unwrap())).unwrap();
-        path
-    };
-    let gt = first_line(repo().join("data/nyu/nyu_test_groundtruth_label.txt"), "gt.txt");
-    let a2j = first_line(repo().join("data/nyu/results/ICCV19_NYU_A2J.txt"), "a2j.txt");
+    let gt =
+        common::first_line_of(&repo().join("data/nyu/nyu_test_groundtruth_label.txt"), dir.path(), "gt.txt");
+    let a2j =
+        common::first_line_of(&repo().join("data/nyu/results/ICCV19_NYU_A2J.txt"), dir.path(), "a2j.txt");
     let o = handtree(&[
         "eval",
         "--dataset",

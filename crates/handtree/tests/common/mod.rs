@@ -94,3 +94,13 @@ pub fn small_camera(dir: &Path) -> std::path::PathBuf {
         .unwrap();
     cam
 }
+
+/// Writes the first line of `src` to `dir/name` and returns its path: the real NYU frame's
+/// line of a shipped ground truth or result file.
+#[allow(dead_code)]
+pub fn first_line_of(src: &Path, dir: &Path, name: &str) -> std::path::PathBuf {
+    let text = std::fs::read_to_string(src).unwrap();
+    let path = dir.join(name);
+    std::fs::write(&path, format!("{}\n", text.lines().next().unwrap())).unwrap();
+    path
+}
