@@ -291,17 +291,16 @@ pub fn write_hands2017(
                 .iter()
                 .map(|(_, xyz)| xyz.iter().map(|&p| config.camera.xyz_to_uvd(p)).collect())
                 .collect();
+            // Each frame's hand box in pixels (left, top, right, bottom), 20 px of margin.
             let boxes: Vec<(String, [f64; 4])> = labels
                 .iter()
                 .zip(&uvd)
                 .map(|((name, _), f)| {
-                    let (u, v) = (f.iter().map(|p| p[0]), f.iter().map(|p| p[1]));
-                    let lo = |it: &mut dyn Iterator<Item = f64>| it.fold(f64::INFINITY, f64::min) - 20.0;
-                    let hi = |it: &mut dyn Iterator<Item = f64>| it.fold(f64::NEG_INFINITY, f64::max) + 20.0;
-                    (
-                        name.clone(),
-                        [lo(&mut u.clone()), lo(&mut v.clone()), hi(&mut u.clone()), hi(&mut v.clone())],
-                    )
+                    let [l, t, r, b] = f.iter().fold(
+                        [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY],
+                        |[l, t, r, b], p| [l.min(p[0]), t.min(p[1]), r.max(p[0]), b.max(p[1])],
+                    );
+                    (name.clone(), [l - 20.0, t - 20.0, r + 20.0, b + 20.0])
                 })
                 .collect();
             hands2017::write_frame_list(&root.join(hands2017::TEST_FRAMES), &boxes)?;
