@@ -158,9 +158,14 @@ pub struct ReplaySource {
     camera_name: String,
     fps: f64,
     origin: Option<Instant>,
+    /// Frames taken (or dropped) since the first: frame k of the stream is due k / fps after it.
+    played: usize,
+    /// The next frame's position in the folder.
     next: usize,
     dropped: u64,
     folder: PathBuf,
+    /// Play again from the first frame at the end ([`Self::looping`]).
+    looping: bool,
 }
 
 impl ReplaySource {
@@ -206,9 +211,11 @@ impl ReplaySource {
             camera_name: format!("{dataset}'s camera"),
             fps,
             origin: None,
+            played: 0,
             next: 0,
             dropped: 0,
             folder: path.to_path_buf(),
+            looping: false,
         })
     }
 
@@ -220,6 +227,12 @@ impl ReplaySource {
     /// Whether the replay is empty (never: `open` refuses one).
     pub fn is_empty(&self) -> bool {
         self.paths.is_empty()
+    }
+
+    /// Plays the folder again from its first frame each time it ends, until the consumer stops
+    /// (soak tests, a demo left running). Frame positions (and labels) restart with each pass.
+    pub fn looping(self) -> Self {
+        Self { looping: true, ..self }
     }
 
     /// Plays the frames as seen by `sensor` (a camera file for a user's own recordings: its
@@ -286,19 +299,27 @@ impl DepthSource for ReplaySource {
             let now = Instant::now();
             let origin = *self.origin.get_or_insert(now);
             let due = (now - origin).as_secs_f64() * self.fps;
-            if due.floor() as usize > self.next {
+            if due.floor() as usize > self.played {
                 // Late: a camera would have delivered these already; the newest one is taken.
-                let skip = (due.floor() as usize).min(self.paths.len()) - self.next;
+                let mut skip = due.floor() as usize - self.played;
+                if !self.looping {
+                    skip = skip.min(self.paths.len().saturating_sub(self.next));
+                }
                 self.dropped += skip as u64;
+                self.played += skip;
                 self.next += skip;
             } else {
-                let at = origin + Duration::from_secs_f64(self.next as f64 / self.fps);
+                let at = origin + Duration::from_secs_f64(self.played as f64 / self.fps);
                 std::thread::sleep(at.saturating_duration_since(now));
             }
+        }
+        if self.looping {
+            self.next %= self.paths.len();
         }
         let Some(path) = self.paths.get(self.next) else { return Next::End };
         let index = self.next as u64;
         self.next += 1;
+        self.played += 1;
         let t0 = Instant::now();
         match read_camera_depth(path, &self.sensor, &self.camera_name) {
             Ok(depth) => {
@@ -368,6 +389,31 @@ mod tests {
                 Next::End => break,
             }
         }
+    }
+
+    /// A looping replay starts again at its end, labels with their frames, and keeps its rate
+    /// across the seam.
+    #[test]
+    fn a_looping_replay_starts_again_at_its_end() {
+        let dir = tempfile::tempdir().unwrap();
+        sequence(dir.path(), 5);
+        let mut once = ReplaySource::open(dir.path(), Dataset::Synth, 0.0).unwrap();
+        let first: Vec<DepthFrame> = (0..5)
+            .map(|_| match once.next() {
+                Next::Frame(f) => f,
+                _ => panic!("a frame"),
+            })
+            .collect();
+        let mut source = ReplaySource::open(dir.path(), Dataset::Synth, 200.0).unwrap().looping();
+        let t0 = Instant::now();
+        for k in 0..12 {
+            let Next::Frame(f) = source.next() else { panic!("frame {k}: the loop ended") };
+            assert_eq!(f.index, (k % 5) as u64);
+            assert_eq!(f.labels, first[k % 5].labels);
+            assert_eq!(f.depth, first[k % 5].depth);
+        }
+        assert!(t0.elapsed() >= Duration::from_millis(54), "12 frames at 200/s take 55 ms");
+        assert_eq!(source.dropped(), 0);
     }
 
     #[test]

@@ -54,6 +54,48 @@ pub struct LabelledFrame<'a> {
     pub joints: &'a [[f64; 3]],
 }
 
+/// What reading a training set does with a frame whose file cannot be read (truncated,
+/// corrupt, gone since the run started). One list: [`UnreadableFrames::ALL`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UnreadableFrames {
+    /// The run stops with an error naming the frame (exit 2); it resumes once the file is
+    /// restored. The default: a dataset is not silently changed.
+    #[default]
+    Stop,
+    /// The next readable frame of the set takes its place, and the frame is counted and named
+    /// ([`LabelledFrames::skipped`]); at most [`MAX_SKIPPED_IN_A_ROW`] in a row.
+    Skip,
+}
+
+impl UnreadableFrames {
+    /// Every policy, in the order files and messages list them.
+    pub const ALL: [UnreadableFrames; 2] = [UnreadableFrames::Stop, UnreadableFrames::Skip];
+
+    /// Whether this is the default (left out of configuration files, as before the setting).
+    pub fn is_stop(&self) -> bool {
+        *self == UnreadableFrames::Stop
+    }
+}
+
+/// Consecutive unreadable frames a skipping reader passes over before it stops: a folder gone
+/// or a disk failing is not a frame to skip.
+pub const MAX_SKIPPED_IN_A_ROW: usize = 64;
+
+/// Frames a reader skipped: how many times, and the first few with their errors.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct SkippedFrames {
+    /// Reads that skipped a frame (a frame met again in a later epoch counts again).
+    pub count: u64,
+    /// The first [`SkippedFrames::NAMED`] of them: the error, which names the file.
+    pub first: Vec<String>,
+}
+
+impl SkippedFrames {
+    /// Errors kept by name.
+    pub const NAMED: usize = 8;
+}
+
 /// A per-thread reader of a [`LabelledFrames`] source.
 pub trait FrameReader {
     /// Reads frame `index` (taken modulo the source's length when it is finite).
@@ -76,6 +118,11 @@ pub trait LabelledFrames: Send + Sync {
     fn frame_name(&self, index: u64) -> String;
     /// A reader for the calling thread.
     fn reader(&self) -> Box<dyn FrameReader + '_>;
+    /// The frames skipped as unreadable so far, by every reader ([`UnreadableFrames::Skip`];
+    /// none for a source that cannot have unreadable frames).
+    fn skipped(&self) -> SkippedFrames {
+        SkippedFrames::default()
+    }
 }
 
 /// The synthetic hands of stream `seed` (optionally the first `repeat` frames, cycled).
@@ -164,6 +211,10 @@ pub struct DatasetFrames {
     selection: Vec<usize>,
     /// The source frames in the set, in order.
     frames: Vec<usize>,
+    /// What a reader does with an unreadable frame.
+    unreadable: UnreadableFrames,
+    /// What the readers skipped (shared by every reader of the set).
+    skipped: Arc<std::sync::Mutex<SkippedFrames>>,
 }
 
 impl std::fmt::Debug for DatasetFrames {
@@ -189,7 +240,20 @@ impl DatasetFrames {
             return Err(SourceError::Empty(name.to_string()));
         }
         let frames = (0..source.len()).collect();
-        Ok(Self { source, name: name.to_string(), layout, selection, frames })
+        Ok(Self {
+            source,
+            name: name.to_string(),
+            layout,
+            selection,
+            frames,
+            unreadable: UnreadableFrames::Stop,
+            skipped: Arc::default(),
+        })
+    }
+
+    /// The same set, reading unreadable frames by `policy`.
+    pub fn on_unreadable(self, policy: UnreadableFrames) -> Self {
+        Self { unreadable: policy, ..self }
     }
 
     /// The paper's redundancy removal ("Data augmentation"): drops every frame whose labels lie
@@ -230,8 +294,22 @@ struct DatasetReader<'a> {
 
 impl FrameReader for DatasetReader<'_> {
     fn read(&mut self, index: u64) -> Result<LabelledFrame<'_>, SourceError> {
-        let i = self.set.source_frame(index);
-        self.set.source.read_depth_into(i, &mut self.depth, &mut self.scratch)?;
+        let mut i = self.set.source_frame(index);
+        let mut skipped_here = 0;
+        while let Err(error) = self.set.source.read_depth_into(i, &mut self.depth, &mut self.scratch) {
+            if self.set.unreadable == UnreadableFrames::Stop || skipped_here == MAX_SKIPPED_IN_A_ROW {
+                return Err(error.into());
+            }
+            skipped_here += 1;
+            {
+                let mut log = self.set.skipped.lock().unwrap_or_else(|p| p.into_inner());
+                log.count += 1;
+                if log.first.len() < SkippedFrames::NAMED {
+                    log.first.push(error.to_string());
+                }
+            }
+            i = self.set.source_frame(index + skipped_here as u64);
+        }
         self.joints.clear();
         self.set.labels_into(i, &mut self.source_joints, &mut self.joints);
         Ok(LabelledFrame { depth: &self.depth, joints: &self.joints })
@@ -252,6 +330,9 @@ impl LabelledFrames for DatasetFrames {
     }
     fn frame_name(&self, index: u64) -> String {
         self.source.depth_path(self.source_frame(index)).display().to_string()
+    }
+    fn skipped(&self) -> SkippedFrames {
+        self.skipped.lock().unwrap_or_else(|p| p.into_inner()).clone()
     }
     fn reader(&self) -> Box<dyn FrameReader + '_> {
         Box::new(DatasetReader {
@@ -303,5 +384,53 @@ mod tests {
             assert!((0..3).all(|k| (ua[k] - ub[k]).abs() < 1e-9), "{ua:?} vs {ub:?}");
             assert_eq!(a[1], -b[1]);
         }
+    }
+
+    /// An unreadable frame stops a reader by default, naming its file; with `Skip`, the next
+    /// frame takes its place, counted and named; too many in a row stop it all the same.
+    #[test]
+    fn an_unreadable_frame_stops_or_is_skipped() {
+        let dir = tempfile::tempdir().unwrap();
+        crate::synth::layouts::write_icvl(dir.path(), &SynthConfig::default(), 4, 4, 1).unwrap();
+        let open = || {
+            let set = crate::frames::IcvlSet::open(
+                &dir.path().join("Training/labels.txt"),
+                &dir.path().join("Training/Depth"),
+            )
+            .unwrap();
+            DatasetFrames::new(Arc::new(set), "icvl", JointLayout::Icvl16).unwrap()
+        };
+        let clean = open();
+        let (depth2, joints2) = {
+            let mut r = clean.reader();
+            let f = r.read(2).unwrap();
+            (f.depth.clone(), f.joints.to_vec())
+        };
+        let bad = std::path::PathBuf::from(clean.frame_name(1));
+        let bytes = std::fs::read(&bad).unwrap();
+        std::fs::write(&bad, &bytes[..bytes.len() / 3]).unwrap();
+        let name = bad.file_name().unwrap().to_string_lossy().into_owned();
+
+        let stop = open();
+        let Err(e) = stop.reader().read(1).map(|_| ()) else { panic!("a truncated frame was read") };
+        assert!(e.to_string().contains(&name), "{e}");
+        assert_eq!(stop.skipped().count, 0);
+
+        let skip = open().on_unreadable(UnreadableFrames::Skip);
+        let mut r = skip.reader();
+        let f = r.read(1).unwrap();
+        assert_eq!((f.depth, f.joints), (&depth2, &joints2[..]));
+        assert!(r.read(0).is_ok() && r.read(5).is_ok(), "frame 5 is frame 1 again, skipped again");
+        let skipped = skip.skipped();
+        assert_eq!(skipped.count, 2);
+        assert!(skipped.first[0].contains(&name), "{skipped:?}");
+
+        // Every frame unreadable: the reader gives up after MAX_SKIPPED_IN_A_ROW.
+        for k in 0..4 {
+            std::fs::write(clean.frame_name(k), b"gone").unwrap();
+        }
+        let all_bad = open().on_unreadable(UnreadableFrames::Skip);
+        assert!(all_bad.reader().read(0).is_err());
+        assert_eq!(all_bad.skipped().count, MAX_SKIPPED_IN_A_ROW as u64);
     }
 }

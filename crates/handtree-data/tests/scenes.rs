@@ -16,9 +16,8 @@ fn found(config: &SynthConfig, n: u64, mm: f64) -> f64 {
     let mut errors: Vec<f64> = (0..n)
         .map(|i| {
             let sample = s.generate(21, i);
-            let e = estimate_centre(s.depth(), &camera, &CentreParams::default())
-                .map_or(f64::INFINITY, |c| distance(c, palm_centre(&sample.joints)));
-            e
+            estimate_centre(s.depth(), &camera, &CentreParams::default())
+                .map_or(f64::INFINITY, |c| distance(c, palm_centre(&sample.joints)))
         })
         .collect();
     errors.sort_by(f64::total_cmp);

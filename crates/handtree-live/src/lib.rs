@@ -25,8 +25,8 @@ use handtree_model::inference::Predictor;
 
 pub use message::FrameHeader;
 pub use server::{PageStats, ServeError, Server};
-use stats::Rolling;
 pub use stats::StageTimes;
+use stats::{Rolling, SessionTimes};
 
 /// Why a live session stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -93,6 +93,8 @@ pub struct LiveSummary {
     pub fps: f64,
     /// Median milliseconds per stage over the session.
     pub stages: StageTimes,
+    /// The longest time between two frames handed over (ms): the session's worst stall.
+    pub longest_gap_ms: f64,
     /// Mean 3D error of the predictions against the source's labels (mm), where it has them.
     pub mean_error_mm: Option<f64>,
     /// Frames the errors were measured on.
@@ -205,7 +207,7 @@ pub fn run(
     let record_labels = source.labels().and_then(|l| options.dataset.eval_layout().selection_from(l));
     let mut recorder = options.record.as_deref().map(Recorder::start).transpose()?;
     let mut tracker = HandTracker::new(options.tracker);
-    let (mut rolling, mut all) = (Rolling::default(), Vec::new());
+    let (mut rolling, mut session) = (Rolling::default(), SessionTimes::default());
     let (mut frames, mut predicted, mut unreadable) = (0u64, 0u64, 0u64);
     let (mut error_sum, mut scored) = (0.0, 0u64);
     let (mut labelled, mut tracked) = (0u64, 0u64);
@@ -306,7 +308,7 @@ pub fn run(
             total_ms: read_ms + ms(t_read, t_sent),
         };
         rolling.push(times);
-        all.push(times);
+        session.push(&times, t_sent);
         last = t_sent;
         server.set_stats(
             serde_json::json!({
@@ -319,7 +321,6 @@ pub fn run(
         observer.frame(&header);
     }
     let seconds = first.map_or(0.0, |f| (last - f).as_secs_f64());
-    let medians = stats::median_times(all.iter());
     let summary = LiveSummary {
         source: source.describe(),
         frames,
@@ -329,7 +330,8 @@ pub fn run(
         unreadable,
         seconds,
         fps: if seconds > 0.0 { (frames.saturating_sub(1)) as f64 / seconds } else { 0.0 },
-        stages: medians,
+        stages: session.medians(),
+        longest_gap_ms: session.longest_gap_ms(),
         mean_error_mm: (scored > 0).then(|| error_sum / scored as f64),
         scored_frames: scored,
         labelled_frames: labelled,

@@ -7,7 +7,7 @@ use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{IpAddr, SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use tungstenite::protocol::{Role, WebSocket};
 use tungstenite::{Bytes, Message};
@@ -90,6 +90,12 @@ const MAX_PAGES: usize = 64;
 /// How long a viewer may take to accept a frame before it is dropped (a client that never
 /// reads holds its thread no longer than this, and never holds the others).
 const SEND_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// The shortest time between two frames sent to one viewer: 60 frames/s, as fast as a display
+/// refreshes. A session running faster (a replay at full speed) sends each viewer its newest
+/// frame at that rate; the others count as skipped. Without it, 32 viewers of a session at 130
+/// frames/s cost the session 10 % of its rate on 2 cores in socket writes no page could show.
+pub const MIN_SEND_INTERVAL: Duration = Duration::from_micros(16_667);
 
 /// A running server; dropping it stops accepting and ends the viewers' threads.
 pub struct Server {
@@ -311,8 +317,12 @@ fn stream_frames(mut ws: WebSocket<TcpStream>, shared: &Shared) {
     shared.viewers.fetch_add(1, Ordering::Relaxed);
     let hello = shared.hello.lock().expect("hello").clone();
     let mut sent = 0u64;
+    let mut last_send: Option<Instant> = None;
     if ws.send(Message::text(hello)).is_ok() {
         loop {
+            if let Some(t) = last_send {
+                std::thread::sleep((t + MIN_SEND_INTERVAL).saturating_duration_since(Instant::now()));
+            }
             let frame = {
                 let latest = &shared.latest;
                 let mut slot = latest.frame.lock().expect("frame slot");
@@ -330,6 +340,7 @@ fn stream_frames(mut ws: WebSocket<TcpStream>, shared: &Shared) {
                 slot.1.clone()
             };
             let Some(frame) = frame else { continue };
+            last_send = Some(Instant::now());
             if ws.send(Message::Binary(frame)).is_err() {
                 break;
             }
@@ -464,7 +475,9 @@ mod tests {
         let mut counts: Vec<u32> = viewers.into_iter().map(|v| v.join().unwrap()).collect();
         counts.sort_unstable();
         eprintln!("frames per viewer of 301: min {}, median {}", counts[0], counts[16]);
+        // At most one frame per MIN_SEND_INTERVAL to each: about 180 of the 301 in 3 s.
         assert!(counts[0] >= 150, "a viewer got {} of 301 frames at 100 frames/s", counts[0]);
+        assert!(counts[31] <= 3 * 60 + 10, "a viewer got {} frames in 3 s, over 60 frames/s", counts[31]);
         drop(stuck);
     }
 }

@@ -9,9 +9,9 @@ use handtree_core::{Dataset, DynamicsParams, JointLayout};
 use crate::centre_net::CentreConfig;
 pub use crate::model_config::{Architecture, ModelConfig, PalmHead, TreeNode, ViewpointPalm};
 use crate::precision::Precision;
-use handtree_data::SynthConfig;
 use handtree_data::augment::{AugmentConfig, AugmentMode};
 use handtree_data::synth::protocol::Protocol;
+use handtree_data::{SynthConfig, UnreadableFrames};
 use serde::{Deserialize, Serialize};
 
 /// Weights of the loss terms (paper eq. 1, on terms in mm^2, mm and cosines; see `loss.rs`) and
@@ -168,6 +168,11 @@ pub enum DataConfig {
         /// the paper: 10; 0: off).
         #[serde(default = "default_dedup_mm")]
         dedup_mm: f64,
+        /// A training frame that cannot be read when the run reaches it: `stop` (the default:
+        /// exit 2, naming the frame) or `skip` (the next frame takes its place; the frames
+        /// skipped are counted and named at the end). Left out of files when `stop`.
+        #[serde(default, skip_serializing_if = "UnreadableFrames::is_stop")]
+        unreadable: UnreadableFrames,
     },
 }
 

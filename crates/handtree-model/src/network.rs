@@ -65,7 +65,7 @@ const BLOCK_PADDING: i64 = 1;
 fn channels_last(t: &Tensor) -> Tensor {
     let [b, c, h, w] = t.size()[..] else { panic!("channels_last takes [B, C, H, W], got {:?}", t.size()) };
     let mut nhwc = Tensor::empty([b, h, w, c], (t.kind(), t.device()));
-    let _ = nhwc.copy_(&t.permute([0, 2, 3, 1]));
+    nhwc.copy_(&t.permute([0, 2, 3, 1]));
     nhwc.permute([0, 3, 1, 2])
 }
 

@@ -34,9 +34,10 @@ impl RunFrames {
                     dedup: None,
                 }
             }
-            DataConfig::Dataset { dataset, root, test_subject, dedup_mm } => {
+            DataConfig::Dataset { dataset, root, test_subject, dedup_mm, unreadable } => {
                 let splits = open_splits(*dataset, root, *test_subject).map_err(SourceError::from)?;
-                let mut train = DatasetFrames::new(splits.train.frames, &splits.train.name, layout)?;
+                let mut train = DatasetFrames::new(splits.train.frames, &splits.train.name, layout)?
+                    .on_unreadable(*unreadable);
                 let dedup = (*dedup_mm > 0.0).then(|| train.remove_redundant(*dedup_mm));
                 let held_out = DatasetFrames::new(splits.test.frames, &splits.test.name, layout)?;
                 Self { train: Arc::new(train), held_out: Arc::new(held_out), dedup }

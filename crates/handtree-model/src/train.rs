@@ -81,6 +81,8 @@ pub struct TrainSummary {
     pub precision: Precision,
     /// Processes that trained (data parallelism; 1 alone).
     pub world_size: usize,
+    /// Training frames skipped as unreadable in this session (`data.unreadable = "skip"`).
+    pub skipped: handtree_data::SkippedFrames,
 }
 
 /// The learning rate at `step`.
@@ -592,5 +594,6 @@ fn train_in(
         centre: centre_report,
         precision,
         world_size: world,
+        skipped: frames.train.skipped(),
     })
 }

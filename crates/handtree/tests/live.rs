@@ -175,6 +175,9 @@ fn bad_live_arguments_are_refused_by_name() {
     let o = handtree(&["live", "--source", empty.to_str().unwrap(), "--bind", "lan"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--bind") && stderr(&o).contains("invalid IP address"), "{}", stderr(&o));
+    let o = handtree(&["live", "--source", "kinect", "--loop"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--loop") && stderr(&o).contains("kinect"), "{}", stderr(&o));
 }
 
 /// A source whose frames turn bad mid-session (truncated, of another size, all zeros): the
@@ -215,4 +218,58 @@ fn frames_that_turn_bad_mid_session_are_skipped_and_counted() {
     assert_eq!(live["frames"].as_u64(), Some(22), "{live}");
     let predicted = live["predicted"].as_u64().unwrap();
     assert!((15..=21).contains(&predicted), "the empty frame has no hand: {live}");
+}
+
+/// 32 page clients on one real session, looping a replay at full speed (the CI form of
+/// `scripts/live-load.sh` and `scripts/live-soak.sh`): every client gets frames, the replay
+/// plays past its end, and Ctrl-C ends the session with its summary, longest gap included.
+#[test]
+fn thirty_two_page_clients_watch_a_looping_session() {
+    let dir = tempfile::tempdir().unwrap();
+    let (run, seq) = live_fixtures(dir.path(), 60);
+    let port = free_port();
+    let mut live = Command::new(env!("CARGO_BIN_EXE_handtree"))
+        .args(["live", "--model", &run, "--source", &seq, "--fps", "0", "--loop"])
+        .args(["--port", &port.to_string()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdout = BufReader::new(live.stdout.take().unwrap());
+    let mut line = String::new();
+    while !line.contains("serving http://") {
+        line.clear();
+        assert!(stdout.read_line(&mut line).unwrap() > 0, "live ended before serving");
+    }
+    let watch = Duration::from_secs(3);
+    let viewers: Vec<_> = (0..32)
+        .map(|_| {
+            let (mut ws, _) = tungstenite::connect(format!("ws://127.0.0.1:{port}/ws")).unwrap();
+            std::thread::spawn(move || {
+                let t0 = Instant::now();
+                let mut frames = 0u32;
+                while t0.elapsed() < watch {
+                    match ws.read() {
+                        Ok(tungstenite::Message::Binary(_)) => frames += 1,
+                        Ok(_) => {}
+                        Err(e) => panic!("viewer: {e}"),
+                    }
+                }
+                frames
+            })
+        })
+        .collect();
+    let mut counts: Vec<u32> = viewers.into_iter().map(|v| v.join().unwrap()).collect();
+    // SAFETY: sending SIGINT to the child process we started.
+    unsafe { libc::kill(live.id() as i32, libc::SIGINT) };
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut stdout, &mut rest).unwrap();
+    assert!(live.wait().unwrap().success(), "{rest}");
+    counts.sort_unstable();
+    let summary = rest.lines().find(|l| l.contains(" frames in ")).unwrap_or_else(|| panic!("{rest}"));
+    eprintln!("frames per viewer in 3 s: min {}, median {}; {summary}", counts[0], counts[16]);
+    assert!(counts[0] >= 10, "a viewer got {} frames in 3 s", counts[0]);
+    let frames: u64 = summary.split_whitespace().next().unwrap().parse().unwrap();
+    assert!(frames > 60, "the 60-frame replay did not loop: {summary}");
+    assert!(summary.contains("longest gap between frames"), "{summary}");
 }

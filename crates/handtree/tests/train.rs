@@ -521,3 +521,43 @@ fn a_full_disk_stops_the_run_naming_the_file_and_keeps_the_last_checkpoint() {
         "--resume",
     ]));
 }
+
+/// A dataset frame unreadable when the run reaches it: by default the run stops, naming the
+/// frame (exit 2); with `data.unreadable = "skip"` the next frame takes its place and the frame
+/// is counted and named at the end.
+#[test]
+fn an_unreadable_training_frame_stops_the_run_or_is_skipped_by_setting() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("nyu");
+    let root_s = root.to_str().unwrap();
+    ok(&handtree(&["synth", "--layout", "nyu", "--count", "20", "--test", "4", "--out", root_s]));
+    let bad = root.join("train/depth_2_0000005.png");
+    let bytes = std::fs::read(&bad).unwrap();
+    std::fs::write(&bad, &bytes[..1000]).unwrap();
+    let train = |out: &str, extra: &[&str]| {
+        let out = dir.path().join(out);
+        let mut args =
+            vec!["train", "--dataset", "nyu", "--root", root_s, "--preset", "tiny", "--steps", "12"];
+        args.extend(["--dedup-mm", "0", "--out", out.to_str().unwrap()]);
+        args.extend(extra);
+        handtree(&args)
+    };
+    let stopped = train("stop", &[]);
+    assert_eq!(stopped.status.code(), Some(2), "{}", stderr(&stopped));
+    assert!(stderr(&stopped).contains("depth_2_0000005.png"), "{}", stderr(&stopped));
+    assert!(!stderr(&stopped).contains("panicked"), "{}", stderr(&stopped));
+
+    let skipped = train("skip", &["--set", "data.unreadable=\"skip\""]);
+    ok(&skipped);
+    let err = stderr(&skipped);
+    assert!(
+        err.contains("unreadable training frames were skipped") && err.contains("depth_2_0000005.png"),
+        "{err}"
+    );
+    let config = std::fs::read_to_string(dir.path().join("skip/config.toml")).unwrap();
+    assert!(config.contains("unreadable = \"skip\""), "{config}");
+    let bad_policy = train("bad", &["--set", "data.unreadable=\"ignore\""]);
+    assert_eq!(bad_policy.status.code(), Some(2));
+    assert!(stderr(&bad_policy).contains("ignore"), "{}", stderr(&bad_policy));
+    assert!(!dir.path().join("bad").exists());
+}

@@ -95,7 +95,7 @@ fn fit_one(t: &FitTargets, left: bool, init: DVector<f64>) -> (DVector<f64>, f64
     for _ in 0..200 {
         let mut jac = DMatrix::zeros(res.len(), PARAMS);
         for k in 0..PARAMS {
-            let step = if k < 3 || k >= 6 { 1e-5 } else { 1e-3 };
+            let step = if !(3..6).contains(&k) { 1e-5 } else { 1e-3 };
             let mut q = p.clone();
             q[k] += step;
             let dr = (residuals(&q, left, t) - &res) / step;

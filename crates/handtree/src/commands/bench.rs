@@ -132,6 +132,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         root: folder.clone(),
         test_subject: None,
         dedup_mm: 0.0,
+        unreadable: Default::default(),
     };
     let fed_folder = pipeline_images_per_second(&from_folder, device, steps)?;
     say(

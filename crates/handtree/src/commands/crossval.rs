@@ -116,6 +116,7 @@ pub fn run(args: CrossvalArgs) -> Result<()> {
                 root: args.root.clone(),
                 test_subject: Some(k),
                 dedup_mm: args.dedup_mm,
+                unreadable: Default::default(),
             };
             c.validate().map(|()| (k, c))
         })

@@ -44,6 +44,10 @@ pub struct LiveArgs {
     /// every frame). A late path drops frames, as a camera would.
     #[arg(long, default_value_t = 30.0)]
     fps: f64,
+    /// Play a folder again from its first frame each time it ends, until Ctrl-C (a soak test,
+    /// a demo left running).
+    #[arg(long = "loop")]
+    looping: bool,
     /// The page's port.
     #[arg(long, default_value_t = 8000)]
     port: u16,
@@ -105,12 +109,19 @@ pub fn run(args: LiveArgs) -> Result<()> {
         bail!("--fps must be 0 (full speed) or a positive rate");
     }
     let sensor = args.camera.sensor()?;
-    let mut source: Box<dyn DepthSource> = match SourceKind::of(&args.source)? {
+    let kind = SourceKind::of(&args.source)?;
+    if args.looping && kind != SourceKind::Folder {
+        bail!("--loop plays a folder of frames again; --source {} is not one", args.source.display());
+    }
+    let mut source: Box<dyn DepthSource> = match kind {
         SourceKind::Kinect(index) => open_kinect(index, sensor)?,
         SourceKind::OpenNi2(uri) => open_openni2(uri.as_deref(), sensor, args.fps)?,
         SourceKind::RealSense(target) => open_realsense(target.as_deref(), sensor, args.fps)?,
         SourceKind::Folder => {
-            let replay = ReplaySource::open(&args.source, args.dataset, args.fps)?;
+            let mut replay = ReplaySource::open(&args.source, args.dataset, args.fps)?;
+            if args.looping {
+                replay = replay.looping();
+            }
             Box::new(match sensor {
                 Some(s) => replay.with_sensor(s, &camera_name(args.camera.camera.as_deref()))?,
                 None => replay,
@@ -145,7 +156,8 @@ pub fn run(args: LiveArgs) -> Result<()> {
     let s = handtree_live::run(&mut *source, &predictor, engine_name, &options, &STOP, &mut console)?;
     println!(
         "{} frames in {:.1} s: {:.1} frames/s, {} with a hand; per frame (median) {:.2} ms: read {:.2}, \
-         localise {:.2}, infer {:.2}, send {:.2}; dropped {}, skipped by the page {}, unreadable {}",
+         localise {:.2}, infer {:.2}, send {:.2}; longest gap between frames {:.1} ms; dropped {}, skipped by \
+         the page {}, unreadable {}",
         s.frames,
         s.seconds,
         s.fps,
@@ -155,6 +167,7 @@ pub fn run(args: LiveArgs) -> Result<()> {
         s.stages.localise_ms,
         s.stages.infer_ms,
         s.stages.send_ms,
+        s.longest_gap_ms,
         s.dropped,
         s.skipped,
         s.unreadable

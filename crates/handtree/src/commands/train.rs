@@ -136,6 +136,7 @@ impl TrainArgs {
                 root: root.clone(),
                 test_subject: self.test_subject,
                 dedup_mm: self.dedup_mm,
+                unreadable: Default::default(),
             };
             c.model.joints = dataset.label_layout();
         }
@@ -304,5 +305,14 @@ fn train_and_report(
         summary.val_mean_mm,
         if summary.stopped_by_budget { " (stopped by the time budget)" } else { "" }
     );
+    if summary.skipped.count > 0 {
+        eprintln!(
+            "warning: {} reads of unreadable training frames were skipped (data.unreadable = \"skip\"); the first:",
+            summary.skipped.count
+        );
+        for e in &summary.skipped.first {
+            eprintln!("  {e}");
+        }
+    }
     Ok(())
 }
