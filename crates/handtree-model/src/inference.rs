@@ -1,10 +1,14 @@
 //! Inference on depth frames, as a user runs it: each frame's hand centre from the run's
 //! [`Localiser`] (depth-only and refined, or a centres file), the cube crop made where every
-//! sample is made (`handtree_data::Sample`), the pose network, joints in camera mm.
+//! sample is made (`handtree_data::Sample`), the pose network, joints in camera mm. A left
+//! hand ([`Hand::Left`]) is predicted as the right hand of the mirrored frame
+//! (`handtree_core::hand`), its centre and joints mirrored back.
 
 use std::path::Path;
+use std::sync::Mutex;
 
-use handtree_core::{CameraIntrinsics, Crop, CropSpec, DepthImage};
+use handtree_core::{CameraIntrinsics, Crop, CropSpec, DepthImage, Hand, Mirror};
+use handtree_data::CentreStrategy;
 use handtree_data::{Sample, SampleError};
 use tch::Device;
 
@@ -16,7 +20,8 @@ use crate::run_dir::RunDir;
 /// One frame's prediction: its crop (with the transform back to camera mm) and its joints.
 #[derive(Debug, Clone)]
 pub struct Prediction {
-    /// The crop the network read.
+    /// The crop around the centre, of the frame as given (for a left hand the network read
+    /// the mirror image of this crop).
     pub crop: Crop,
     /// The joints in the run's layout (camera mm).
     pub joints: Vec<[f64; 3]>,
@@ -25,6 +30,9 @@ pub struct Prediction {
 /// A trained model ready to predict.
 pub struct Predictor {
     model: Model,
+    hand: Hand,
+    /// The mirrored frame of a left hand (one frame at a time: the live path).
+    mirrored: Mutex<DepthImage>,
 }
 
 impl Predictor {
@@ -34,12 +42,22 @@ impl Predictor {
         let run = RunDir::new(dir);
         let mut model = Model::load(&run, device)?;
         model.use_engine(engine, &run)?;
-        Ok(Self { model })
+        Ok(Self::from_model(model))
     }
 
     /// Wraps a model.
     pub fn from_model(model: Model) -> Self {
-        Self { model }
+        Self { model, hand: Hand::Right, mirrored: Mutex::new(DepthImage::zeros(0, 0)) }
+    }
+
+    /// The same predictor for frames of `hand`.
+    pub fn with_hand(self, hand: Hand) -> Self {
+        Self { hand, ..self }
+    }
+
+    /// The hand the frames show.
+    pub fn hand(&self) -> Hand {
+        self.hand
     }
 
     /// The model.
@@ -62,6 +80,9 @@ impl Predictor {
         camera: &CameraIntrinsics,
         localiser: &Localiser<'_>,
     ) -> Result<Vec<Prediction>, (usize, SampleError)> {
+        if self.hand == Hand::Left {
+            return self.predict_mirrored(first, depths, camera, localiser);
+        }
         let unlabelled: &[[f64; 3]] = &[];
         let pairs: Vec<(&DepthImage, &[[f64; 3]])> = depths.iter().map(|d| (*d, unlabelled)).collect();
         let centres = localiser.centres(first, &pairs, camera)?;
@@ -72,6 +93,57 @@ impl Predictor {
         let refs: Vec<&Crop> = crops.iter().collect();
         let joints = self.model.predict_crops(&refs);
         Ok(crops.into_iter().zip(joints).map(|(crop, joints)| Prediction { crop, joints }).collect())
+    }
+
+    /// [`Self::predict_frames`] for left hands: the right hands of the mirrored frames, their
+    /// joints mirrored back. A centres file gives centres in the frames as they are.
+    fn predict_mirrored(
+        &self,
+        first: u64,
+        depths: &[&DepthImage],
+        camera: &CameraIntrinsics,
+        localiser: &Localiser<'_>,
+    ) -> Result<Vec<Prediction>, (usize, SampleError)> {
+        let mirrors: Vec<Mirror> = depths.iter().map(|d| Mirror::new(d.width())).collect();
+        let mirrored: Vec<DepthImage> = depths
+            .iter()
+            .zip(&mirrors)
+            .map(|(d, m)| {
+                let mut out = DepthImage::zeros(0, 0);
+                m.depth_into(d, &mut out);
+                out
+            })
+            .collect();
+        let mut predictions = Vec::with_capacity(depths.len());
+        // Frames of one size share a mirrored camera; a batch of mixed sizes goes frame by frame.
+        let same = depths.iter().all(|d| d.width() == depths[0].width());
+        let groups: Vec<std::ops::Range<usize>> =
+            if same { vec![0..depths.len()] } else { (0..depths.len()).map(|k| k..k + 1).collect() };
+        for range in groups {
+            let mirror = mirrors[range.start];
+            let seen_by = mirror.camera(camera);
+            let refs: Vec<&DepthImage> = mirrored[range.clone()].iter().collect();
+            let unlabelled: &[[f64; 3]] = &[];
+            let pairs: Vec<(&DepthImage, &[[f64; 3]])> = refs.iter().map(|d| (*d, unlabelled)).collect();
+            let at = range.start;
+            let mut centres =
+                localiser.centres(first + at as u64, &pairs, &seen_by).map_err(|(k, e)| (at + k, e))?;
+            if localiser.strategy() == CentreStrategy::File {
+                centres.iter_mut().for_each(|c| *c = mirror.point(*c));
+            }
+            let mut crops = Vec::with_capacity(refs.len());
+            for (k, (depth, c)) in refs.iter().zip(&centres).enumerate() {
+                crops.push(self.crop_at(depth, &seen_by, *c).map_err(|e| (at + k, e))?);
+            }
+            let crop_refs: Vec<&Crop> = crops.iter().collect();
+            for (k, (joints, c)) in self.model.predict_crops(&crop_refs).into_iter().zip(&centres).enumerate()
+            {
+                let joints = joints.into_iter().map(|j| mirror.point(j)).collect();
+                let crop = self.crop_at(depths[at + k], camera, mirror.point(*c)).map_err(|e| (at + k, e))?;
+                predictions.push(Prediction { crop, joints });
+            }
+        }
+        Ok(predictions)
     }
 
     /// The cube crop of `depth` at `centre` (camera mm), made where every sample is made.
@@ -91,9 +163,15 @@ impl Predictor {
     /// a tracker) refined by the run's centre network, as on `predict`'s depth path; unchanged
     /// where the run has none.
     pub fn refine_centre(&self, depth: &DepthImage, camera: &CameraIntrinsics, coarse: [f64; 3]) -> [f64; 3] {
-        match &self.model.centre {
-            Some(net) => net.refine(&[(depth, coarse)], camera)[0],
-            None => coarse,
+        let Some(net) = &self.model.centre else { return coarse };
+        match self.hand {
+            Hand::Right => net.refine(&[(depth, coarse)], camera)[0],
+            Hand::Left => {
+                let mirror = Mirror::new(depth.width());
+                let mut mirrored = self.mirrored.lock().unwrap_or_else(|p| p.into_inner());
+                mirror.depth_into(depth, &mut mirrored);
+                mirror.point(net.refine(&[(&*mirrored, mirror.point(coarse))], &mirror.camera(camera))[0])
+            }
         }
     }
 
@@ -119,7 +197,18 @@ impl Predictor {
         centre: [f64; 3],
     ) -> Result<Prediction, SampleError> {
         let crop = self.crop_at(depth, camera, centre)?;
-        let joints = self.model.predict_crops(&[&crop]).remove(0);
+        if self.hand == Hand::Right {
+            let joints = self.model.predict_crops(&[&crop]).remove(0);
+            return Ok(Prediction { crop, joints });
+        }
+        let mirror = Mirror::new(depth.width());
+        let seen = {
+            let mut mirrored = self.mirrored.lock().unwrap_or_else(|p| p.into_inner());
+            mirror.depth_into(depth, &mut mirrored);
+            self.crop_at(&mirrored, &mirror.camera(camera), mirror.point(centre))?
+        };
+        let joints =
+            self.model.predict_crops(&[&seen]).remove(0).into_iter().map(|j| mirror.point(j)).collect();
         Ok(Prediction { crop, joints })
     }
 }

@@ -63,6 +63,73 @@ fn a_cameras_16_bit_frames_run_through_predict_and_live() {
         "fy's sign changed the predictions"
     );
 
+    // A left hand: the frames mirrored left to right, predicted with --hand left, give the
+    // right-hand predictions mirrored (exactly, with the principal point at the image's middle
+    // column, where the mirrored camera is the camera itself).
+    let centred = dir.path().join("centred.toml");
+    std::fs::write(&centred, text.replace("cx = 315.944855", "cx = 319.5")).unwrap();
+    let mirrored_dir = dir.path().join("mirrored");
+    std::fs::create_dir(&mirrored_dir).unwrap();
+    let mirror = handtree_core::Mirror::new(640);
+    let mut mirrored_inputs = Vec::new();
+    for input in &inputs[..3] {
+        let raw = handtree_data::read_depth_png(Path::new(input), handtree_data::DepthPng::Gray16).unwrap();
+        let mm =
+            handtree_core::DepthImage::from_mm(640, 480, raw.pixels().iter().map(|r| r * 0.125).collect());
+        let mut out = handtree_core::DepthImage::zeros(0, 0);
+        mirror.depth_into(&mm, &mut out);
+        let path = mirrored_dir.join(Path::new(input).file_name().unwrap());
+        handtree_data::png_depth::write_raw_depth_png(&path, &out, 0.125).unwrap();
+        mirrored_inputs.push(path.display().to_string());
+    }
+    let predict_hand = |hand: &str, frames: &[String], out: &Path| {
+        let mut args = vec!["predict", "--model", s(&run), "--camera", s(&centred), "--hand", hand];
+        args.extend(["--out", s(out), "--input"]);
+        args.extend(frames.iter().map(String::as_str));
+        ok(&handtree(&args));
+        let text = std::fs::read_to_string(out.join("predictions_uvd.txt")).unwrap();
+        text.split_whitespace().map(|v| v.parse::<f64>().unwrap()).collect::<Vec<_>>()
+    };
+    let right = predict_hand("right", &inputs[..3], &dir.path().join("right"));
+    let left = predict_hand("left", &mirrored_inputs, &dir.path().join("left"));
+    assert_eq!(right.len(), left.len());
+    for (k, (r, l)) in right.iter().zip(&left).enumerate() {
+        let want = if k % 3 == 0 { 639.0 - r } else { *r };
+        assert!((l - want).abs() < 2e-3, "value {k}: left {l}, mirrored right {want}");
+    }
+    // The live path's two calls (refine a centre, predict at it), frame by frame, likewise.
+    let load = |hand| {
+        handtree_model::inference::Predictor::load(
+            &run,
+            handtree_model::Device::Cpu,
+            handtree_model::model::Engine::Libtorch,
+        )
+        .unwrap()
+        .with_hand(hand)
+    };
+    let (as_right, as_left) = (load(handtree_core::Hand::Right), load(handtree_core::Hand::Left));
+    let intrinsics =
+        handtree_core::CameraIntrinsics { fx: 475.065948, fy: -475.065857, cx: 319.5, cy: 245.287079 };
+    for (input, mirrored) in inputs[..3].iter().zip(&mirrored_inputs) {
+        let read = |p: &str| {
+            let raw = handtree_data::read_depth_png(Path::new(p), handtree_data::DepthPng::Gray16).unwrap();
+            handtree_core::DepthImage::from_mm(640, 480, raw.pixels().iter().map(|r| r * 0.125).collect())
+        };
+        let (depth, flipped) = (read(input), read(mirrored));
+        let coarse = handtree_core::estimate_centre(&depth, &intrinsics, &Default::default()).unwrap();
+        let c = as_right.refine_centre(&depth, &intrinsics, coarse);
+        let c_left = as_left.refine_centre(&flipped, &intrinsics, mirror.point(coarse));
+        assert!((0..3).all(|k| (mirror.point(c)[k] - c_left[k]).abs() < 1e-6), "{c:?} vs {c_left:?}");
+        let r = as_right.predict_at(&depth, &intrinsics, c).unwrap().joints;
+        let l = as_left.predict_at(&flipped, &intrinsics, c_left).unwrap().joints;
+        for (a, b) in r.iter().zip(&l) {
+            assert!((0..3).all(|k| (mirror.point(*a)[k] - b[k]).abs() < 1e-6), "{a:?} vs {b:?}");
+        }
+    }
+    let o = handtree(&["predict", "--model", s(&run), "--hand", "both", "--input", &inputs[0]]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("right, left"), "{}", stderr(&o));
+
     // live: the folder replayed as the camera.
     let record = dir.path().join("live");
     let port = free_port().to_string();

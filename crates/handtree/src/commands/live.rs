@@ -15,6 +15,7 @@ use handtree_model::inference::Predictor;
 use handtree_model::model::Engine;
 
 use crate::commands::camera::{CameraArg, camera_name};
+use crate::commands::hand_arg::HandArg;
 use crate::commands::model_arg::ModelArg;
 
 /// Arguments of `handtree live`.
@@ -40,6 +41,9 @@ pub struct LiveArgs {
     /// The source's camera.
     #[command(flatten)]
     camera: CameraArg,
+    /// The hand in front of the camera.
+    #[command(flatten)]
+    hand: HandArg,
     /// Replay rate of a folder or an OpenNI2 recording (frames/s; 0: as fast as the path runs,
     /// every frame). A late path drops frames, as a camera would.
     #[arg(long, default_value_t = 30.0)]
@@ -131,7 +135,8 @@ pub fn run(args: LiveArgs) -> Result<()> {
     let model = args.model.resolve()?;
     let engine = args.engine.unwrap_or_else(Engine::fastest);
     let predictor = Predictor::load(&model, handtree_model::Device::Cpu, engine)
-        .with_context(|| format!("{}: cannot load the run", model.display()))?;
+        .with_context(|| format!("{}: cannot load the run", model.display()))?
+        .with_hand(args.hand.hand);
     let engine_name = predictor.model().engine().name();
     println!("{} with {} on {engine_name}", source.describe(), model.display());
     if !args.bind.is_loopback() {

@@ -12,6 +12,7 @@ pub mod demo;
 pub mod device;
 pub mod eval;
 pub mod export;
+pub mod hand_arg;
 pub mod launch;
 pub mod live;
 pub mod model_arg;

@@ -17,6 +17,7 @@ use handtree_model::localiser::Localiser;
 use crate::commands::camera::{CameraArg, FrameCamera};
 use crate::commands::centres::CentreArgs;
 use crate::commands::device::DeviceArg;
+use crate::commands::hand_arg::HandArg;
 use crate::commands::model_arg::ModelArg;
 
 /// Arguments of `handtree predict`.
@@ -35,6 +36,9 @@ pub struct PredictArgs {
     /// The frames' camera.
     #[command(flatten)]
     camera: CameraArg,
+    /// The hand in the frames.
+    #[command(flatten)]
+    hand: HandArg,
     /// Hand centres: from the depth (default) or a file; no labels are read, so there is no
     /// ground-truth choice here.
     #[command(flatten)]
@@ -77,7 +81,8 @@ pub fn run(args: PredictArgs) -> Result<()> {
     let frames = args.camera.resolve(args.dataset)?;
     let camera = frames.camera();
     let centres = args.centres.resolve(&camera, Some(args.input.len()))?;
-    let predictor = Predictor::load(&model, args.device.device()?, args.device.engine)?;
+    let predictor =
+        Predictor::load(&model, args.device.device()?, args.device.engine)?.with_hand(args.hand.hand);
     if centres.strategy == CentreStrategy::GroundTruth {
         bail!("predict reads no labels: --centre ground-truth is for eval --model");
     }

@@ -15,6 +15,7 @@ use handtree_model::inference::Predictor;
 use crate::commands::camera::CameraArg;
 use crate::commands::centres::CentreArgs;
 use crate::commands::device::DeviceArg;
+use crate::commands::hand_arg::HandArg;
 use crate::commands::model_arg::ModelArg;
 use crate::commands::predict::predict_files;
 
@@ -34,6 +35,9 @@ pub struct TestArgs {
     /// The frames' camera, where it is not the dataset's (a copy recorded with another sensor).
     #[command(flatten)]
     camera: CameraArg,
+    /// The hand in the frames (the datasets' are right hands).
+    #[command(flatten)]
+    hand: HandArg,
     /// MSRA: the subject held out (0-8).
     #[arg(long)]
     test_subject: Option<usize>,
@@ -64,7 +68,8 @@ pub fn run(args: TestArgs) -> Result<()> {
         bail!("test reads no labels: --centre ground-truth is for eval --model");
     }
     let predictor = Predictor::load(&model, args.device.device()?, args.device.engine)
-        .with_context(|| format!("{}: cannot load the run", model.display()))?;
+        .with_context(|| format!("{}: cannot load the run", model.display()))?
+        .with_hand(args.hand.hand);
     let wanted = args.dataset.eval_layout();
     let (layout, selection) = predictor.model().output_layout(wanted);
     if layout != wanted {
