@@ -35,7 +35,7 @@ phase() { # fps clients -> prints the session's summary line and the viewers' li
   echo "fps ${fps} clients ${clients}: session: ${session}"
   echo "fps ${fps} clients ${clients}: viewers: ${seen}"
 }
-for fps in 0 30; do
+for fps in ${FPS_LIST:-0 30}; do
   phase "$fps" 1
   phase "$fps" "$count"
 done
