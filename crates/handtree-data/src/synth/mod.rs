@@ -132,14 +132,17 @@ impl Default for SynthConfig {
 }
 
 impl SynthConfig {
-    /// Scenes as a depth camera sees them: the hand of either chirality with its whole arm, a
-    /// body, planes, objects and a second hand around it ([`SceneConfig::REALISTIC`]), in the
+    /// Scenes as a depth camera sees them: a right hand with its whole arm, a body, planes,
+    /// objects and a second hand (a left one) around it ([`SceneConfig::REALISTIC`]), in the
     /// views of use ([`ViewRange::WIDE`]), with adult finger and palm thickness
-    /// ([`ShapeRange::ADULT`]), the Kinect-like sensor and NYU's camera.
+    /// ([`ShapeRange::ADULT`]), the Kinect-like sensor and NYU's camera. Right hands, as every
+    /// dataset labels them: trained on both chiralities (`Chirality::Both`), the network
+    /// predicted real right hands as left ones, the thumb where the little finger is (docs/real.md);
+    /// a left hand is predicted as the mirror image of a right one (`handtree_core::hand`).
     pub fn realistic() -> Self {
         Self {
             scene: SceneConfig::REALISTIC,
-            chirality: Chirality::Both,
+            chirality: Chirality::Right,
             view: ViewRange::WIDE,
             shape: ShapeRange::ADULT,
             ..Self::default()

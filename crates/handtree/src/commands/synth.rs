@@ -36,8 +36,9 @@ pub struct SynthArgs {
     #[arg(long, default_value = "around", value_parser = ["around", "sphere"])]
     view: String,
     /// What the camera sees: `hand-only` (the hand and a forearm stub on no background, right
-    /// hands, the views chosen by --view) or `realistic` (either hand with its whole arm, a body,
-    /// walls, tables, objects and a second hand around it, in the views of use).
+    /// hands, the views chosen by --view) or `realistic` (a right hand with its whole arm, a body,
+    /// walls, tables, objects and a second hand around it, in the views of use; left hands with
+    /// `--set 'chirality="both"'`).
     #[arg(long, value_enum, default_value_t = SceneChoice::HandOnly)]
     scene: SceneChoice,
     /// Depth cameras as models: `kinect_v1` (structured light, NYU's camera), `time_of_flight`
