@@ -11,15 +11,7 @@ cd "$(dirname "$0")/.."
 count=${1:-32}
 seconds=${2:-20}
 model=${3:-models/handtree-synth-v1}
-bin=${HANDTREE:-target/release/handtree}
-cargo build --release -q -p handtree-live --example viewers
-viewers=target/release/examples/viewers
-seq=out/load-seq
-if [ ! -d "$seq/test" ]; then
-  "$bin" synth --sequence --scene realistic --set scene.body=1 --set scene.object=1 \
-    --set scene.object_in_front=1 --set scene.second_hand=0 --count 0 --test 300 --seed 5 --out "$seq" >/dev/null
-fi
-port=$((20000 + RANDOM % 20000))
+source scripts/live-fixture.sh
 phase() { # fps clients -> prints the session's summary line and the viewers' line
   local fps=$1 clients=$2 log
   log=$(mktemp)

@@ -11,27 +11,20 @@ cd "$(dirname "$0")/.."
 minutes=${1:-20}
 clients=${2:-4}
 model=${3:-models/handtree-synth-v1}
-bin=${HANDTREE:-target/release/handtree}
-cargo build --release -q -p handtree-live --example viewers
-seq=out/load-seq
-if [ ! -d "$seq/test" ]; then
-  "$bin" synth --sequence --scene realistic --set scene.body=1 --set scene.object=1 \
-    --set scene.object_in_front=1 --set scene.second_hand=0 --count 0 --test 300 --seed 5 --out "$seq" >/dev/null
-fi
-port=$((20000 + RANDOM % 20000))
+source scripts/live-fixture.sh
 log=$(mktemp)
 "$bin" live --model "$model" --source "$seq/test" --loop --fps 30 --port "$port" >"$log" 2>&1 &
 pid=$!
 trap 'kill -INT $pid 2>/dev/null || true' EXIT
-target/release/examples/viewers "127.0.0.1:$port" "$clients" $((minutes * 60)) >"$log.viewers" &
-viewers=$!
+"$viewers" "127.0.0.1:$port" "$clients" $((minutes * 60)) >"$log.viewers" &
+viewers_pid=$!
 rss=()
 for m in $(seq 1 "$minutes"); do
   sleep 60
   rss+=("$(awk '/^VmRSS/ {print $2}' /proc/$pid/status)")
   echo "minute $m: RSS ${rss[-1]} kB"
 done
-wait "$viewers"
+wait "$viewers_pid"
 kill -INT "$pid"
 wait "$pid"
 trap - EXIT

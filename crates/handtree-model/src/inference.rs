@@ -80,23 +80,44 @@ impl Predictor {
         camera: &CameraIntrinsics,
         localiser: &Localiser<'_>,
     ) -> Result<Vec<Prediction>, (usize, SampleError)> {
-        if self.hand == Hand::Left {
-            return self.predict_mirrored(first, depths, camera, localiser);
+        match self.hand {
+            Hand::Right => {
+                let (_, crops, joints) = self.predict_seen(first, depths, camera, localiser, None)?;
+                Ok(crops.into_iter().zip(joints).map(|(crop, joints)| Prediction { crop, joints }).collect())
+            }
+            Hand::Left => self.predict_mirrored(first, depths, camera, localiser),
         }
+    }
+
+    /// Centres, crops and joints of `depths` as `camera` sees them (camera mm); `mirror`: the
+    /// frames are mirror images, and a centres file's centres (given in the frames as they
+    /// were) are mirrored with them.
+    #[allow(clippy::type_complexity)]
+    fn predict_seen(
+        &self,
+        first: u64,
+        depths: &[&DepthImage],
+        camera: &CameraIntrinsics,
+        localiser: &Localiser<'_>,
+        mirror: Option<Mirror>,
+    ) -> Result<(Vec<[f64; 3]>, Vec<Crop>, Vec<Vec<[f64; 3]>>), (usize, SampleError)> {
         let unlabelled: &[[f64; 3]] = &[];
         let pairs: Vec<(&DepthImage, &[[f64; 3]])> = depths.iter().map(|d| (*d, unlabelled)).collect();
-        let centres = localiser.centres(first, &pairs, camera)?;
+        let mut centres = localiser.centres(first, &pairs, camera)?;
+        if let (Some(m), CentreStrategy::File) = (mirror, localiser.strategy()) {
+            centres.iter_mut().for_each(|c| *c = m.point(*c));
+        }
         let mut crops = Vec::with_capacity(depths.len());
         for (k, (depth, c)) in depths.iter().zip(&centres).enumerate() {
             crops.push(self.crop_at(depth, camera, *c).map_err(|e| (k, e))?);
         }
         let refs: Vec<&Crop> = crops.iter().collect();
         let joints = self.model.predict_crops(&refs);
-        Ok(crops.into_iter().zip(joints).map(|(crop, joints)| Prediction { crop, joints }).collect())
+        Ok((centres, crops, joints))
     }
 
     /// [`Self::predict_frames`] for left hands: the right hands of the mirrored frames, their
-    /// joints mirrored back. A centres file gives centres in the frames as they are.
+    /// joints mirrored back, and the crops of the frames as given.
     fn predict_mirrored(
         &self,
         first: u64,
@@ -104,44 +125,31 @@ impl Predictor {
         camera: &CameraIntrinsics,
         localiser: &Localiser<'_>,
     ) -> Result<Vec<Prediction>, (usize, SampleError)> {
-        let mirrors: Vec<Mirror> = depths.iter().map(|d| Mirror::new(d.width())).collect();
-        let mirrored: Vec<DepthImage> = depths
-            .iter()
-            .zip(&mirrors)
-            .map(|(d, m)| {
-                let mut out = DepthImage::zeros(0, 0);
-                m.depth_into(d, &mut out);
-                out
-            })
-            .collect();
         let mut predictions = Vec::with_capacity(depths.len());
-        // Frames of one size share a mirrored camera; a batch of mixed sizes goes frame by frame.
-        let same = depths.iter().all(|d| d.width() == depths[0].width());
-        let groups: Vec<std::ops::Range<usize>> =
-            if same { vec![0..depths.len()] } else { (0..depths.len()).map(|k| k..k + 1).collect() };
-        for range in groups {
-            let mirror = mirrors[range.start];
-            let seen_by = mirror.camera(camera);
-            let refs: Vec<&DepthImage> = mirrored[range.clone()].iter().collect();
-            let unlabelled: &[[f64; 3]] = &[];
-            let pairs: Vec<(&DepthImage, &[[f64; 3]])> = refs.iter().map(|d| (*d, unlabelled)).collect();
-            let at = range.start;
-            let mut centres =
-                localiser.centres(first + at as u64, &pairs, &seen_by).map_err(|(k, e)| (at + k, e))?;
-            if localiser.strategy() == CentreStrategy::File {
-                centres.iter_mut().for_each(|c| *c = mirror.point(*c));
-            }
-            let mut crops = Vec::with_capacity(refs.len());
-            for (k, (depth, c)) in refs.iter().zip(&centres).enumerate() {
-                crops.push(self.crop_at(depth, &seen_by, *c).map_err(|e| (at + k, e))?);
-            }
-            let crop_refs: Vec<&Crop> = crops.iter().collect();
-            for (k, (joints, c)) in self.model.predict_crops(&crop_refs).into_iter().zip(&centres).enumerate()
-            {
-                let joints = joints.into_iter().map(|j| mirror.point(j)).collect();
+        // Frames of one width share a mirror (and a mirrored camera).
+        let mut at = 0;
+        while at < depths.len() {
+            let width = depths[at].width();
+            let end = at + depths[at..].iter().take_while(|d| d.width() == width).count();
+            let mirror = Mirror::new(width);
+            let mirrored: Vec<DepthImage> = depths[at..end]
+                .iter()
+                .map(|d| {
+                    let mut out = DepthImage::zeros(0, 0);
+                    mirror.depth_into(d, &mut out);
+                    out
+                })
+                .collect();
+            let refs: Vec<&DepthImage> = mirrored.iter().collect();
+            let (centres, _, joints) = self
+                .predict_seen(first + at as u64, &refs, &mirror.camera(camera), localiser, Some(mirror))
+                .map_err(|(k, e)| (at + k, e))?;
+            for (k, (joints, c)) in joints.into_iter().zip(&centres).enumerate() {
                 let crop = self.crop_at(depths[at + k], camera, mirror.point(*c)).map_err(|e| (at + k, e))?;
-                predictions.push(Prediction { crop, joints });
+                predictions
+                    .push(Prediction { crop, joints: joints.into_iter().map(|j| mirror.point(j)).collect() });
             }
+            at = end;
         }
         Ok(predictions)
     }

@@ -26,17 +26,11 @@ fn chromium() -> Option<&'static str> {
     found
 }
 
-#[test]
-fn live_streams_a_sequence_to_a_browser_and_records_it() {
-    let dir = tempfile::tempdir().unwrap();
-    let (run, seq) = live_fixtures(dir.path(), 240);
-    // One damaged frame: skipped with a warning, the stream goes on.
-    std::fs::write(Path::new(&seq).join("depth_1_0000050.png"), b"damaged").unwrap();
-    let record = dir.path().join("rec");
-    let port = free_port();
+/// `handtree live ARGS`, once it serves its page: the process and its stdout.
+fn serving(args: &[&str]) -> (std::process::Child, BufReader<std::process::ChildStdout>) {
     let mut live = Command::new(env!("CARGO_BIN_EXE_handtree"))
-        .args(["live", "--model", &run, "--source", &seq, "--port", &port.to_string(), "--fps", "30"])
-        .args(["--record", record.to_str().unwrap()])
+        .arg("live")
+        .args(args)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -49,6 +43,30 @@ fn live_streams_a_sequence_to_a_browser_and_records_it() {
         assert!(stdout.read_line(&mut line).unwrap() > 0, "live ended before serving");
         assert!(t0.elapsed() < Duration::from_secs(60));
     }
+    (live, stdout)
+}
+
+#[test]
+fn live_streams_a_sequence_to_a_browser_and_records_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let (run, seq) = live_fixtures(dir.path(), 240);
+    // One damaged frame: skipped with a warning, the stream goes on.
+    std::fs::write(Path::new(&seq).join("depth_1_0000050.png"), b"damaged").unwrap();
+    let record = dir.path().join("rec");
+    let port = free_port();
+    let port_s = port.to_string();
+    let (mut live, mut stdout) = serving(&[
+        "--model",
+        &run,
+        "--source",
+        &seq,
+        "--port",
+        &port_s,
+        "--fps",
+        "30",
+        "--record",
+        record.to_str().unwrap(),
+    ]);
     let url = format!("http://127.0.0.1:{port}/");
     // A second session on the same port is refused, naming it.
     let o = handtree(&["live", "--model", &run, "--source", &seq, "--port", &port.to_string()]);
@@ -228,19 +246,9 @@ fn thirty_two_page_clients_watch_a_looping_session() {
     let dir = tempfile::tempdir().unwrap();
     let (run, seq) = live_fixtures(dir.path(), 60);
     let port = free_port();
-    let mut live = Command::new(env!("CARGO_BIN_EXE_handtree"))
-        .args(["live", "--model", &run, "--source", &seq, "--fps", "0", "--loop"])
-        .args(["--port", &port.to_string()])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut stdout = BufReader::new(live.stdout.take().unwrap());
-    let mut line = String::new();
-    while !line.contains("serving http://") {
-        line.clear();
-        assert!(stdout.read_line(&mut line).unwrap() > 0, "live ended before serving");
-    }
+    let port_s = port.to_string();
+    let (mut live, mut stdout) =
+        serving(&["--model", &run, "--source", &seq, "--fps", "0", "--loop", "--port", &port_s]);
     let watch = Duration::from_secs(3);
     let viewers: Vec<_> = (0..32)
         .map(|_| {
