@@ -33,6 +33,8 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--precision", choices=["fp32", "bf16"], default="fp32",
                     help="training arithmetic: bf16 is CPU autocast with channels_last (the field's fast recipe)")
+    ap.add_argument("--channels-last", action="store_true",
+                    help="fp32 in channels_last (NHWC) memory format, as bf16 always is")
     ap.add_argument("--skip-latency", action="store_true")
     ap.add_argument("--phases", action="store_true",
                     help="also time the step's phases (forward, loss, zero, backward, step), as the "
@@ -45,9 +47,11 @@ def main():
     opt = torch.optim.SGD(net.parameters(), lr=1e-4, momentum=0.9, weight_decay=0.0005)
     x = torch.randn(args.batch, 1, s, s)
     target = torch.randn(args.batch, 63) * 0.3
-    out = {"torch": torch.__version__, "threads": args.threads, "batch": args.batch, "precision": args.precision}
     bf16 = args.precision == "bf16"
-    if bf16:
+    channels_last = bf16 or args.channels_last
+    out = {"torch": torch.__version__, "threads": args.threads, "batch": args.batch, "precision": args.precision,
+           "channels_last": channels_last}
+    if channels_last:
         net = net.to(memory_format=torch.channels_last)
         x = x.to(memory_format=torch.channels_last)
     if d["fusion"]:

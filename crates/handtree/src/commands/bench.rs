@@ -261,9 +261,25 @@ pub fn run(args: BenchArgs) -> Result<()> {
                         t / simple
                     ),
                 );
+                // PyTorch's best recipe on this CPU: the fastest of fp32 in NCHW, fp32 in
+                // channels_last and, where the CPU computes bf16, autocast with channels_last.
+                let mut recipes = vec![("fp32 NCHW", t)];
+                let r = reference(&path, batch, &["--channels-last", "--skip-latency"])?;
+                let t = r["train_step_ms"].as_f64().unwrap_or(f64::NAN);
+                recipes.push(("fp32 channels_last", t));
+                say(
+                    &mut results,
+                    "pytorch_cpu_train_step_channels_last_ms",
+                    t,
+                    format!(
+                        "PyTorch fp32 channels_last, the same step: {t:.1} ms; handtree ({precision}) is {:.2}x as fast",
+                        t / simple
+                    ),
+                );
                 if precision.is_bf16() {
                     let r = reference(&path, batch, &["--precision", "bf16", "--skip-latency"])?;
                     let t = r["train_step_ms"].as_f64().unwrap_or(f64::NAN);
+                    recipes.push(("bf16 autocast + channels_last", t));
                     say(
                         &mut results,
                         "pytorch_cpu_train_step_bf16_ms",
@@ -274,6 +290,22 @@ pub fn run(args: BenchArgs) -> Result<()> {
                         ),
                     );
                 }
+                let (best, t) = recipes
+                    .iter()
+                    .copied()
+                    .filter(|(_, t)| t.is_finite())
+                    .min_by(|a, b| a.1.total_cmp(&b.1))
+                    .unwrap_or(("none", f64::NAN));
+                say(
+                    &mut results,
+                    "pytorch_best_train_step_ms",
+                    t,
+                    format!(
+                        "PyTorch's best recipe on this CPU ({best}, of {}): {t:.1} ms; handtree ({precision}) is {:.2}x as fast",
+                        recipes.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "),
+                        t / simple
+                    ),
+                );
                 let mut a: Vec<String> = vec![
                     "--root".into(),
                     folder.join("train").to_string_lossy().into_owned(),
