@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# The renderer's changes one at a time, and the realistic scenes themselves (issue 24's table
+# in docs/real.md): each row trains the cpu preset at equal steps for each seed, then scores it
+# with scripts/score-distributions.sh (the user's path: depth-only centres; today's and the
+# realistic held-out sets, seed 77; the six real NYU frames). The rows named after one part of
+# the realistic scenes train today's hand-only distribution with that part switched on;
+# `realistic` is every part, and `realistic-right` every part but the left hands. Rows already
+# trained (their folder holds model.safetensors) are only scored.
+#
+#   scripts/scene-ablation.sh [STEPS] [SEEDS] [ROWS]
+#   e.g. scripts/scene-ablation.sh 1000 "1 2" "chirality views"
+#
+# Runs go to runs/ablation/ROW-sSEED, scores to runs/ablation/ROW-sSEED.score.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+steps=${1:-1000}
+seeds=${2:-1 2}
+rows=${3:-chirality thickness views surroundings sensors realistic realistic-right}
+bin=${HANDTREE:-target/release/handtree}
+# The training arguments of each row (the realistic scenes' values).
+row_args() {
+  case "$1" in
+    chirality) args=(--scene hand-only --set 'data.synth.chirality="both"') ;;
+    thickness) args=(--scene hand-only --set 'data.synth.shape.thickness=[0.95, 1.35]') ;;
+    views) args=(--scene hand-only --set 'data.synth.view={kind="wide", roll_deg=180.0, pitch_deg=60.0, yaw_deg=100.0, egocentric=0.2}') ;;
+    surroundings) args=(--scene hand-only --set 'data.synth.scene={arm=true, body=0.75, body_behind_mm=[150.0, 600.0], plane=0.5, object=0.25, object_in_front=0.35, second_hand=0.1}') ;;
+    sensors) args=(--scene hand-only --set 'data.synth.sensor_models=["kinect_v1", "time_of_flight", "coded_light", "active_stereo"]') ;;
+    realistic) args=(--scene realistic --set 'data.synth.chirality="both"') ;;
+    realistic-right) args=(--scene realistic --set 'data.synth.chirality="right"') ;;
+    *) echo "unknown row '$1' (chirality thickness views surroundings sensors realistic realistic-right)" >&2; exit 2 ;;
+  esac
+}
+mkdir -p runs/ablation
+for row in $rows; do
+  row_args "$row"
+  for seed in $seeds; do
+    run=runs/ablation/$row-s$seed
+    if [ ! -f "$run/model.safetensors" ]; then
+      "$bin" train --preset cpu --steps "$steps" --seed "$seed" "${args[@]}" --out "$run" >"$run.log" 2>&1
+    fi
+    scripts/score-distributions.sh "$run" "out/score/ablation/$row-s$seed" >"$run.score"
+    echo "$row seed $seed: $(tr '\n' ' ' <"$run.score")"
+  done
+done
