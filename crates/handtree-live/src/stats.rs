@@ -92,14 +92,13 @@ const BIN_RATIO: f64 = 1.01;
 /// long as a session runs.
 pub struct SessionTimes {
     bins: Box<[[u32; BINS]; 5]>,
-    frames: u64,
     last: Option<Instant>,
     longest_gap: Duration,
 }
 
 impl Default for SessionTimes {
     fn default() -> Self {
-        Self { bins: Box::new([[0; BINS]; 5]), frames: 0, last: None, longest_gap: Duration::ZERO }
+        Self { bins: Box::new([[0; BINS]; 5]), last: None, longest_gap: Duration::ZERO }
     }
 }
 
@@ -111,7 +110,6 @@ impl SessionTimes {
             let bin = bins.get_mut(Self::bin_of(ms)).expect("bin in range");
             *bin = bin.saturating_add(1);
         }
-        self.frames += 1;
         if let Some(last) = self.last {
             self.longest_gap = self.longest_gap.max(at.saturating_duration_since(last));
         }

@@ -70,6 +70,11 @@ fn a_cameras_16_bit_frames_run_through_predict_and_live() {
     std::fs::write(&centred, text.replace("cx = 315.944855", "cx = 319.5")).unwrap();
     let mirrored_dir = dir.path().join("mirrored");
     std::fs::create_dir(&mirrored_dir).unwrap();
+    // A frame in mm, from a 16-bit PNG in the SR300's 1/8 mm.
+    let read_mm = |p: &Path| {
+        let raw = handtree_data::read_depth_png(p, handtree_data::DepthPng::Gray16).unwrap();
+        handtree_core::DepthImage::from_mm(640, 480, raw.pixels().iter().map(|r| r * 0.125).collect())
+    };
     let mirror = handtree_core::Mirror::new(640);
     let mut mirrored_inputs = Vec::new();
     for input in &inputs[..3] {
@@ -111,11 +116,7 @@ fn a_cameras_16_bit_frames_run_through_predict_and_live() {
     let intrinsics =
         handtree_core::CameraIntrinsics { fx: 475.065948, fy: -475.065857, cx: 319.5, cy: 245.287079 };
     for (input, mirrored) in inputs[..3].iter().zip(&mirrored_inputs) {
-        let read = |p: &str| {
-            let raw = handtree_data::read_depth_png(Path::new(p), handtree_data::DepthPng::Gray16).unwrap();
-            handtree_core::DepthImage::from_mm(640, 480, raw.pixels().iter().map(|r| r * 0.125).collect())
-        };
-        let (depth, flipped) = (read(input), read(mirrored));
+        let (depth, flipped) = (read_mm(Path::new(input)), read_mm(Path::new(mirrored)));
         let coarse = handtree_core::estimate_centre(&depth, &intrinsics, &Default::default()).unwrap();
         let c = as_right.refine_centre(&depth, &intrinsics, coarse);
         let c_left = as_left.refine_centre(&flipped, &intrinsics, mirror.point(coarse));
