@@ -19,7 +19,12 @@ rows=${3:-chirality thickness views surroundings sensors realistic realistic-rig
 bin=${HANDTREE:-target/release/handtree}
 # The training arguments of each row (the realistic scenes' values).
 row_args() {
-  case "$1" in
+  local extra=()
+  if [[ "$1" == *+upright ]]; then
+    extra=(--set 'model.roll="arm_down"')
+  fi
+  case "${1%+upright}" in
+    hand-only) args=(--scene hand-only) ;;
     chirality) args=(--scene hand-only --set 'data.synth.chirality="both"') ;;
     thickness) args=(--scene hand-only --set 'data.synth.shape.thickness=[0.95, 1.35]') ;;
     views) args=(--scene hand-only --set 'data.synth.view={kind="wide", roll_deg=180.0, pitch_deg=60.0, yaw_deg=100.0, egocentric=0.2}') ;;
@@ -27,8 +32,9 @@ row_args() {
     sensors) args=(--scene hand-only --set 'data.synth.sensor_models=["kinect_v1", "time_of_flight", "coded_light", "active_stereo"]') ;;
     realistic) args=(--scene realistic --set 'data.synth.chirality="both"') ;;
     realistic-right) args=(--scene realistic --set 'data.synth.chirality="right"') ;;
-    *) echo "unknown row '$1' (chirality thickness views surroundings sensors realistic realistic-right)" >&2; exit 2 ;;
+    *) echo "unknown row '$1' (hand-only chirality thickness views surroundings sensors realistic realistic-right, each optionally +upright)" >&2; exit 2 ;;
   esac
+  args+=("${extra[@]}")
 }
 mkdir -p runs/ablation
 for row in $rows; do

@@ -7,6 +7,14 @@
 //! is the centre. For a camera point (x, y, z) with image projection (u, v):
 //! `u_c = (u - M^u) s_u + S/2`, `s_u = S M^z / (c |f_x|)` (and likewise v), exactly the paper's
 //! `j^u` with `scale_x = w M^z / (c f_x)`.
+//!
+//! A crop can be *rolled* (`CropTransform::rolled`): seen by the camera turned by an angle
+//! about the ray through the centre, so that the hand turns in the crop's plane. That turn is a
+//! rotation R of camera space about an axis through the camera's origin, so each crop pixel
+//! sees one ray of the camera as it is (a homography of the image, no occlusion changes) and the
+//! crop is exact: a point P of the camera appears in the rolled crop where R P appears in the
+//! unrolled one. `forward` and `inverse` include R; `to_crop_camera` gives the labels in the
+//! turned camera, the frame the network reads and predicts in.
 
 use crate::camera::CameraIntrinsics;
 use crate::depth_image::DepthImage;
@@ -47,6 +55,23 @@ pub struct CropTransform {
     centre_uv: [f64; 2],
     scale: [f64; 2],
     spec: CropSpec,
+    /// The roll (radians) about the ray through the centre, right-handed about the direction
+    /// from the camera to the centre.
+    roll: f64,
+    /// R, the rotation of the roll (row-major): camera point P to the turned camera's R P.
+    rotation: [[f64; 3]; 3],
+}
+
+const IDENTITY: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+
+#[inline]
+fn rotate(r: &[[f64; 3]; 3], p: [f64; 3]) -> [f64; 3] {
+    [0, 1, 2].map(|i| r[i][0] * p[0] + r[i][1] * p[1] + r[i][2] * p[2])
+}
+
+#[inline]
+fn rotate_back(r: &[[f64; 3]; 3], p: [f64; 3]) -> [f64; 3] {
+    [0, 1, 2].map(|i| r[0][i] * p[0] + r[1][i] * p[1] + r[2][i] * p[2])
 }
 
 impl CropTransform {
@@ -64,7 +89,51 @@ impl CropTransform {
             centre_uv: [mu, mv],
             scale: [s / camera.fx.abs(), s / camera.fy.abs()],
             spec,
+            roll: 0.0,
+            rotation: IDENTITY,
         })
+    }
+
+    /// The same cube seen by the camera turned by `roll` radians about the ray through the
+    /// centre (right-handed about the direction from the camera to the centre; replaces any
+    /// earlier roll). The centre stays where it is, in camera and in crop.
+    pub fn rolled(self, roll: f64) -> Self {
+        let [x, y, z] = self.centre;
+        let n = (x * x + y * y + z * z).sqrt();
+        let [a, b, c] = [x / n, y / n, z / n];
+        let (s, k) = (roll.sin(), 1.0 - roll.cos());
+        let rotation = [
+            [1.0 - k * (b * b + c * c), k * a * b - s * c, k * a * c + s * b],
+            [k * a * b + s * c, 1.0 - k * (a * a + c * c), k * b * c - s * a],
+            [k * a * c - s * b, k * b * c + s * a, 1.0 - k * (a * a + b * b)],
+        ];
+        Self { roll, rotation, ..self }
+    }
+
+    /// The roll (radians) about the ray through the centre; 0 for the camera as it is.
+    pub fn roll(&self) -> f64 {
+        self.roll
+    }
+
+    /// The roll that turns the crop's pixels by `pixel_angle` radians about its centre (angles
+    /// measured from +u towards +v, v pointing down the crop). The two differ in sign where
+    /// the camera's v axis points up its y (a y-up camera); off the optical axis the turn of
+    /// the crop is this angle at the centre.
+    pub fn roll_for_pixel_turn(&self, pixel_angle: f64) -> f64 {
+        pixel_angle * (self.camera.fx * self.camera.fy).signum()
+    }
+
+    /// A camera point (mm) in the turned camera: R P. The frame of the network's labels and
+    /// predictions for this crop; the identity without a roll.
+    #[inline]
+    pub fn to_crop_camera(&self, p: [f64; 3]) -> [f64; 3] {
+        rotate(&self.rotation, p)
+    }
+
+    /// A point of the turned camera (mm) back in the camera: the inverse of `to_crop_camera`.
+    #[inline]
+    pub fn from_crop_camera(&self, p: [f64; 3]) -> [f64; 3] {
+        rotate_back(&self.rotation, p)
     }
 
     /// The camera.
@@ -90,7 +159,7 @@ impl CropTransform {
     /// Camera point (mm) to the crop frame (u_c, v_c px; z_c mm relative to the centre).
     #[inline]
     pub fn forward(&self, xyz: [f64; 3]) -> [f64; 3] {
-        let [u, v, z] = self.camera.xyz_to_uvd(xyz);
+        let [u, v, z] = self.camera.xyz_to_uvd(self.to_crop_camera(xyz));
         let half = self.spec.size as f64 / 2.0;
         [
             (u - self.centre_uv[0]) * self.scale[0] + half,
@@ -102,15 +171,36 @@ impl CropTransform {
     /// Crop frame (u_c, v_c px; z_c mm) back to the camera point (mm): the inverse of `forward`.
     #[inline]
     pub fn inverse(&self, [uc, vc, zc]: [f64; 3]) -> [f64; 3] {
-        let [u, v] = self.image_uv(uc, vc);
-        self.camera.uvd_to_xyz([u, v, zc + self.centre[2]])
+        let [u, v] = self.turned_uv(uc, vc);
+        self.from_crop_camera(self.camera.uvd_to_xyz([u, v, zc + self.centre[2]]))
     }
 
-    /// The image pixel position (u, v) of crop position (u_c, v_c).
+    /// The pixel (u, v) of the turned camera's image at crop position (u_c, v_c); the image's
+    /// own pixel without a roll.
     #[inline]
-    pub fn image_uv(&self, uc: f64, vc: f64) -> [f64; 2] {
+    fn turned_uv(&self, uc: f64, vc: f64) -> [f64; 2] {
         let half = self.spec.size as f64 / 2.0;
         [(uc - half) / self.scale[0] + self.centre_uv[0], (vc - half) / self.scale[1] + self.centre_uv[1]]
+    }
+
+    /// The image pixel position (u, v) seen at crop position (u_c, v_c), and the factor k that
+    /// turns a depth read there (mm) into the turned camera's depth of the same point (k z);
+    /// k = 1 without a roll.
+    #[inline]
+    pub fn image_ray(&self, uc: f64, vc: f64) -> ([f64; 2], f64) {
+        let [u, v] = self.turned_uv(uc, vc);
+        if self.roll == 0.0 {
+            return ([u, v], 1.0);
+        }
+        let c = &self.camera;
+        let d = self.from_crop_camera([(u - c.cx) / c.fx, (v - c.cy) / c.fy, 1.0]);
+        ([c.cx + c.fx * d[0] / d[2], c.cy + c.fy * d[1] / d[2]], 1.0 / d[2])
+    }
+
+    /// The image pixel position (u, v) seen at crop position (u_c, v_c).
+    #[inline]
+    pub fn image_uv(&self, uc: f64, vc: f64) -> [f64; 2] {
+        self.image_ray(uc, vc).0
     }
 
     /// Millimetres spanned by one crop pixel along u at crop depth `zc` (mm relative to the
@@ -153,6 +243,22 @@ impl Crop {
         self.transform = transform;
         self.depth.resize(s * s, 0.0);
         self.hand.resize(s * s, false);
+        if transform.roll != 0.0 {
+            // Each crop pixel reads its own ray: the image's pixel there, its depth in the
+            // turned camera.
+            let (w, h) = (image.width() as f64, image.height() as f64);
+            let pixels = image.pixels();
+            self.set_each(|i, j| {
+                let ([u, v], k) = transform.image_ray(i as f64, j as f64);
+                let (u, v) = (u.round(), v.round());
+                if u >= 0.0 && v >= 0.0 && u < w && v < h {
+                    (pixels[v as usize * image.width() + u as usize] as f64 * k) as f32
+                } else {
+                    0.0
+                }
+            });
+            return;
+        }
         self.cols.clear();
         self.cols.extend((0..s).map(|i| {
             let u = transform.image_uv(i as f64, 0.0)[0].round();
@@ -180,6 +286,47 @@ impl Crop {
                 }
             }
         }
+    }
+
+    /// Sets every pixel from `depth_at(i, j)`, the absolute depth (mm, 0 for none) seen at
+    /// crop pixel (i, j): hand where it lies within the cube, the cone background elsewhere.
+    fn set_each(&mut self, mut depth_at: impl FnMut(usize, usize) -> f32) {
+        let s = self.size();
+        let mz = self.transform.centre[2] as f32;
+        let half = (self.transform.spec.cube_mm / 2.0) as f32;
+        for j in 0..s {
+            for i in 0..s {
+                let d = depth_at(i, j);
+                let rel = d - mz;
+                let p = j * s + i;
+                self.hand[p] = d > 0.0 && rel.abs() <= half;
+                self.depth[p] = if self.hand[p] { rel } else { cone_background(i as f64, j as f64, s) };
+            }
+        }
+    }
+
+    /// The same crop seen by the camera turned by `roll` radians about the ray through its
+    /// centre ([`CropTransform::rolled`]), read from this crop's own pixels (nearest): what
+    /// lay outside it is background. Uses `spare` as scratch (no allocation once sized).
+    pub fn roll_in_place(&mut self, roll: f64, spare: &mut Crop) {
+        spare.depth.clone_from(&self.depth);
+        spare.hand.clone_from(&self.hand);
+        spare.transform = self.transform;
+        let from = self.transform;
+        self.transform = from.rolled(roll);
+        let to = self.transform;
+        let (mz, s) = (from.centre[2], self.size());
+        self.set_each(|i, j| {
+            let [u, v] = to.image_uv(i as f64, j as f64);
+            let [uc, vc, _] = from.forward(from.camera.uvd_to_xyz([u, v, mz]));
+            match spare.pixel_at(uc, vc) {
+                Some(p) if spare.hand[p] => {
+                    let q = from.inverse([(p % s) as f64, (p / s) as f64, spare.depth[p] as f64]);
+                    to.to_crop_camera(q)[2] as f32
+                }
+                _ => 0.0,
+            }
+        });
     }
 
     /// The side S (pixels).

@@ -22,6 +22,7 @@ pub mod palm;
 pub mod random;
 pub mod skeleton;
 pub mod tps;
+pub mod upright;
 
 pub use atomic_file::{write_atomic, write_atomic_with};
 pub use camera::CameraIntrinsics;
@@ -41,3 +42,4 @@ pub use palm::{Palm, PalmTemplate, palm_centre, palm_of};
 pub use random::Rng;
 pub use skeleton::{Finger, JOINT_COUNT, Joints, Skeleton};
 pub use tps::{Points, ThinPlateSpline};
+pub use upright::CropRoll;

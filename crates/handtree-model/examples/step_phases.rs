@@ -6,21 +6,24 @@
 //! alternately in one quiet window (docs/training.md, "Why handtree's bf16 step trailed
 //! PyTorch's autocast").
 //!
-//! Run: `cargo run --release -p handtree-model --example step_phases -- bf16|fp32 [REPEATS]
-//! [STRUCTURE.json]`, then `.venv/bin/python scripts/reference_pytorch.py --structure
+//! Run: `cargo run --release -p handtree-model --example step_phases -- bf16|fp32[:nchw|:channels_last]
+//! [REPEATS] [STRUCTURE.json]` (the layout: `train.conv_layout`, auto by default), then `.venv/bin/python scripts/reference_pytorch.py --structure
 //! STRUCTURE.json --precision bf16 --phases`.
 
 use handtree_model::benchmark::{STEP_PHASES, median, train_step_phases};
 use handtree_model::network::TreeNet;
-use handtree_model::{Device, Precision, Preset, RunConfig};
+use handtree_model::{ConvLayout, Device, Precision, Preset, RunConfig};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
-    let precision: Precision = args.next().unwrap_or_else(|| "bf16".into()).parse()?;
+    let arithmetic = args.next().unwrap_or_else(|| "bf16".into());
+    let (precision, layout) = arithmetic.split_once(':').unwrap_or((&arithmetic, "auto"));
+    let (precision, layout): (Precision, ConvLayout) = (precision.parse()?, layout.parse()?);
     let repeats: usize = args.next().map_or(Ok(30), |a| a.parse())?;
     tch::set_num_threads(2);
     let mut config = RunConfig::preset(Preset::Cpu);
     config.train.precision = precision;
+    config.train.conv_layout = layout;
     if let Some(path) = args.next() {
         // The structure the PyTorch module is built from (the weights do not matter).
         let vs = tch::nn::VarStore::new(Device::Cpu);
@@ -31,6 +34,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let line: Vec<String> =
         STEP_PHASES.iter().zip(&phases).map(|(p, v)| format!("{p} {:.2}", median(v))).collect();
     let resolved = precision.resolve(Device::Cpu).0;
-    println!("handtree {resolved}: {}, total {:.2} ms", line.join(", "), median(&totals));
+    let layout = if layout.is_channels_last(resolved, Device::Cpu) { "channels_last" } else { "nchw" };
+    println!("handtree {resolved} {layout}: {}, total {:.2} ms", line.join(", "), median(&totals));
     Ok(())
 }

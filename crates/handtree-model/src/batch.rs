@@ -77,9 +77,12 @@ pub fn network_input(crop: &Crop, out: &mut [f32]) {
 #[derive(Debug, Default)]
 pub struct SampleScratch {
     normals: Vec<[f32; 3]>,
+    turned: Vec<[f64; 3]>,
 }
 
 /// Writes one sample (a crop and its labels in `layout`, camera mm) into slot `b` of `batch`.
+/// The targets (joints, dynamics, viewpoint) are the labels in the crop's turned camera
+/// (`CropTransform::to_crop_camera`; the camera itself for a crop that is not rolled).
 #[allow(clippy::too_many_arguments)]
 pub fn write_sample(
     batch: &mut BatchData,
@@ -108,6 +111,9 @@ pub fn write_sample(
     let m = t.centre();
     let n = batch.joint_count;
     assert_eq!(joints.len(), n, "labels must have the batch's joints");
+    scratch.turned.clear();
+    scratch.turned.extend(joints.iter().map(|&p| t.to_crop_camera(p)));
+    let joints = &scratch.turned[..];
     for (j, p) in joints.iter().enumerate() {
         for k in 0..3 {
             batch.joints[(b * n + j) * 3 + k] = (p[k] - m[k]) as f32;

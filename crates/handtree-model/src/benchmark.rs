@@ -36,21 +36,14 @@ fn bench_centres() -> CentreSource {
 }
 
 fn spec(config: &RunConfig) -> BatchSpec {
-    BatchSpec {
-        batch: config.train.batch,
-        crop: config.model.crop_spec(),
-        dynamics: config.loss.dynamics_params,
-        template: template(),
-        viewpoint: config.model.viewpoint_joints(),
-        layout: config.model.joints,
-    }
+    crate::held_out::batch_spec(config, template())
 }
 
 /// A fresh network of `config` computing in its training precision (resolved on `device`).
 fn network(config: &RunConfig, device: Device) -> (nn::VarStore, TreeNet) {
     let vs = nn::VarStore::new(device);
     let mut net = TreeNet::new(&vs.root(), &config.model).expect("a valid model");
-    net.set_precision(config.train.precision.resolve(device).0, device);
+    net.set_precision(config.train.precision.resolve(device).0, config.train.conv_layout, device);
     (vs, net)
 }
 

@@ -666,6 +666,8 @@ mod tests {
         let deadline = t0 + std::time::Duration::from_millis(800);
         net.train(&set, &CentreTrainingSet::default(), 1, Some(deadline)).unwrap();
         let took = t0.elapsed().as_secs_f64();
-        assert!(took < 5.0, "100,000 steps were cut to the 0.8 s budget: {took:.1} s");
+        // 100,000 steps take over half an hour on 2 cores; a cut pass trains the 20 steps that
+        // measure its speed and what fits after them (10 s for those 20 on a loaded host).
+        assert!(took < 60.0, "100,000 steps were cut to the 0.8 s budget: {took:.1} s");
     }
 }

@@ -8,7 +8,7 @@ use handtree_core::{Dataset, DynamicsParams, JointLayout};
 
 use crate::centre_net::CentreConfig;
 pub use crate::model_config::{Architecture, ModelConfig, PalmHead, TreeNode, ViewpointPalm};
-use crate::precision::Precision;
+use crate::precision::{ConvLayout, Precision};
 use handtree_data::augment::{AugmentConfig, AugmentMode};
 use handtree_data::synth::protocol::Protocol;
 use handtree_data::{SynthConfig, UnreadableFrames};
@@ -102,6 +102,9 @@ pub struct TrainConfig {
     /// (runs from before the setting) trains in fp32.
     #[serde(default)]
     pub precision: Precision,
+    /// The convolutions' memory layout on the CPU ([`ConvLayout`]; speed only).
+    #[serde(default)]
+    pub conv_layout: ConvLayout,
 }
 
 fn yes() -> bool {
@@ -412,6 +415,7 @@ impl RunConfig {
                     palm_from_viewpoint: false,
                     palm_head: PalmHead::Paper,
                     viewpoint_palm: ViewpointPalm::All,
+                    roll: handtree_core::CropRoll::AsSeen,
                 },
                 loss,
                 train: TrainConfig {
@@ -434,6 +438,7 @@ impl RunConfig {
                     minutes: 0.0,
                     plan_from_minutes: false,
                     precision: Precision::Auto,
+                    conv_layout: ConvLayout::Auto,
                 },
                 data,
                 augment: AugmentConfig::default(),
@@ -458,6 +463,7 @@ impl RunConfig {
                     palm_from_viewpoint: false,
                     palm_head: PalmHead::Paper,
                     viewpoint_palm: ViewpointPalm::All,
+                    roll: handtree_core::CropRoll::AsSeen,
                 },
                 loss,
                 train: TrainConfig {
@@ -480,6 +486,7 @@ impl RunConfig {
                     minutes: 0.0,
                     plan_from_minutes: false,
                     precision: Precision::Auto,
+                    conv_layout: ConvLayout::Auto,
                 },
                 data,
                 augment: AugmentConfig::default(),

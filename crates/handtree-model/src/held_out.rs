@@ -79,6 +79,7 @@ impl HeldOut {
                     frame: frames.frame_name((first + b) as u64),
                     error,
                 })?;
+                handtree_core::upright::turn(&mut sample.crop, spec.roll);
                 write_sample(
                     &mut batch,
                     b,
@@ -127,6 +128,7 @@ pub fn batch_spec(config: &RunConfig, template: PalmTemplate) -> BatchSpec {
         template,
         viewpoint: config.model.viewpoint_joints(),
         layout: config.model.joints,
+        roll: config.model.roll,
     }
 }
 

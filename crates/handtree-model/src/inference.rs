@@ -154,7 +154,8 @@ impl Predictor {
         Ok(predictions)
     }
 
-    /// The cube crop of `depth` at `centre` (camera mm), made where every sample is made.
+    /// The cube crop of `depth` at `centre` (camera mm), made where every sample is made and
+    /// turned as the run's crops are (`ModelConfig::roll`).
     fn crop_at(
         &self,
         depth: &DepthImage,
@@ -164,6 +165,7 @@ impl Predictor {
         let spec = self.crop_spec();
         let mut s = Sample::blank(spec);
         s.fill_at(depth, camera, &[], centre, spec)?;
+        handtree_core::upright::turn(&mut s.crop, self.model.config.model.roll);
         Ok(s.crop)
     }
 

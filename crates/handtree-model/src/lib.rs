@@ -33,5 +33,5 @@ pub use config::{
 };
 pub use cuda::{cuda_available, load_cuda_backend};
 pub use error::TrainError;
-pub use precision::Precision;
+pub use precision::{ConvLayout, Precision};
 pub use tch::Device;

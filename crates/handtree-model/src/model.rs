@@ -5,7 +5,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use handtree_core::{Crop, JointLayout, PalmTemplate};
+use handtree_core::{Crop, CropTransform, JointLayout, PalmTemplate};
 use handtree_data::CentreStrategy;
 use handtree_eval::JointErrors;
 use tch::{Device, Kind, Tensor, nn};
@@ -360,7 +360,7 @@ impl Model {
         crops
             .iter()
             .zip(flat.chunks_exact(3 * self.joint_count()))
-            .map(|(c, p)| camera_joints(p, c.transform().centre()))
+            .map(|(c, p)| camera_joints(p, c.transform()))
             .collect()
     }
 
@@ -376,7 +376,7 @@ impl Model {
                 Vec::try_from(pose.to_device(Device::Cpu).to_kind(Kind::Double).flatten(0, -1))
                     .expect("f64 poses");
             for p in pose.chunks_exact(3 * self.joint_count()) {
-                predicted.push(camera_joints(p, set.transforms[predicted.len()].centre()));
+                predicted.push(camera_joints(p, &set.transforms[predicted.len()]));
             }
             sum.add_scaled(&l, b.size as f64);
             n += b.size;
@@ -392,10 +392,11 @@ impl Model {
     }
 }
 
-/// Joints in camera mm from a network pose `p` (x y z per joint, mm relative to the crop
-/// centre `centre`).
-fn camera_joints(p: &[f64], centre: [f64; 3]) -> Vec<[f64; 3]> {
-    p.chunks_exact(3).map(|q| [q[0] + centre[0], q[1] + centre[1], q[2] + centre[2]]).collect()
+/// Joints in camera mm from a network pose `p` (x y z per joint, mm relative to the centre of
+/// the crop `t`, in its turned camera).
+fn camera_joints(p: &[f64], t: &CropTransform) -> Vec<[f64; 3]> {
+    let m = t.centre();
+    p.chunks_exact(3).map(|q| t.from_crop_camera([q[0] + m[0], q[1] + m[1], q[2] + m[2]])).collect()
 }
 
 /// The centre network of a run, if its configuration asks for one and it was trained.

@@ -104,6 +104,11 @@ pub struct ModelConfig {
     /// The palm joints the viewpoint covers (see [`ModelConfig::viewpoint_joints`]).
     #[serde(default)]
     pub viewpoint_palm: ViewpointPalm,
+    /// How crops are turned in their plane before the network reads them, in training and at
+    /// inference alike (`handtree_core::upright`): `as_seen` (the default, and runs from
+    /// before the setting) or `arm_down`.
+    #[serde(default)]
+    pub roll: handtree_core::CropRoll,
 }
 
 impl ModelConfig {

@@ -12,7 +12,7 @@ use tch::{Kind, Tensor};
 
 use crate::model_config::{Architecture, ModelConfig, PalmHead};
 use crate::onnx::{Attribute, GraphBuilder};
-use crate::precision::Precision;
+use crate::precision::{ConvLayout, Precision};
 pub use crate::tree_layout::{PARTS, Part, TreeLayout};
 
 /// How one forward pass computes: with the fp32 parameters as they are, or in bf16 on casts of
@@ -165,6 +165,8 @@ pub struct TreeNet {
     heads: Vec<PartHeads>,
     fusion: Option<(nn::Linear, nn::Linear)>,
     precision: Precision,
+    /// Conv weights and activations in channels_last on the CPU ([`TreeNet::set_precision`]).
+    channels_last: bool,
 }
 
 impl TreeNet {
@@ -254,17 +256,21 @@ impl TreeNet {
             heads,
             fusion,
             precision: Precision::Fp32,
+            channels_last: false,
         })
     }
 
     /// Sets the arithmetic of [`TreeNet::forward`] (a resolved precision: `Fp32` or `Bf16`; a
-    /// new network computes in fp32). For bf16 on the CPU the conv weights take channels_last
-    /// strides (their values unchanged), so that their bf16 casts are channels_last as oneDNN
-    /// wants them; call it before the optimiser's buffers are made, so that they match.
-    pub fn set_precision(&mut self, precision: Precision, device: tch::Device) {
+    /// new network computes in fp32 and NCHW) and its conv layout (a resolved
+    /// [`ConvLayout`]). In channels_last on the CPU the conv weights take channels_last strides
+    /// (their values unchanged; in bf16 their casts follow), and the input is laid out so, as
+    /// oneDNN's fast kernels want them; call it before the optimiser's buffers are made, so that
+    /// they match.
+    pub fn set_precision(&mut self, precision: Precision, layout: ConvLayout, device: tch::Device) {
         assert!(precision != Precision::Auto, "resolve the precision first");
         self.precision = precision;
-        if precision.is_bf16() && device == tch::Device::Cpu {
+        self.channels_last = layout.is_channels_last(precision, device);
+        if self.channels_last {
             tch::no_grad(|| {
                 for c in self.blocks.iter_mut().flatten().chain(self.leaf_convs.iter_mut()) {
                     let strided = channels_last(&c.ws);
@@ -375,11 +381,7 @@ impl TreeNet {
             (self.computes_local(heads_wanted), self.computes_quaternion(heads_wanted));
         let dropout = self.config.dropout;
         let k = Compute { bf16: precision.is_bf16() };
-        let input = match (k.bf16, input.device()) {
-            (true, tch::Device::Cpu) => channels_last(&k.cast(input)),
-            (true, _) => k.cast(input),
-            (false, _) => input.shallow_clone(),
-        };
+        let input = if self.channels_last { channels_last(&k.cast(input)) } else { k.cast(input) };
         let mut maps: Vec<Option<Tensor>> = (0..self.layout.nodes.len()).map(|_| None).collect();
         for (i, convs) in self.blocks.iter().enumerate() {
             let mut x = match self.layout.parents[i] {
@@ -588,11 +590,39 @@ mod tests {
         let c = RunConfig::preset(Preset::Tiny);
         let vs = nn::VarStore::new(Device::Cpu);
         let mut net = TreeNet::new(&vs.root(), &c.model).unwrap();
-        net.set_precision(Precision::Bf16, Device::Cpu);
+        net.set_precision(Precision::Bf16, ConvLayout::Auto, Device::Cpu);
         for conv in net.blocks.iter().flatten().chain(&net.leaf_convs) {
             let [o, i, h, w] = conv.ws.size()[..] else { unreachable!() };
             assert_eq!(conv.ws.stride(), [h * w * i, 1, w * i, i], "weight {:?}", [o, i, h, w]);
         }
+    }
+
+    /// fp32 in channels_last (the CPU's `auto`) gives NCHW's outputs up to rounding, with the
+    /// weights' values unchanged; `nchw` keeps NCHW strides.
+    #[test]
+    fn fp32_channels_last_computes_what_nchw_does() {
+        let c = RunConfig::preset(Preset::Tiny);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let mut net = TreeNet::new(&vs.root(), &c.model).unwrap();
+        let s = c.model.input_size as i64;
+        let x = Tensor::rand([3, 1, s, s], (KIND, Device::Cpu));
+        net.set_precision(Precision::Fp32, ConvLayout::Nchw, Device::Cpu);
+        let first = &net.blocks[0][0].ws;
+        assert_eq!(first.stride(), [9, 9, 3, 1], "NCHW strides of the first 1-channel weight");
+        let nchw = net.forward(&x, false).global.unwrap();
+        net.set_precision(Precision::Fp32, ConvLayout::Auto, Device::Cpu);
+        for conv in net.blocks.iter().flatten() {
+            let [_, i, h, w] = conv.ws.size()[..] else { unreachable!() };
+            assert_eq!(conv.ws.stride(), [h * w * i, 1, w * i, i]);
+        }
+        let cl = net.forward(&x, false).global.unwrap();
+        let diff = (&cl - &nchw).abs().max().double_value(&[]);
+        assert!(diff < 1e-4, "channels_last differs from NCHW by {diff}");
+        assert!(ConvLayout::Auto.is_channels_last(Precision::Fp32, Device::Cpu));
+        assert!(!ConvLayout::Nchw.is_channels_last(Precision::Bf16, Device::Cpu));
+        assert!(!ConvLayout::Auto.is_channels_last(Precision::Fp32, Device::Cuda(0)));
+        assert_eq!("channels_last".parse::<ConvLayout>().unwrap(), ConvLayout::ChannelsLast);
+        assert!("nhwc".parse::<ConvLayout>().is_err());
     }
 
     #[test]

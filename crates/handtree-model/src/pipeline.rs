@@ -8,7 +8,7 @@ use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
 use handtree_core::finger_dynamics::DynamicsParams;
-use handtree_core::{CropSpec, JointLayout, PalmTemplate};
+use handtree_core::{CropRoll, CropSpec, JointLayout, PalmTemplate};
 use handtree_data::augment::AugmentConfig;
 use handtree_data::{CentreSource, FrameReader, LabelledFrames, Sample, SourceError};
 
@@ -81,6 +81,8 @@ pub struct BatchSpec {
     pub viewpoint: Vec<usize>,
     /// The joint layout of the labels (the frames' and the network's).
     pub layout: JointLayout,
+    /// How crops are turned in their plane (after the augmentation, as at inference).
+    pub roll: CropRoll,
 }
 
 /// Which part of every batch a process makes: in data-parallel training, rank `rank` of
@@ -128,6 +130,7 @@ pub fn make_batch(
             .fill_from_frame(index, frame.depth, &camera, layout, frame.joints, centre, spec.crop)
             .map_err(|error| SourceError::Sample { frame: frames.frame_name(index), error })?;
         augment.apply(sample, index);
+        handtree_core::upright::turn(&mut sample.crop, spec.roll);
         write_sample(
             &mut batch,
             b,
@@ -240,6 +243,7 @@ mod tests {
             template,
             viewpoint: JointLayout::Canonical21.hand().palm.to_vec(),
             layout: JointLayout::Canonical21,
+            roll: CropRoll::AsSeen,
         }
     }
 

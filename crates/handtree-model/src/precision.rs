@@ -77,6 +77,58 @@ impl std::str::FromStr for Precision {
     }
 }
 
+/// The memory layout of the pose network's convolutions on the CPU (weights and activations):
+/// PyTorch's default NCHW or channels_last (NHWC strides), oneDNN's preferred layout. Speed
+/// only: the values computed differ by rounding. One list: [`ConvLayout::ALL`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ConvLayout {
+    /// The layout measured faster on the CPU: channels_last, in bf16 and in fp32 alike (fp32
+    /// on an AVX2-only AMD EPYC, the cpu preset's step: 223-242 ms against 275-294 ms in
+    /// NCHW; PyTorch's fp32 step on a Sapphire Rapids Xeon: 88 ms against 121; see
+    /// docs/training.md). NCHW on CUDA.
+    #[default]
+    Auto,
+    /// NCHW.
+    Nchw,
+    /// channels_last.
+    ChannelsLast,
+}
+
+impl ConvLayout {
+    /// Every layout.
+    pub const ALL: [ConvLayout; 3] = [ConvLayout::Auto, ConvLayout::Nchw, ConvLayout::ChannelsLast];
+
+    /// The name on the command line and in config.toml.
+    pub fn name(self) -> &'static str {
+        match self {
+            ConvLayout::Auto => "auto",
+            ConvLayout::Nchw => "nchw",
+            ConvLayout::ChannelsLast => "channels_last",
+        }
+    }
+
+    /// Whether the network's convolutions run channels_last on `device` (computing in
+    /// `precision`, resolved: both precisions take the same layout today).
+    pub fn is_channels_last(self, _precision: Precision, device: Device) -> bool {
+        if device != Device::Cpu {
+            return false;
+        }
+        match self {
+            ConvLayout::Nchw => false,
+            ConvLayout::ChannelsLast => true,
+            ConvLayout::Auto => true,
+        }
+    }
+}
+
+impl std::str::FromStr for ConvLayout {
+    type Err = handtree_core::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        handtree_core::parse_named(s, &ConvLayout::ALL, ConvLayout::name, "conv layout")
+    }
+}
+
 /// The CPU's vector and matrix hardware, read at run time: what decides the fast recipe
 /// (bf16 where AVX512-BF16 or AMX is present, fp32 on AVX2-only hosts), named beside every
 /// speed figure.

@@ -332,7 +332,7 @@ fn pose_network(
     device: Device,
 ) -> Result<(Model, Sgd), TrainError> {
     let mut model = Model::new(config, template.clone(), device)?;
-    model.net.set_precision(config.train.precision, device);
+    model.net.set_precision(config.train.precision, config.train.conv_layout, device);
     let t = &config.train;
     let sgd = Sgd::for_named(&model.named_params(), t.momentum, t.weight_decay, t.decay_biases);
     Ok((model, sgd))

@@ -10,7 +10,7 @@ use handtree_model::config::{Preset, RunConfig};
 use handtree_model::loss::loss;
 use handtree_model::network::TreeNet;
 use handtree_model::train::{Silent, train};
-use handtree_model::{DataConfig, Precision};
+use handtree_model::{ConvLayout, DataConfig, Precision};
 use tch::{Device, Kind, Tensor, nn};
 
 /// Two networks of `config` holding the same random weights (output layers included, small, so
@@ -42,7 +42,7 @@ fn twin_networks(config: &RunConfig) -> ((nn::VarStore, TreeNet), (nn::VarStore,
             t.copy_(&from_a[&name]);
         }
     });
-    net_b.set_precision(Precision::Bf16, Device::Cpu);
+    net_b.set_precision(Precision::Bf16, ConvLayout::Auto, Device::Cpu);
     ((a, net_a), (b, net_b))
 }
 

@@ -65,8 +65,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
         serde_json::json!({ "model": model_name, "cores": cores, "features": features.names() }),
     );
     let (precision, why) = cpu.train.precision.resolve(device);
-    println!("training precision: {precision} ({why})");
+    let layout = if cpu.train.conv_layout.is_channels_last(precision, device) { "channels_last" } else { "nchw" };
+    println!("training precision: {precision} ({why}), convolutions in {layout}");
     results.insert("cpu_train_precision".into(), precision.name().into());
+    results.insert("cpu_train_conv_layout".into(), layout.into());
     let mut cpu_fp32 = cpu.clone();
     cpu_fp32.train.precision = Precision::Fp32;
     // Both precisions where they differ, so that the ratio is measured in this run.

@@ -1,0 +1,249 @@
+//! Crops turned upright: every in-plane rotation of a hand made one, so that the network need not
+//! learn them all (the orientation normalisation of point-cloud methods such as Hand PointNet's
+//! oriented box, here reduced to the crop's plane). The arm is found where the hand's blob leaves
+//! the cube's inscribed circle, from the depth alone, and the crop is rolled
+//! ([`Crop::roll_in_place`]) so that the arm leaves it at the bottom. Training and inference turn
+//! their crops by the same function; predictions come back to the camera through the crop's
+//! transform.
+
+use std::cell::RefCell;
+use std::collections::VecDeque;
+
+use serde::{Deserialize, Serialize};
+
+use crate::crop::Crop;
+
+/// How the network's crops are turned in their plane before it reads them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CropRoll {
+    /// As the camera sees the hand (runs from before the setting).
+    #[default]
+    AsSeen,
+    /// Turned so that the arm leaves the crop at its bottom (+v); a crop whose arm is not found
+    /// stays as seen.
+    ArmDown,
+}
+
+/// Where the arm is looked for: the ring between these fractions of the crop's half side.
+const RING: [f64; 2] = [0.75, 1.0];
+/// Neighbouring pixels of one surface differ by less than this (mm): the blob stops at a jump
+/// (a hand 150 mm in front of a body).
+const SURFACE_STEP_MM: f32 = 25.0;
+/// The fewest ring pixels (fraction of the crop's pixels) that make an arm.
+const MIN_RING_FRACTION: f64 = 0.002;
+/// The ring pixels' unit directions must agree this much (length of their mean): a blob that
+/// fills the ring all round (a wall) has no direction.
+const MIN_AGREEMENT: f64 = 0.3;
+
+/// Buffers of the turn, per thread, so that turning allocates nothing after warm-up.
+struct Scratch {
+    seen: Vec<bool>,
+    queue: VecDeque<usize>,
+    spare: Option<Crop>,
+}
+
+thread_local! {
+    static SCRATCH: RefCell<Option<Scratch>> = const { RefCell::new(None) };
+}
+
+/// The direction (radians, in crop pixels from +u towards +v) in which the hand's blob leaves
+/// the crop's inscribed circle: the arm. The blob is the surface connected to the hand pixel
+/// nearest the centre (steps under 25 mm); `None` where it reaches the ring too little, or all
+/// round.
+pub fn arm_direction(crop: &Crop) -> Option<f64> {
+    with_scratch(|s| arm_direction_with(crop, &mut s.seen, &mut s.queue))
+}
+
+/// Turns `crop` as `roll` says (see [`CropRoll`]); returns the pixel turn applied (radians, 0
+/// where none). A crop that was already rolled is turned from the camera's view again.
+pub fn turn(crop: &mut Crop, roll: CropRoll) -> f64 {
+    if roll == CropRoll::AsSeen {
+        return 0.0;
+    }
+    with_scratch(|s| {
+        let Some(arm) = arm_direction_with(crop, &mut s.seen, &mut s.queue) else { return 0.0 };
+        // Turn the arm to +v (pi/2); the turn in the range (-pi, pi].
+        let mut turn = std::f64::consts::FRAC_PI_2 - arm;
+        if turn > std::f64::consts::PI {
+            turn -= std::f64::consts::TAU;
+        } else if turn <= -std::f64::consts::PI {
+            turn += std::f64::consts::TAU;
+        }
+        let roll = crop.transform().roll() + crop.transform().roll_for_pixel_turn(turn);
+        crop.roll_in_place(roll, s.spare.get_or_insert_with(|| crop.clone()));
+        turn
+    })
+}
+
+fn with_scratch<T>(f: impl FnOnce(&mut Scratch) -> T) -> T {
+    SCRATCH.with(|cell| {
+        let mut cell = cell.borrow_mut();
+        f(cell.get_or_insert_with(|| Scratch { seen: Vec::new(), queue: VecDeque::new(), spare: None }))
+    })
+}
+
+fn arm_direction_with(crop: &Crop, seen: &mut Vec<bool>, queue: &mut VecDeque<usize>) -> Option<f64> {
+    let s = crop.size();
+    let (depth, hand) = (crop.depth(), crop.hand_mask());
+    let half = s as f64 / 2.0;
+    let centre = (s as f64 - 1.0) / 2.0;
+    let radius2 = |p: usize| {
+        let (du, dv) = ((p % s) as f64 - centre, (p / s) as f64 - centre);
+        du * du + dv * dv
+    };
+    // Seed: the hand pixel nearest the centre, within an eighth of the side.
+    let reach = (s / 8).max(1);
+    let lo = (s / 2).saturating_sub(reach);
+    let hi = (s / 2 + reach).min(s);
+    let seed = (lo..hi)
+        .flat_map(|j| (lo..hi).map(move |i| j * s + i))
+        .filter(|&p| hand[p])
+        .min_by(|&a, &b| radius2(a).total_cmp(&radius2(b)))?;
+    seen.clear();
+    seen.resize(s * s, false);
+    queue.clear();
+    seen[seed] = true;
+    queue.push_back(seed);
+    let (inner, outer) = ((RING[0] * half).powi(2), (RING[1] * half).powi(2));
+    let (mut sum_u, mut sum_v, mut count) = (0.0, 0.0, 0usize);
+    while let Some(p) = queue.pop_front() {
+        let r2 = radius2(p);
+        if r2 >= inner && r2 <= outer {
+            let r = r2.sqrt();
+            sum_u += ((p % s) as f64 - centre) / r;
+            sum_v += ((p / s) as f64 - centre) / r;
+            count += 1;
+        }
+        let (i, j) = (p % s, p / s);
+        let neighbours = [
+            (i > 0).then(|| p - 1),
+            (i + 1 < s).then(|| p + 1),
+            (j > 0).then(|| p - s),
+            (j + 1 < s).then(|| p + s),
+        ];
+        for q in neighbours.into_iter().flatten() {
+            if !seen[q] && hand[q] && (depth[q] - depth[p]).abs() < SURFACE_STEP_MM {
+                seen[q] = true;
+                queue.push_back(q);
+            }
+        }
+    }
+    let enough = (MIN_RING_FRACTION * (s * s) as f64).max(4.0);
+    let agreement = (sum_u * sum_u + sum_v * sum_v).sqrt() / count.max(1) as f64;
+    (count as f64 >= enough && agreement >= MIN_AGREEMENT).then(|| sum_v.atan2(sum_u))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{CameraIntrinsics, CropSpec, CropTransform, DepthImage};
+
+    /// A frame with a palm disc at `centre` and an arm from it in image direction `angle`
+    /// (radians from +u towards +v), a body plane 300 mm behind.
+    fn frame(camera: &CameraIntrinsics, centre: [f64; 3], angle: f64, body: bool) -> DepthImage {
+        let (w, h) = (640, 480);
+        let mut img = DepthImage::zeros(w, h);
+        let [mu, mv, _] = camera.xyz_to_uvd(centre);
+        let px_per_mm = camera.fx.abs() / centre[2];
+        let (du, dv) = (angle.cos(), angle.sin());
+        for v in 0..h {
+            for u in 0..w {
+                let (x, y) = (u as f64 - mu, v as f64 - mv);
+                let along = x * du + y * dv;
+                let across = (-x * dv + y * du).abs();
+                let palm = (x * x + y * y).sqrt() < 45.0 * px_per_mm;
+                let arm = along > 0.0 && across < 30.0 * px_per_mm;
+                let d = if palm || arm {
+                    centre[2] + along.max(0.0) / px_per_mm * 0.1
+                } else if body {
+                    centre[2] + 300.0
+                } else {
+                    0.0
+                };
+                img.pixels_mut()[v * w + u] = d as f32;
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn finds_the_arm_in_any_direction_and_turns_it_down() {
+        for camera in [CameraIntrinsics::NYU, CameraIntrinsics::NYU.y_up(), CameraIntrinsics::MSRA] {
+            for deg in [-170.0f64, -90.0, -30.0, 0.0, 45.0, 90.0, 135.0, 180.0] {
+                let centre = [30.0, -20.0, 600.0];
+                let img = frame(&camera, centre, deg.to_radians(), true);
+                let spec = CropSpec { cube_mm: 300.0, size: 96 };
+                let mut crop = Crop::new(&img, CropTransform::new(camera, centre, spec).unwrap());
+                let arm = arm_direction(&crop).expect("an arm");
+                let off = (arm - deg.to_radians()).sin().abs();
+                assert!(off < 0.1, "{deg}: arm at {:.1} deg", arm.to_degrees());
+                turn(&mut crop, CropRoll::ArmDown);
+                let down = arm_direction(&crop).expect("an arm after the turn");
+                assert!((down - std::f64::consts::FRAC_PI_2).abs() < 0.1, "{deg}: {:.1}", down.to_degrees());
+            }
+        }
+    }
+
+    #[test]
+    fn a_blob_without_an_arm_stays_as_seen() {
+        let camera = CameraIntrinsics::NYU;
+        let mut img = DepthImage::zeros(640, 480);
+        let centre = [0.0, 0.0, 600.0];
+        let [mu, mv, _] = camera.xyz_to_uvd(centre);
+        for v in 0..480 {
+            for u in 0..640 {
+                if ((u as f64 - mu).powi(2) + (v as f64 - mv).powi(2)).sqrt() < 40.0 {
+                    img.pixels_mut()[v * 640 + u] = 600.0;
+                }
+            }
+        }
+        let spec = CropSpec { cube_mm: 300.0, size: 96 };
+        let mut crop = Crop::new(&img, CropTransform::new(camera, centre, spec).unwrap());
+        let before = crop.clone();
+        assert_eq!(arm_direction(&crop), None);
+        assert_eq!(turn(&mut crop, CropRoll::ArmDown), 0.0);
+        assert_eq!(crop, before);
+        assert_eq!(turn(&mut crop, CropRoll::AsSeen), 0.0);
+    }
+
+    #[test]
+    fn a_turned_crop_is_the_rolled_crop_of_the_frame_and_maps_points_back() {
+        let camera = CameraIntrinsics::NYU.y_up();
+        let centre = [-60.0, 40.0, 700.0];
+        let img = frame(&camera, centre, 2.5, false);
+        let spec = CropSpec { cube_mm: 300.0, size: 128 };
+        let t = CropTransform::new(camera, centre, spec).unwrap();
+        let mut turned = Crop::new(&img, t);
+        turn(&mut turned, CropRoll::ArmDown);
+        let roll = turned.transform().roll();
+        assert!(roll.abs() > 0.5);
+        let direct = Crop::new(&img, t.rolled(roll));
+        // Inside the inscribed circle both read the same rays (up to nearest-pixel rounding).
+        let (mut same, mut inside) = (0, 0);
+        for j in 0..128 {
+            for i in 0..128 {
+                if ((i as f64 - 63.5).powi(2) + (j as f64 - 63.5).powi(2)).sqrt() < 60.0 {
+                    inside += 1;
+                    let p = j * 128 + i;
+                    let agree = turned.hand_mask()[p] == direct.hand_mask()[p]
+                        && (turned.depth()[p] - direct.depth()[p]).abs() < 2.0;
+                    same += agree as usize;
+                }
+            }
+        }
+        assert!(same as f64 > 0.97 * inside as f64, "{same} of {inside}");
+        // Camera points go through the rolled transform and back exactly, and the centre stays.
+        let rt = *turned.transform();
+        for p in [[-10.0, 70.0, 690.0], [-120.0, 10.0, 760.0], centre] {
+            let back = rt.inverse(rt.forward(p));
+            assert!((0..3).all(|k| (back[k] - p[k]).abs() < 1e-9), "{back:?}");
+            let c = rt.from_crop_camera(rt.to_crop_camera(p));
+            assert!((0..3).all(|k| (c[k] - p[k]).abs() < 1e-9));
+        }
+        let c = rt.forward(centre);
+        assert!((c[0] - 64.0).abs() < 1e-9 && (c[1] - 64.0).abs() < 1e-9 && c[2].abs() < 1e-9);
+        let m = rt.to_crop_camera(centre);
+        assert!((0..3).all(|k| (m[k] - centre[k]).abs() < 1e-9));
+    }
+}
