@@ -415,7 +415,9 @@ impl RunConfig {
                     palm_from_viewpoint: false,
                     palm_head: PalmHead::Paper,
                     viewpoint_palm: ViewpointPalm::All,
-                    roll: handtree_core::CropRoll::AsSeen,
+                    // Crops turned so the arm leaves them at the bottom: better at equal steps on
+                    // every held-out set and on the real frames (docs/real.md).
+                    roll: handtree_core::CropRoll::ArmDown,
                 },
                 loss,
                 train: TrainConfig {
@@ -463,7 +465,9 @@ impl RunConfig {
                     palm_from_viewpoint: false,
                     palm_head: PalmHead::Paper,
                     viewpoint_palm: ViewpointPalm::All,
-                    roll: handtree_core::CropRoll::AsSeen,
+                    // Crops turned so the arm leaves them at the bottom: better at equal steps on
+                    // every held-out set and on the real frames (docs/real.md).
+                    roll: handtree_core::CropRoll::ArmDown,
                 },
                 loss,
                 train: TrainConfig {
@@ -504,6 +508,9 @@ impl RunConfig {
                     (8, 200, vec![150], 20, 50, 16, 1);
                 // Tests compare runs across machines: the same arithmetic everywhere.
                 t.precision = Precision::Fp32;
+                // Crops as seen: the tests of mirrored frames and engines compare predictions
+                // to the pixel; the turn has tests of its own (upright.rs, tests/overfit.rs).
+                c.model.roll = handtree_core::CropRoll::AsSeen;
                 let k = &mut c.centre;
                 (
                     k.input_size,

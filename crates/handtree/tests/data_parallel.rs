@@ -174,7 +174,7 @@ fn free_port() -> u16 {
 
 /// Starts a job, waits for its first checkpoint, does `fault` to rank 1 and returns rank 0's
 /// stderr, how long rank 0 took to stop after the fault, and the run folder (kept in `dir`).
-fn fault(dir: &Path, signal: i32) -> (String, Duration) {
+fn fault(dir: &Path, signal: i32) -> (String, Duration, std::process::ExitStatus) {
     let out = dir.join("run");
     let port = free_port();
     let mut r0 = rank(0, port, &out);
@@ -190,7 +190,7 @@ fn fault(dir: &Path, signal: i32) -> (String, Duration) {
     assert!(!status.success());
     let mut err = String::new();
     std::io::Read::read_to_string(r0.stderr.as_mut().unwrap(), &mut err).unwrap();
-    (err, took)
+    (err, took, status)
 }
 
 unsafe extern "C" {
@@ -208,8 +208,9 @@ fn a_rank_that_dies_or_hangs_stops_the_other_naming_it() {
     }
     for (signal, what) in [(SIGKILL, "dies"), (SIGSTOP, "hangs")] {
         let dir = tempfile::tempdir().unwrap();
-        let (err, took) = fault(dir.path(), signal);
-        assert!(err.contains("rank 1 (last at step"), "rank 1 {what}; rank 0 said: {err}");
+        let (err, took, status) = fault(dir.path(), signal);
+        // The exit status tells a crash (a signal, no words) from an error.
+        assert!(err.contains("rank 1 (last at step"), "rank 1 {what}; rank 0 ended with {status} and said: {err}");
         // Within the 5 s timeout (the diagnosis waits 2 s more), not hung.
         assert!(took < Duration::from_secs(20), "rank 1 {what}: rank 0 took {took:?} to stop");
         // The checkpoint on disk is whole: the run resumes from it alone ... after saying it
