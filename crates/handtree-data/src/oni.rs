@@ -653,8 +653,11 @@ mod tests {
         u64::from_le_bytes(b[at..at + 8].try_into().unwrap())
     }
 
-    /// (position, type, node, fields after the header, payload) of every record.
-    fn records(b: &[u8]) -> Vec<(usize, u32, u32, &[u8], &[u8])> {
+    /// (position, type, node, fields after the header, payload) of one record.
+    type Record<'a> = (usize, u32, u32, &'a [u8], &'a [u8]);
+
+    /// Every record of a file.
+    fn records(b: &[u8]) -> Vec<Record<'_>> {
         let mut out = Vec::new();
         let mut at = 24;
         while at < b.len() {
@@ -678,7 +681,7 @@ mod tests {
         out
     }
 
-    fn property<'a>(recs: &[(usize, u32, u32, &'a [u8], &'a [u8])], name: &str) -> (u32, &'a [u8]) {
+    fn property<'a>(recs: &[Record<'a>], name: &str) -> (u32, &'a [u8]) {
         recs.iter()
             .find_map(|&(_, kind, _, f, _)| {
                 let len = u32_at(f, 0) as usize;

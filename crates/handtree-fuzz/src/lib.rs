@@ -84,10 +84,10 @@ pub fn run(target: &str, data: &[u8]) {
             }
         }
         "run_config_toml" => {
-            if let Some(t) = text() {
-                if let Ok(c) = handtree_model::RunConfig::from_toml(t, NAME) {
-                    let _ = c.validate();
-                }
+            if let Some(t) = text()
+                && let Ok(c) = handtree_model::RunConfig::from_toml(t, NAME)
+            {
+                let _ = c.validate();
             }
         }
         other => panic!("unknown fuzz target {other:?} (known: {})", TARGETS.join(", ")),

@@ -66,9 +66,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let (a, b) = (time(false), time(true));
         total_nchw += a;
         total_cl += b;
-        println!("  {cin:>3} -> {cout:>3} at {side:>3}x{side:<3}  NCHW {a:7.2}  channels_last {b:7.2}  ({:.2}x)", a / b);
+        println!(
+            "  {cin:>3} -> {cout:>3} at {side:>3}x{side:<3}  NCHW {a:7.2}  channels_last {b:7.2}  ({:.2}x)",
+            a / b
+        );
     }
-    println!("  all block convs        NCHW {total_nchw:7.2}  channels_last {total_cl:7.2}  ({:.2}x)", total_nchw / total_cl);
+    println!(
+        "  all block convs        NCHW {total_nchw:7.2}  channels_last {total_cl:7.2}  ({:.2}x)",
+        total_nchw / total_cl
+    );
 
     Ok(())
 }

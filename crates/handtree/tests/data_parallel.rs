@@ -210,7 +210,10 @@ fn a_rank_that_dies_or_hangs_stops_the_other_naming_it() {
         let dir = tempfile::tempdir().unwrap();
         let (err, took, status) = fault(dir.path(), signal);
         // The exit status tells a crash (a signal, no words) from an error.
-        assert!(err.contains("rank 1 (last at step"), "rank 1 {what}; rank 0 ended with {status} and said: {err}");
+        assert!(
+            err.contains("rank 1 (last at step"),
+            "rank 1 {what}; rank 0 ended with {status} and said: {err}"
+        );
         // Within the 5 s timeout (the diagnosis waits 2 s more), not hung.
         assert!(took < Duration::from_secs(20), "rank 1 {what}: rank 0 took {took:?} to stop");
         // The checkpoint on disk is whole: the run resumes from it alone ... after saying it
