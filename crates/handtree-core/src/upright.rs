@@ -56,7 +56,7 @@ pub fn arm_direction(crop: &Crop) -> Option<f64> {
 }
 
 /// Turns `crop` as `roll` says (see [`CropRoll`]); returns the pixel turn applied (radians, 0
-/// where none). A crop that was already rolled is turned from the camera's view again.
+/// where none). A crop that was already rolled is turned further, from the view it shows.
 pub fn turn(crop: &mut Crop, roll: CropRoll) -> f64 {
     if roll == CropRoll::AsSeen {
         return 0.0;

@@ -8,16 +8,9 @@
 use std::time::Instant;
 
 use handtree_model::benchmark::median;
+use handtree_model::network::channels_last;
 use handtree_model::{Preset, RunConfig};
 use tch::{Device, Kind, Tensor};
-
-/// `[B, C, H, W]` values with channels_last strides (a copy: tch has no memory-format API).
-fn channels_last(t: &Tensor) -> Tensor {
-    let [b, c, h, w] = t.size()[..] else { unreachable!() };
-    let mut nhwc = Tensor::empty([b, h, w, c], (t.kind(), t.device()));
-    nhwc.copy_(&t.permute([0, 2, 3, 1]));
-    nhwc.permute([0, 3, 1, 2])
-}
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);

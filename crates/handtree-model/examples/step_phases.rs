@@ -34,7 +34,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let line: Vec<String> =
         STEP_PHASES.iter().zip(&phases).map(|(p, v)| format!("{p} {:.2}", median(v))).collect();
     let resolved = precision.resolve(Device::Cpu).0;
-    let layout = if layout.is_channels_last(resolved, Device::Cpu) { "channels_last" } else { "nchw" };
+    let layout = layout.resolve(Device::Cpu).name();
     println!("handtree {resolved} {layout}: {}, total {:.2} ms", line.join(", "), median(&totals));
     Ok(())
 }

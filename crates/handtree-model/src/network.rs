@@ -62,7 +62,7 @@ const BLOCK_PADDING: i64 = 1;
 /// weights) that permutation is already contiguous, no copy is made and the strides stay NCHW,
 /// which puts the first block, the largest maps, on libtorch's slow NCHW bf16 kernels and
 /// adds a layout conversion before the second conv.
-fn channels_last(t: &Tensor) -> Tensor {
+pub fn channels_last(t: &Tensor) -> Tensor {
     let [b, c, h, w] = t.size()[..] else { panic!("channels_last takes [B, C, H, W], got {:?}", t.size()) };
     let mut nhwc = Tensor::empty([b, h, w, c], (t.kind(), t.device()));
     nhwc.copy_(&t.permute([0, 2, 3, 1]));
@@ -269,7 +269,7 @@ impl TreeNet {
     pub fn set_precision(&mut self, precision: Precision, layout: ConvLayout, device: tch::Device) {
         assert!(precision != Precision::Auto, "resolve the precision first");
         self.precision = precision;
-        self.channels_last = layout.is_channels_last(precision, device);
+        self.channels_last = layout.resolve(device) == ConvLayout::ChannelsLast;
         if self.channels_last {
             tch::no_grad(|| {
                 for c in self.blocks.iter_mut().flatten().chain(self.leaf_convs.iter_mut()) {
@@ -618,9 +618,9 @@ mod tests {
         let cl = net.forward(&x, false).global.unwrap();
         let diff = (&cl - &nchw).abs().max().double_value(&[]);
         assert!(diff < 1e-4, "channels_last differs from NCHW by {diff}");
-        assert!(ConvLayout::Auto.is_channels_last(Precision::Fp32, Device::Cpu));
-        assert!(!ConvLayout::Nchw.is_channels_last(Precision::Bf16, Device::Cpu));
-        assert!(!ConvLayout::Auto.is_channels_last(Precision::Fp32, Device::Cuda(0)));
+        assert_eq!(ConvLayout::Auto.resolve(Device::Cpu), ConvLayout::ChannelsLast);
+        assert_eq!(ConvLayout::Nchw.resolve(Device::Cpu), ConvLayout::Nchw);
+        assert_eq!(ConvLayout::Auto.resolve(Device::Cuda(0)), ConvLayout::Nchw);
         assert_eq!("channels_last".parse::<ConvLayout>().unwrap(), ConvLayout::ChannelsLast);
         assert!("nhwc".parse::<ConvLayout>().is_err());
     }

@@ -108,16 +108,13 @@ impl ConvLayout {
         }
     }
 
-    /// Whether the network's convolutions run channels_last on `device` (computing in
-    /// `precision`, resolved: both precisions take the same layout today).
-    pub fn is_channels_last(self, _precision: Precision, device: Device) -> bool {
-        if device != Device::Cpu {
-            return false;
-        }
-        match self {
-            ConvLayout::Nchw => false,
-            ConvLayout::ChannelsLast => true,
-            ConvLayout::Auto => true,
+    /// The concrete layout (`Nchw` or `ChannelsLast`) the network's convolutions run in on
+    /// `device`, in either precision.
+    pub fn resolve(self, device: Device) -> ConvLayout {
+        match (self, device) {
+            (_, d) if d != Device::Cpu => ConvLayout::Nchw,
+            (ConvLayout::Nchw, _) => ConvLayout::Nchw,
+            (ConvLayout::ChannelsLast | ConvLayout::Auto, _) => ConvLayout::ChannelsLast,
         }
     }
 }

@@ -65,8 +65,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         serde_json::json!({ "model": model_name, "cores": cores, "features": features.names() }),
     );
     let (precision, why) = cpu.train.precision.resolve(device);
-    let layout =
-        if cpu.train.conv_layout.is_channels_last(precision, device) { "channels_last" } else { "nchw" };
+    let layout = cpu.train.conv_layout.resolve(device).name();
     println!("training precision: {precision} ({why}), convolutions in {layout}");
     results.insert("cpu_train_precision".into(), precision.name().into());
     results.insert("cpu_train_conv_layout".into(), layout.into());
