@@ -15,7 +15,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 steps=${1:-1000}
 seeds=${2:-1 2}
-rows=${3:-chirality thickness views surroundings sensors realistic realistic-right}
+rows=${3:-chirality thickness views surroundings sensors surface realistic realistic-right}
 bin=${HANDTREE:-target/release/handtree}
 # The training arguments of each row (the realistic scenes' values).
 row_args() {
@@ -30,9 +30,10 @@ row_args() {
     views) args=(--scene hand-only --set 'data.synth.view={kind="wide", roll_deg=180.0, pitch_deg=60.0, yaw_deg=100.0, egocentric=0.2}') ;;
     surroundings) args=(--scene hand-only --set 'data.synth.scene={arm=true, body=0.75, body_behind_mm=[150.0, 600.0], plane=0.5, object=0.25, object_in_front=0.35, second_hand=0.1}') ;;
     sensors) args=(--scene hand-only --set 'data.synth.sensor_models=["kinect_v1", "time_of_flight", "coded_light", "active_stereo"]') ;;
+    surface) args=(--scene hand-only --set 'data.synth.surface={kind="blended", radius_mm=8.0}') ;;
     realistic) args=(--scene realistic --set 'data.synth.chirality="both"') ;;
     realistic-right) args=(--scene realistic --set 'data.synth.chirality="right"') ;;
-    *) echo "unknown row '$1' (hand-only chirality thickness views surroundings sensors realistic realistic-right, each optionally +upright)" >&2; exit 2 ;;
+    *) echo "unknown row '$1' (hand-only chirality thickness views surroundings sensors surface realistic realistic-right, each optionally +upright)" >&2; exit 2 ;;
   esac
   args+=("${extra[@]}")
 }

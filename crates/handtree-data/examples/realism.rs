@@ -11,8 +11,8 @@ use std::path::PathBuf;
 
 use handtree_core::{CameraIntrinsics, Dataset, JointLayout};
 use handtree_data::read_depth;
-use handtree_data::synth::SensorModel;
-use handtree_data::synth::fit::{FitTargets, compare, fit_hand};
+use handtree_data::synth::fit::{FitTargets, Look, compare, fit_hand};
+use handtree_data::synth::{HandSurface, SensorModel};
 use nalgebra::Vector3;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -28,12 +28,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let to_xyz = |u: f64, v: f64, d: f64| {
         Vector3::new((u - camera.cx) * d / camera.fx, (v - camera.cy) * d / camera.fy, d)
     };
-    // The renderer's settings compared: (name, finger and palm thickness, sensor).
+    // The renderer's settings compared: (name, finger and palm thickness, sensor, surface).
+    let (capsules, blended) = (HandSurface::Capsules, HandSurface::Blended { radius_mm: 8.0 });
     let settings = [
-        ("today: thickness 1.0, Kinect-like effects", 1.0, None),
-        ("today's hand, kinect_v1 model", 1.0, Some(SensorModel::KinectV1)),
-        ("realistic: adult thickness 1.15 (ADULT's middle), Kinect-like effects", 1.15, None),
-        ("adult thickness 1.15, kinect_v1", 1.15, Some(SensorModel::KinectV1)),
+        ("today: thickness 1.0, Kinect-like effects", 1.0, None, capsules),
+        ("today's hand, kinect_v1 model", 1.0, Some(SensorModel::KinectV1), capsules),
+        ("realistic: adult thickness 1.15 (ADULT's middle), Kinect-like effects", 1.15, None, capsules),
+        ("adult thickness 1.15, kinect_v1", 1.15, Some(SensorModel::KinectV1), capsules),
+        ("today's hand, blended surface (8 mm fillets)", 1.0, None, blended),
+        (
+            "adult thickness 1.15, kinect_v1, blended surface (8 mm fillets)",
+            1.15,
+            Some(SensorModel::KinectV1),
+            blended,
+        ),
     ];
     for (k, (name, ..)) in settings.iter().enumerate() {
         println!("setting {k}: {name}");
@@ -62,10 +70,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let real = read_depth(Dataset::Nyu, &dir.join(name))?;
         let mut row =
             format!("{name:30} {:>12.1}  {:6}", hand.rms_mm, if hand.left { "left" } else { "right" });
-        for (k, (_, thickness, sensor)) in settings.iter().enumerate() {
+        for (k, (_, thickness, sensor, surface)) in settings.iter().enumerate() {
             let mut hand = hand;
             hand.shape.thickness = *thickness;
-            let m = compare(&hand, &real, &camera, *sensor, nyu14[13], 300.0, 1);
+            let m = compare(
+                &hand,
+                &real,
+                &camera,
+                Look { sensor: *sensor, surface: *surface },
+                nyu14[13],
+                300.0,
+                1,
+            );
             row += &format!("  {:.3} / {:.1}", m.silhouette_iou, m.median_residual_mm);
             sums[k][0] += m.silhouette_iou;
             sums[k][1] += m.median_residual_mm;

@@ -404,7 +404,9 @@ mod tests {
                 _ => panic!("a frame"),
             })
             .collect();
-        let mut source = ReplaySource::open(dir.path(), Dataset::Synth, 200.0).unwrap().looping();
+        // 50 frames/s: a frame is dropped only if this thread is held off for 20 ms (a loaded
+        // host held it off for over 5 ms at 200/s).
+        let mut source = ReplaySource::open(dir.path(), Dataset::Synth, 50.0).unwrap().looping();
         let t0 = Instant::now();
         for k in 0..12 {
             let Next::Frame(f) = source.next() else { panic!("frame {k}: the loop ended") };
@@ -412,7 +414,7 @@ mod tests {
             assert_eq!(f.labels, first[k % 5].labels);
             assert_eq!(f.depth, first[k % 5].depth);
         }
-        assert!(t0.elapsed() >= Duration::from_millis(54), "12 frames at 200/s take 55 ms");
+        assert!(t0.elapsed() >= Duration::from_millis(218), "12 frames at 50/s take 220 ms");
         assert_eq!(source.dropped(), 0);
     }
 

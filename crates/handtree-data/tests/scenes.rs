@@ -3,7 +3,7 @@
 
 use handtree_core::{CentreParams, JOINT_COUNT, estimate_centre, palm_centre};
 use handtree_data::synth::render::SensorEffects;
-use handtree_data::synth::{Chirality, SceneConfig, SynthConfig, Synthesizer};
+use handtree_data::synth::{Chirality, HandSurface, SceneConfig, SynthConfig, Synthesizer};
 
 fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
     (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
@@ -106,4 +106,33 @@ fn scene_settings_out_of_range_are_refused() {
     };
     assert!(bad.validate().unwrap_err().contains("scene.object"));
     assert!(SynthConfig::realistic().validate().is_ok() && SynthConfig::default().validate().is_ok());
+}
+
+/// The blended surface changes only the hand's seen surface: with no sensor effects, every
+/// frame of a stream keeps its silhouette and labels, hand pixels move towards the camera
+/// (never away) by no more than the stretch the renderer traces, and some of every frame's
+/// creases are filled. (That the fillet stays within a quarter of its radius of the sharp solid
+/// is tested on the renderer; along a ray into the gap between two touching fingers it reaches
+/// 6 mm.)
+#[test]
+fn the_blended_surface_rounds_the_hand_alone() {
+    let sharp = SynthConfig { sensor: SensorEffects::NONE, ..SynthConfig::realistic() };
+    let blended = SynthConfig { surface: HandSurface::Blended { radius_mm: 8.0 }, ..sharp.clone() };
+    let (mut a, mut b) = (Synthesizer::new(sharp), Synthesizer::new(blended));
+    for i in 0..12 {
+        let (la, lb) = (a.generate(5, i), b.generate(5, i));
+        assert_eq!(la.joints, lb.joints, "frame {i}: the labels moved");
+        let (da, db) = (a.depth().pixels(), b.depth().pixels());
+        let mut filled = 0;
+        for (&za, &zb) in da.iter().zip(db) {
+            assert_eq!(za > 0.0, zb > 0.0, "frame {i}: the silhouette changed");
+            assert!(zb <= za + 1e-3, "frame {i}: {za} pushed back to {zb}");
+            // Never beyond the stretch the renderer traces (4 steps of 0.3 radius).
+            assert!(za - zb < 4.0 * 0.3 * 8.0 * 1.1, "frame {i}: {za} -> {zb}");
+            filled += usize::from(za - zb > 0.5);
+        }
+        assert!(filled > 20, "frame {i}: only {filled} pixels filled");
+    }
+    let bad = SynthConfig { surface: HandSurface::Blended { radius_mm: 0.0 }, ..SynthConfig::default() };
+    assert!(bad.validate().unwrap_err().contains("surface.radius_mm"));
 }

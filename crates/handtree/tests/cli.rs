@@ -360,6 +360,24 @@ fn synth_writes_scenes_and_sensor_models_and_refuses_bad_settings() {
         assert_eq!(json["config"]["sensor_models"][0], sensor);
         assert!(out.join("test/labels_uvd.txt").is_file());
     }
+    // The smooth hand surface, recorded with the frames' distribution.
+    let out = dir.path().join("blended");
+    let o = handtree(&[
+        "synth",
+        "--set",
+        "surface={kind=\"blended\", radius_mm=8.0}",
+        "--count",
+        "2",
+        "--test",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("synth.json")).unwrap()).unwrap();
+    assert_eq!(json["config"]["surface"]["kind"], "blended");
+    assert_eq!(json["config"]["surface"]["radius_mm"], 8.0);
     let bad = dir.path().join("bad");
     let o = handtree(&["synth", "--sensor", "lidar", "--out", bad.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
@@ -394,6 +412,15 @@ fn synth_writes_scenes_and_sensor_models_and_refuses_bad_settings() {
         handtree(&["synth", "--scene", "realistic", "--set", "scene.body=3", "--out", bad.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("scene.body must be a probability in [0, 1], got 3"), "{}", stderr(&o));
+    let o = handtree(&[
+        "synth",
+        "--set",
+        "surface={kind=\"blended\", radius_mm=40.0}",
+        "--out",
+        bad.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("surface.radius_mm must be within 0.5-30 mm, got 40"), "{}", stderr(&o));
     let o = handtree(&["synth", "--set", "scene.bdy=1", "--out", bad.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--set scene.bdy=1"), "{}", stderr(&o));

@@ -13,6 +13,7 @@
 use handtree_core::{CameraIntrinsics, DepthImage, JOINT_COUNT, Rng};
 use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, Vector3};
 
+use super::HandSurface;
 use super::hand_model::{self, DOF, HandPose, HandShape, LIMITS};
 use super::render::{Renderer, SensorEffects};
 use super::sensor::SensorModel;
@@ -171,15 +172,23 @@ pub struct Realism {
     pub fit_rms_mm: f64,
 }
 
-/// Renders `hand` with its forearm stub through `sensor` (`None`: the Kinect-like
-/// [`SensorEffects`] of earlier versions) on `camera` (y down, the real frame's size) and
-/// compares it with `real` inside the cube of edge `cube_mm` around `centre` (camera mm, y
-/// down).
+/// How [`compare`] renders the fitted hand: the renderer's choices a realism figure is about.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Look {
+    /// The sensor model (`None`: the Kinect-like [`SensorEffects`] of earlier versions).
+    pub sensor: Option<SensorModel>,
+    /// The hand's surface (sharp capsules or blended).
+    pub surface: HandSurface,
+}
+
+/// Renders `hand` with its forearm stub as `look` says on `camera` (y down, the real frame's
+/// size) and compares it with `real` inside the cube of edge `cube_mm` around `centre` (camera
+/// mm, y down).
 pub fn compare(
     hand: &FittedHand,
     real: &DepthImage,
     camera: &CameraIntrinsics,
-    sensor: Option<SensorModel>,
+    look: Look,
     centre: Vector3<f64>,
     cube_mm: f64,
     seed: u64,
@@ -190,9 +199,9 @@ pub fn compare(
     let mut flesh = Vec::new();
     hand_model::flesh(&hand.shape, &joints, true, &mut flesh);
     let placed: Vec<_> = flesh.iter().map(|f| f.transformed(&hand.rotation, &hand.translation)).collect();
-    renderer.render(&placed);
+    renderer.render_smooth(&placed, placed.len(), look.surface.radius_mm());
     let mut rng = Rng::stream(seed, 0);
-    match sensor {
+    match look.sensor {
         Some(model) => renderer.apply_model(model, &mut rng),
         None => renderer.apply_sensor(&SensorEffects::default(), &mut rng),
     }
@@ -262,7 +271,8 @@ mod tests {
         let prims: Vec<_> = flesh.iter().map(|f| f.transformed(&rotation, &translation)).collect();
         let real = r.render(&prims).clone();
         let centre = placed[0] + rotation * Vector3::new(0.0, 44.0, 0.0);
-        let m = compare(&fit, &real, &cam, Some(SensorModel::KinectV1), centre, 300.0, 1);
+        let look = Look { sensor: Some(SensorModel::KinectV1), surface: HandSurface::Capsules };
+        let m = compare(&fit, &real, &cam, look, centre, 300.0, 1);
         assert!(m.silhouette_iou > 0.85, "{m:?}");
         assert!(m.median_residual_mm < 3.0, "{m:?}");
     }

@@ -71,6 +71,55 @@ pub struct SynthConfig {
     /// Which hands are drawn (left out of files for right hands only, as before).
     #[serde(skip_serializing_if = "Chirality::is_right")]
     pub chirality: Chirality,
+    /// How the hand's primitives join (left out of files for the capsules, as before).
+    #[serde(skip_serializing_if = "HandSurface::is_capsules")]
+    pub surface: HandSurface,
+}
+
+/// The surface of the hand model where its primitives (finger capsules, palm, metacarpals,
+/// thenar, wrist and arm) meet.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum HandSurface {
+    /// The primitives' sharp union: creases where a finger meets the palm or two fingers'
+    /// roots meet, as every run before this setting was trained on.
+    #[default]
+    Capsules,
+    /// One smooth solid: wherever two of the hand's primitives meet, a fillet of `radius_mm`
+    /// closes the crease (a polynomial smooth union of their distances, `render::smooth_min`),
+    /// as skin does over the finger webs and the knuckles. The arm joins the hand's solid; the
+    /// surroundings stay sharp.
+    Blended {
+        /// The fillet's radius (mm): two surfaces farther apart than this are left as they are.
+        radius_mm: f64,
+    },
+}
+
+impl HandSurface {
+    /// The sharp union.
+    pub fn is_capsules(&self) -> bool {
+        *self == HandSurface::Capsules
+    }
+
+    /// The fillet radius the renderer takes (mm; 0 for the sharp union).
+    pub fn radius_mm(&self) -> f64 {
+        match *self {
+            HandSurface::Capsules => 0.0,
+            HandSurface::Blended { radius_mm } => radius_mm,
+        }
+    }
+
+    /// A fillet between 0.5 and 30 mm (a finger is 16-23 mm across; a larger radius would
+    /// swallow the gaps between fingers).
+    pub fn validate(&self) -> Result<(), String> {
+        let r = self.radius_mm();
+        if let HandSurface::Blended { .. } = self
+            && !(0.5..=30.0).contains(&r)
+        {
+            return Err(format!("surface.radius_mm must be within 0.5-30 mm, got {r}"));
+        }
+        Ok(())
+    }
 }
 
 /// Which hands a stream draws. A left hand is the right hand model mirrored (x, towards the
@@ -127,6 +176,7 @@ impl Default for SynthConfig {
             motion: Motion::Independent,
             scene: SceneConfig::HAND_ONLY,
             chirality: Chirality::Right,
+            surface: HandSurface::Capsules,
         }
     }
 }
@@ -160,6 +210,7 @@ impl SynthConfig {
     pub fn validate(&self) -> Result<(), String> {
         self.scene.validate()?;
         self.view.validate()?;
+        self.surface.validate()?;
         let [lo, hi] = self.distance_mm;
         if !(lo.is_finite() && hi.is_finite() && lo >= 100.0 && lo <= hi) {
             return Err(format!(
@@ -408,8 +459,9 @@ impl Synthesizer {
             let hand = self.hand_in_view(p, &joints_h);
             scene::arm(&hand, self.surroundings.shoulder, &mut self.placed);
         }
+        let hand_and_arm = self.placed.len();
         self.placed.extend_from_slice(&self.surroundings.primitives);
-        self.renderer.render(&self.placed);
+        self.renderer.render_smooth(&self.placed, hand_and_arm, self.config.surface.radius_mm());
         let sample = self.ground_truth(&p.shape, &p.pose, &r, &t, &joints_h);
         match self.config.sensor_models.as_slice() {
             [] if self.config.sensor != SensorEffects::NONE => {

@@ -249,6 +249,274 @@ impl Prepared {
     }
 }
 
+/// A primitive's signed distance in f32 (camera frame, mm): negative inside. Exact for round
+/// cones (the distance to the swept spheres) and spheres, a first-order estimate for ellipsoids
+/// (exact on the surface and along the axes, within a few % near it), which is what the smooth
+/// union needs: it only reads distances within its blend radius of the surface.
+#[derive(Debug, Clone, Copy)]
+enum Distance {
+    /// A round cone from a (radius r1) towards b (radius r2); `ba = b - a`, `l2 = |ba|^2`,
+    /// `rr = r1 - r2`, `a2 = l2 - rr^2` (> 0: neither end sphere holds the other).
+    Cone { a: [f32; 3], ba: [f32; 3], l2: f32, rr: f32, a2: f32, r1: f32, r2: f32 },
+    /// A sphere (a round cone one of whose end spheres holds the other).
+    Sphere { c: [f32; 3], r: f32 },
+    /// An ellipsoid: rows of `m` are its axes, `inv_r` and `inv_r2` 1/radius and 1/radius^2.
+    Ellipsoid { c: [f32; 3], m: [[f32; 3]; 3], inv_r: [f32; 3], inv_r2: [f32; 3] },
+}
+
+impl Distance {
+    /// `None` for planes (never part of a smooth solid).
+    fn new(p: &Primitive) -> Option<Self> {
+        let f = |v: Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
+        Some(match *p {
+            Primitive::Plane { .. } => return None,
+            Primitive::RoundCone { a, b, ra, rb } => {
+                let ba = b - a;
+                let (l2, rr) = (ba.norm_squared(), ra - rb);
+                let a2 = l2 - rr * rr;
+                if a2 <= 1e-9 {
+                    let (c, r) = if ra >= rb { (a, ra) } else { (b, rb) };
+                    Distance::Sphere { c: f(c), r: r as f32 }
+                } else {
+                    let (l2, rr, a2) = (l2 as f32, rr as f32, a2 as f32);
+                    Distance::Cone { a: f(a), ba: f(ba), l2, rr, a2, r1: ra as f32, r2: rb as f32 }
+                }
+            }
+            Primitive::Ellipsoid { centre, axes, radii } => {
+                let row = |i: usize| [axes[(i, 0)] as f32, axes[(i, 1)] as f32, axes[(i, 2)] as f32];
+                let r = [radii.x as f32, radii.y as f32, radii.z as f32];
+                Distance::Ellipsoid {
+                    c: f(centre),
+                    m: [row(0), row(1), row(2)],
+                    inv_r: r.map(|x| 1.0 / x),
+                    inv_r2: r.map(|x| 1.0 / (x * x)),
+                }
+            }
+        })
+    }
+
+    /// The signed distance of `p` (mm).
+    #[inline]
+    fn at(&self, p: [f32; 3]) -> f32 {
+        let sub = |a: [f32; 3], b: [f32; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+        match *self {
+            Distance::Sphere { c, r } => dot(sub(p, c), sub(p, c)).sqrt() - r,
+            Distance::Cone { a, ba, l2, rr, a2, r1, r2 } => {
+                // Along the axis y (times l2) and across it x (times l2); the surface is the
+                // end sphere at a below the tangent circle, the one at b beyond it, the cone's
+                // side between (the comparison is that of the tangent point's height).
+                let pa = sub(p, a);
+                let y = dot(pa, ba);
+                let z = y - l2;
+                let q = [pa[0] * l2 - ba[0] * y, pa[1] * l2 - ba[1] * y, pa[2] * l2 - ba[2] * y];
+                let x2 = dot(q, q);
+                let (y2, z2) = (y * y * l2, z * z * l2);
+                let k = rr.signum() * rr * rr * x2;
+                let il2 = 1.0 / l2;
+                if z.signum() * a2 * z2 > k {
+                    (x2 + z2).sqrt() * il2 - r2
+                } else if y.signum() * a2 * y2 < k {
+                    (x2 + y2).sqrt() * il2 - r1
+                } else {
+                    ((x2 * a2 * il2).sqrt() + y * rr) * il2 - r1
+                }
+            }
+            Distance::Ellipsoid { c, m, inv_r, inv_r2 } => {
+                let d = sub(p, c);
+                let q = [dot(m[0], d), dot(m[1], d), dot(m[2], d)];
+                let k0 = [q[0] * inv_r[0], q[1] * inv_r[1], q[2] * inv_r[2]];
+                let k1 = [q[0] * inv_r2[0], q[1] * inv_r2[1], q[2] * inv_r2[2]];
+                let (k0, k1) = (dot(k0, k0).sqrt(), dot(k1, k1).sqrt());
+                if k1 < 1e-12 {
+                    -inv_r.iter().fold(f32::INFINITY, |a, &b| a.min(1.0 / b))
+                } else {
+                    k0 * (k0 - 1.0) / k1
+                }
+            }
+        }
+    }
+}
+
+/// The smooth union of two signed distances: their minimum, rounded within `k` (mm) of where they
+/// meet by a quadratic fillet (lower by at most `k/4`). A polynomial smooth minimum: it leaves
+/// each surface as it is where the other is `k` or more away.
+#[inline]
+fn smooth_min(a: f32, b: f32, k: f32) -> f32 {
+    let h = (k - (a - b).abs()).max(0.0) / k;
+    a.min(b) - h * h * k * 0.25
+}
+
+/// Draws `prims` into the z-buffer `px` (row length `w`; unset pixels +inf), keeping the
+/// nearest hit per pixel.
+fn draw(px: &mut [f32], w: usize, xs: &[f32], ys: &[f32], prims: &[(Prepared, PixelBox, f32, bool)]) {
+    for (prim, pb, zmin, _) in prims {
+        for v in pb.v0..pb.v1 {
+            let y = ys[v];
+            let row = &mut px[v * w + pb.u0..v * w + pb.u1];
+            for (z, &x) in row.iter_mut().zip(&xs[pb.u0..pb.u1]) {
+                if *z <= *zmin {
+                    continue;
+                }
+                if let Some(s) = prim.hit(x, y)
+                    && s < *z
+                {
+                    *z = s;
+                }
+            }
+        }
+    }
+}
+
+/// One primitive of the smooth solid: its distance, its image box widened by the fillet radius,
+/// and a bounding sphere (centre, and its radius plus the fillet radius, squared) that rejects
+/// points too far from it to matter before its distance is computed.
+#[derive(Debug, Clone, Copy)]
+struct SmoothPart {
+    distance: Distance,
+    wide: PixelBox,
+    centre: [f32; 3],
+    reach2: f32,
+    /// The centres of its end spheres (a round cone's a and b; an ellipsoid's centre twice).
+    ends: [Vector3<f64>; 2],
+    /// Bit j: part j shares an end sphere with this one (the bones of one chain).
+    adjacent: u64,
+}
+
+/// The most parts of a smooth solid whose adjacency is tracked (a hand and its arm have 30);
+/// beyond it parts are blended with every other.
+const MAX_ADJACENT: usize = 64;
+
+/// Marks the parts that share an end sphere (centres within 0.5 mm): a finger's consecutive
+/// bones, a metacarpal and its finger's first bone. Their surfaces coincide around the shared
+/// sphere, where a smooth minimum would swell the joint by k/4 all round; they are already
+/// joined tangentially there, so they are not blended with each other.
+fn mark_adjacent(parts: &mut [SmoothPart]) {
+    let n = parts.len().min(MAX_ADJACENT);
+    for i in 0..n {
+        for j in 0..i {
+            let shared = parts[i].ends.iter().any(|a| parts[j].ends.iter().any(|b| (a - b).norm() < 0.5));
+            if shared {
+                parts[i].adjacent |= 1 << j;
+                parts[j].adjacent |= 1 << i;
+            }
+        }
+    }
+}
+
+/// The smooth distance of a point from the parts' distances there, `(part, distance)`: the
+/// smooth minimum of the nearest part's distance and that of the nearest part not adjacent to
+/// it (see [`mark_adjacent`]); and the sharp distance, the nearest part's.
+#[inline]
+fn smooth_and_sharp(
+    dists: impl Iterator<Item = (usize, f32)> + Clone,
+    parts: &[SmoothPart],
+    k: f32,
+) -> (f32, f32) {
+    let (near, m) =
+        dists.clone().fold((usize::MAX, f32::INFINITY), |b, (i, d)| if d < b.1 { (i, d) } else { b });
+    if near == usize::MAX {
+        return (f32::INFINITY, f32::INFINITY);
+    }
+    let skip = parts[near].adjacent | if near < MAX_ADJACENT { 1 << near } else { 0 };
+    let second = dists
+        .filter(|&(i, _)| i != near && (i >= MAX_ADJACENT || skip & (1 << i) == 0))
+        .fold(f32::INFINITY, |b, (_, d)| b.min(d));
+    (smooth_min(m, second, k), m)
+}
+
+/// Moves the sharp union's hits in `area` onto the smooth solid of `parts` (fillet radius `k`,
+/// mm; see [`Renderer::render_smooth`]): the solid whose distance is the smooth minimum of the
+/// nearest part's distance and the nearest non-adjacent part's ([`smooth_and_sharp`]). (Folding
+/// the smooth minimum over every part would lower the distance by k/4 per part where several
+/// meet, as over the palm, and swell the hand by millimetres; two distances bound it by k/4.)
+/// A pixel is left as it is unless the smooth distance at
+/// its hit is below the sharp one, i.e. a second primitive lies within `k` of it. Then the ray is
+/// traced, by steps of the smooth distance, from a little before the hit (further back while
+/// that start is inside the solid, as on an oblique ray); the fillet's first hit is the new
+/// depth. Only the parts near enough the hit to reach the traced stretch are evaluated.
+#[allow(clippy::too_many_arguments)]
+fn round_creases(
+    px: &mut [f32],
+    w: usize,
+    area: PixelBox,
+    xs: &[f32],
+    ys: &[f32],
+    parts: &[SmoothPart],
+    near: &mut Vec<usize>,
+    cand: &mut Vec<(usize, f32)>,
+    k: f32,
+) {
+    // How far back along the ray a trace starts, in fillet radii (the fillet lies within k/4 of
+    // the sharp solid), and how often it may step further back.
+    const BACK: f32 = 0.3;
+    const BACK_STEPS: usize = 3;
+    for v in area.v0..area.v1 {
+        near.clear();
+        near.extend((0..parts.len()).filter(|&i| (parts[i].wide.v0..parts[i].wide.v1).contains(&v)));
+        let y = ys[v];
+        for u in area.u0..area.u1 {
+            let z = px[v * w + u];
+            if !z.is_finite() {
+                continue;
+            }
+            let x = xs[u];
+            let p = [x * z, y * z, z];
+            // The parts within reach of the hit, their distances there, the sharp distance m and
+            // the smooth one f.
+            cand.clear();
+            for &i in near.iter() {
+                let part = &parts[i];
+                let c = [p[0] - part.centre[0], p[1] - part.centre[1], p[2] - part.centre[2]];
+                if !(part.wide.u0..part.wide.u1).contains(&u) || dot(c, c) > part.reach2 {
+                    continue;
+                }
+                cand.push((i, part.distance.at(p)));
+            }
+            let (f, m) = smooth_and_sharp(cand.iter().copied(), parts, k);
+            // No second surface within k of the hit: the fillet does not reach this pixel.
+            if m - f < 1e-3 {
+                continue;
+            }
+            let len = (x * x + y * y + 1.0).sqrt();
+            let back = BACK * k / len;
+            // A point t mm from the hit has distances within t of those at the hit, so a part
+            // can round the traced stretch only if its distance at the hit is under
+            // m + k + 2 t.
+            let field = |s: f32, travel: f32| {
+                let q = [x * s, y * s, s];
+                let cutoff = m + k + 2.0 * travel;
+                let dists = cand.iter().filter(|c| c.1 < cutoff).map(|&(i, _)| (i, parts[i].distance.at(q)));
+                smooth_and_sharp(dists, parts, k).0
+            };
+            let mut travel = BACK * k;
+            let mut s = z - back;
+            let mut fs = field(s, travel);
+            for _ in 0..BACK_STEPS {
+                if fs >= 0.0 {
+                    break;
+                }
+                s -= back;
+                travel += BACK * k;
+                fs = field(s, travel);
+            }
+            if fs < 0.0 {
+                // A ray grazing the solid for longer than the traced stretch: its first entry is
+                // not found, so the pixel keeps the sharp depth.
+                continue;
+            }
+            // Depths are read to 0.05 mm (the sensors quantise to 1/8 mm at best).
+            for _ in 0..16 {
+                if fs < 0.05 {
+                    break;
+                }
+                s += fs / len;
+                fs = field(s, travel);
+            }
+            px[v * w + u] = s.min(z);
+        }
+    }
+}
+
 /// Sensor effects applied after rendering.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -311,7 +579,15 @@ pub struct Renderer {
     drawn: PixelBox,
     xs: Vec<f32>,
     ys: Vec<f32>,
-    prepared: Vec<(Prepared, PixelBox, f32)>,
+    /// Each primitive in view: prepared, its image box, its nearest depth, and whether it is
+    /// part of the smooth solid.
+    prepared: Vec<(Prepared, PixelBox, f32, bool)>,
+    /// The smooth solid's primitives.
+    smooth: Vec<SmoothPart>,
+    /// Scratch: the smooth primitives whose widened box spans the current row.
+    near: Vec<usize>,
+    /// Scratch: the smooth primitives near the current pixel's hit, with their distances there.
+    cand: Vec<(usize, f32)>,
 }
 
 impl Renderer {
@@ -327,6 +603,9 @@ impl Renderer {
             xs,
             ys,
             prepared: Vec::new(),
+            smooth: Vec::new(),
+            near: Vec::new(),
+            cand: Vec::new(),
         }
     }
 
@@ -369,6 +648,18 @@ impl Renderer {
     /// Renders the primitives (camera frame, mm) into the frame, exactly: each pixel holds the
     /// depth of the nearest surface along its ray, 0 where no primitive is hit.
     pub fn render(&mut self, primitives: &[Primitive]) -> &DepthImage {
+        self.render_smooth(primitives, 0, 0.0)
+    }
+
+    /// Renders the primitives as [`Renderer::render`] does, except that the first `smooth` of
+    /// them are one smooth solid: where two of its surfaces meet within `radius_mm` they are
+    /// joined by a fillet of that radius (a smooth minimum of their distances), as flesh closes
+    /// the creases between a finger and the palm or between two fingers' roots, instead of the
+    /// primitives' sharp intersection. Only the seen surface moves (towards the camera, by at
+    /// most `radius_mm / 4`), where the ray's first hit of the sharp union lies within the radius
+    /// of a second primitive: the fillet is found by sphere tracing the smooth distance from
+    /// just before that hit. A radius of 0 renders the sharp union.
+    pub fn render_smooth(&mut self, primitives: &[Primitive], smooth: usize, radius_mm: f64) -> &DepthImage {
         let (w, h) = (self.image.width(), self.image.height());
         // Clear what the previous frame drew.
         let old = self.drawn;
@@ -376,8 +667,12 @@ impl Renderer {
             self.image.pixels_mut()[v * w + old.u0..v * w + old.u1].fill(0.0);
         }
         self.prepared.clear();
+        self.smooth.clear();
+        let k = radius_mm.max(0.0) as f32;
         let mut all = PixelBox { u0: w, v0: h, u1: 0, v1: 0 };
-        for p in primitives {
+        let mut solid = PixelBox { u0: w, v0: h, u1: 0, v1: 0 };
+        for (i, p) in primitives.iter().enumerate() {
+            let in_solid = i < smooth && k > 0.0;
             if let Primitive::Plane { .. } = p {
                 // 1/z along the rays is linear in the image, so the plane's nearest point in
                 // view is at a corner; no corner in front: not in view.
@@ -395,7 +690,7 @@ impl Renderer {
                     .fold(f32::INFINITY, f32::min);
                 if near.is_finite() {
                     all = PixelBox { u0: 0, v0: 0, u1: w, v1: h };
-                    self.prepared.push((prepared, all, near));
+                    self.prepared.push((prepared, all, near, false));
                 }
                 continue;
             }
@@ -430,34 +725,55 @@ impl Renderer {
                 u1: all.u1.max(pb.u1),
                 v1: all.v1.max(pb.v1),
             };
-            self.prepared.push((Prepared::new(p), pb, zmin as f32));
+            self.prepared.push((Prepared::new(p), pb, zmin as f32, in_solid));
+            if in_solid && let Some(distance) = Distance::new(p) {
+                // A primitive this far from the pixel's ray can still round the surface hit.
+                let margin =
+                    (f64::from(k) * self.camera.fx.max(self.camera.fy) / zmin.max(1.0)).ceil() as usize + 1;
+                let wide = PixelBox {
+                    u0: pb.u0.saturating_sub(margin),
+                    v0: pb.v0.saturating_sub(margin),
+                    u1: (pb.u1 + margin).min(w),
+                    v1: (pb.v1 + margin).min(h),
+                };
+                let [(c0, r0), (c1, r1)] = p.bounds();
+                let (c, r) = ((c0 + c1) / 2.0, (c1 - c0).norm() / 2.0 + r0.max(r1));
+                let reach = r + 1.6 * f64::from(k);
+                self.smooth.push(SmoothPart {
+                    distance,
+                    wide,
+                    centre: [c.x as f32, c.y as f32, c.z as f32],
+                    reach2: (reach * reach) as f32,
+                    ends: [c0, c1],
+                    adjacent: 0,
+                });
+                solid = PixelBox {
+                    u0: solid.u0.min(pb.u0),
+                    v0: solid.v0.min(pb.v0),
+                    u1: solid.u1.max(pb.u1),
+                    v1: solid.v1.max(pb.v1),
+                };
+            }
         }
+        mark_adjacent(&mut self.smooth);
         if all.u0 >= all.u1 {
             self.drawn = PixelBox::default();
             return &self.image;
         }
-        // Nearest primitives first, so that the depth test rejects most of the later ones.
-        self.prepared.sort_by(|a, b| a.2.total_cmp(&b.2));
+        // The smooth solid first (it is rounded before the rest is drawn over it), then nearest
+        // primitives first, so that the depth test rejects most of the later ones.
+        self.prepared.sort_by(|a, b| b.3.cmp(&a.3).then(a.2.total_cmp(&b.2)));
         let px = self.image.pixels_mut();
         for v in all.v0..all.v1 {
             px[v * w + all.u0..v * w + all.u1].fill(f32::INFINITY);
         }
-        for (prim, pb, zmin) in &self.prepared {
-            for v in pb.v0..pb.v1 {
-                let y = self.ys[v];
-                let row = &mut px[v * w + pb.u0..v * w + pb.u1];
-                for (z, &x) in row.iter_mut().zip(&self.xs[pb.u0..pb.u1]) {
-                    if *z <= *zmin {
-                        continue;
-                    }
-                    if let Some(s) = prim.hit(x, y)
-                        && s < *z
-                    {
-                        *z = s;
-                    }
-                }
-            }
+        let solid_count = self.prepared.iter().take_while(|p| p.3).count();
+        let (solid_prims, rest) = self.prepared.split_at(solid_count);
+        draw(px, w, &self.xs, &self.ys, solid_prims);
+        if !self.smooth.is_empty() {
+            round_creases(px, w, solid, &self.xs, &self.ys, &self.smooth, &mut self.near, &mut self.cand, k);
         }
+        draw(px, w, &self.xs, &self.ys, rest);
         for v in all.v0..all.v1 {
             for z in &mut px[v * w + all.u0..v * w + all.u1] {
                 if !z.is_finite() {
@@ -572,6 +888,103 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The round cone's distance equals the distance to the union of its swept spheres (found
+    /// by sampling them finely), outside it and inside; the ellipsoid's is zero on its surface
+    /// and exact along its axes.
+    #[test]
+    fn distances_match_their_solids() {
+        let mut rng = Rng::new(3);
+        let cones = [
+            (Vector3::new(-20.0, 5.0, 500.0), Vector3::new(25.0, -10.0, 520.0), 12.0, 7.0),
+            (Vector3::new(0.0, 0.0, 480.0), Vector3::new(0.0, 0.0, 530.0), 8.0, 14.0),
+            (Vector3::new(0.0, 0.0, 480.0), Vector3::new(0.0, 2.0, 480.0), 9.0, 3.0), // a sphere
+        ];
+        for (a, b, ra, rb) in cones {
+            let d = Distance::new(&Primitive::round_cone(a, b, ra, rb)).unwrap();
+            for _ in 0..400 {
+                let p = (a + b) / 2.0
+                    + Vector3::new(
+                        rng.uniform(-40.0, 40.0),
+                        rng.uniform(-40.0, 40.0),
+                        rng.uniform(-40.0, 40.0),
+                    );
+                let want = (0..=4000)
+                    .map(|i| {
+                        let t = i as f64 / 4000.0;
+                        (p - (a + (b - a) * t)).norm() - (ra + (rb - ra) * t)
+                    })
+                    .fold(f64::INFINITY, f64::min);
+                let got = d.at([p.x as f32, p.y as f32, p.z as f32]) as f64;
+                assert!((got - want).abs() < 0.02, "{p:?}: {got} vs {want}");
+            }
+        }
+        let (c, radii) = (Vector3::new(10.0, -5.0, 600.0), Vector3::new(37.0, 42.0, 13.0));
+        let d = Distance::new(&Primitive::ellipsoid(c, Matrix3::identity(), radii)).unwrap();
+        for _ in 0..200 {
+            let dir = Vector3::new(rng.normal(), rng.normal(), rng.normal()).normalize();
+            // The surface point along dir: scale so that sum (x_i / r_i)^2 = 1.
+            let q = dir / dir.component_div(&radii).norm();
+            let on = c + q;
+            assert!(d.at([on.x as f32, on.y as f32, on.z as f32]).abs() < 1e-3);
+        }
+        for (axis, r) in [(Vector3::x(), 37.0), (Vector3::z(), 13.0)] {
+            let p = c + axis * (r + 5.0);
+            assert!((d.at([p.x as f32, p.y as f32, p.z as f32]) - 5.0).abs() < 1e-3);
+        }
+    }
+
+    /// A finger-like capsule meeting a palm-like ellipsoid: the blended render fills the crease
+    /// (nearer the camera there by up to a quarter of the radius, no more), leaves every pixel
+    /// farther than the radius from the crease exactly as the sharp union has it, keeps the
+    /// silhouette, and does not round a primitive left out of the smooth solid. Radius 0 is the
+    /// sharp render, bit for bit.
+    #[test]
+    fn blended_surface_fills_creases_only() {
+        let cam = CameraIntrinsics { fx: 500.0, fy: 500.0, cx: 160.0, cy: 120.0 };
+        let palm = Primitive::ellipsoid(
+            Vector3::new(0.0, 0.0, 500.0),
+            Matrix3::identity(),
+            Vector3::new(40.0, 40.0, 12.0),
+        );
+        // The finger lies on the palm's front, along y, from its middle out past its edge.
+        let finger =
+            Primitive::round_cone(Vector3::new(0.0, 0.0, 482.0), Vector3::new(0.0, 80.0, 482.0), 8.0, 8.0);
+        let k = 8.0;
+        let mut r = Renderer::new(cam, 320, 240);
+        let sharp = r.render(&[palm, finger]).clone();
+        assert_eq!(r.render_smooth(&[palm, finger], 2, 0.0).pixels(), sharp.pixels());
+        let smooth = r.render_smooth(&[palm, finger], 2, k).clone();
+        let dist = [palm, finger].map(|p| Distance::new(&p).unwrap());
+        let (mut filled, mut deepest) = (0, 0.0f32);
+        for v in 0..240 {
+            for u in 0..320 {
+                let (a, b) = (sharp.at(u, v), smooth.at(u, v));
+                assert_eq!(a > 0.0, b > 0.0, "silhouette changed at ({u}, {v})");
+                assert!(b <= a + 1e-3, "({u}, {v}) pushed back: {b} behind {a}");
+                // The fillet's point lies within k/4 of the sharp solid (the smooth minimum
+                // is never more than k/4 below the minimum).
+                let ray = [(u as f32 - 160.0) / 500.0, (v as f32 - 120.0) / 500.0, 1.0];
+                let p = ray.map(|c| c * b);
+                let sharp_distance = dist.iter().map(|d| d.at(p)).fold(f32::INFINITY, f32::min);
+                assert!(b == 0.0 || sharp_distance <= k as f32 / 4.0 + 0.05, "({u}, {v}): {sharp_distance}");
+                if a - b > 0.3 {
+                    filled += 1;
+                    deepest = deepest.max(a - b);
+                    // Only near the crease: the finger's side, within its radius + k of its axis.
+                    let x_mm = (u as f32 - 160.0) * b / 500.0;
+                    assert!(x_mm.abs() < 8.0 + k as f32, "({u}, {v}) is far from the crease");
+                }
+            }
+        }
+        assert!(filled > 40, "the crease was not filled: {filled} pixels");
+        assert!(deepest > 1.0, "fillet depth {deepest}");
+        // Far from the crease (the palm's open part, the finger's top), nothing moved.
+        assert_eq!(smooth.at(160 - 30, 120 - 20), sharp.at(160 - 30, 120 - 20));
+        assert_eq!(smooth.at(160, 120 + 40), sharp.at(160, 120 + 40));
+        // The finger outside the solid: the sharp render.
+        assert_eq!(r.render_smooth(&[palm, finger], 1, k).pixels(), sharp.pixels());
     }
 
     #[test]
