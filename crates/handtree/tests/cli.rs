@@ -339,43 +339,23 @@ fn augment_draws_a_grid() {
 #[test]
 fn synth_writes_scenes_and_sensor_models_and_refuses_bad_settings() {
     let dir = tempfile::tempdir().unwrap();
-    for sensor in ["kinect_v1", "time_of_flight", "coded_light", "active_stereo"] {
-        let out = dir.path().join(sensor);
-        let o = handtree(&[
-            "synth",
-            "--scene",
-            "realistic",
-            "--sensor",
-            sensor,
-            "--count",
-            "2",
-            "--test",
-            "1",
-            "--out",
-            out.to_str().unwrap(),
-        ]);
-        assert!(o.status.success(), "{sensor}: {}", stderr(&o));
-        let json: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(out.join("synth.json")).unwrap()).unwrap();
-        assert_eq!(json["config"]["sensor_models"][0], sensor);
+    // Writes two training frames and one test frame with `settings`, returns synth.json.
+    let synth = |name: &str, settings: &[&str]| {
+        let out = dir.path().join(name);
+        let mut args = vec!["synth", "--count", "2", "--test", "1", "--out", out.to_str().unwrap()];
+        args.extend_from_slice(settings);
+        let o = handtree(&args);
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
         assert!(out.join("test/labels_uvd.txt").is_file());
+        let json = std::fs::read_to_string(out.join("synth.json")).unwrap();
+        serde_json::from_str::<serde_json::Value>(&json).unwrap()
+    };
+    for sensor in ["kinect_v1", "time_of_flight", "coded_light", "active_stereo"] {
+        let json = synth(sensor, &["--scene", "realistic", "--sensor", sensor]);
+        assert_eq!(json["config"]["sensor_models"][0], sensor);
     }
     // The smooth hand surface, recorded with the frames' distribution.
-    let out = dir.path().join("blended");
-    let o = handtree(&[
-        "synth",
-        "--set",
-        "surface={kind=\"blended\", radius_mm=8.0}",
-        "--count",
-        "2",
-        "--test",
-        "1",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("synth.json")).unwrap()).unwrap();
+    let json = synth("blended", &["--set", "surface={kind=\"blended\", radius_mm=8.0}"]);
     assert_eq!(json["config"]["surface"]["kind"], "blended");
     assert_eq!(json["config"]["surface"]["radius_mm"], 8.0);
     let bad = dir.path().join("bad");
