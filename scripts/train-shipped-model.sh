@@ -6,11 +6,11 @@
 # The cpu preset on the realistic scenes, labelled in the union of the datasets' joints
 # (union24: writes NYU's 14, ICVL's 16, MSRA's and HANDS2017's 21). Interrupted, it is run again
 # with the same arguments: the training resumes from its last checkpoint (`train --resume`).
-# STEPS (default 6000) sets the run's length; the learning-rate drop stays at 3/4 of it.
+# STEPS (default 4000) sets the run's length; the learning-rate drop stays at 3/4 of it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUN=${1:-runs/synth-v1}
-STEPS=${STEPS:-6000}
+STEPS=${STEPS:-4000}
 MODEL=models/handtree-synth-v1
 HANDTREE=${HANDTREE:-target/release/handtree}
 

@@ -139,7 +139,7 @@ const ELONGATED_MM: f64 = 250.0;
 /// (0-3 steps place the realistic scenes' centres alike, within 60 mm of the palm centre in
 /// 0.60-0.63 of frames, and today's in 0.84-0.87; on the real NYU frame 0-3 steps put it 41, 26,
 /// 20 and 16 mm from REN's centre.)
-const FREE_END_REFINEMENTS: usize = 2;
+pub(crate) const FREE_END_REFINEMENTS: usize = 2;
 /// Reach of a hand from its free end (mm): fingertip to wrist.
 const HAND_REACH_MM: f64 = 170.0;
 
@@ -377,6 +377,26 @@ fn nearest_blob(
     best
 }
 
+/// Where a hand followed from the last frame now is, without the blob rules: the centre of mass
+/// of the readings inside the hand-sized cube (`p.cube_mm`) around `start`, taken `steps` times,
+/// each around the last. `None` when fewer than `p.min_pixels` readings lie in the cube (the
+/// hand has left it). The blob rules would take the nearest hand-sized blob near `start`, which
+/// is the forearm wherever the arm comes from the camera's side.
+pub(crate) fn recentre(
+    image: &DepthImage,
+    cam: &CameraIntrinsics,
+    start: [f64; 3],
+    p: &CentreParams,
+    steps: usize,
+) -> Option<[f64; 3]> {
+    let mut centre = start;
+    for _ in 0..steps {
+        let (next, count) = mean_and_count_inside_cube(image, cam, centre, p);
+        centre = next.filter(|_| count >= p.min_pixels)?;
+    }
+    Some(centre)
+}
+
 /// Centre of mass of the readings whose 3D points lie inside the cube around `centre`.
 fn mean_inside_cube(
     image: &DepthImage,
@@ -384,6 +404,16 @@ fn mean_inside_cube(
     centre: [f64; 3],
     p: &CentreParams,
 ) -> Option<[f64; 3]> {
+    mean_and_count_inside_cube(image, cam, centre, p).0
+}
+
+/// [`mean_inside_cube`] and the number of readings it averaged.
+fn mean_and_count_inside_cube(
+    image: &DepthImage,
+    cam: &CameraIntrinsics,
+    centre: [f64; 3],
+    p: &CentreParams,
+) -> (Option<[f64; 3]>, usize) {
     let half = p.cube_mm / 2.0;
     // The cube's image footprint at its nearest depth bounds the pixels to visit.
     let z_near = (centre[2] - half).max(1.0);
@@ -405,7 +435,8 @@ fn mean_inside_cube(
             }
         }
     }
-    mean(points.into_iter())
+    let count = points.len();
+    (mean(points.into_iter()), count)
 }
 
 fn mean(points: impl Iterator<Item = [f64; 3]>) -> Option<[f64; 3]> {

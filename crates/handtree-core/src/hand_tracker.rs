@@ -1,13 +1,16 @@
 //! Hand localisation for a stream of frames: the hand-sized blob `hand_centre` finds (the
-//! nearest one attached to an arm), followed from frame to frame. While a hand is tracked, the next
-//! frame is searched only within a depth window around its last centre, so that an object
-//! passing in front does not take the hand's place; a centre that jumps further than a hand
-//! moves between frames, or a window with no hand, makes the tracker re-detect on the whole
-//! frame. No hand anywhere is a state ([`Located::NoHand`]), not an error.
+//! nearest one attached to an arm), followed from frame to frame. While a hand is tracked, the
+//! next frame's centre is the centre of mass of what lies in a hand-sized cube around the last
+//! centre (the refined one, where the caller refines it), within a depth window around it: the
+//! blob rules are not asked again, so neither an object passing in front nor the forearm (the
+//! nearest surface wherever the arm comes from the camera's side) takes the hand's place. A
+//! cube left empty, or a centre that jumps further than a hand moves between frames, makes the
+//! tracker re-detect on the whole frame. No hand anywhere is a state ([`Located::NoHand`]), not
+//! an error.
 
 use crate::camera::CameraIntrinsics;
 use crate::depth_image::DepthImage;
-use crate::hand_centre::{CentreParams, distance, estimate_centre};
+use crate::hand_centre::{CentreParams, FREE_END_REFINEMENTS, distance, estimate_centre, recentre};
 
 /// How the tracker searches.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -75,7 +78,7 @@ impl HandTracker {
             let mut window = self.params.centre;
             window.min_depth = window.min_depth.max(last[2] as f32 - self.params.window_mm);
             window.max_depth = window.max_depth.min(last[2] as f32 + self.params.window_mm);
-            if let Ok(c) = estimate_centre(image, camera, &window)
+            if let Some(c) = recentre(image, camera, last, &window, FREE_END_REFINEMENTS)
                 && distance(c, last) <= self.params.max_jump_mm
             {
                 self.last = Some(c);
@@ -130,6 +133,12 @@ mod tests {
         let intruder = (20, 20, 10, 300.0f32);
         let Located::Tracked(c) = t.locate(&frame(&[hand(76), intruder]), &CAM) else { panic!("kept") };
         assert!(c[2] > 550.0, "{c:?}");
+        // A nearer surface inside the depth window but outside the hand's cube (a forearm
+        // coming from the camera's side): the nearest-blob rules would take it, the tracker
+        // keeps the hand.
+        let forearm = (120, 60, 10, 470.0f32);
+        let Located::Tracked(c) = t.locate(&frame(&[hand(76), forearm]), &CAM) else { panic!("kept") };
+        assert!((c[2] - 600.0).abs() < 1.0, "{c:?}");
         // The hand leaves the window (a jump): re-detected where it now is.
         assert!(matches!(t.locate(&frame(&[(120, 60, 8, 1000.0)]), &CAM), Located::Detected(_)));
         assert_eq!(t.locate(&frame(&[]), &CAM), Located::NoHand);

@@ -1,12 +1,13 @@
-//! Diagnostic: the live tracker's depth-only localisation (`HandTracker`, no centre network) on
-//! a labelled replay folder in NYU's format (`handtree synth --sequence` writes one), one line
-//! per frame: the tracker's state, the distance of its centre from the labelled palm centre
-//! (mm), and both centres (u v in pixels, d in mm); then the frames within 30 mm. It tells the
-//! rules' failures from the centre network's, which `handtree live` applies after them.
+//! Diagnostic: the depth-only estimate (`estimate_centre`, the blob rules the live tracker
+//! detects with; no centre network) on every frame of a labelled replay folder in NYU's format
+//! (`handtree synth --sequence` writes one), one line per frame: the distance of its centre from
+//! the labelled palm centre (mm), and both centres (u v in pixels, d in mm); then the count of
+//! frames within 30 mm. It tells the rules' failures from the centre network's, which `handtree
+//! live` applies after them.
 //!
 //!     cargo run --release -p handtree-data --example track_replay -- out/seq-scene/test
 
-use handtree_core::{Dataset, HandTracker, JointLayout, TrackerParams};
+use handtree_core::{CentreParams, Dataset, JointLayout, estimate_centre};
 use handtree_data::read_depth;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -14,7 +15,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let labels_path = dir.join("labels_uvd.txt");
     let labels = std::fs::read_to_string(&labels_path)?;
     let camera = Dataset::Synth.camera();
-    let mut tracker = HandTracker::new(TrackerParams::default());
     let (mut within, mut frames) = (0, 0);
     for (i, line) in labels.lines().enumerate() {
         let values: Vec<f64> = line.split_whitespace().map(str::parse).collect::<Result<_, _>>()?;
@@ -26,20 +26,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let joints: Vec<[f64; 3]> = values.chunks(3).map(|p| camera.uvd_to_xyz([p[0], p[1], p[2]])).collect();
         let truth = JointLayout::Canonical21.hand().palm_centre(&joints);
         let depth = read_depth(Dataset::Synth, &dir.join(format!("depth_1_{:07}.png", i + 1)))?;
-        let located = tracker.locate(&depth, &camera);
-        let (state, t) = (located.name(), camera.xyz_to_uvd(truth));
+        let t = camera.xyz_to_uvd(truth);
         frames += 1;
-        match located.centre() {
-            Some(c) => {
+        match estimate_centre(&depth, &camera, &CentreParams::default()) {
+            Ok(c) => {
                 let e = (0..3).map(|k| (c[k] - truth[k]).powi(2)).sum::<f64>().sqrt();
                 within += usize::from(e <= 30.0);
                 let u = camera.xyz_to_uvd(c);
                 println!(
-                    "{i} {state} {e:.0} mm: at {:.0} {:.0} {:.0}, labels {:.0} {:.0} {:.0}",
+                    "{i}: {e:.0} mm, at {:.0} {:.0} {:.0}, labels {:.0} {:.0} {:.0}",
                     u[0], u[1], u[2], t[0], t[1], t[2]
                 );
             }
-            None => println!("{i} {state}: labels {:.0} {:.0} {:.0}", t[0], t[1], t[2]),
+            Err(_) => println!("{i}: no hand, labels {:.0} {:.0} {:.0}", t[0], t[1], t[2]),
         }
     }
     println!("within 30 mm of the labelled palm centre: {within} of {frames} frames");
