@@ -382,6 +382,10 @@ struct SmoothPart {
     adjacent: u64,
 }
 
+/// How far before the sharp hit a fillet's trace starts, in fillet radii: the fillet lies within
+/// a quarter of the radius of the sharp solid, so a little beyond that.
+const TRACE_BACK: f32 = 0.3;
+
 /// The most parts of a smooth solid whose adjacency is tracked (a hand and its arm have 30);
 /// beyond it parts are blended with every other.
 const MAX_ADJACENT: usize = 64;
@@ -407,20 +411,17 @@ fn mark_adjacent(parts: &mut [SmoothPart]) {
 /// smooth minimum of the nearest part's distance and that of the nearest part not adjacent to
 /// it (see [`mark_adjacent`]); and the sharp distance, the nearest part's.
 #[inline]
-fn smooth_and_sharp(
-    dists: impl Iterator<Item = (usize, f32)> + Clone,
-    parts: &[SmoothPart],
-    k: f32,
-) -> (f32, f32) {
+fn smooth_and_sharp(dists: &[(usize, f32)], parts: &[SmoothPart], k: f32) -> (f32, f32) {
     let (near, m) =
-        dists.clone().fold((usize::MAX, f32::INFINITY), |b, (i, d)| if d < b.1 { (i, d) } else { b });
+        dists.iter().fold((usize::MAX, f32::INFINITY), |b, &(i, d)| if d < b.1 { (i, d) } else { b });
     if near == usize::MAX {
         return (f32::INFINITY, f32::INFINITY);
     }
     let skip = parts[near].adjacent | if near < MAX_ADJACENT { 1 << near } else { 0 };
     let second = dists
-        .filter(|&(i, _)| i != near && (i >= MAX_ADJACENT || skip & (1 << i) == 0))
-        .fold(f32::INFINITY, |b, (_, d)| b.min(d));
+        .iter()
+        .filter(|&&(i, _)| i != near && (i >= MAX_ADJACENT || skip & (1 << i) == 0))
+        .fold(f32::INFINITY, |b, &(_, d)| b.min(d));
     (smooth_min(m, second, k), m)
 }
 
@@ -444,11 +445,11 @@ fn round_creases(
     parts: &[SmoothPart],
     near: &mut Vec<usize>,
     cand: &mut Vec<(usize, f32)>,
+    along: &mut Vec<(usize, f32)>,
     k: f32,
 ) {
-    // How far back along the ray a trace starts, in fillet radii (the fillet lies within k/4 of
-    // the sharp solid), and how often it may step further back.
-    const BACK: f32 = 0.3;
+    const BACK: f32 = TRACE_BACK;
+    // How often a trace may step further back.
     const BACK_STEPS: usize = 3;
     for v in area.v0..area.v1 {
         near.clear();
@@ -472,7 +473,7 @@ fn round_creases(
                 }
                 cand.push((i, part.distance.at(p)));
             }
-            let (f, m) = smooth_and_sharp(cand.iter().copied(), parts, k);
+            let (f, m) = smooth_and_sharp(cand, parts, k);
             // No second surface within k of the hit: the fillet does not reach this pixel.
             if m - f < 1e-3 {
                 continue;
@@ -482,11 +483,13 @@ fn round_creases(
             // A point t mm from the hit has distances within t of those at the hit, so a part
             // can round the traced stretch only if its distance at the hit is under
             // m + k + 2 t.
-            let field = |s: f32, travel: f32| {
+            let mut field = |s: f32, travel: f32| {
                 let q = [x * s, y * s, s];
                 let cutoff = m + k + 2.0 * travel;
-                let dists = cand.iter().filter(|c| c.1 < cutoff).map(|&(i, _)| (i, parts[i].distance.at(q)));
-                smooth_and_sharp(dists, parts, k).0
+                along.clear();
+                along
+                    .extend(cand.iter().filter(|c| c.1 < cutoff).map(|&(i, _)| (i, parts[i].distance.at(q))));
+                smooth_and_sharp(along, parts, k).0
             };
             let mut travel = BACK * k;
             let mut s = z - back;
@@ -588,6 +591,20 @@ pub struct Renderer {
     near: Vec<usize>,
     /// Scratch: the smooth primitives near the current pixel's hit, with their distances there.
     cand: Vec<(usize, f32)>,
+    /// Scratch: those of them within reach of the point traced, with their distances there.
+    along: Vec<(usize, f32)>,
+}
+
+impl PixelBox {
+    /// The smallest box holding both.
+    fn union(self, other: PixelBox) -> PixelBox {
+        PixelBox {
+            u0: self.u0.min(other.u0),
+            v0: self.v0.min(other.v0),
+            u1: self.u1.max(other.u1),
+            v1: self.v1.max(other.v1),
+        }
+    }
 }
 
 impl Renderer {
@@ -606,6 +623,7 @@ impl Renderer {
             smooth: Vec::new(),
             near: Vec::new(),
             cand: Vec::new(),
+            along: Vec::new(),
         }
     }
 
@@ -719,12 +737,7 @@ impl Renderer {
             if pb.u0 >= pb.u1 || pb.v0 >= pb.v1 {
                 continue;
             }
-            all = PixelBox {
-                u0: all.u0.min(pb.u0),
-                v0: all.v0.min(pb.v0),
-                u1: all.u1.max(pb.u1),
-                v1: all.v1.max(pb.v1),
-            };
+            all = all.union(pb);
             self.prepared.push((Prepared::new(p), pb, zmin as f32, in_solid));
             if in_solid && let Some(distance) = Distance::new(p) {
                 // A primitive this far from the pixel's ray can still round the surface hit.
@@ -738,7 +751,9 @@ impl Renderer {
                 };
                 let [(c0, r0), (c1, r1)] = p.bounds();
                 let (c, r) = ((c0 + c1) / 2.0, (c1 - c0).norm() / 2.0 + r0.max(r1));
-                let reach = r + 1.6 * f64::from(k);
+                // The farthest a part can be from a hit and still round the stretch traced
+                // before it without stepping back (see `round_creases`).
+                let reach = r + f64::from((1.0 + 2.0 * TRACE_BACK) * k);
                 self.smooth.push(SmoothPart {
                     distance,
                     wide,
@@ -747,12 +762,7 @@ impl Renderer {
                     ends: [c0, c1],
                     adjacent: 0,
                 });
-                solid = PixelBox {
-                    u0: solid.u0.min(pb.u0),
-                    v0: solid.v0.min(pb.v0),
-                    u1: solid.u1.max(pb.u1),
-                    v1: solid.v1.max(pb.v1),
-                };
+                solid = solid.union(pb);
             }
         }
         mark_adjacent(&mut self.smooth);
@@ -771,7 +781,18 @@ impl Renderer {
         let (solid_prims, rest) = self.prepared.split_at(solid_count);
         draw(px, w, &self.xs, &self.ys, solid_prims);
         if !self.smooth.is_empty() {
-            round_creases(px, w, solid, &self.xs, &self.ys, &self.smooth, &mut self.near, &mut self.cand, k);
+            round_creases(
+                px,
+                w,
+                solid,
+                &self.xs,
+                &self.ys,
+                &self.smooth,
+                &mut self.near,
+                &mut self.cand,
+                &mut self.along,
+                k,
+            );
         }
         draw(px, w, &self.xs, &self.ys, rest);
         for v in all.v0..all.v1 {
