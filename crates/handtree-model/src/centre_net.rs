@@ -476,10 +476,8 @@ impl CentreNet {
     }
 
     /// Writes the weights of both passes (safetensors, atomically).
-    pub fn save(&self, path: &Path) -> Result<(), tch::TchError> {
-        let tmp = path.with_extension(format!("tmp{}", std::process::id()));
-        Tensor::write_safetensors(&self.variables(), &tmp)?;
-        std::fs::rename(&tmp, path).map_err(tch::TchError::Io)
+    pub fn save(&self, path: &Path) -> Result<(), crate::TrainError> {
+        crate::run_dir::write_tensors_atomic(path, &self.variables())
     }
 
     /// Reads weights written by [`CentreNet::save`] for `config`.

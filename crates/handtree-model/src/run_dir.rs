@@ -204,7 +204,7 @@ impl Checkpoint {
 /// otherwise (a bf16 run's channels_last conv weights) are written in the standard row-major
 /// layout, which is what the file format stores.
 pub fn write_tensors_atomic(path: &Path, tensors: &[(String, Tensor)]) -> Result<(), TrainError> {
-    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+    let tmp = handtree_core::temp_sibling(path);
     let dense: Vec<(&str, Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t.contiguous())).collect();
     // Written, flushed to the disk, then renamed over the old file: a kill or a full disk at any
     // moment leaves the previous file whole. A failed write's partial file is removed (on a

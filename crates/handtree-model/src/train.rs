@@ -265,6 +265,9 @@ fn prepare(
     let frames = RunFrames::open(&config)?;
     observer.opened(frames.train.len(), frames.dedup);
     std::fs::create_dir_all(dir).map_err(|e| run_err(dir, e))?;
+    // A run killed while it wrote a file left that file's temporary sibling; the resume that
+    // rewrites the file would keep it forever.
+    handtree_core::remove_stale_temps(dir).map_err(|e| run_err(dir, e))?;
     let template = if resume {
         read_template(&run.template())?
     } else {

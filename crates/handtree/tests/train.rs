@@ -51,10 +51,20 @@ fn kill_minus_9_then_resume_ends_with_the_uninterrupted_weights() {
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     assert!(!b.join("model.safetensors").exists(), "the run finished before it was killed");
+    // What a kill in the middle of a checkpoint write leaves (a pid above Linux's pid_max is
+    // never alive); the kill above may leave one of its own.
+    let stale = b.join(".checkpoint.safetensors.tmp4294967295");
+    std::fs::write(&stale, b"half a checkpoint").unwrap();
 
     let o =
         handtree(&["train", "--preset", "tiny", "--steps", STEPS, "--out", b.to_str().unwrap(), "--resume"]);
     ok(&o);
+    let temps: Vec<_> = std::fs::read_dir(&b)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".tmp"))
+        .collect();
+    assert!(temps.is_empty(), "the resume kept the dead writers' temporary files: {temps:?}");
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(!stdout.contains(&format!("({STEPS} this session")), "the resumed run started over: {stdout}");
     let (wa, wb) = (
