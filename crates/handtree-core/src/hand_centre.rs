@@ -4,7 +4,10 @@
 //! attached to an arm wins: a seen area of 3,000-45,000 mm^2 (a fist to an open hand
 //! with its forearm), and pixels where the blob runs on behind its depth band or out of the
 //! image (an arm; an object held up in front of the hand is neither). Failing that, the first
-//! blob of a hand's size, then the nearest one.
+//! blob of a hand's size, then the nearest one. A blob that is an arm seen from its shoulder's
+//! side (the egocentric view: cut by the image's edge across a forearm's width at its near end,
+//! running on behind its band towards the hand) is followed along its connected surface to the
+//! hand at its far end.
 //!
 //! The centre of a blob that holds a hand and some arm starts at its free end (the points within
 //! a hand's reach of the blob's point farthest from where the arm leaves it, or, with no arm
@@ -140,6 +143,11 @@ const ELONGATED_MM: f64 = 250.0;
 /// 0.60-0.63 of frames, and today's in 0.84-0.87; on the real NYU frame 0-3 steps put it 41, 26,
 /// 20 and 16 mm from REN's centre.)
 pub(crate) const FREE_END_REFINEMENTS: usize = 2;
+/// Narrowest crossing of the image's edge by a forearm (mm): wider than two fingers.
+const FOREARM_WIDTH_MM: f64 = 45.0;
+/// How far behind a blob's nearest surface the end of an arm coming from the camera's side
+/// may lie where the image's edge cuts it (mm).
+const NEAR_END_MM: f64 = 45.0;
 /// Reach of a hand from its free end (mm): fingertip to wrist.
 const HAND_REACH_MM: f64 = 170.0;
 
@@ -155,6 +163,9 @@ struct Blob {
     near: f32,
     hand_sized: bool,
     arm: Option<[f64; 3]>,
+    /// Whether the blob is an arm seen from its shoulder's side: it leaves the image at its
+    /// near end and runs on behind its band elsewhere, towards a hand that lies beyond the band.
+    from_camera_side: bool,
 }
 
 /// The blob of the hand: blobs are taken nearest first (each the pixels within `band_mm`
@@ -192,7 +203,46 @@ fn hand_blob(image: &DepthImage, camera: &CameraIntrinsics, p: &CentreParams) ->
         .position(|b| b.hand_sized && b.arm.is_some() && near_enough(b))
         .or(first_sized)
         .unwrap_or(0);
-    (pick < blobs.len()).then(|| blobs.swap_remove(pick))
+    if pick >= blobs.len() {
+        return None;
+    }
+    let mut blob = blobs.swap_remove(pick);
+    if blob.from_camera_side {
+        follow_arm(image, p, &mut blob);
+    }
+    Some(blob)
+}
+
+/// How far behind its nearest surface an arm from the camera's side is followed towards its
+/// hand (mm of depth): a forearm and a hand, sloping away from the camera.
+const ARM_FOLLOW_MM: f32 = 600.0;
+
+/// Grows a blob that is an arm seen from its shoulder's side along its connected surface
+/// beyond the band (neighbour steps of at most `max_step_mm`, to [`ARM_FOLLOW_MM`] behind its
+/// nearest surface), so that the hand at the arm's far end is part of it.
+fn follow_arm(image: &DepthImage, p: &CentreParams, blob: &mut Blob) {
+    let (w, h) = (image.width(), image.height());
+    let px = image.pixels();
+    let limit = blob.near + ARM_FOLLOW_MM;
+    let mut inside = vec![false; w * h];
+    blob.pixels.iter().for_each(|&i| inside[i] = true);
+    let mut stack = blob.pixels.clone();
+    while let Some(i) = stack.pop() {
+        let (u, v) = (i % w, i / w);
+        let neighbours = [
+            (u > 0).then(|| i - 1),
+            (u + 1 < w).then_some(i + 1),
+            (v > 0).then(|| i - w),
+            (v + 1 < h).then_some(i + w),
+        ];
+        for n in neighbours.into_iter().flatten() {
+            if !inside[n] && in_range(px[n], p) && px[n] <= limit && (px[n] - px[i]).abs() <= p.max_step_mm {
+                inside[n] = true;
+                blob.pixels.push(n);
+                stack.push(n);
+            }
+        }
+    }
 }
 
 /// The count of a frame's unclaimed in-range readings per whole millimetre of depth, made in one
@@ -255,9 +305,11 @@ fn describe(
     let area: f64 = pixels.iter().map(|&i| (px[i] as f64).powi(2)).sum::<f64>() / (fx * fy);
     if !(HAND_AREA_MM2[0]..=HAND_AREA_MM2[1]).contains(&area) {
         // Not a hand whatever its shape: no need to look closer.
-        return Blob { pixels, near, hand_sized: false, arm: None };
+        return Blob { pixels, near, hand_sized: false, arm: None, from_camera_side: false };
     }
-    let (mut leave, mut leaving) = ([0.0; 3], 0usize);
+    // Where the blob leaves the image, and where it runs on behind its band: sums of the points
+    // and their count.
+    let (mut edge, mut runs) = (Leaving::default(), Leaving::default());
     let mut moments = Moments::default();
     for &i in &pixels {
         let (u, v) = (i % w, i / w);
@@ -273,16 +325,53 @@ fn describe(
         let runs_on = neighbours.into_iter().flatten().any(|n| {
             in_range(px[n], p) && px[n] > near + p.band_mm && (px[n] - px[i]).abs() <= p.max_step_mm
         });
-        if on_edge || runs_on {
-            (0..3).for_each(|k| leave[k] += q[k]);
-            leaving += 1;
+        if on_edge {
+            edge.add(q);
+        } else if runs_on {
+            runs.add(q);
         }
     }
-    let arm = (leaving >= ATTACHED_PIXELS).then(|| leave.map(|x| x / leaving as f64));
+    // The near end of an arm coming from the camera's side is cut by the image's edge across a
+    // forearm's width (fingertips leaving the image are narrower), at the blob's nearest
+    // surface, and well in front of where the blob runs on behind its band towards the hand.
+    let from_camera_side = match (edge.mean(), runs.mean()) {
+        (Some(e), Some(r)) => {
+            let crossing_mm = edge.count as f64 * e[2] / fx.max(fy);
+            crossing_mm >= FOREARM_WIDTH_MM
+                && e[2] <= f64::from(near) + NEAR_END_MM
+                && e[2] + 0.5 * f64::from(p.band_mm) < r[2]
+        }
+        _ => false,
+    };
+    let arm = if from_camera_side { edge.mean() } else { edge.merge(&runs).mean() };
     // A patch of a wall or table is flat and wide; a hand with its arm is neither.
     let spread = moments.spread();
     let flat = spread[0] < FLAT_MM && spread[1] > 60.0;
-    Blob { pixels, near, hand_sized: !flat, arm }
+    Blob { pixels, near, hand_sized: !flat, arm, from_camera_side }
+}
+
+/// Points where a blob leaves (the image, or its band): their sum and count.
+#[derive(Default, Clone, Copy)]
+struct Leaving {
+    sum: [f64; 3],
+    count: usize,
+}
+
+impl Leaving {
+    fn add(&mut self, q: [f64; 3]) {
+        (0..3).for_each(|k| self.sum[k] += q[k]);
+        self.count += 1;
+    }
+
+    fn merge(&self, other: &Self) -> Self {
+        Self { sum: [0, 1, 2].map(|k| self.sum[k] + other.sum[k]), count: self.count + other.count }
+    }
+
+    /// The mean of the points, if there are enough of them to count as an arm leaving
+    /// ([`ATTACHED_PIXELS`]).
+    fn mean(&self) -> Option<[f64; 3]> {
+        (self.count >= ATTACHED_PIXELS).then(|| self.sum.map(|x| x / self.count as f64))
+    }
 }
 
 /// Running sums of points for their covariance.
@@ -451,7 +540,7 @@ fn mean(points: impl Iterator<Item = [f64; 3]>) -> Option<[f64; 3]> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// A ball of radius 40 mm at 500 mm in front of a wall at 900 mm: the estimate lands at the
@@ -483,6 +572,49 @@ mod tests {
         assert!((c[0] - bx).abs() < 3.0 && (c[1] - by).abs() < 3.0, "{c:?}");
         // The visible cap's centroid sits in front of the centre, by less than r/2 or so.
         assert!(c[2] > bz - r && c[2] < bz, "{c:?}");
+    }
+
+    /// An arm and a square hand in a 320 x 240 frame: the forearm a 30 px strip from the bottom
+    /// edge (v = 239) to the wrist (v = 121), its depth running linearly from `edge_mm` to
+    /// `wrist_mm`, and the hand a 36 x 70 px block above it (v 51-120) at `wrist_mm` + 10. Returns
+    /// the frame and the hand's centre (camera mm).
+    pub(crate) fn arm_and_hand(
+        cam: &CameraIntrinsics,
+        edge_mm: f32,
+        wrist_mm: f32,
+    ) -> (DepthImage, [f64; 3]) {
+        let mut img = DepthImage::zeros(320, 240);
+        for v in 121..240 {
+            let t = (239 - v) as f32 / 118.0;
+            let axis = edge_mm + t * (wrist_mm - edge_mm);
+            for u in 145..175 {
+                // A round forearm (radius 32 mm), not a flat ramp, which the rules take for a
+                // patch of a table.
+                let x = (u as f32 - 159.5) * axis / cam.fx as f32;
+                img.pixels_mut()[v * 320 + u] = axis + 32.0 - (32.0f32.powi(2) - x * x).max(0.0).sqrt();
+            }
+        }
+        for v in 51..=120 {
+            for u in 142..178 {
+                img.pixels_mut()[v * 320 + u] = wrist_mm + 10.0;
+            }
+        }
+        (img, cam.uvd_to_xyz([159.5, 85.5, f64::from(wrist_mm + 10.0)]))
+    }
+
+    /// An arm seen from its shoulder's side (the egocentric view): the forearm leaves the
+    /// image's bottom 300 mm nearer the camera than the hand, and the nearest hand-sized blob
+    /// is its near stretch. The estimate follows the arm to the hand at its far end (without
+    /// that, it lands on the forearm, 360 mm off). The usual view (the hand nearest, the arm
+    /// running away to the image's edge) still finds the hand.
+    #[test]
+    fn an_arm_from_the_cameras_side_is_followed_to_its_hand() {
+        let cam = CameraIntrinsics::MSRA;
+        for (edge, wrist) in [(450.0, 750.0), (760.0, 450.0)] {
+            let (img, hand) = arm_and_hand(&cam, edge, wrist);
+            let c = estimate_centre(&img, &cam, &CentreParams::default()).unwrap();
+            assert!(distance(c, hand) < 30.0, "arm from {edge} to {wrist} mm: {c:?}, hand at {hand:?}");
+        }
     }
 
     #[test]

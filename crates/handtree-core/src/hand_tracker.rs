@@ -1,12 +1,15 @@
-//! Hand localisation for a stream of frames: the hand-sized blob `hand_centre` finds (the
-//! nearest one attached to an arm), followed from frame to frame. While a hand is tracked, the
-//! next frame's centre is the centre of mass of what lies in a hand-sized cube around the last
-//! centre (the refined one, where the caller refines it), within a depth window around it: the
-//! blob rules are not asked again, so neither an object passing in front nor the forearm (the
-//! nearest surface wherever the arm comes from the camera's side) takes the hand's place. A
+//! Hand localisation for a stream of frames: the hand-sized blob `hand_centre` finds, followed
+//! from frame to frame. Every frame asks the whole-frame estimate first; while a hand is tracked,
+//! an estimate within a hand's move of the last centre (the refined one, where the caller
+//! refines it) is the hand's new centre. An estimate elsewhere (an object passing in front, a
+//! body, the forearm) does not take the hand's place: the centre is then the centre of mass of
+//! what lies in a hand-sized cube around the last centre, within a depth window around it. A
 //! cube left empty, or a centre that jumps further than a hand moves between frames, makes the
-//! tracker re-detect on the whole frame. No hand anywhere is a state ([`Located::NoHand`]), not
-//! an error.
+//! tracker re-detect (take the whole-frame estimate wherever it is). No hand anywhere is a
+//! state ([`Located::NoHand`]), not an error.
+//!
+//! (Following the cube's centre of mass alone, the tracker slid along arms that come from the
+//! camera's side, frame after frame: `tests/scenes.rs` in handtree-data measures both.)
 
 use crate::camera::CameraIntrinsics;
 use crate::depth_image::DepthImage;
@@ -32,7 +35,8 @@ impl Default for TrackerParams {
 /// Where the hand of a frame is (camera mm).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Located {
-    /// Found near the last frame's centre.
+    /// Found near the last frame's centre (by the whole-frame estimate, or the cube's centre of
+    /// mass where the estimate lies elsewhere).
     Tracked([f64; 3]),
     /// Found on the whole frame (the first frame, after a loss, or after a jump).
     Detected([f64; 3]),
@@ -74,7 +78,12 @@ impl HandTracker {
 
     /// Locates the hand of the next frame.
     pub fn locate(&mut self, image: &DepthImage, camera: &CameraIntrinsics) -> Located {
+        let whole = estimate_centre(image, camera, &self.params.centre).ok();
         if let Some(last) = self.last {
+            if let Some(c) = whole.filter(|c| distance(*c, last) <= self.params.max_jump_mm) {
+                self.last = Some(c);
+                return Located::Tracked(c);
+            }
             let mut window = self.params.centre;
             window.min_depth = window.min_depth.max(last[2] as f32 - self.params.window_mm);
             window.max_depth = window.max_depth.min(last[2] as f32 + self.params.window_mm);
@@ -85,12 +94,12 @@ impl HandTracker {
                 return Located::Tracked(c);
             }
         }
-        match estimate_centre(image, camera, &self.params.centre) {
-            Ok(c) => {
+        match whole {
+            Some(c) => {
                 self.last = Some(c);
                 Located::Detected(c)
             }
-            Err(_) => {
+            None => {
                 self.last = None;
                 Located::NoHand
             }

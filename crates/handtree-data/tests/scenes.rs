@@ -1,9 +1,9 @@
 //! The realistic scenes: what surrounds the hand, left hands that keep their labels' meaning,
 //! and the depth-only hand centre finding the hand among a body, planes and nearer objects.
 
-use handtree_core::{CentreParams, JOINT_COUNT, estimate_centre, palm_centre};
+use handtree_core::{CentreParams, HandTracker, JOINT_COUNT, TrackerParams, estimate_centre, palm_centre};
 use handtree_data::synth::render::SensorEffects;
-use handtree_data::synth::{Chirality, HandSurface, SceneConfig, SynthConfig, Synthesizer};
+use handtree_data::synth::{Chirality, HandSurface, Motion, SceneConfig, SynthConfig, Synthesizer};
 
 fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
     (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
@@ -26,11 +26,13 @@ fn found(config: &SynthConfig, n: u64, mm: f64) -> f64 {
 
 /// A body behind every hand and an object nearer the camera than the hand in every frame: the
 /// coarse depth-only estimate (before the centre network refines it) still lands on the hand
-/// in most frames. Measured 2026-12-17 (300 frames each, within 60 / 100 mm of the palm
-/// centre): today's hand-only distribution 0.87 / 0.87; the hand with its forearm stub alone in
-/// the wide views 0.52 / 0.55; a body behind 0.69 / 0.73; a body and a nearer object 0.55 /
-/// 0.62; the realistic mix 0.62 / 0.67. The thresholds sit below those: a regression guard,
-/// and a reminder that the coarse estimate is the weak step in scenes.
+/// in most frames. Measured 2026-12-20 (300 frames each, within 60 / 100 mm of the palm
+/// centre): today's hand-only distribution 0.870 / 0.873; the hand with its arm alone in the
+/// wide views 0.653 / 0.683; a body behind 0.827 / 0.890; a body and a nearer object 0.653 /
+/// 0.790; the realistic mix 0.757 / 0.830. Before the rule for an arm from the camera's side
+/// (2026-12-17): 0.87 / 0.87, 0.52 / 0.55, 0.69 / 0.73, 0.55 / 0.62, 0.62 / 0.67. The
+/// thresholds sit below today's figures: a regression guard, and a reminder that the coarse
+/// estimate is the weak step in scenes.
 #[test]
 fn the_centre_finds_the_hand_among_a_body_and_a_nearer_object() {
     let base = SynthConfig::realistic();
@@ -53,16 +55,55 @@ fn the_centre_finds_the_hand_among_a_body_and_a_nearer_object() {
     let today = SynthConfig::default();
     let n = 300;
     for (name, config, at_60, at_100) in [
-        ("today's hand-only", &today, 0.8, 0.8),
-        ("alone", &alone, 0.45, 0.48),
-        ("body behind", &body, 0.62, 0.66),
-        ("body + nearer object", &object, 0.48, 0.55),
-        ("realistic", &base, 0.55, 0.6),
+        ("today's hand-only", &today, 0.82, 0.82),
+        ("alone", &alone, 0.6, 0.63),
+        ("body behind", &body, 0.77, 0.84),
+        ("body + nearer object", &object, 0.6, 0.74),
+        ("realistic", &base, 0.7, 0.78),
     ] {
         let (a, b) = (found(config, n, 60.0), found(config, n, 100.0));
         println!("hand found, {name}: {a:.3} within 60 mm, {b:.3} within 100 mm");
         assert!(a >= at_60 && b >= at_100, "{name}: {a} / {b}");
     }
+}
+
+/// Sequences of the realistic scenes with a body behind the hand and an object nearer the
+/// camera in every frame, egocentric stretches included (as the replay `handtree live` is
+/// measured on, docs/live.md): the tracker, fed its own centres (no centre network), holds the
+/// hand about as often as the whole-frame estimate it detects with, and that estimate finds it.
+/// Measured 2026-12-20 on streams 1, 2, 3 (300 frames each), frames within 30 mm of the palm
+/// centre: the tracker 197 + 70 + 112, the estimate 181 + 67 + 118. Before (the tracker
+/// following the centre of mass of the cube around its last centre, the estimate without the
+/// rule for an arm from the camera's side): the tracker 0 + 69 + 0, the estimate 129 + 67 + 69.
+/// The threshold is strict for a depth-only centre: the centre network refines it.
+#[test]
+fn the_tracker_holds_the_hand_as_the_estimate_finds_it() {
+    let config = SynthConfig {
+        motion: Motion::Sequence { keyframe_every: 45 },
+        scene: SceneConfig {
+            body: 1.0,
+            object: 1.0,
+            object_in_front: 1.0,
+            second_hand: 0.0,
+            ..SceneConfig::REALISTIC
+        },
+        ..SynthConfig::realistic()
+    };
+    let camera = config.camera;
+    let (mut tracked, mut estimated, n) = (0, 0, 300);
+    for seed in 1..=3 {
+        let mut s = Synthesizer::new(config.clone());
+        let mut tracker = HandTracker::new(TrackerParams::default());
+        for i in 0..n {
+            let truth = palm_centre(&s.generate(seed, i).joints);
+            let within = |c: Option<[f64; 3]>| c.is_some_and(|c| distance(c, truth) <= 30.0);
+            tracked += usize::from(within(tracker.locate(s.depth(), &camera).centre()));
+            estimated +=
+                usize::from(within(estimate_centre(s.depth(), &camera, &CentreParams::default()).ok()));
+        }
+    }
+    println!("within 30 mm, 3 x {n} frames: the tracker {tracked}, the estimate alone {estimated}");
+    assert!(tracked as f64 >= 0.9 * estimated as f64 && estimated >= 300, "{tracked} / {estimated}");
 }
 
 /// A left hand is the right hand mirrored: the thumb is still joints 1-4 and lies on the other
