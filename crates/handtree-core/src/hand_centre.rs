@@ -247,22 +247,55 @@ fn follow_arm(image: &DepthImage, p: &CentreParams, blob: &mut Blob) {
 
 /// The count of a frame's unclaimed in-range readings per whole millimetre of depth, made in one
 /// pass and kept up to date as blobs claim pixels, so that each candidate search finds the next
-/// nearest surface without another pass over the frame.
+/// nearest surface without another pass over the frame; and the in-range pixels ordered by that
+/// millimetre (a counting sort), so that it finds the seeds of its blob among the pixels of the
+/// surface's 20 mm alone.
 struct DepthBins {
     min_depth: f32,
     /// Unclaimed readings per bucket.
     left: Vec<usize>,
+    /// In-range pixels, by bucket and, within one, in raster order.
+    order: Vec<u32>,
+    /// Where each bucket's pixels start in `order` (one more entry than buckets).
+    start: Vec<usize>,
 }
 
 impl DepthBins {
     fn new(image: &DepthImage, p: &CentreParams) -> Self {
-        let mut left = vec![0usize; (p.max_depth - p.min_depth).ceil() as usize + 1];
+        let buckets = (p.max_depth - p.min_depth).ceil() as usize + 1;
+        let mut left = vec![0usize; buckets];
+        let bucket = |d: f32| (d - p.min_depth) as usize;
         for &d in image.pixels() {
             if in_range(d, p) {
-                left[(d - p.min_depth) as usize] += 1;
+                left[bucket(d)] += 1;
             }
         }
-        Self { min_depth: p.min_depth, left }
+        let mut start = Vec::with_capacity(buckets + 1);
+        start.push(0);
+        for &n in &left {
+            start.push(start.last().copied().unwrap_or(0) + n);
+        }
+        let mut next = start[..buckets].to_vec();
+        let mut order = vec![0u32; start[buckets]];
+        for (i, &d) in image.pixels().iter().enumerate() {
+            if in_range(d, p) {
+                let b = bucket(d);
+                order[next[b]] = i as u32;
+                next[b] += 1;
+            }
+        }
+        Self { min_depth: p.min_depth, left, order, start }
+    }
+
+    /// The in-range pixels of depths [near, near + 20 mm], in raster order (the seeds of the
+    /// blob at `near`), claimed or not.
+    fn surface_pixels(&self, near: f32) -> Vec<usize> {
+        let first = (near - self.min_depth) as usize;
+        let last = (first + 20).min(self.left.len() - 1);
+        let mut pixels: Vec<usize> =
+            self.order[self.start[first]..self.start[last + 1]].iter().map(|&i| i as usize).collect();
+        pixels.sort_unstable();
+        pixels
     }
 
     /// The smallest depth d with at least `min_pixels` unclaimed readings in [d, d + 20 mm].
@@ -434,7 +467,7 @@ fn nearest_blob(
     let in_band = |d: f32| in_range(d, p) && d >= near && d <= near + p.band_mm;
     let mut best: Vec<usize> = Vec::new();
     let mut stack = Vec::new();
-    for seed in 0..w * h {
+    for seed in bins.surface_pixels(near) {
         if seen[seed] || !(in_band(px[seed]) && px[seed] <= near + 20.0) {
             continue;
         }
