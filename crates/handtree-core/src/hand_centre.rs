@@ -163,9 +163,10 @@ struct Blob {
     near: f32,
     hand_sized: bool,
     arm: Option<[f64; 3]>,
-    /// Whether the blob is an arm seen from its shoulder's side: it leaves the image at its
-    /// near end and runs on behind its band elsewhere, towards a hand that lies beyond the band.
-    from_camera_side: bool,
+    /// Where the image's edge cuts the blob (the mean of those points, camera mm), when it is an
+    /// arm seen from its shoulder's side: it leaves the image at its near end and runs on behind
+    /// its band elsewhere, towards a hand that lies beyond the band.
+    cut: Option<[f64; 3]>,
 }
 
 /// The blob of the hand: blobs are taken nearest first (each the pixels within `band_mm`
@@ -207,8 +208,11 @@ fn hand_blob(image: &DepthImage, camera: &CameraIntrinsics, p: &CentreParams) ->
         return None;
     }
     let mut blob = blobs.swap_remove(pick);
-    if blob.from_camera_side {
-        follow_arm(image, p, &mut blob);
+    if let Some(cut) = blob.cut
+        && let Some(grown) = follow_arm(image, camera, p, &blob, cut)
+    {
+        blob.pixels.extend(grown);
+        blob.arm = Some(cut);
     }
     Some(blob)
 }
@@ -216,17 +220,34 @@ fn hand_blob(image: &DepthImage, camera: &CameraIntrinsics, p: &CentreParams) ->
 /// How far behind its nearest surface an arm from the camera's side is followed towards its
 /// hand (mm of depth): a forearm and a hand, sloping away from the camera.
 const ARM_FOLLOW_MM: f32 = 600.0;
+/// How far from where the image's edge cuts it an arm is followed (mm): an upper arm's end, a
+/// forearm and a hand.
+const ARM_REACH_MM: f64 = 650.0;
+/// Largest seen area of an arm followed from the image's edge with its hand (mm^2); a surface
+/// that grows larger has run on into a body, a table or a wall.
+const ARM_AREA_MM2: f64 = 60_000.0;
 
-/// Grows a blob that is an arm seen from its shoulder's side along its connected surface
-/// beyond the band (neighbour steps of at most `max_step_mm`, to [`ARM_FOLLOW_MM`] behind its
-/// nearest surface), so that the hand at the arm's far end is part of it.
-fn follow_arm(image: &DepthImage, p: &CentreParams, blob: &mut Blob) {
+/// The pixels that grow a blob that is an arm seen from its shoulder's side along its
+/// connected surface beyond its band (neighbour steps of at most `max_step_mm`, to
+/// [`ARM_FOLLOW_MM`] behind its nearest surface and [`ARM_REACH_MM`] from the image's edge's
+/// `cut`), so that the hand at the arm's far end is part of it. `None` where the surface grows
+/// larger than an arm ([`ARM_AREA_MM2`]): the blob is then taken as it is.
+fn follow_arm(
+    image: &DepthImage,
+    cam: &CameraIntrinsics,
+    p: &CentreParams,
+    blob: &Blob,
+    cut: [f64; 3],
+) -> Option<Vec<usize>> {
     let (w, h) = (image.width(), image.height());
     let px = image.pixels();
     let limit = blob.near + ARM_FOLLOW_MM;
+    let pixel_area = |d: f32| f64::from(d).powi(2) / (cam.fx * cam.fy).abs();
+    let mut area: f64 = blob.pixels.iter().map(|&i| pixel_area(px[i])).sum();
     let mut inside = vec![false; w * h];
     blob.pixels.iter().for_each(|&i| inside[i] = true);
     let mut stack = blob.pixels.clone();
+    let mut grown = Vec::new();
     while let Some(i) = stack.pop() {
         let (u, v) = (i % w, i / w);
         let neighbours = [
@@ -236,13 +257,24 @@ fn follow_arm(image: &DepthImage, p: &CentreParams, blob: &mut Blob) {
             (v + 1 < h).then_some(i + w),
         ];
         for n in neighbours.into_iter().flatten() {
-            if !inside[n] && in_range(px[n], p) && px[n] <= limit && (px[n] - px[i]).abs() <= p.max_step_mm {
-                inside[n] = true;
-                blob.pixels.push(n);
-                stack.push(n);
+            let d = px[n];
+            if inside[n] || !in_range(d, p) || d > limit || (d - px[i]).abs() > p.max_step_mm {
+                continue;
             }
+            inside[n] = true;
+            let q = cam.uvd_to_xyz([(n % w) as f64, (n / w) as f64, f64::from(d)]);
+            if distance(q, cut) > ARM_REACH_MM {
+                continue;
+            }
+            area += pixel_area(d);
+            if area > ARM_AREA_MM2 {
+                return None;
+            }
+            grown.push(n);
+            stack.push(n);
         }
     }
+    Some(grown)
 }
 
 /// The count of a frame's unclaimed in-range readings per whole millimetre of depth, made in one
@@ -338,7 +370,7 @@ fn describe(
     let area: f64 = pixels.iter().map(|&i| (px[i] as f64).powi(2)).sum::<f64>() / (fx * fy);
     if !(HAND_AREA_MM2[0]..=HAND_AREA_MM2[1]).contains(&area) {
         // Not a hand whatever its shape: no need to look closer.
-        return Blob { pixels, near, hand_sized: false, arm: None, from_camera_side: false };
+        return Blob { pixels, near, hand_sized: false, arm: None, cut: None };
     }
     // Where the blob leaves the image, and where it runs on behind its band: sums of the points
     // and their count.
@@ -376,11 +408,12 @@ fn describe(
         }
         _ => false,
     };
-    let arm = if from_camera_side { edge.mean() } else { edge.merge(&runs).mean() };
+    let cut = if from_camera_side { edge.mean() } else { None };
+    let arm = edge.merge(&runs).mean();
     // A patch of a wall or table is flat and wide; a hand with its arm is neither.
     let spread = moments.spread();
     let flat = spread[0] < FLAT_MM && spread[1] > 60.0;
-    Blob { pixels, near, hand_sized: !flat, arm, from_camera_side }
+    Blob { pixels, near, hand_sized: !flat, arm, cut }
 }
 
 /// Points where a blob leaves (the image, or its band): their sum and count.
@@ -648,6 +681,21 @@ pub(crate) mod tests {
             let c = estimate_centre(&img, &cam, &CentreParams::default()).unwrap();
             assert!(distance(c, hand) < 30.0, "arm from {edge} to {wrist} mm: {c:?}, hand at {hand:?}");
         }
+    }
+
+    /// A surface from the image's edge that runs on into something larger than an arm (a wall
+    /// where the hand would be) is not followed onto it: the estimate stays near the blob.
+    #[test]
+    fn an_arm_is_not_followed_onto_a_wall() {
+        let cam = CameraIntrinsics::MSRA;
+        let (mut img, _) = arm_and_hand(&cam, 450.0, 750.0);
+        for v in 0..=120 {
+            for u in 0..320 {
+                img.pixels_mut()[v * 320 + u] = 760.0;
+            }
+        }
+        let c = estimate_centre(&img, &cam, &CentreParams::default()).unwrap();
+        assert!(c[2] < 700.0, "{c:?}");
     }
 
     #[test]

@@ -68,16 +68,24 @@ impl Located {
 pub struct HandTracker {
     params: TrackerParams,
     last: Option<[f64; 3]>,
+    /// Whether the last frame located was tracked (not detected).
+    tracking: bool,
 }
 
 impl HandTracker {
     /// A tracker that has seen no hand yet.
     pub fn new(params: TrackerParams) -> Self {
-        Self { params, last: None }
+        Self { params, last: None, tracking: false }
     }
 
     /// Locates the hand of the next frame.
     pub fn locate(&mut self, image: &DepthImage, camera: &CameraIntrinsics) -> Located {
+        let located = self.search(image, camera);
+        self.tracking = matches!(located, Located::Tracked(_));
+        located
+    }
+
+    fn search(&mut self, image: &DepthImage, camera: &CameraIntrinsics) -> Located {
         let whole = estimate_centre(image, camera, &self.params.centre).ok();
         if let Some(last) = self.last {
             if let Some(c) = whole.filter(|c| distance(*c, last) <= self.params.max_jump_mm) {
@@ -106,9 +114,20 @@ impl HandTracker {
         }
     }
 
-    /// Follows `centre` from now on (the refined centre of the frame just located).
-    pub fn follow(&mut self, centre: [f64; 3]) {
+    /// The centre of the frame just located, given its refinement (the centre network's, camera
+    /// mm), and followed from now on. A detected hand takes the refinement, which corrects the
+    /// whole-frame estimate by up to its coarse cube. A tracked one takes it only within a hand's
+    /// move between frames (`max_jump_mm`) of the located centre, which already follows the
+    /// hand: a refinement that throws the centre further is the network misreading the crop (an
+    /// arm coming from the image's edge reads to it like the estimate's usual error), and the
+    /// located centre is kept.
+    pub fn follow(&mut self, refined: [f64; 3]) -> [f64; 3] {
+        let centre = match self.last {
+            Some(located) if self.tracking && distance(refined, located) > self.params.max_jump_mm => located,
+            _ => refined,
+        };
         self.last = Some(centre);
+        centre
     }
 }
 
@@ -129,6 +148,24 @@ mod tests {
             }
         }
         img
+    }
+
+    /// A detected hand takes its refinement wherever it lies; a tracked one only within a
+    /// hand's move of where it was located.
+    #[test]
+    fn a_tracked_hand_refuses_a_refinement_that_throws_it_away() {
+        let mut t = HandTracker::new(TrackerParams::default());
+        let hand = |u| (u, 60, 8, 600.0f32);
+        let Located::Detected(c) = t.locate(&frame(&[hand(70)]), &CAM) else { panic!("detected") };
+        let far = [c[0] + 150.0, c[1], c[2]];
+        assert_eq!(t.follow(far), far, "a detection takes the centre network's correction");
+        let Located::Detected(c) = t.locate(&frame(&[hand(70)]), &CAM) else { panic!("re-detected") };
+        assert_eq!(t.follow(c), c);
+        let Located::Tracked(c) = t.locate(&frame(&[hand(74)]), &CAM) else { panic!("tracked") };
+        let near = [c[0] + 40.0, c[1], c[2]];
+        assert_eq!(t.follow(near), near, "a refinement within a hand's move is taken");
+        let Located::Tracked(c) = t.locate(&frame(&[hand(78)]), &CAM) else { panic!("tracked") };
+        assert_eq!(t.follow([c[0], c[1], c[2] + 300.0]), c, "the located centre is kept");
     }
 
     #[test]

@@ -28,8 +28,8 @@ fn found(config: &SynthConfig, n: u64, mm: f64) -> f64 {
 /// coarse depth-only estimate (before the centre network refines it) still lands on the hand
 /// in most frames. Measured 2026-12-20 (300 frames each, within 60 / 100 mm of the palm
 /// centre): today's hand-only distribution 0.870 / 0.873; the hand with its arm alone in the
-/// wide views 0.653 / 0.683; a body behind 0.827 / 0.890; a body and a nearer object 0.653 /
-/// 0.790; the realistic mix 0.757 / 0.830. Before the rule for an arm from the camera's side
+/// wide views 0.653 / 0.683; a body behind 0.837 / 0.900; a body and a nearer object 0.657 /
+/// 0.793; the realistic mix 0.763 / 0.837. Before the rule for an arm from the camera's side
 /// (2026-12-17): 0.87 / 0.87, 0.52 / 0.55, 0.69 / 0.73, 0.55 / 0.62, 0.62 / 0.67. The
 /// thresholds sit below today's figures: a regression guard, and a reminder that the coarse
 /// estimate is the weak step in scenes.

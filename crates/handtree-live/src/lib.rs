@@ -230,10 +230,8 @@ pub fn run(
         first.get_or_insert(t0);
         let read_ms = frame.read_ms;
         let located = tracker.locate(&frame.depth, &camera);
-        let centre = located.centre().map(|c| predictor.refine_centre(&frame.depth, &camera, c));
-        if let Some(c) = centre {
-            tracker.follow(c);
-        }
+        let centre =
+            located.centre().map(|c| tracker.follow(predictor.refine_centre(&frame.depth, &camera, c)));
         let t_located = Instant::now();
         let prediction = centre.and_then(|c| predictor.predict_at(&frame.depth, &camera, c).ok());
         let t_inferred = Instant::now();
