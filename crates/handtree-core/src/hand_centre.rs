@@ -117,6 +117,19 @@ fn free_end(points: &[[f64; 3]], arm: Option<[f64; 3]>) -> Option<[f64; 3]> {
     Some(if mass(lo) >= mass(hi) { *lo } else { *hi })
 }
 
+/// The 4-connected neighbours of pixel `i` of a `w` x `h` image.
+fn neighbours(i: usize, w: usize, h: usize) -> impl Iterator<Item = usize> {
+    let (u, v) = (i % w, i / w);
+    [
+        (u > 0).then(|| i - 1),
+        (u + 1 < w).then_some(i + 1),
+        (v > 0).then(|| i - w),
+        (v + 1 < h).then_some(i + w),
+    ]
+    .into_iter()
+    .flatten()
+}
+
 fn in_range(d: f32, p: &CentreParams) -> bool {
     d >= p.min_depth && d <= p.max_depth
 }
@@ -249,14 +262,7 @@ fn follow_arm(
     let mut stack = blob.pixels.clone();
     let mut grown = Vec::new();
     while let Some(i) = stack.pop() {
-        let (u, v) = (i % w, i / w);
-        let neighbours = [
-            (u > 0).then(|| i - 1),
-            (u + 1 < w).then_some(i + 1),
-            (v > 0).then(|| i - w),
-            (v + 1 < h).then_some(i + w),
-        ];
-        for n in neighbours.into_iter().flatten() {
+        for n in neighbours(i, w, h) {
             let d = px[n];
             if inside[n] || !in_range(d, p) || d > limit || (d - px[i]).abs() > p.max_step_mm {
                 continue;
@@ -381,13 +387,7 @@ fn describe(
         let q = cam.uvd_to_xyz([u as f64, v as f64, px[i] as f64]);
         moments.add(q);
         let on_edge = u == 0 || v == 0 || u + 1 == w || v + 1 == h;
-        let neighbours = [
-            (u > 0).then(|| i - 1),
-            (u + 1 < w).then_some(i + 1),
-            (v > 0).then(|| i - w),
-            (v + 1 < h).then_some(i + w),
-        ];
-        let runs_on = neighbours.into_iter().flatten().any(|n| {
+        let runs_on = neighbours(i, w, h).any(|n| {
             in_range(px[n], p) && px[n] > near + p.band_mm && (px[n] - px[i]).abs() <= p.max_step_mm
         });
         if on_edge {
@@ -510,14 +510,7 @@ fn nearest_blob(
         stack.push(seed);
         while let Some(i) = stack.pop() {
             blob.push(i);
-            let (u, v) = (i % w, i / w);
-            let neighbours = [
-                (u > 0).then(|| i - 1),
-                (u + 1 < w).then_some(i + 1),
-                (v > 0).then(|| i - w),
-                (v + 1 < h).then_some(i + w),
-            ];
-            for n in neighbours.into_iter().flatten() {
+            for n in neighbours(i, w, h) {
                 if !seen[n] && in_band(px[n]) && (px[n] - px[i]).abs() <= p.max_step_mm {
                     seen[n] = true;
                     bins.claim(px[n]);
