@@ -570,7 +570,7 @@ fn mean_and_count_inside_cube(
     let clamp = |x: f64, n: usize| x.clamp(0.0, n as f64 - 1.0) as usize;
     let (u0, u1) = (clamp((cu - ru).floor(), image.width()), clamp((cu + ru).ceil(), image.width()));
     let (v0, v1) = (clamp((cv - rv).floor(), image.height()), clamp((cv + rv).ceil(), image.height()));
-    let mut points = Vec::new();
+    let (mut sum, mut count) = ([0.0; 3], 0usize);
     for v in v0..=v1 {
         for u in u0..=u1 {
             let d = image.at(u, v);
@@ -579,12 +579,12 @@ fn mean_and_count_inside_cube(
             }
             let q = cam.uvd_to_xyz([u as f64, v as f64, d as f64]);
             if (0..3).all(|k| (q[k] - centre[k]).abs() <= half) {
-                points.push(q);
+                (0..3).for_each(|k| sum[k] += q[k]);
+                count += 1;
             }
         }
     }
-    let count = points.len();
-    (mean(points.into_iter()), count)
+    ((count > 0).then(|| sum.map(|x| x / count as f64)), count)
 }
 
 fn mean(points: impl Iterator<Item = [f64; 3]>) -> Option<[f64; 3]> {

@@ -11,23 +11,17 @@
 
 use handtree_core::{CentreParams, Dataset, HandTracker, JointLayout, TrackerParams, estimate_centre};
 use handtree_data::read_depth;
+use handtree_eval::PoseTable;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let dir = std::path::PathBuf::from(std::env::args().nth(1).ok_or("usage: track_replay FOLDER")?);
-    let labels_path = dir.join("labels_uvd.txt");
-    let labels = std::fs::read_to_string(&labels_path)?;
+    let labels = PoseTable::read(&dir.join("labels_uvd.txt"), 21)?;
     let camera = Dataset::Synth.camera();
     let (mut within, mut tracked, mut frames) = (0, 0, 0);
     let mut tracker = HandTracker::new(TrackerParams::default());
     let error = |c: [f64; 3], t: [f64; 3]| (0..3).map(|k| (c[k] - t[k]).powi(2)).sum::<f64>().sqrt();
-    for (i, line) in labels.lines().enumerate() {
-        let values: Vec<f64> = line.split_whitespace().map(str::parse).collect::<Result<_, _>>()?;
-        if values.len() != 63 {
-            return Err(
-                format!("{} line {}: {} values, not 63", labels_path.display(), i + 1, values.len()).into()
-            );
-        }
-        let joints: Vec<[f64; 3]> = values.chunks(3).map(|p| camera.uvd_to_xyz([p[0], p[1], p[2]])).collect();
+    for i in 0..labels.frames() {
+        let joints: Vec<[f64; 3]> = labels.frame(i).iter().map(|&p| camera.uvd_to_xyz(p)).collect();
         let truth = JointLayout::Canonical21.hand().palm_centre(&joints);
         let depth = read_depth(Dataset::Synth, &dir.join(format!("depth_1_{:07}.png", i + 1)))?;
         let t = camera.xyz_to_uvd(truth);
