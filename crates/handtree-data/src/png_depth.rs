@@ -302,9 +302,10 @@ fn write_depth_png_in(
     unit_mm: f64,
 ) -> Result<(), DataError> {
     let (w, h) = (depth.width(), depth.height());
-    let mut data = Vec::with_capacity(w * h * kind.bpp());
+    let bpp = kind.bpp();
+    let mut data = vec![0u8; w * h * bpp];
     let per_mm = 1.0 / unit_mm as f32;
-    for (i, &d) in depth.pixels().iter().enumerate() {
+    for (i, (&d, out)) in depth.pixels().iter().zip(data.chunks_exact_mut(bpp)).enumerate() {
         let raw = d * per_mm;
         if !(0.0..=65535.0).contains(&raw) {
             return Err(DataError::format(
@@ -312,11 +313,9 @@ fn write_depth_png_in(
                 format!("pixel {i}: depth {d} mm cannot be stored in a PNG in units of {unit_mm} mm"),
             ));
         }
-        let [hi, lo] = (raw.round() as u16).to_be_bytes();
-        match kind {
-            DepthPng::NyuRgb8 => data.extend_from_slice(&[0, hi, lo]),
-            DepthPng::Gray16 => data.extend_from_slice(&[hi, lo]),
-        }
+        // The raw value big-endian in the last two bytes: grey16's sample, or NYU's G and B
+        // after a zero R.
+        out[bpp - 2..].copy_from_slice(&(raw.round() as u16).to_be_bytes());
     }
     let mut bytes = Vec::new();
     {
