@@ -380,7 +380,7 @@ fn describe(
     }
     // Where the blob leaves the image, and where it runs on behind its band: sums of the points
     // and their count.
-    let (mut edge, mut runs) = (Leaving::default(), Leaving::default());
+    let (mut edge, mut runs) = (PointSum::default(), PointSum::default());
     let mut moments = Moments::default();
     for &i in &pixels {
         let (u, v) = (i % w, i / w);
@@ -399,31 +399,36 @@ fn describe(
     // The near end of an arm coming from the camera's side is cut by the image's edge across a
     // forearm's width (fingertips leaving the image are narrower), at the blob's nearest
     // surface, and well in front of where the blob runs on behind its band towards the hand.
-    let from_camera_side = match (edge.mean(), runs.mean()) {
-        (Some(e), Some(r)) => {
+    let cut = edge.mean_of_at_least(ATTACHED_PIXELS).filter(|e| {
+        runs.mean_of_at_least(ATTACHED_PIXELS).is_some_and(|r| {
             let crossing_mm = edge.count as f64 * e[2] / fx.max(fy);
             crossing_mm >= FOREARM_WIDTH_MM
                 && e[2] <= f64::from(near) + NEAR_END_MM
                 && e[2] + 0.5 * f64::from(p.band_mm) < r[2]
-        }
-        _ => false,
-    };
-    let cut = if from_camera_side { edge.mean() } else { None };
-    let arm = edge.merge(&runs).mean();
+        })
+    });
+    let arm = edge.merge(&runs).mean_of_at_least(ATTACHED_PIXELS);
     // A patch of a wall or table is flat and wide; a hand with its arm is neither.
     let spread = moments.spread();
     let flat = spread[0] < FLAT_MM && spread[1] > 60.0;
     Blob { pixels, near, hand_sized: !flat, arm, cut }
 }
 
-/// Points where a blob leaves (the image, or its band): their sum and count.
+/// The running sum and count of points (camera mm), for their mean: where a blob leaves the
+/// image or its band, what lies in a cube.
 #[derive(Default, Clone, Copy)]
-struct Leaving {
+struct PointSum {
     sum: [f64; 3],
     count: usize,
 }
 
-impl Leaving {
+impl PointSum {
+    fn of(points: impl Iterator<Item = [f64; 3]>) -> Self {
+        let mut s = Self::default();
+        points.for_each(|q| s.add(q));
+        s
+    }
+
     fn add(&mut self, q: [f64; 3]) {
         (0..3).for_each(|k| self.sum[k] += q[k]);
         self.count += 1;
@@ -433,10 +438,9 @@ impl Leaving {
         Self { sum: [0, 1, 2].map(|k| self.sum[k] + other.sum[k]), count: self.count + other.count }
     }
 
-    /// The mean of the points, if there are enough of them to count as an arm leaving
-    /// ([`ATTACHED_PIXELS`]).
-    fn mean(&self) -> Option<[f64; 3]> {
-        (self.count >= ATTACHED_PIXELS).then(|| self.sum.map(|x| x / self.count as f64))
+    /// The mean of the points, if there are at least `n` of them (and one).
+    fn mean_of_at_least(&self, n: usize) -> Option<[f64; 3]> {
+        (self.count >= n.max(1)).then(|| self.sum.map(|x| x / self.count as f64))
     }
 }
 
@@ -570,7 +574,7 @@ fn mean_and_count_inside_cube(
     let clamp = |x: f64, n: usize| x.clamp(0.0, n as f64 - 1.0) as usize;
     let (u0, u1) = (clamp((cu - ru).floor(), image.width()), clamp((cu + ru).ceil(), image.width()));
     let (v0, v1) = (clamp((cv - rv).floor(), image.height()), clamp((cv + rv).ceil(), image.height()));
-    let (mut sum, mut count) = ([0.0; 3], 0usize);
+    let mut inside = PointSum::default();
     for v in v0..=v1 {
         for u in u0..=u1 {
             let d = image.at(u, v);
@@ -579,23 +583,15 @@ fn mean_and_count_inside_cube(
             }
             let q = cam.uvd_to_xyz([u as f64, v as f64, d as f64]);
             if (0..3).all(|k| (q[k] - centre[k]).abs() <= half) {
-                (0..3).for_each(|k| sum[k] += q[k]);
-                count += 1;
+                inside.add(q);
             }
         }
     }
-    ((count > 0).then(|| sum.map(|x| x / count as f64)), count)
+    (inside.mean_of_at_least(1), inside.count)
 }
 
 fn mean(points: impl Iterator<Item = [f64; 3]>) -> Option<[f64; 3]> {
-    let (mut s, mut n) = ([0.0; 3], 0usize);
-    for q in points {
-        for k in 0..3 {
-            s[k] += q[k];
-        }
-        n += 1;
-    }
-    (n > 0).then(|| s.map(|x| x / n as f64))
+    PointSum::of(points).mean_of_at_least(1)
 }
 
 #[cfg(test)]
