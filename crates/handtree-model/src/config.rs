@@ -118,15 +118,23 @@ impl TrainConfig {
     /// keep their fractions of the total, a drop already passed stays where it was.
     pub fn plan_steps(&mut self, step: usize, seconds_left: f64, seconds_per_step: f64) {
         let more = (0.95 * seconds_left.max(0.0) / seconds_per_step.max(1e-6)) as usize;
-        let total = (step + more).max(step + 1);
+        self.move_end(step, (step + more).max(step + 1));
+        self.plan_from_minutes = false;
+    }
+
+    /// Moves the end of a run that has taken `step` steps to `total` (at least `step`): the
+    /// `lr_steps` still ahead keep their fractions of the run, a drop already passed stays
+    /// where it was, so the steps taken keep the rates they were taken at.
+    pub fn move_end(&mut self, step: usize, total: usize) {
+        let total = total.max(step);
         let old = self.steps.max(1) as f64;
         for s in &mut self.lr_steps {
             if *s > step {
-                *s = (((*s as f64 / old) * total as f64).round() as usize).clamp(step + 1, total);
+                *s = (((*s as f64 / old) * total as f64).round() as usize)
+                    .clamp(step + 1, total.max(step + 1));
             }
         }
         self.steps = total;
-        self.plan_from_minutes = false;
     }
 
     /// Sets the run's length to `total` steps; `lr_steps` keep their fractions of it.

@@ -180,6 +180,20 @@ impl Checkpoint {
         write_tensors_atomic(path, &tensors)
     }
 
+    /// The steps done and the training seconds so far of the checkpoint at `path`, without
+    /// its tensors' names (what `train --resume` needs before it builds the network).
+    pub fn progress(path: &Path) -> Result<(usize, f64), TrainError> {
+        let tensors = Tensor::read_safetensors(path).map_err(|e| run_err(path, e))?;
+        let meta = |k: &str| {
+            tensors
+                .iter()
+                .find(|(n, _)| n == k)
+                .map(|(_, t)| t.double_value(&[0]))
+                .ok_or_else(|| run_err(path, format!("no tensor {k}")))
+        };
+        Ok((meta("meta.step")? as usize, meta("meta.seconds")?))
+    }
+
     /// Reads a checkpoint; `names` are the parameters expected (in order).
     pub fn read(path: &Path, names: &[String]) -> Result<Self, TrainError> {
         let mut tensors: HashMap<String, Tensor> =

@@ -136,6 +136,52 @@ fn centre_key(config: &RunConfig) -> String {
     format!("seed {}\n{centre}\n{data}", config.train.seed)
 }
 
+/// Changes the length (`steps`) or the time budget (`minutes`, the whole run's, earlier
+/// sessions included) of the run in `dir` before it is resumed, in its config.toml (written
+/// atomically): a finished run trains on from its last checkpoint, a long one ends sooner. The
+/// learning-rate drops still ahead keep their fractions of the run, those already passed stay
+/// ([`crate::config::TrainConfig::move_end`]). Everything else a run computes is fixed by its
+/// folder. Returns what changed, one line each (none when the values are the run's already).
+/// A step count below the steps the checkpoint has taken is refused.
+pub fn amend_run(dir: &Path, steps: Option<usize>, minutes: Option<f64>) -> Result<Vec<String>, TrainError> {
+    let run = RunDir::new(dir);
+    let path = run.config();
+    let text = std::fs::read_to_string(&path).map_err(|e| run_err(&path, format!("cannot resume: {e}")))?;
+    let mut config = RunConfig::from_toml(&text, &path.display().to_string())
+        .map_err(|e| TrainError::Run(e.to_string()))?;
+    let mut changes = Vec::new();
+    let (done, seconds) =
+        if run.checkpoint().exists() { Checkpoint::progress(&run.checkpoint())? } else { (0, 0.0) };
+    if let Some(total) = steps.filter(|&s| s != config.train.steps) {
+        if total < done.max(1) {
+            return Err(run_err(
+                &run.checkpoint(),
+                format!("has taken {done} steps: the run cannot end at step {total}"),
+            ));
+        }
+        let before = (config.train.steps, config.train.lr_steps.clone());
+        config.train.move_end(done, total);
+        config.train.plan_from_minutes = false;
+        changes.push(format!(
+            "steps {} -> {total} (learning-rate drops {:?} -> {:?}; {done} taken)",
+            before.0, before.1, config.train.lr_steps
+        ));
+    }
+    if let Some(m) = minutes.filter(|&m| m != config.train.minutes) {
+        changes.push(format!(
+            "time budget {} -> {m} minutes for the whole run ({:.1} spent)",
+            config.train.minutes,
+            seconds / 60.0
+        ));
+        config.train.minutes = m;
+    }
+    if !changes.is_empty() {
+        config.validate().map_err(|e| TrainError::Run(e.to_string()))?;
+        write_atomic(&path, config.to_toml().as_bytes()).map_err(|e| run_err(&path, e))?;
+    }
+    Ok(changes)
+}
+
 /// Stage 1: the run's centre network and its report, trained now or kept from the folder.
 /// Returns them with the seconds spent in this call.
 fn centre_stage(

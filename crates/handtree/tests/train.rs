@@ -81,6 +81,37 @@ fn kill_minus_9_then_resume_ends_with_the_uninterrupted_weights() {
     assert_eq!(steps, (1..=8).map(|k| k * 50).collect::<Vec<_>>());
 }
 
+/// A finished run resumed with a larger `--steps` trains on from its last checkpoint, its
+/// passed learning-rate drop kept: it ends with exactly the weights of a run trained that long
+/// from the start with the same drop. A step count below the steps taken is refused by name
+/// and leaves the run as it was.
+#[test]
+fn a_finished_run_trains_on_to_a_larger_step_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let train = |out: &Path, steps: &str, extra: &[&str]| {
+        let mut args = vec!["train", "--preset", "tiny", "--steps", steps, "--out", out.to_str().unwrap()];
+        args.extend(["--set", "train.lr_steps=[60]", "--set", "train.eval_every=50"]);
+        args.extend(extra);
+        handtree(&args)
+    };
+    ok(&train(&a, "200", &[]));
+    ok(&train(&b, "100", &[]));
+    let o = train(&b, "200", &["--resume"]);
+    ok(&o);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("steps 100 -> 200 (learning-rate drops [60] -> [60]; 100 taken)"), "{stdout}");
+    assert!(stdout.contains("(100 this session"), "{stdout}");
+    let weights = |run: &Path| std::fs::read(run.join("model.safetensors")).unwrap();
+    assert!(weights(&a) == weights(&b), "the extended run's weights differ from the longer run's");
+
+    let config = std::fs::read(b.join("config.toml")).unwrap();
+    let o = train(&b, "150", &["--resume"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("checkpoint.safetensors: has taken 200 steps"), "{}", stderr(&o));
+    assert!(std::fs::read(b.join("config.toml")).unwrap() == config, "a refused change rewrote config.toml");
+}
+
 #[test]
 fn a_diverging_loss_stops_the_run_naming_step_and_term() {
     let dir = tempfile::tempdir().unwrap();

@@ -11,7 +11,7 @@ use handtree_model::config::{DataConfig, Preset, Variant};
 use handtree_model::data_parallel::{DataParallel, WorldEnv};
 use handtree_model::loss::LossValues;
 use handtree_model::run_dir::CentreReport;
-use handtree_model::train::{Observer, Silent, train_parallel};
+use handtree_model::train::{Observer, Silent, amend_run, train_parallel};
 use handtree_model::{Precision, RunConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -33,13 +33,16 @@ pub struct TrainArgs {
     /// The run folder (config, checkpoints, metrics, weights).
     #[arg(long)]
     pub out: PathBuf,
-    /// Continue the run in --out from its last checkpoint.
+    /// Continue the run in --out from its last checkpoint, with the configuration in its folder
+    /// (only --steps and --minutes change it: a finished run trains on to a larger --steps).
     #[arg(long)]
     pub resume: bool,
-    /// Override the number of steps (the learning-rate drops keep their fractions of the run).
+    /// Override the number of steps (the learning-rate drops keep their fractions of the run;
+    /// with --resume, those already passed stay where they were).
     #[arg(long)]
     pub steps: Option<usize>,
-    /// Stop after this many minutes (a checkpoint is written).
+    /// Stop after this many minutes (a checkpoint is written); with --resume, the whole run's
+    /// budget, earlier sessions included.
     #[arg(long)]
     pub minutes: Option<f64>,
     /// Override the seed.
@@ -262,7 +265,13 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if let Some(n) = args.nproc {
         return launch::run_local(n);
     }
-    let Some(env) = WorldEnv::from_env()? else {
+    let env = WorldEnv::from_env()?;
+    if args.resume && env.as_ref().is_none_or(|e| e.rank == 0) {
+        for change in amend_run(&args.out, args.steps, args.minutes)? {
+            println!("{}: {change}", args.out.join("config.toml").display());
+        }
+    }
+    let Some(env) = env else {
         let device = args.device.device()?;
         println!("training {} into {} on {device:?}", config.name, args.out.display());
         return train_and_report(&args, &config, device, None);
