@@ -6,11 +6,13 @@
 # The cpu preset on the realistic scenes, labelled in the union of the datasets' joints
 # (union24: writes NYU's 14, ICVL's 16, MSRA's and HANDS2017's 21). Interrupted, it is run again
 # with the same arguments: the training resumes from its last checkpoint (`train --resume`).
-# STEPS (default 4000) sets the run's length; the learning-rate drop stays at 3/4 of it.
+# STEPS (default 4000) sets the first leg's length, with the learning-rate drop at 3/4 of it;
+# the run then trains on at the dropped rate to TOTAL steps (`train --resume --steps TOTAL`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUN=${1:-runs/synth-v1}
 STEPS=${STEPS:-4000}
+TOTAL=${TOTAL:-TOTAL_STEPS}
 MODEL=models/handtree-synth-v1
 HANDTREE=${HANDTREE:-target/release/handtree}
 
@@ -21,6 +23,10 @@ elif [[ ! -f "$RUN/model.safetensors" ]]; then
     --set centre.steps=3000 --set centre.train_frames=16384 \
     --set train.eval_every=1000 --set train.checkpoint_every=500 \
     --out "$RUN"
+fi
+# The second leg (a resumed run that has already reached TOTAL steps is left as it is).
+if ! grep -q "\"step\":$TOTAL," "$RUN/metrics.jsonl"; then
+  "$HANDTREE" train --out "$RUN" --resume --steps "$TOTAL"
 fi
 
 # The int8 graph is made (calibrated on the run's training crops) the first time its engine runs.

@@ -110,6 +110,13 @@ fn a_finished_run_trains_on_to_a_larger_step_count() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("checkpoint.safetensors: has taken 200 steps"), "{}", stderr(&o));
     assert!(std::fs::read(b.join("config.toml")).unwrap() == config, "a refused change rewrote config.toml");
+
+    // A time budget given on resume is the whole run's, written into its configuration.
+    let o = train(&b, "200", &["--resume", "--minutes", "5"]);
+    ok(&o);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("time budget 0 -> 5 minutes for the whole run"));
+    let text = std::fs::read_to_string(b.join("config.toml")).unwrap();
+    assert!(text.lines().any(|l| l == "minutes = 5.0"), "{text}");
 }
 
 #[test]
