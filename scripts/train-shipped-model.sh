@@ -12,7 +12,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 RUN=${1:-runs/synth-v1}
 STEPS=${STEPS:-4000}
-TOTAL=${TOTAL:-TOTAL_STEPS}
+TOTAL=${TOTAL:-16000}
 MODEL=models/handtree-synth-v1
 HANDTREE=${HANDTREE:-target/release/handtree}
 

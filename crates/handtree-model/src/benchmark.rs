@@ -163,22 +163,7 @@ pub fn pipeline_images_per_second(
     device: Device,
     steps: usize,
 ) -> Result<f64, TrainError> {
-    let augment: Arc<dyn Augment> =
-        Arc::new(Augmentation { config: config.augment, layout: config.model.joints });
-    let frames: Arc<dyn LabelledFrames> = match &config.data {
-        DataConfig::Synth { .. } => Arc::new(synth_frames(config)),
-        DataConfig::Dataset { .. } => crate::sources::RunFrames::open(config)?.train,
-    };
-    let mut pipeline = Pipeline::start(
-        frames,
-        bench_centres(),
-        augment,
-        spec(config),
-        0,
-        config.train.workers,
-        2,
-        Shard::WHOLE,
-    );
+    let mut pipeline = bench_pipeline(config)?;
     let (vs, net) = network(config, device);
     let (params, mut sgd) = optimiser(&vs, config);
     let mut start = Instant::now();
@@ -196,6 +181,43 @@ pub fn pipeline_images_per_second(
         let _ = l.values();
     }
     Ok((steps * config.train.batch) as f64 / start.elapsed().as_secs_f64())
+}
+
+/// The training pipeline of `config` (its frames, augmentation and workers) on the benchmarks'
+/// jittered centres.
+fn bench_pipeline(config: &RunConfig) -> Result<Pipeline, TrainError> {
+    let augment: Arc<dyn Augment> =
+        Arc::new(Augmentation { config: config.augment, layout: config.model.joints });
+    let frames: Arc<dyn LabelledFrames> = match &config.data {
+        DataConfig::Synth { .. } => Arc::new(synth_frames(config)),
+        DataConfig::Dataset { .. } => crate::sources::RunFrames::open(config)?.train,
+    };
+    Ok(Pipeline::start(
+        frames,
+        bench_centres(),
+        augment,
+        spec(config),
+        0,
+        config.train.workers,
+        2,
+        Shard::WHOLE,
+    ))
+}
+
+/// Images per second the data pipeline of `config` makes with no training step to feed (its
+/// workers alone on the machine): what it could feed a step that cost nothing. Set against the
+/// step alone and the two together ([`pipeline_images_per_second`]) it says which of them
+/// bounds training.
+pub fn pipeline_alone_images_per_second(config: &RunConfig, batches: usize) -> Result<f64, TrainError> {
+    let mut pipeline = bench_pipeline(config)?;
+    let mut start = Instant::now();
+    for i in 0..batches + 3 {
+        if i == 3 {
+            start = Instant::now();
+        }
+        let _ = pipeline.next_batch()?;
+    }
+    Ok((batches * config.train.batch) as f64 / start.elapsed().as_secs_f64())
 }
 
 /// Milliseconds of each of `repeats` batch-1 forward passes (evaluation mode, no gradients).

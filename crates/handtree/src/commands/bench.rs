@@ -1,6 +1,7 @@
 //! `handtree bench`: the speed numbers of the network, measured in one run: training images/s
 //! of the `cpu` preset (model only, in the precision a run picks here and in fp32; and fed by
-//! the data pipeline with and without the non-rigid augmentation), batch-1 inference latency of
+//! the data pipeline with and without the non-rigid augmentation, on the realistic scenes, and
+//! the pipeline alone with no step to feed), batch-1 inference latency of
 //! both presets, and the same network in PyTorch (scripts/reference_pytorch.py, fp32 and bf16
 //! autocast) on the same machine, as ratios. Medians of repeats.
 
@@ -12,7 +13,8 @@ use clap::Args;
 use handtree_core::write_atomic;
 use handtree_data::augment::AugmentMode;
 use handtree_model::benchmark::{
-    inference_latency, median, ort_inference_latency, pipeline_images_per_second, set_threads, train_steps,
+    inference_latency, median, ort_inference_latency, pipeline_alone_images_per_second,
+    pipeline_images_per_second, set_threads, train_steps,
 };
 use handtree_model::config::Preset;
 use handtree_model::network::{Heads, TreeNet};
@@ -118,6 +120,34 @@ pub fn run(args: BenchArgs) -> Result<()> {
         fed_aug,
         format!("cpu preset, same with non-rigid augmentation: {fed_aug:.0} images/s"),
     );
+    // The realistic scenes (`--scene realistic`) cost the pipeline far more per frame than a
+    // hand alone: the two together and each alone say which bounds training.
+    let mut scenes = cpu.clone();
+    if let DataConfig::Synth { synth, .. } = &mut scenes.data {
+        *synth = handtree_data::SynthConfig::realistic();
+    }
+    let fed_scenes = pipeline_images_per_second(&scenes, device, steps)?;
+    say(
+        &mut results,
+        "cpu_pipeline_scenes_images_per_s",
+        fed_scenes,
+        format!("cpu preset, training fed by the realistic scenes: {fed_scenes:.0} images/s"),
+    );
+    for (key, what, c) in [
+        ("cpu_pipeline_alone_images_per_s", "hands alone", &cpu),
+        ("cpu_pipeline_scenes_alone_images_per_s", "the realistic scenes", &scenes),
+    ] {
+        let alone = pipeline_alone_images_per_second(c, steps)?;
+        say(
+            &mut results,
+            key,
+            alone,
+            format!(
+                "the data pipeline alone, {what}, {} worker(s), no step to feed: {alone:.0} images/s",
+                c.train.workers
+            ),
+        );
+    }
     // The whole pipeline on a folder of NYU-format PNGs (what the field's repos read): frames
     // read, cropped and given the standard augmentation by the workers, then the step.
     let folder = args.out.join("frames");
