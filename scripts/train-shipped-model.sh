@@ -6,27 +6,22 @@
 # The cpu preset on the realistic scenes, labelled in the union of the datasets' joints
 # (union24: writes NYU's 14, ICVL's 16, MSRA's and HANDS2017's 21). Interrupted, it is run again
 # with the same arguments: the training resumes from its last checkpoint (`train --resume`).
-# STEPS (default 4000) sets the first leg's length, with the learning-rate drop at 3/4 of it;
-# the run then trains on at the dropped rate to TOTAL steps (`train --resume --steps TOTAL`).
+# The schedule: 14,500 steps of batch 32, the learning rate 0.01, dropped tenfold at step 2,987
+# and again at 12,500 (docs/model.md says how the shipped folder came to it, in three legs).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUN=${1:-runs/synth-v1}
-STEPS=${STEPS:-4000}
-TOTAL=${TOTAL:-16000}
 MODEL=models/handtree-synth-v1
 HANDTREE=${HANDTREE:-target/release/handtree}
 
 if [[ -f "$RUN/checkpoint.safetensors" && ! -f "$RUN/model.safetensors" ]]; then
   "$HANDTREE" train --out "$RUN" --resume
 elif [[ ! -f "$RUN/model.safetensors" ]]; then
-  "$HANDTREE" train --preset cpu --scene realistic --joints union24 --steps "$STEPS" --seed 1 \
+  "$HANDTREE" train --preset cpu --scene realistic --joints union24 --steps 14500 --seed 1 \
+    --set 'train.lr_steps=[2987, 12500]' \
     --set centre.steps=3000 --set centre.train_frames=16384 \
     --set train.eval_every=1000 --set train.checkpoint_every=500 \
     --out "$RUN"
-fi
-# The second leg (a resumed run that has already reached TOTAL steps is left as it is).
-if ! grep -q "\"step\":$TOTAL," "$RUN/metrics.jsonl"; then
-  "$HANDTREE" train --out "$RUN" --resume --steps "$TOTAL"
 fi
 
 # The int8 graph is made (calibrated on the run's training crops) the first time its engine runs.

@@ -27,7 +27,7 @@ use tch::{Device, Kind, Tensor};
 use crate::batch::BatchTensors;
 use crate::centre_net::CentreNet;
 use crate::centre_training::train_centre_net;
-use crate::config::RunConfig;
+use crate::config::{RunConfig, TrainConfig};
 use crate::data_parallel::DataParallel;
 use crate::error::{TrainError, run_err};
 use crate::held_out::{HeldOut, batch_spec};
@@ -136,48 +136,121 @@ fn centre_key(config: &RunConfig) -> String {
     format!("seed {}\n{centre}\n{data}", config.train.seed)
 }
 
-/// Changes the length (`steps`) or the time budget (`minutes`, the whole run's, earlier
-/// sessions included) of the run in `dir` before it is resumed, in its config.toml (written
-/// atomically): a finished run trains on from its last checkpoint, a long one ends sooner. The
-/// learning-rate drops still ahead keep their fractions of the run, those already passed stay
-/// ([`crate::config::TrainConfig::move_end`]). Everything else a run computes is fixed by its
-/// folder. Returns what changed, one line each (none when the values are the run's already).
-/// A step count below the steps the checkpoint has taken is refused.
-pub fn amend_run(dir: &Path, steps: Option<usize>, minutes: Option<f64>) -> Result<Vec<String>, TrainError> {
+/// The settings `train --resume` may change in a run's configuration: its schedule, which
+/// says when the run stops, validates and saves, and the rates of the steps it has not taken.
+pub const RESUME_SETTINGS: [&str; 5] =
+    ["train.steps", "train.lr_steps", "train.minutes", "train.eval_every", "train.checkpoint_every"];
+
+/// Changes the schedule of the run in `dir` before it is resumed, in its config.toml (written
+/// atomically): `steps` moves its end (a finished run trains on from its last checkpoint, a
+/// long one ends sooner; the learning-rate drops still ahead keep their fractions of the run,
+/// those passed stay: [`crate::config::TrainConfig::move_end`]), `minutes` sets the whole run's
+/// time budget (earlier sessions included), and `sets` (`KEY=VALUE`, applied last, as for a
+/// new run) may set any of [`RESUME_SETTINGS`]. Everything else was fixed when the run began: a
+/// `--set` that changes it, a drop moved among the steps already taken, or an end before them
+/// is refused, and the folder is left as it was. Returns what changed, one line each (none
+/// when the values are the run's already).
+pub fn amend_run(
+    dir: &Path,
+    steps: Option<usize>,
+    minutes: Option<f64>,
+    sets: &[String],
+) -> Result<Vec<String>, TrainError> {
     let run = RunDir::new(dir);
     let path = run.config();
     let text = std::fs::read_to_string(&path).map_err(|e| run_err(&path, format!("cannot resume: {e}")))?;
-    let mut config = RunConfig::from_toml(&text, &path.display().to_string())
+    let before = RunConfig::from_toml(&text, &path.display().to_string())
         .map_err(|e| TrainError::Run(e.to_string()))?;
-    let mut changes = Vec::new();
     let (done, seconds) =
         if run.checkpoint().exists() { Checkpoint::progress(&run.checkpoint())? } else { (0, 0.0) };
-    if let Some(total) = steps.filter(|&s| s != config.train.steps) {
+    let too_few = |total: usize| {
+        run_err(&run.checkpoint(), format!("has taken {done} steps: the run cannot end at step {total}"))
+    };
+    let mut after = before.clone();
+    if let Some(total) = steps.filter(|&s| s != before.train.steps) {
         if total < done.max(1) {
-            return Err(run_err(
-                &run.checkpoint(),
-                format!("has taken {done} steps: the run cannot end at step {total}"),
-            ));
+            return Err(too_few(total));
         }
-        let before = (config.train.steps, config.train.lr_steps.clone());
-        config.train.move_end(done, total);
-        config.train.plan_from_minutes = false;
-        changes.push(format!(
-            "steps {} -> {total} (learning-rate drops {:?} -> {:?}; {done} taken)",
-            before.0, before.1, config.train.lr_steps
+        after.train.move_end(done, total);
+        after.train.plan_from_minutes = false;
+    }
+    if let Some(m) = minutes {
+        after.train.minutes = m;
+    }
+    let mut after = after.with_overrides(sets).map_err(|e| TrainError::Run(e.to_string()))?;
+    // Whatever lies outside the schedule must be the run's own.
+    let outside = RunConfig { train: before.train.clone(), ..after.clone() };
+    let sections = [
+        ("model", outside.model != before.model),
+        ("loss", outside.loss != before.loss),
+        ("data", outside.data != before.data),
+        ("augment", outside.augment != before.augment),
+        ("centre", outside.centre != before.centre),
+        ("name", outside.name != before.name),
+    ];
+    let without_schedule = |t: &TrainConfig| TrainConfig {
+        steps: 0,
+        lr_steps: Vec::new(),
+        minutes: 0.0,
+        eval_every: 0,
+        checkpoint_every: 0,
+        plan_from_minutes: false,
+        ..t.clone()
+    };
+    let changed: Vec<&str> = sections
+        .into_iter()
+        .chain([("other train settings", without_schedule(&after.train) != without_schedule(&before.train))])
+        .filter_map(|(k, c)| c.then_some(k))
+        .collect();
+    if !changed.is_empty() {
+        return Err(run_err(
+            &path,
+            format!(
+                "a resumed run keeps its {}: only {} change on resume",
+                changed.join(", "),
+                RESUME_SETTINGS.join(", ")
+            ),
         ));
     }
-    if let Some(m) = minutes.filter(|&m| m != config.train.minutes) {
+    let (b, a) = (&before.train, &mut after.train);
+    if a.steps < done.max(1) {
+        return Err(too_few(a.steps));
+    }
+    let taken = |drops: &[usize]| drops.iter().copied().filter(|&s| s < done).collect::<Vec<_>>();
+    if taken(&a.lr_steps) != taken(&b.lr_steps) {
+        return Err(run_err(
+            &run.checkpoint(),
+            format!(
+                "has taken {done} steps: learning-rate drops among them ({:?}) cannot move (asked: {:?})",
+                taken(&b.lr_steps),
+                a.lr_steps
+            ),
+        ));
+    }
+    let mut changes = Vec::new();
+    if (a.steps, &a.lr_steps) != (b.steps, &b.lr_steps) {
         changes.push(format!(
-            "time budget {} -> {m} minutes for the whole run ({:.1} spent)",
-            config.train.minutes,
+            "steps {} -> {} (learning-rate drops {:?} -> {:?}; {done} taken)",
+            b.steps, a.steps, b.lr_steps, a.lr_steps
+        ));
+    }
+    if a.minutes != b.minutes {
+        changes.push(format!(
+            "time budget {} -> {} minutes for the whole run ({:.1} spent)",
+            b.minutes,
+            a.minutes,
             seconds / 60.0
         ));
-        config.train.minutes = m;
+    }
+    if (a.eval_every, a.checkpoint_every) != (b.eval_every, b.checkpoint_every) {
+        changes.push(format!(
+            "validation every {} -> {} steps, checkpoint every {} -> {}",
+            b.eval_every, a.eval_every, b.checkpoint_every, a.checkpoint_every
+        ));
     }
     if !changes.is_empty() {
-        config.validate().map_err(|e| TrainError::Run(e.to_string()))?;
-        write_atomic(&path, config.to_toml().as_bytes()).map_err(|e| run_err(&path, e))?;
+        after.validate().map_err(|e| TrainError::Run(e.to_string()))?;
+        write_atomic(&path, after.to_toml().as_bytes()).map_err(|e| run_err(&path, e))?;
     }
     Ok(changes)
 }

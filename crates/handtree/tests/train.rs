@@ -83,8 +83,8 @@ fn kill_minus_9_then_resume_ends_with_the_uninterrupted_weights() {
 
 /// A finished run resumed with a larger `--steps` trains on from its last checkpoint, its
 /// passed learning-rate drop kept: it ends with exactly the weights of a run trained that long
-/// from the start with the same drop. A step count below the steps taken is refused by name
-/// and leaves the run as it was.
+/// from the start with the same drop. A step count below the steps taken, a drop moved among
+/// them or a setting outside the schedule is refused by name and leaves the run as it was.
 #[test]
 fn a_finished_run_trains_on_to_a_larger_step_count() {
     let dir = tempfile::tempdir().unwrap();
@@ -111,8 +111,29 @@ fn a_finished_run_trains_on_to_a_larger_step_count() {
     assert!(stderr(&o).contains("checkpoint.safetensors: has taken 200 steps"), "{}", stderr(&o));
     assert!(std::fs::read(b.join("config.toml")).unwrap() == config, "a refused change rewrote config.toml");
 
+    // A --set on resume may change the schedule ahead, never what the run has computed.
+    let refused = |extra: &[&str], says: &str| {
+        let o = train(&b, "200", &[&["--resume"], extra].concat());
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        assert!(stderr(&o).contains(says), "{}", stderr(&o));
+        assert!(
+            std::fs::read(b.join("config.toml")).unwrap() == config,
+            "a refused change rewrote config.toml"
+        );
+    };
+    refused(&["--set", "model.dropout=0.5"], "a resumed run keeps its model: only train.steps");
+    refused(&["--set", "train.momentum=0.5"], "keeps its other train settings");
+    refused(&["--set", "train.lr_steps=[30]"], "learning-rate drops among them ([60]) cannot move");
+    let o = train(&b, "300", &["--resume", "--set", "train.lr_steps=[60, 250]"]);
+    ok(&o);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("steps 200 -> 300 (learning-rate drops [60] -> [60, 250]; 200 taken)"),
+        "{stdout}"
+    );
+
     // A time budget given on resume is the whole run's, written into its configuration.
-    let o = train(&b, "200", &["--resume", "--minutes", "5"]);
+    let o = handtree(&["train", "--out", b.to_str().unwrap(), "--resume", "--minutes", "5"]);
     ok(&o);
     assert!(String::from_utf8_lossy(&o.stdout).contains("time budget 0 -> 5 minutes for the whole run"));
     let text = std::fs::read_to_string(b.join("config.toml")).unwrap();

@@ -33,8 +33,9 @@ pub struct TrainArgs {
     /// The run folder (config, checkpoints, metrics, weights).
     #[arg(long)]
     pub out: PathBuf,
-    /// Continue the run in --out from its last checkpoint, with the configuration in its folder
-    /// (only --steps and --minutes change it: a finished run trains on to a larger --steps).
+    /// Continue the run in --out from its last checkpoint, with the configuration in its folder:
+    /// only --steps, --minutes and a --set of its schedule (train.lr_steps, eval_every,
+    /// checkpoint_every) change it; a finished run trains on to a larger --steps.
     #[arg(long)]
     pub resume: bool,
     /// Override the number of steps (the learning-rate drops keep their fractions of the run;
@@ -267,7 +268,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     }
     let env = WorldEnv::from_env()?;
     if args.resume && env.as_ref().is_none_or(|e| e.rank == 0) {
-        for change in amend_run(&args.out, args.steps, args.minutes)? {
+        for change in amend_run(&args.out, args.steps, args.minutes, &args.sets)? {
             println!("{}: {change}", args.out.join("config.toml").display());
         }
     }
