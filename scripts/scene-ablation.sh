@@ -4,7 +4,8 @@
 # with scripts/score-distributions.sh (the user's path: depth-only centres; today's and the
 # realistic held-out sets, seed 77; the six real NYU frames). The rows named after one part of
 # the realistic scenes train today's hand-only distribution with that part switched on;
-# `realistic` is every part, and `realistic-right` every part but the left hands. Rows already
+# `realistic` is every part, and `realistic-right` every part but the left hands; `backs` is
+# today's views with every yaw (the back of the hand towards the camera half the time). Rows already
 # trained (their folder holds model.safetensors) are only scored.
 #
 #   scripts/scene-ablation.sh [STEPS] [SEEDS] [ROWS]
@@ -28,12 +29,13 @@ row_args() {
     chirality) args=(--scene hand-only --set 'data.synth.chirality="both"') ;;
     thickness) args=(--scene hand-only --set 'data.synth.shape.thickness=[0.95, 1.35]') ;;
     views) args=(--scene hand-only --set 'data.synth.view={kind="wide", roll_deg=180.0, pitch_deg=60.0, yaw_deg=100.0, egocentric=0.2}') ;;
+    backs) args=(--scene hand-only --set 'data.synth.view={kind="around", roll_deg=60.0, pitch_deg=40.0, yaw_deg=180.0}') ;;
     surroundings) args=(--scene hand-only --set 'data.synth.scene={arm=true, body=0.75, body_behind_mm=[150.0, 600.0], plane=0.5, object=0.25, object_in_front=0.35, second_hand=0.1}') ;;
     sensors) args=(--scene hand-only --set 'data.synth.sensor_models=["kinect_v1", "time_of_flight", "coded_light", "active_stereo"]') ;;
     surface) args=(--scene hand-only --set 'data.synth.surface={kind="blended", radius_mm=8.0}') ;;
     realistic) args=(--scene realistic --set 'data.synth.chirality="both"') ;;
     realistic-right) args=(--scene realistic --set 'data.synth.chirality="right"') ;;
-    *) echo "unknown row '$1' (hand-only chirality thickness views surroundings sensors surface realistic realistic-right, each optionally +upright)" >&2; exit 2 ;;
+    *) echo "unknown row '$1' (hand-only chirality thickness views backs surroundings sensors surface realistic realistic-right, each optionally +upright)" >&2; exit 2 ;;
   esac
   args+=("${extra[@]}")
 }
