@@ -166,11 +166,7 @@ pub fn pipeline_images_per_second(
     let mut pipeline = bench_pipeline(config)?;
     let (vs, net) = network(config, device);
     let (params, mut sgd) = optimiser(&vs, config);
-    let mut start = Instant::now();
-    for i in 0..steps + 3 {
-        if i == 3 {
-            start = Instant::now();
-        }
+    images_per_second(steps, config.train.batch, || {
         let data = pipeline.next_batch()?;
         let b = BatchTensors::new(&data, device, Kind::Float);
         let out = net.forward(&b.input, true);
@@ -179,8 +175,25 @@ pub fn pipeline_images_per_second(
         l.objective.backward();
         sgd.step(&params, 1e-4, 1.0);
         let _ = l.values();
+        Ok(())
+    })
+}
+
+/// Images per second of `batches` calls of `batch_step` (each one batch of `batch` images),
+/// timed after 3 warm-up calls.
+fn images_per_second(
+    batches: usize,
+    batch: usize,
+    mut batch_step: impl FnMut() -> Result<(), TrainError>,
+) -> Result<f64, TrainError> {
+    for _ in 0..3 {
+        batch_step()?;
     }
-    Ok((steps * config.train.batch) as f64 / start.elapsed().as_secs_f64())
+    let start = Instant::now();
+    for _ in 0..batches {
+        batch_step()?;
+    }
+    Ok((batches * batch) as f64 / start.elapsed().as_secs_f64())
 }
 
 /// The training pipeline of `config` (its frames, augmentation and workers) on the benchmarks'
@@ -210,14 +223,7 @@ fn bench_pipeline(config: &RunConfig) -> Result<Pipeline, TrainError> {
 /// bounds training.
 pub fn pipeline_alone_images_per_second(config: &RunConfig, batches: usize) -> Result<f64, TrainError> {
     let mut pipeline = bench_pipeline(config)?;
-    let mut start = Instant::now();
-    for i in 0..batches + 3 {
-        if i == 3 {
-            start = Instant::now();
-        }
-        let _ = pipeline.next_batch()?;
-    }
-    Ok((batches * config.train.batch) as f64 / start.elapsed().as_secs_f64())
+    images_per_second(batches, config.train.batch, || Ok(pipeline.next_batch().map(drop)?))
 }
 
 /// Milliseconds of each of `repeats` batch-1 forward passes (evaluation mode, no gradients).

@@ -122,11 +122,10 @@ impl TrainConfig {
         self.plan_from_minutes = false;
     }
 
-    /// Moves the end of a run that has taken `step` steps to `total` (at least `step`): the
-    /// `lr_steps` still ahead keep their fractions of the run, a drop already passed stays
-    /// where it was, so the steps taken keep the rates they were taken at.
+    /// Moves the end of a run that has taken `step` steps to `total` (which the caller keeps at
+    /// `step` or beyond): the `lr_steps` still ahead keep their fractions of the run, a drop
+    /// already passed stays where it was, so the steps taken keep the rates they were taken at.
     pub fn move_end(&mut self, step: usize, total: usize) {
-        let total = total.max(step);
         let old = self.steps.max(1) as f64;
         for s in &mut self.lr_steps {
             if *s > step {

@@ -163,14 +163,8 @@ pub fn amend_run(
         .map_err(|e| TrainError::Run(e.to_string()))?;
     let (done, seconds) =
         if run.checkpoint().exists() { Checkpoint::progress(&run.checkpoint())? } else { (0, 0.0) };
-    let too_few = |total: usize| {
-        run_err(&run.checkpoint(), format!("has taken {done} steps: the run cannot end at step {total}"))
-    };
     let mut after = before.clone();
     if let Some(total) = steps.filter(|&s| s != before.train.steps) {
-        if total < done.max(1) {
-            return Err(too_few(total));
-        }
         after.train.move_end(done, total);
         after.train.plan_from_minutes = false;
     }
@@ -214,7 +208,10 @@ pub fn amend_run(
     }
     let (b, a) = (&before.train, &mut after.train);
     if a.steps < done.max(1) {
-        return Err(too_few(a.steps));
+        return Err(run_err(
+            &run.checkpoint(),
+            format!("has taken {done} steps: the run cannot end at step {}", a.steps),
+        ));
     }
     let taken = |drops: &[usize]| drops.iter().copied().filter(|&s| s < done).collect::<Vec<_>>();
     if taken(&a.lr_steps) != taken(&b.lr_steps) {
