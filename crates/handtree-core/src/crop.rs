@@ -17,7 +17,7 @@
 //! turned camera, the frame the network reads and predicts in.
 
 use crate::camera::CameraIntrinsics;
-use crate::depth_image::DepthImage;
+use crate::depth_image::{DepthImage, PixelBox};
 
 /// Size of the crop: the cube's edge in mm and the output side in pixels.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -201,6 +201,30 @@ impl CropTransform {
     #[inline]
     pub fn image_uv(&self, uc: f64, vc: f64) -> [f64; 2] {
         self.image_ray(uc, vc).0
+    }
+
+    /// The image pixels the crop reads ([`Crop::fill`]: the nearest pixel of each crop pixel's
+    /// ray), within a `width x height` image: the bounding box of the rays of its four corner
+    /// pixels, the exact extent without a roll (a homography maps the crop's edges to lines).
+    pub fn image_box(&self, width: usize, height: usize) -> PixelBox {
+        let last = (self.spec.size.max(1) - 1) as f64;
+        let corners = [(0.0, 0.0), (last, 0.0), (0.0, last), (last, last)].map(|(i, j)| self.image_uv(i, j));
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for c in corners {
+            for k in 0..2 {
+                lo[k] = lo[k].min(c[k].round());
+                hi[k] = hi[k].max(c[k].round());
+            }
+        }
+        // Rounded positions outside [0, n) read nothing; a box of none where all do.
+        let first = |x: f64, n: usize| x.clamp(0.0, n as f64) as usize;
+        let end = |x: f64, n: usize| (x + 1.0).clamp(0.0, n as f64) as usize;
+        PixelBox {
+            u0: first(lo[0], width),
+            v0: first(lo[1], height),
+            u1: end(hi[0], width),
+            v1: end(hi[1], height),
+        }
     }
 
     /// Millimetres spanned by one crop pixel along u at crop depth `zc` (mm relative to the
@@ -394,6 +418,56 @@ mod tests {
         let e = t.forward([-40.0 + 150.0, 25.0, 700.0]);
         assert!((e[0] - 192.0).abs() < 1e-9, "{e:?}");
         assert!((t.mm_per_pixel(0.0) - 300.0 / 192.0).abs() < 1e-12);
+    }
+
+    /// The crop reads nothing outside its image box: a frame blanked outside the box crops to
+    /// the same crop, rolled or not. Without a roll the box is tight: blanking one more row or
+    /// column on any side changes the crop.
+    #[test]
+    fn a_crop_reads_only_its_image_box() {
+        let (w, h) = (640, 480);
+        // Depths that differ from pixel to pixel and lie inside every cube below.
+        let img = DepthImage::from_mm(w, h, (0..w * h).map(|i| 600.0 + (i % 97) as f32).collect());
+        let blank_outside = |b: PixelBox| {
+            let mut out = img.clone();
+            for v in 0..h {
+                for u in 0..w {
+                    if !((b.u0..b.u1).contains(&u) && (b.v0..b.v1).contains(&v)) {
+                        out.pixels_mut()[v * w + u] = 0.0;
+                    }
+                }
+            }
+            out
+        };
+        let spec = CropSpec { cube_mm: 250.0, size: 48 };
+        for (centre, roll) in
+            [([10.0, -20.0, 650.0], 0.0), ([-120.0, 60.0, 620.0], 0.0), ([40.0, 5.0, 640.0], 0.7)]
+        {
+            let t = CropTransform::new(CameraIntrinsics::NYU, centre, spec).unwrap().rolled(roll);
+            let b = t.image_box(w, h);
+            assert!(!b.is_empty() && b.u1 <= w && b.v1 <= h, "{b:?}");
+            let whole = Crop::new(&img, t);
+            assert_eq!(
+                Crop::new(&blank_outside(b), t).depth(),
+                whole.depth(),
+                "centre {centre:?}, roll {roll}"
+            );
+            if roll == 0.0 {
+                let shrunk = [
+                    PixelBox { u0: b.u0 + 1, ..b },
+                    PixelBox { v0: b.v0 + 1, ..b },
+                    PixelBox { u1: b.u1 - 1, ..b },
+                    PixelBox { v1: b.v1 - 1, ..b },
+                ];
+                for s in shrunk {
+                    assert_ne!(Crop::new(&blank_outside(s), t).depth(), whole.depth(), "{s:?} is enough");
+                }
+            }
+        }
+        // A centre beside the image: its box is clipped to the image.
+        let t = CropTransform::new(CameraIntrinsics::NYU, [-400.0, 0.0, 600.0], spec).unwrap();
+        let b = t.image_box(w, h);
+        assert!(b.u0 == 0 && b.u1 < 60, "{b:?}");
     }
 
     #[test]

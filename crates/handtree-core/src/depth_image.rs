@@ -67,3 +67,60 @@ impl DepthImage {
         self.mm.resize(width * height, 0.0);
     }
 }
+
+/// A rectangle of an image's pixels, [u0, u1) x [v0, v1) (columns, rows): the part of a frame
+/// that is drawn, read or needed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct PixelBox {
+    /// First column.
+    pub u0: usize,
+    /// First row.
+    pub v0: usize,
+    /// One past the last column.
+    pub u1: usize,
+    /// One past the last row.
+    pub v1: usize,
+}
+
+impl PixelBox {
+    /// The whole of a `width x height` image.
+    pub fn whole(width: usize, height: usize) -> Self {
+        Self { u0: 0, v0: 0, u1: width, v1: height }
+    }
+
+    /// Whether the box holds no pixel.
+    pub fn is_empty(&self) -> bool {
+        self.u0 >= self.u1 || self.v0 >= self.v1
+    }
+
+    /// The smallest box holding both.
+    pub fn union(self, other: PixelBox) -> PixelBox {
+        PixelBox {
+            u0: self.u0.min(other.u0),
+            v0: self.v0.min(other.v0),
+            u1: self.u1.max(other.u1),
+            v1: self.v1.max(other.v1),
+        }
+    }
+
+    /// The pixels in both (empty, with `u0 >= u1` or `v0 >= v1`, where they do not meet).
+    pub fn intersect(self, other: PixelBox) -> PixelBox {
+        PixelBox {
+            u0: self.u0.max(other.u0),
+            v0: self.v0.max(other.v0),
+            u1: self.u1.min(other.u1),
+            v1: self.v1.min(other.v1),
+        }
+    }
+
+    /// The box grown by `margin` pixels on every side, within `bounds`.
+    pub fn widened(self, margin: usize, bounds: PixelBox) -> PixelBox {
+        PixelBox {
+            u0: self.u0.saturating_sub(margin),
+            v0: self.v0.saturating_sub(margin),
+            u1: self.u1 + margin,
+            v1: self.v1 + margin,
+        }
+        .intersect(bounds)
+    }
+}

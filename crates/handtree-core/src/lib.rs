@@ -29,7 +29,7 @@ pub use camera::CameraIntrinsics;
 pub use crop::{BadCentre, Crop, CropSpec, CropTransform, cone_background};
 pub use dataset::{Dataset, EvalJoint, UnknownDataset};
 pub use dedup::remove_redundant;
-pub use depth_image::DepthImage;
+pub use depth_image::{DepthImage, PixelBox};
 pub use finger_dynamics::{DynamicsParams, FingerDynamics, FingerState, hand_dynamics};
 pub use hand::{Hand, Mirror};
 pub use hand_centre::{CentreParams, NoHand, estimate_centre};

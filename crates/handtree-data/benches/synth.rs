@@ -1,13 +1,14 @@
 //! Synthetic hands rendered per second (640x480 NYU camera), on all cores with one synthesizer
 //! per thread: the hand alone (its box only) with and without sensor effects, and the realistic
 //! scenes (the whole frame: arm, body, planes, objects), with the depth-only hand centre of each
-//! frame as training computes it.
+//! frame as training computes it; and both distributions rendered only inside each frame's
+//! training crop, as the training pipeline renders them.
 //! Run: `cargo bench -p handtree-data --bench synth`.
 
 use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use handtree_core::{CentreParams, estimate_centre};
+use handtree_core::{CentreParams, CropSpec, CropTransform, estimate_centre, palm_centre};
 use handtree_data::{SynthConfig, Synthesizer};
 use rayon::prelude::*;
 
@@ -26,6 +27,26 @@ fn render_batch(config: &SynthConfig, seed: u64) -> f32 {
         .sum()
 }
 
+/// As [`render_batch`], each frame rendered only inside the crop a training sample reads: the
+/// 300 mm cube around the palm centre.
+fn render_crops(config: &SynthConfig, seed: u64) -> f32 {
+    let spec = CropSpec { cube_mm: 300.0, size: 96 };
+    let (camera, size) = (config.camera, (config.width, config.height));
+    (0..FRAMES)
+        .into_par_iter()
+        .map_init(
+            || Synthesizer::new(config.clone()),
+            |s, i| {
+                let sample = s.generate_within(seed, i as u64, &mut |sample| {
+                    let t = CropTransform::new(camera, palm_centre(&sample.joints), spec).ok()?;
+                    Some(t.image_box(size.0, size.1))
+                });
+                sample.joints[0][2] as f32 + s.depth().at(0, 0)
+            },
+        )
+        .sum()
+}
+
 fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("synth");
     g.throughput(Throughput::Elements(FRAMES as u64));
@@ -37,6 +58,8 @@ fn bench(c: &mut Criterion) {
     g.bench_function("render_256_exact", |b| b.iter(|| black_box(render_batch(&exact, 1))));
     let realistic = SynthConfig::realistic();
     g.bench_function("render_256_realistic", |b| b.iter(|| black_box(render_batch(&realistic, 1))));
+    g.bench_function("render_256_realistic_crop", |b| b.iter(|| black_box(render_crops(&realistic, 1))));
+    g.bench_function("render_256_sensor_crop", |b| b.iter(|| black_box(render_crops(&with_sensor, 1))));
     for (name, config) in
         [("centre_256_hand_only", SynthConfig::default()), ("centre_256_realistic", realistic)]
     {

@@ -7,7 +7,7 @@
 
 use std::sync::Arc;
 
-use handtree_core::{CameraIntrinsics, DepthImage, JointLayout, remove_redundant};
+use handtree_core::{CameraIntrinsics, DepthImage, JointLayout, PixelBox, remove_redundant};
 
 use crate::error::DataError;
 use crate::frames::FrameSource;
@@ -96,10 +96,22 @@ impl SkippedFrames {
     pub const NAMED: usize = 8;
 }
 
+/// The part of a frame its consumer will read, given the frame's labels (in the source's
+/// layout, camera mm) and its size (width, height; pixels): `None` for the whole frame.
+pub type NeededPixels<'a> = &'a dyn Fn(&[[f64; 3]], (usize, usize)) -> Option<PixelBox>;
+
 /// A per-thread reader of a [`LabelledFrames`] source.
 pub trait FrameReader {
     /// Reads frame `index` (taken modulo the source's length when it is finite).
     fn read(&mut self, index: u64) -> Result<LabelledFrame<'_>, SourceError>;
+
+    /// Reads frame `index` for a consumer that reads only the pixels `needed` names: a reader
+    /// that makes its frames (a renderer) may make only those, exactly as in the whole frame,
+    /// and leave the rest without readings. A file is read whole.
+    fn read_part(&mut self, index: u64, needed: NeededPixels<'_>) -> Result<LabelledFrame<'_>, SourceError> {
+        let _ = needed;
+        self.read(index)
+    }
 }
 
 /// A set or stream of labelled depth frames.
@@ -166,12 +178,24 @@ struct SynthReader<'a> {
 
 impl FrameReader for SynthReader<'_> {
     fn read(&mut self, index: u64) -> Result<LabelledFrame<'_>, SourceError> {
+        self.read_part(index, &|_, _| None)
+    }
+
+    /// Renders only the pixels needed (and what the sensor's effects read around them).
+    fn read_part(&mut self, index: u64, needed: NeededPixels<'_>) -> Result<LabelledFrame<'_>, SourceError> {
         let index = if self.source.repeat > 0 { index % self.source.repeat } else { index };
-        let s = self.synth.generate(self.source.seed, index);
-        crate::synth::layouts::labels_into(self.source.layout, &s.joints, &mut self.joints);
-        if self.source.config.camera.is_y_down() {
-            self.joints.iter_mut().for_each(|p| p[1] = -p[1]);
-        }
+        let config = &self.source.config;
+        let (layout, y_down, size) =
+            (self.source.layout, config.camera.is_y_down(), (config.width, config.height));
+        let joints = &mut self.joints;
+        let mut labels = |s: &crate::synth::SynthSample| {
+            crate::synth::layouts::labels_into(layout, &s.joints, joints);
+            if y_down {
+                joints.iter_mut().for_each(|p| p[1] = -p[1]);
+            }
+            needed(joints, size)
+        };
+        self.synth.generate_within(self.source.seed, index, &mut labels);
         Ok(LabelledFrame { depth: self.synth.depth(), joints: &self.joints })
     }
 }
@@ -360,6 +384,27 @@ mod tests {
         assert_eq!(r.read(2).unwrap().joints, a);
         assert_ne!(r.read(1).unwrap().joints, a);
         assert_ne!(test.reader().read(0).unwrap().joints, a);
+    }
+
+    /// A synthetic frame read in part is rendered where it is needed (given its labels, as the
+    /// whole read gives them) and has no readings far from there.
+    #[test]
+    fn a_synthetic_frame_is_made_only_where_it_is_needed() {
+        let frames = SynthFrames::train(SynthConfig::realistic(), 3, 0);
+        let mut r = frames.reader();
+        let labels = r.read(5).unwrap().joints.to_vec();
+        let readings = |d: &DepthImage| d.pixels().iter().filter(|&&z| z > 0.0).count();
+        let whole = readings(r.read(5).unwrap().depth);
+        let b = PixelBox { u0: 200, v0: 150, u1: 300, v1: 250 };
+        let needed = |joints: &[[f64; 3]], size| {
+            assert_eq!((joints, size), (&labels[..], (640, 480)));
+            Some(b)
+        };
+        let part = r.read_part(5, &needed).unwrap();
+        assert_eq!(part.joints, &labels[..]);
+        let pad = crate::synth::SensorModel::REACH_PX;
+        assert!(readings(part.depth) <= (100 + 2 * pad) * (100 + 2 * pad), "{}", readings(part.depth));
+        assert!(whole > 4 * readings(part.depth), "{whole} readings in the whole frame");
     }
 
     /// A y-down dataset (ICVL's camera) is seen y up, its labels' y flipped with it: the same

@@ -32,8 +32,8 @@ pub use depth_source::{DepthFrame, DepthSource, Next, ReplaySource, Sensor};
 pub use error::DataError;
 pub use frames::{Frame, FrameSource, IcvlSet, MsraSet, read_depth};
 pub use labelled_frames::{
-    DatasetFrames, FrameReader, LabelledFrame, LabelledFrames, MAX_SKIPPED_IN_A_ROW, SkippedFrames,
-    SourceError, SynthFrames, UnreadableFrames,
+    DatasetFrames, FrameReader, LabelledFrame, LabelledFrames, MAX_SKIPPED_IN_A_ROW, NeededPixels,
+    SkippedFrames, SourceError, SynthFrames, UnreadableFrames,
 };
 pub use nyu::{NyuDir, NyuLabels};
 pub use png_depth::{DepthPng, PngScratch, decode_depth_png, read_depth_png, write_depth_png};

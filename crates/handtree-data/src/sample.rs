@@ -15,7 +15,7 @@ use std::sync::Arc;
 
 use handtree_core::{
     BadCentre, CameraIntrinsics, CentreParams, Crop, CropSpec, CropTransform, DepthImage, HandLayout, NoHand,
-    Rng, estimate_centre,
+    PixelBox, Rng, estimate_centre,
 };
 
 /// How a run, or a command, finds the hand centre of a frame. One list: [`CentreStrategy::ALL`].
@@ -126,6 +126,22 @@ impl CentreSource {
         layout: &HandLayout,
         joints: &[[f64; 3]],
     ) -> Result<[f64; 3], SampleError> {
+        if let CentreSource::Estimated(p) = self {
+            return Ok(estimate_centre(depth, camera, p)?);
+        }
+        self.centre_before_depth(index, layout, joints)
+            .unwrap_or_else(|| unreachable!("only an estimate reads the depth"))
+    }
+
+    /// The centre of sample `index` where it is known before the frame's depth (every source
+    /// but [`CentreSource::Estimated`], which returns `None`): from the labels `joints` in
+    /// `layout`, or given.
+    pub fn centre_before_depth(
+        &self,
+        index: u64,
+        layout: &HandLayout,
+        joints: &[[f64; 3]],
+    ) -> Option<Result<[f64; 3], SampleError>> {
         let labelled = || {
             if joints.len() == layout.len() {
                 Ok(())
@@ -137,23 +153,40 @@ impl CentreSource {
                 })
             }
         };
-        match self {
+        Some(match self {
             CentreSource::GroundTruth => labelled().map(|()| layout.palm_centre(joints)),
-            CentreSource::Jittered { residuals, seed } => {
-                labelled()?;
+            CentreSource::Jittered { residuals, seed } => labelled().map(|()| {
                 let c = layout.palm_centre(joints);
                 if residuals.is_empty() {
-                    return Ok(c);
+                    return c;
                 }
                 let mut rng = Rng::stream(*seed ^ 0xCE47_0E5E, index);
                 let r = residuals[(rng.next_u64() % residuals.len() as u64) as usize];
-                Ok([c[0] + r[0], c[1] + r[1], c[2] + r[2]])
-            }
-            CentreSource::Estimated(p) => Ok(estimate_centre(depth, camera, p)?),
+                [c[0] + r[0], c[1] + r[1], c[2] + r[2]]
+            }),
+            CentreSource::Estimated(_) => return None,
             CentreSource::Given(centres) => {
                 centres.get(index as usize).copied().flatten().ok_or(SampleError::NoCentre { index })
             }
-        }
+        })
+    }
+
+    /// The image pixels (of a `width x height` frame seen by `camera`) that the crop `spec` of
+    /// sample `index` will read, where its centre is known before the depth: what a
+    /// [`crate::FrameReader::read_part`] must make. `None`: the whole frame (an estimated
+    /// centre, or one that cannot define a crop, whose error the sample then reports).
+    #[allow(clippy::too_many_arguments)]
+    pub fn crop_pixels(
+        &self,
+        index: u64,
+        camera: &CameraIntrinsics,
+        (width, height): (usize, usize),
+        layout: &HandLayout,
+        joints: &[[f64; 3]],
+        spec: CropSpec,
+    ) -> Option<PixelBox> {
+        let centre = self.centre_before_depth(index, layout, joints)?.ok()?;
+        Some(CropTransform::new(*camera, centre, spec).ok()?.image_box(width, height))
     }
 }
 

@@ -1,9 +1,14 @@
 //! The realistic scenes: what surrounds the hand, left hands that keep their labels' meaning,
 //! and the depth-only hand centre finding the hand among a body, planes and nearer objects.
 
-use handtree_core::{CentreParams, HandTracker, JOINT_COUNT, TrackerParams, estimate_centre, palm_centre};
+use handtree_core::{
+    CentreParams, CropSpec, CropTransform, DepthImage, HandTracker, JOINT_COUNT, PixelBox, TrackerParams,
+    estimate_centre, palm_centre,
+};
 use handtree_data::synth::render::SensorEffects;
-use handtree_data::synth::{Chirality, HandSurface, Motion, SceneConfig, SynthConfig, Synthesizer};
+use handtree_data::synth::{
+    Chirality, HandSurface, Motion, SceneConfig, SensorModel, SynthConfig, Synthesizer,
+};
 
 fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
     (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
@@ -176,4 +181,88 @@ fn the_blended_surface_rounds_the_hand_alone() {
     }
     let bad = SynthConfig { surface: HandSurface::Blended { radius_mm: 0.0 }, ..SynthConfig::default() };
     assert!(bad.validate().unwrap_err().contains("surface.radius_mm"));
+}
+
+/// The crop box a training sample reads: the 250 mm cube around the palm centre (NYU's camera,
+/// y up, as the training pipeline sees the synthetic frames).
+fn crop_box(config: &SynthConfig, sample: &handtree_data::SynthSample) -> PixelBox {
+    let spec = CropSpec { cube_mm: 250.0, size: 96 };
+    let t = CropTransform::new(config.camera, palm_centre(&sample.joints), spec).unwrap();
+    t.image_box(config.width, config.height)
+}
+
+/// Renders sample `i` of `config` whole and again only inside its crop box: returns both
+/// frames and the box.
+fn whole_and_part(s: &mut Synthesizer, i: u64) -> (DepthImage, DepthImage, PixelBox) {
+    let config = s.config().clone();
+    s.generate(8, i);
+    let whole = s.depth().clone();
+    let mut asked = None;
+    let sample = s.generate_within(8, i, &mut |sample| {
+        asked = Some(crop_box(&config, sample));
+        asked
+    });
+    let part = s.depth().clone();
+    assert_eq!(Some(crop_box(&config, &sample)), asked);
+    (whole, part, asked.unwrap())
+}
+
+/// A frame rendered only where its crop reads has, there, exactly the whole frame's depths
+/// (walls, body, objects, the blended hand's fillets included), and nothing beyond the few
+/// pixels around the box that sensor effects read.
+#[test]
+fn a_frame_rendered_in_part_is_the_whole_frame_there() {
+    for surface in [HandSurface::Capsules, HandSurface::Blended { radius_mm: 8.0 }] {
+        let config = SynthConfig { sensor: SensorEffects::NONE, surface, ..SynthConfig::realistic() };
+        let mut s = Synthesizer::new(config.clone());
+        let (mut inside, mut empty_outside) = (0usize, 0usize);
+        for i in 0..24 {
+            let (whole, part, b) = whole_and_part(&mut s, i);
+            let near = b.widened(SensorModel::REACH_PX, PixelBox::whole(config.width, config.height));
+            for v in 0..config.height {
+                for u in 0..config.width {
+                    let (w, p) = (whole.at(u, v), part.at(u, v));
+                    if (b.u0..b.u1).contains(&u) && (b.v0..b.v1).contains(&v) {
+                        assert_eq!(w.to_bits(), p.to_bits(), "{surface:?}, frame {i}, pixel ({u}, {v})");
+                        inside += usize::from(w > 0.0);
+                    } else if !((near.u0..near.u1).contains(&u) && (near.v0..near.v1).contains(&v)) {
+                        assert_eq!(p, 0.0, "{surface:?}, frame {i}: ({u}, {v}) drawn outside the window");
+                        empty_outside += usize::from(w > 0.0);
+                    }
+                }
+            }
+        }
+        // Scenes: the crop is full of readings, and most of the frame's lie outside it.
+        assert!(inside > 24 * 3000, "{surface:?}: {inside} readings inside");
+        assert!(empty_outside > inside, "{surface:?}: {empty_outside} readings left out");
+    }
+}
+
+/// Sensor models that read neighbours and cast shadows see, in the crop, what they see in the
+/// whole frame: a structured-light camera's shadows (cast along each row from the emitter's
+/// side, possibly from outside the box) fall on the same pixels, and the depths differ by the
+/// noise alone.
+#[test]
+fn sensor_models_make_the_same_shadows_in_part() {
+    let config = SynthConfig::realistic().with_sensor(SensorModel::KinectV1);
+    let mut s = Synthesizer::new(config.clone());
+    let (mut shadowed, mut diff, mut n) = (0usize, 0.0f64, 0usize);
+    for i in 0..16 {
+        let (whole, part, b) = whole_and_part(&mut s, i);
+        for v in b.v0..b.v1 {
+            for u in b.u0..b.u1 {
+                let (w, p) = (whole.at(u, v), part.at(u, v));
+                assert_eq!(w > 0.0, p > 0.0, "frame {i}, pixel ({u}, {v}): {w} vs {p}");
+                if w > 0.0 {
+                    diff += (w - p).abs() as f64;
+                    n += 1;
+                } else {
+                    shadowed += 1;
+                }
+            }
+        }
+    }
+    assert!(shadowed > 1000, "{shadowed} pixels without a reading");
+    let mean = diff / n as f64;
+    assert!(mean > 0.1 && mean < 3.0, "mean difference {mean} mm: the noise alone");
 }

@@ -125,7 +125,10 @@ pub fn make_batch(
     let mut batch = BatchData::new(size, spec.crop.size, spec.crop.cube_mm, layout.len());
     for b in 0..size {
         let index = first + b as u64;
-        let frame = reader.read(index)?;
+        // A synthetic frame is rendered only where its crop reads.
+        let needed =
+            |joints: &[[f64; 3]], size| centre.crop_pixels(index, &camera, size, layout, joints, spec.crop);
+        let frame = reader.read_part(index, &needed)?;
         sample
             .fill_from_frame(index, frame.depth, &camera, layout, frame.joints, centre, spec.crop)
             .map_err(|error| SourceError::Sample { frame: frames.frame_name(index), error })?;
@@ -270,6 +273,45 @@ mod tests {
         let three = take(3, 0, 4);
         assert_eq!(one, three);
         assert_eq!(take(2, 2, 2), one[2..].to_vec());
+    }
+
+    /// A reader that reads every frame whole (the default of [`FrameReader::read_part`]).
+    struct Whole<'a>(Box<dyn FrameReader + 'a>);
+
+    impl FrameReader for Whole<'_> {
+        fn read(&mut self, index: u64) -> Result<handtree_data::LabelledFrame<'_>, SourceError> {
+            self.0.read(index)
+        }
+    }
+
+    /// Batches of realistic scenes rendered only where their crops read are the batches of the
+    /// whole frames, bit for bit (no sensor noise, which is drawn per rendered pixel), with
+    /// and without the non-rigid augmentation.
+    #[test]
+    fn scenes_rendered_in_part_give_the_batches_of_whole_frames() {
+        let config = SynthConfig {
+            sensor: handtree_data::synth::render::SensorEffects::NONE,
+            ..SynthConfig::realistic()
+        };
+        let frames = SynthFrames::train(config, 9, 0);
+        let centre =
+            CentreSource::Jittered { residuals: Arc::new(vec![[12.0, -7.0, 9.0], [0.0; 3]]), seed: 3 };
+        let augmented = Augmentation {
+            config: AugmentConfig {
+                mode: handtree_data::augment::AugmentMode::NonRigid,
+                ..AugmentConfig::default()
+            },
+            layout: JointLayout::Canonical21,
+        };
+        for augment in [&NoAugment as &dyn Augment, &augmented] {
+            let batch = |reader: &mut dyn FrameReader| {
+                let (mut sample, mut scratch) = (Sample::blank(spec().crop), SampleScratch::default());
+                make_batch(&frames, reader, &centre, augment, &spec(), 4, 6, &mut sample, &mut scratch)
+                    .unwrap()
+            };
+            let part = batch(&mut *frames.reader());
+            assert_eq!(part, batch(&mut Whole(frames.reader())));
+        }
     }
 
     /// The shards of a batch are its parts, in order, for any batch size and world.

@@ -27,7 +27,7 @@ use crate::error::DataError;
 use crate::frames::{Frame, FrameSource};
 use hand_model::{HandPose, HandShape};
 use pose_sampler::{PoseMix, ShapeRange, ViewRange};
-use render::{Primitive, Renderer, SensorEffects};
+use render::{PixelBox, Primitive, Renderer, SensorEffects};
 pub use scene::SceneConfig;
 use scene::{HandInView, Surroundings};
 pub use sensor::SensorModel;
@@ -330,12 +330,27 @@ impl Synthesizer {
     /// Draws and renders sample `index` of stream `seed` (under the configured [`Motion`]);
     /// its depth is then in [`Self::depth`].
     pub fn generate(&mut self, seed: u64, index: u64) -> SynthSample {
+        self.generate_within(seed, index, &mut |_| None)
+    }
+
+    /// Draws sample `index` of stream `seed` as [`Self::generate`] does, and renders only the
+    /// pixels that `needed` asks for, given the sample's joints (`None`: the whole frame). Each
+    /// pixel asked for has exactly the depth of the whole frame's render, sensor effects that
+    /// read neighbours included (the window is widened by [`SensorModel::REACH_PX`], and to the
+    /// row's start where the sensor casts shadows); only the noise is drawn differently. The
+    /// rest of the frame has no reading, and [`SynthSample::visible`] is false there.
+    pub fn generate_within(
+        &mut self,
+        seed: u64,
+        index: u64,
+        needed: &mut dyn FnMut(&SynthSample) -> Option<PixelBox>,
+    ) -> SynthSample {
         match self.config.motion {
             Motion::Independent => {
                 let mut rng = Rng::stream(seed, index);
                 let placement = self.draw(&mut rng, None);
                 self.draw_surroundings(&placement, &mut Rng::stream(seed ^ SCENE, index));
-                self.render_placement(&placement, &mut rng)
+                self.render_placement(&placement, &mut rng, needed)
             }
             Motion::Sequence { keyframe_every } => {
                 let k = keyframe_every.max(1) as u64;
@@ -375,7 +390,7 @@ impl Synthesizer {
                     left: anchor.left,
                     egocentric: keys[1].egocentric,
                 };
-                self.render_placement(&placement, &mut Rng::stream(seed ^ SEQUENCE_SENSOR, index))
+                self.render_placement(&placement, &mut Rng::stream(seed ^ SEQUENCE_SENSOR, index), needed)
             }
         }
     }
@@ -447,10 +462,28 @@ impl Synthesizer {
         }
     }
 
-    /// Renders `p` (sensor effects drawn from `rng`) and returns its ground truth.
-    fn render_placement(&mut self, p: &Placement, rng: &mut Rng) -> SynthSample {
+    /// Renders `p` (sensor effects drawn from `rng`) inside the window `needed` asks for, and
+    /// returns its ground truth.
+    fn render_placement(
+        &mut self,
+        p: &Placement,
+        rng: &mut Rng,
+        needed: &mut dyn FnMut(&SynthSample) -> Option<PixelBox>,
+    ) -> SynthSample {
         let joints_h = hand_model::joints(&p.shape, &p.pose);
         let (r, t) = (p.transform(), p.wrist());
+        let mut sample = self.ground_truth(&p.shape, &p.pose, &r, &t, &joints_h);
+        let whole = PixelBox::whole(self.config.width, self.config.height);
+        let window = match needed(&sample) {
+            None => whole,
+            Some(b) => {
+                let mut w = b.widened(SensorModel::REACH_PX, whole);
+                if self.config.sensor_models.iter().any(|m| m.casts_shadows()) && !w.is_empty() {
+                    w.u0 = 0;
+                }
+                w
+            }
+        };
         let arm = self.config.scene.arm;
         hand_model::flesh(&p.shape, &joints_h, !arm, &mut self.flesh);
         self.placed.clear();
@@ -461,8 +494,8 @@ impl Synthesizer {
         }
         let hand_and_arm = self.placed.len();
         self.placed.extend_from_slice(&self.surroundings.primitives);
-        self.renderer.render_smooth(&self.placed, hand_and_arm, self.config.surface.radius_mm());
-        let sample = self.ground_truth(&p.shape, &p.pose, &r, &t, &joints_h);
+        self.renderer.render_within(&self.placed, hand_and_arm, self.config.surface.radius_mm(), window);
+        self.mark_visible(&mut sample);
         match self.config.sensor_models.as_slice() {
             [] if self.config.sensor != SensorEffects::NONE => {
                 let fx = self.config.sensor;
@@ -478,6 +511,7 @@ impl Synthesizer {
         sample
     }
 
+    /// The sample's joints placed in the camera (its visibility still unmeasured).
     fn ground_truth(
         &self,
         shape: &HandShape,
@@ -487,7 +521,6 @@ impl Synthesizer {
         joints_h: &[Vector3<f64>; JOINT_COUNT],
     ) -> SynthSample {
         let cam = self.renderer.camera();
-        let img = self.renderer.image();
         let mut out = SynthSample {
             joints: [[0.0; 3]; JOINT_COUNT],
             uvd: [[0.0; 3]; JOINT_COUNT],
@@ -500,10 +533,18 @@ impl Synthesizer {
             let uvd = cam.xyz_to_uvd([q.x, q.y, q.z]);
             out.uvd[j] = uvd;
             out.joints[j] = self.config.camera.uvd_to_xyz(uvd);
-            let surface = img.get(uvd[0].round() as i64, uvd[1].round() as i64).unwrap_or(0.0) as f64;
-            out.visible[j] = surface > 0.0 && surface >= uvd[2] - hand_model::joint_radius(shape, j) - 3.0;
         }
         out
+    }
+
+    /// Measures which joints of `sample` the rendered frame shows (before sensor effects).
+    fn mark_visible(&self, sample: &mut SynthSample) {
+        let img = self.renderer.image();
+        for (j, uvd) in sample.uvd.iter().enumerate() {
+            let surface = img.get(uvd[0].round() as i64, uvd[1].round() as i64).unwrap_or(0.0) as f64;
+            sample.visible[j] =
+                surface > 0.0 && surface >= uvd[2] - hand_model::joint_radius(&sample.shape, j) - 3.0;
+        }
     }
 }
 

@@ -6,6 +6,7 @@
 //! Camera frame here: x right, y down, z forward (mm), positive focal lengths. A pixel's ray is
 //! `d = ((u - cx)/fx, (v - cy)/fy, 1)`, so a hit at ray parameter s has depth z = s.
 
+pub use handtree_core::PixelBox;
 use handtree_core::{CameraIntrinsics, DepthImage, Rng};
 use nalgebra::{Matrix3, Vector3};
 
@@ -561,19 +562,6 @@ impl Default for SensorEffects {
     }
 }
 
-/// A pixel rectangle [u0, u1) x [v0, v1).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct PixelBox {
-    /// First column.
-    pub u0: usize,
-    /// First row.
-    pub v0: usize,
-    /// One past the last column.
-    pub u1: usize,
-    /// One past the last row.
-    pub v1: usize,
-}
-
 /// A reusable renderer for one camera: owns the depth frame it draws into and clears only the
 /// box it drew last, so that a stream of frames costs the hand's box per frame, not the image.
 pub struct Renderer {
@@ -593,18 +581,8 @@ pub struct Renderer {
     cand: Vec<(usize, f32)>,
     /// Scratch: those of them within reach of the point traced, with their distances there.
     along: Vec<(usize, f32)>,
-}
-
-impl PixelBox {
-    /// The smallest box holding both.
-    fn union(self, other: PixelBox) -> PixelBox {
-        PixelBox {
-            u0: self.u0.min(other.u0),
-            v0: self.v0.min(other.v0),
-            u1: self.u1.max(other.u1),
-            v1: self.v1.max(other.v1),
-        }
-    }
+    /// Scratch: the frame as it was before a sensor effect that reads neighbours.
+    snapshot: Vec<f32>,
 }
 
 impl Renderer {
@@ -624,6 +602,7 @@ impl Renderer {
             near: Vec::new(),
             cand: Vec::new(),
             along: Vec::new(),
+            snapshot: Vec::new(),
         }
     }
 
@@ -678,7 +657,24 @@ impl Renderer {
     /// of a second primitive: the fillet is found by sphere tracing the smooth distance from
     /// just before that hit. A radius of 0 renders the sharp union.
     pub fn render_smooth(&mut self, primitives: &[Primitive], smooth: usize, radius_mm: f64) -> &DepthImage {
+        let whole = PixelBox::whole(self.image.width(), self.image.height());
+        self.render_within(primitives, smooth, radius_mm, whole)
+    }
+
+    /// Renders as [`Renderer::render_smooth`] does, but only the pixels inside `window`: each of
+    /// them gets exactly the depth the whole frame's render gives it (a pixel's depth depends on
+    /// its own ray alone, fillets included), and the rest of the frame has no reading. For a
+    /// consumer that reads part of the frame, as a training crop does: a scene's walls and body
+    /// fill the whole image, the crop a tenth of it.
+    pub fn render_within(
+        &mut self,
+        primitives: &[Primitive],
+        smooth: usize,
+        radius_mm: f64,
+        window: PixelBox,
+    ) -> &DepthImage {
         let (w, h) = (self.image.width(), self.image.height());
+        let window = window.intersect(PixelBox::whole(w, h));
         // Clear what the previous frame drew.
         let old = self.drawn;
         for v in old.v0..old.v1 {
@@ -706,9 +702,9 @@ impl Renderer {
                         (nd.abs() > 1e-9 && s > 0.0).then_some(s.max(near_z) as f32)
                     })
                     .fold(f32::INFINITY, f32::min);
-                if near.is_finite() {
-                    all = PixelBox { u0: 0, v0: 0, u1: w, v1: h };
-                    self.prepared.push((prepared, all, near, false));
+                if near.is_finite() && !window.is_empty() {
+                    all = all.union(window);
+                    self.prepared.push((prepared, window, near, false));
                 }
                 continue;
             }
@@ -734,21 +730,21 @@ impl Renderer {
                 u1: clamp(bb[2].ceil() + 1.0, w),
                 v1: clamp(bb[3].ceil() + 1.0, h),
             };
-            if pb.u0 >= pb.u1 || pb.v0 >= pb.v1 {
+            if pb.is_empty() {
                 continue;
             }
-            all = all.union(pb);
-            self.prepared.push((Prepared::new(p), pb, zmin as f32, in_solid));
+            // Drawn inside the window only; a part of the smooth solid outside it may still
+            // round the surface inside it.
+            let seen = pb.intersect(window);
+            if !seen.is_empty() {
+                all = all.union(seen);
+                self.prepared.push((Prepared::new(p), seen, zmin as f32, in_solid));
+            }
             if in_solid && let Some(distance) = Distance::new(p) {
                 // A primitive this far from the pixel's ray can still round the surface hit.
                 let margin =
                     (f64::from(k) * self.camera.fx.max(self.camera.fy) / zmin.max(1.0)).ceil() as usize + 1;
-                let wide = PixelBox {
-                    u0: pb.u0.saturating_sub(margin),
-                    v0: pb.v0.saturating_sub(margin),
-                    u1: (pb.u1 + margin).min(w),
-                    v1: (pb.v1 + margin).min(h),
-                };
+                let wide = pb.widened(margin, PixelBox::whole(w, h));
                 let [(c0, r0), (c1, r1)] = p.bounds();
                 let (c, r) = ((c0 + c1) / 2.0, (c1 - c0).norm() / 2.0 + r0.max(r1));
                 // The farthest a part can be from a hit and still round the stretch traced
@@ -762,11 +758,13 @@ impl Renderer {
                     ends: [c0, c1],
                     adjacent: 0,
                 });
-                solid = solid.union(pb);
+                if !seen.is_empty() {
+                    solid = solid.union(seen);
+                }
             }
         }
         mark_adjacent(&mut self.smooth);
-        if all.u0 >= all.u1 {
+        if all.is_empty() {
             self.drawn = PixelBox::default();
             return &self.image;
         }
@@ -809,7 +807,7 @@ impl Renderer {
     /// Applies a sensor model to the last frame, inside the drawn box, drawing from `rng`.
     pub fn apply_model(&mut self, model: super::sensor::SensorModel, rng: &mut Rng) {
         let (area, focal) = (self.drawn, self.camera.fx);
-        model.apply(&mut self.image, area, focal, rng);
+        model.apply(&mut self.image, area, focal, rng, &mut self.snapshot);
     }
 
     /// Applies sensor effects to the last frame, inside the drawn box, drawing from `rng`.

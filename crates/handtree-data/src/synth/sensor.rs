@@ -22,7 +22,7 @@
 use handtree_core::{CameraIntrinsics, DepthImage, Rng};
 use serde::{Deserialize, Serialize};
 
-use super::render::PixelBox;
+use handtree_core::PixelBox;
 
 /// A depth camera by the principle it measures with. One list: [`SensorModel::ALL`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -80,6 +80,17 @@ impl SensorModel {
         }
     }
 
+    /// The farthest (pixels) any model's effect reads from the pixel it changes, along a row
+    /// or a column, shadows aside: the 3x3 smoothing, the edge tests, two passes of edge holes.
+    /// A frame rendered only in part is rendered this much wider, so that the part is exact.
+    pub const REACH_PX: usize = 4;
+
+    /// Whether the model drops readings in the emitter's shadow ([`SensorModel::apply`]): each
+    /// depends on every pixel before it in its row.
+    pub fn casts_shadows(self) -> bool {
+        matches!(self, SensorModel::KinectV1 | SensorModel::ActiveStereo)
+    }
+
     /// Millimetres per raw depth unit of the camera's frames.
     pub fn depth_unit_mm(self) -> f64 {
         match self {
@@ -89,30 +100,38 @@ impl SensorModel {
     }
 
     /// Applies the model to `image` inside `area` (the drawn box), with focal length `focal`
-    /// (pixels) of the camera it was rendered with.
-    pub fn apply(self, image: &mut DepthImage, area: PixelBox, focal: f64, rng: &mut Rng) {
+    /// (pixels) of the camera it was rendered with; `scratch` holds the copy of the box that
+    /// the effects reading neighbours read (no allocation once it has the image's size).
+    pub fn apply(
+        self,
+        image: &mut DepthImage,
+        area: PixelBox,
+        focal: f64,
+        rng: &mut Rng,
+        scratch: &mut Vec<f32>,
+    ) {
         match self {
             SensorModel::KinectV1 => {
                 let baseline_focal = 75.0 * focal;
                 shadow(image, area, baseline_focal);
-                smooth(image, area);
+                smooth(image, area, scratch);
                 disparity_noise(image, area, baseline_focal, 0.07, Some(8.0), rng);
                 quantise(image, area, 1.0);
             }
             SensorModel::TimeOfFlight => {
-                flying_pixels(image, area, 0.5, rng);
+                flying_pixels(image, area, 0.5, rng, scratch);
                 range_noise(image, area, 1.0, 0.001, rng);
                 quantise(image, area, 1.0);
             }
             SensorModel::CodedLight => {
-                edge_holes(image, area, 0.6, 2, rng);
+                edge_holes(image, area, 0.6, 2, rng, scratch);
                 range_noise(image, area, 0.6, 0.0015, rng);
                 quantise(image, area, 0.125);
             }
             SensorModel::ActiveStereo => {
                 let baseline_focal = 50.0 * focal;
                 shadow(image, area, baseline_focal);
-                edge_holes(image, area, 0.4, 1, rng);
+                edge_holes(image, area, 0.4, 1, rng, scratch);
                 disparity_noise(image, area, baseline_focal, 0.08, None, rng);
                 quantise(image, area, 1.0);
             }
@@ -131,6 +150,19 @@ impl std::str::FromStr for SensorModel {
 /// Every reading inside `area`, row by row, with its index.
 fn rows(area: PixelBox, width: usize) -> impl Iterator<Item = (usize, std::ops::Range<usize>)> {
     (area.v0..area.v1).map(move |v| (v, v * width + area.u0..v * width + area.u1))
+}
+
+/// Copies `area` of `image`, and the pixels around it, into `copy` at their places in the image
+/// (`copy` takes the image's size once; what lies farther from the box is left as it was):
+/// what an effect that reads neighbours reads while it changes the image.
+fn snapshot(image: &DepthImage, area: PixelBox, copy: &mut Vec<f32>) {
+    let (w, h) = (image.width(), image.height());
+    copy.resize(w * h, 0.0);
+    let around = area.widened(1, PixelBox::whole(w, h));
+    let px = image.pixels();
+    for (_, row) in rows(around, w) {
+        copy[row.clone()].copy_from_slice(&px[row]);
+    }
 }
 
 /// Readings the emitter (or the second camera) cannot see: scanning each row from the side of
@@ -158,9 +190,9 @@ fn shadow(image: &mut DepthImage, area: PixelBox, baseline_focal: f64) {
 
 /// The correlation window's smoothing: each reading becomes the mean of its 3x3 neighbours on
 /// the same surface (within [`EDGE_MM`]). Reads a copy of the rows it needs, in place.
-fn smooth(image: &mut DepthImage, area: PixelBox) {
+fn smooth(image: &mut DepthImage, area: PixelBox, src: &mut Vec<f32>) {
     let (w, h) = (image.width(), image.height());
-    let src: Vec<f32> = image.pixels().to_vec();
+    snapshot(image, area, src);
     let px = image.pixels_mut();
     for v in area.v0.max(1)..area.v1.min(h - 1) {
         for u in area.u0.max(1)..area.u1.min(w - 1) {
@@ -254,9 +286,9 @@ fn at_edge(px: &[f32], w: usize, h: usize, u: usize, v: usize) -> Option<f32> {
 
 /// Time of flight's mixed returns: with probability `p`, a reading on a depth edge takes a depth
 /// between its own and its neighbour's across the edge (a flying pixel).
-fn flying_pixels(image: &mut DepthImage, area: PixelBox, p: f64, rng: &mut Rng) {
+fn flying_pixels(image: &mut DepthImage, area: PixelBox, p: f64, rng: &mut Rng, src: &mut Vec<f32>) {
     let (w, h) = (image.width(), image.height());
-    let src: Vec<f32> = image.pixels().to_vec();
+    snapshot(image, area, src);
     let px = image.pixels_mut();
     for (v, row) in rows(area, w) {
         for i in row {
@@ -264,7 +296,7 @@ fn flying_pixels(image: &mut DepthImage, area: PixelBox, p: f64, rng: &mut Rng) 
             if z <= 0.0 {
                 continue;
             }
-            if let Some(other) = at_edge(&src, w, h, i % w, v)
+            if let Some(other) = at_edge(src, w, h, i % w, v)
                 && other > 0.0
                 && rng.chance(p)
             {
@@ -277,14 +309,21 @@ fn flying_pixels(image: &mut DepthImage, area: PixelBox, p: f64, rng: &mut Rng) 
 
 /// Holes along depth edges: each reading within `width` pixels of an edge (or of a pixel with
 /// no reading) is dropped with probability `p`; thin structures, all edge, lose most of theirs.
-fn edge_holes(image: &mut DepthImage, area: PixelBox, p: f64, width: usize, rng: &mut Rng) {
+fn edge_holes(
+    image: &mut DepthImage,
+    area: PixelBox,
+    p: f64,
+    width: usize,
+    rng: &mut Rng,
+    src: &mut Vec<f32>,
+) {
     let (w, h) = (image.width(), image.height());
     for _ in 0..width {
-        let src: Vec<f32> = image.pixels().to_vec();
+        snapshot(image, area, src);
         let px = image.pixels_mut();
         for (v, row) in rows(area, w) {
             for i in row {
-                if src[i] > 0.0 && at_edge(&src, w, h, i % w, v).is_some() && rng.chance(p) {
+                if src[i] > 0.0 && at_edge(src, w, h, i % w, v).is_some() && rng.chance(p) {
                     px[i] = 0.0;
                 }
             }
@@ -330,7 +369,7 @@ mod tests {
         for model in SensorModel::ALL {
             let (mut img, area) = bar();
             let mut rng = Rng::stream(1, 0);
-            model.apply(&mut img, area, model.camera().0.fx, &mut rng);
+            model.apply(&mut img, area, model.camera().0.fx, &mut rng, &mut Vec::new());
             let read = img.pixels().iter().filter(|&&z| z > 0.0).count();
             assert!(read > img.pixels().len() * 6 / 10, "{model:?}: {read}");
             let unit = model.depth_unit_mm() as f32;
@@ -352,10 +391,10 @@ mod tests {
     #[test]
     fn edges_fly_or_break_by_model() {
         let (mut img, area) = bar();
-        flying_pixels(&mut img, area, 1.0, &mut Rng::stream(2, 0));
+        flying_pixels(&mut img, area, 1.0, &mut Rng::stream(2, 0), &mut Vec::new());
         assert!(img.pixels().iter().any(|&z| z > 610.0 && z < 890.0));
         let (mut img, area) = bar();
-        edge_holes(&mut img, area, 1.0, 2, &mut Rng::stream(2, 0));
+        edge_holes(&mut img, area, 1.0, 2, &mut Rng::stream(2, 0), &mut Vec::new());
         assert!((0..60).all(|v| img.at(50, v) == 0.0 && img.at(51, v) == 0.0 && img.at(69, v) == 0.0));
         assert!((0..60).all(|v| img.at(60, v) == 600.0));
     }
