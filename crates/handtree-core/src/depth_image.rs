@@ -113,8 +113,12 @@ impl PixelBox {
         }
     }
 
-    /// The box grown by `margin` pixels on every side, within `bounds`.
+    /// The box grown by `margin` pixels on every side, within `bounds` (an empty box stays
+    /// empty).
     pub fn widened(self, margin: usize, bounds: PixelBox) -> PixelBox {
+        if self.is_empty() {
+            return self;
+        }
         PixelBox {
             u0: self.u0.saturating_sub(margin),
             v0: self.v0.saturating_sub(margin),
@@ -122,5 +126,24 @@ impl PixelBox {
             v1: self.v1 + margin,
         }
         .intersect(bounds)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn boxes_meet_join_and_grow_within_their_bounds() {
+        let image = PixelBox::whole(640, 480);
+        let a = PixelBox { u0: 10, v0: 20, u1: 50, v1: 60 };
+        let b = PixelBox { u0: 40, v0: 0, u1: 100, v1: 30 };
+        assert_eq!(a.intersect(b), PixelBox { u0: 40, v0: 20, u1: 50, v1: 30 });
+        assert_eq!(a.union(b), PixelBox { u0: 10, v0: 0, u1: 100, v1: 60 });
+        assert!(a.intersect(PixelBox { u0: 60, v0: 0, u1: 70, v1: 10 }).is_empty());
+        assert_eq!(a.widened(4, image), PixelBox { u0: 6, v0: 16, u1: 54, v1: 64 });
+        assert_eq!(b.widened(8, image), PixelBox { u0: 32, v0: 0, u1: 108, v1: 38 }, "clipped at the top");
+        assert_eq!(PixelBox { u0: 630, v0: 470, u1: 640, v1: 480 }.widened(20, image).u1, 640);
+        assert!(PixelBox::default().widened(4, image).is_empty(), "nothing stays nothing");
     }
 }

@@ -387,7 +387,7 @@ mod tests {
     }
 
     /// A synthetic frame read in part is rendered where it is needed (given its labels, as the
-    /// whole read gives them) and has no readings far from there.
+    /// whole read gives them) and has no readings far from there; none where nothing is.
     #[test]
     fn a_synthetic_frame_is_made_only_where_it_is_needed() {
         let frames = SynthFrames::train(SynthConfig::realistic(), 3, 0);
@@ -405,6 +405,9 @@ mod tests {
         let pad = crate::synth::SensorModel::REACH_PX;
         assert!(readings(part.depth) <= (100 + 2 * pad) * (100 + 2 * pad), "{}", readings(part.depth));
         assert!(whole > 4 * readings(part.depth), "{whole} readings in the whole frame");
+        // No pixels: the labels alone, nothing drawn.
+        let labels_only = r.read_part(5, &|_, _| Some(PixelBox::default())).unwrap();
+        assert_eq!((labels_only.joints, readings(labels_only.depth)), (&labels[..], 0));
     }
 
     /// A y-down dataset (ICVL's camera) is seen y up, its labels' y flipped with it: the same

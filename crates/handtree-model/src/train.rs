@@ -101,7 +101,8 @@ fn template_from(
     let mut reader = frames.reader();
     let mut palms = Vec::with_capacity(n);
     for i in 0..n as u64 {
-        let joints = reader.read(i)?.joints;
+        // The labels alone: a synthetic frame is not drawn (a file is read whole).
+        let joints = reader.read_part(i, &|_, _| Some(handtree_core::PixelBox::default()))?.joints;
         palms.push(viewpoint.iter().map(|&j| joints[j]).collect());
     }
     Ok(PalmTemplate::mean_of(&palms))
