@@ -53,8 +53,8 @@ pub struct TrainArgs {
     #[arg(long)]
     pub batch: Option<usize>,
     /// The synthetic hands trained on: `hand-only` (the hand alone, the presets' default) or
-    /// `realistic` (scenes as a depth camera sees them: arm, body, planes, objects, either
-    /// hand, the views of use).
+    /// `realistic` (scenes as a depth camera sees them: a right hand with its arm, a body,
+    /// planes, objects, a second hand, the views of use).
     #[arg(long, value_enum, conflicts_with = "dataset")]
     pub scene: Option<crate::commands::synth::SceneChoice>,
     /// Train on a dataset in its distributed folder layout under --root (docs/datasets.md)
