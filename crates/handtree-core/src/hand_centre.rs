@@ -68,8 +68,30 @@ pub fn estimate_centre(
     camera: &CameraIntrinsics,
     p: &CentreParams,
 ) -> Result<[f64; 3], NoHand> {
+    estimate_centre_with(image, camera, p, &mut CentreScratch::default())
+}
+
+/// The buffers of [`estimate_centre_with`], kept from frame to frame by a caller that estimates
+/// every frame of a stream (the live tracker): the pixels' marks and the depth histogram, a
+/// frame's size each, are then neither allocated nor cleared per frame.
+#[derive(Debug, Clone, Default)]
+pub struct CentreScratch {
+    /// Pixels claimed by a blob.
+    claimed: Marks,
+    /// Pixels of an arm being followed.
+    inside: Marks,
+    bins: DepthBins,
+}
+
+/// [`estimate_centre`] with its buffers in `scratch`: the same centre, bit for bit.
+pub fn estimate_centre_with(
+    image: &DepthImage,
+    camera: &CameraIntrinsics,
+    p: &CentreParams,
+    scratch: &mut CentreScratch,
+) -> Result<[f64; 3], NoHand> {
     let no_hand = NoHand { min_pixels: p.min_pixels };
-    let blob = hand_blob(image, camera, p).ok_or(no_hand)?;
+    let blob = hand_blob(image, camera, p, scratch).ok_or(no_hand)?;
     let point = |i: usize| {
         let (u, v) = (i % image.width(), i / image.width());
         camera.uvd_to_xyz([u as f64, v as f64, image.pixels()[i] as f64])
@@ -185,10 +207,15 @@ struct Blob {
 /// The blob of the hand: blobs are taken nearest first (each the pixels within `band_mm`
 /// behind its nearest surface and connected to it), up to [`MAX_CANDIDATES`]; the first
 /// hand-sized one attached to an arm wins, else the first hand-sized one, else the nearest.
-fn hand_blob(image: &DepthImage, camera: &CameraIntrinsics, p: &CentreParams) -> Option<Blob> {
-    let (w, h) = (image.width(), image.height());
-    let mut claimed = vec![false; w * h];
-    let mut bins = DepthBins::new(image, p);
+fn hand_blob(
+    image: &DepthImage,
+    camera: &CameraIntrinsics,
+    p: &CentreParams,
+    scratch: &mut CentreScratch,
+) -> Option<Blob> {
+    let CentreScratch { claimed, inside, bins } = scratch;
+    claimed.clear(image.pixels().len());
+    bins.fill(image, p);
     let mut blobs: Vec<Blob> = Vec::new();
     // Each search claims at least `min_pixels` pixels, so this ends; the bound keeps a frame of
     // scattered noise from costing more than a few passes.
@@ -197,7 +224,7 @@ fn hand_blob(image: &DepthImage, camera: &CameraIntrinsics, p: &CentreParams) ->
             break;
         }
         let Some(near) = bins.nearest_surface(p.min_pixels) else { break };
-        let pixels = nearest_blob(image, p, near, &mut claimed, &mut bins);
+        let pixels = nearest_blob(image, p, near, claimed, bins);
         if pixels.len() < p.min_pixels {
             continue;
         }
@@ -222,7 +249,7 @@ fn hand_blob(image: &DepthImage, camera: &CameraIntrinsics, p: &CentreParams) ->
     }
     let mut blob = blobs.swap_remove(pick);
     if let Some(cut) = blob.cut
-        && let Some(grown) = follow_arm(image, camera, p, &blob, cut)
+        && let Some(grown) = follow_arm(image, camera, p, &blob, cut, inside)
     {
         blob.pixels.extend(grown);
         blob.arm = Some(cut);
@@ -251,23 +278,24 @@ fn follow_arm(
     p: &CentreParams,
     blob: &Blob,
     cut: [f64; 3],
+    inside: &mut Marks,
 ) -> Option<Vec<usize>> {
     let (w, h) = (image.width(), image.height());
     let px = image.pixels();
     let limit = blob.near + ARM_FOLLOW_MM;
     let pixel_area = |d: f32| f64::from(d).powi(2) / (cam.fx * cam.fy).abs();
     let mut area: f64 = blob.pixels.iter().map(|&i| pixel_area(px[i])).sum();
-    let mut inside = vec![false; w * h];
-    blob.pixels.iter().for_each(|&i| inside[i] = true);
+    inside.clear(w * h);
+    blob.pixels.iter().for_each(|&i| inside.set(i));
     let mut stack = blob.pixels.clone();
     let mut grown = Vec::new();
     while let Some(i) = stack.pop() {
         for n in neighbours(i, w, h) {
             let d = px[n];
-            if inside[n] || !in_range(d, p) || d > limit || (d - px[i]).abs() > p.max_step_mm {
+            if inside.get(n) || !in_range(d, p) || d > limit || (d - px[i]).abs() > p.max_step_mm {
                 continue;
             }
-            inside[n] = true;
+            inside.set(n);
             let q = cam.uvd_to_xyz([(n % w) as f64, (n / w) as f64, f64::from(d)]);
             if distance(q, cut) > ARM_REACH_MM {
                 continue;
@@ -288,6 +316,7 @@ fn follow_arm(
 /// nearest surface without another pass over the frame; and the in-range pixels ordered by that
 /// millimetre (a counting sort), so that it finds the seeds of its blob among the pixels of the
 /// surface's 20 mm alone.
+#[derive(Debug, Clone, Default)]
 struct DepthBins {
     min_depth: f32,
     /// Unclaimed readings per bucket.
@@ -296,33 +325,72 @@ struct DepthBins {
     order: Vec<u32>,
     /// Where each bucket's pixels start in `order` (one more entry than buckets).
     start: Vec<usize>,
+    /// Scratch: where each bucket's next pixel goes while `order` is filled.
+    next: Vec<usize>,
+}
+
+/// Marks on a frame's pixels, cleared in O(1): a pixel is marked where its stamp is the current
+/// one.
+#[derive(Debug, Clone, Default)]
+struct Marks {
+    stamps: Vec<u32>,
+    now: u32,
+}
+
+impl Marks {
+    /// No pixel of an `n`-pixel frame marked.
+    fn clear(&mut self, n: usize) {
+        self.now = self.now.wrapping_add(1);
+        if self.stamps.len() != n || self.now == 0 {
+            self.stamps.clear();
+            self.stamps.resize(n, 0);
+            self.now = 1;
+        }
+    }
+
+    #[inline]
+    fn get(&self, i: usize) -> bool {
+        self.stamps[i] == self.now
+    }
+
+    #[inline]
+    fn set(&mut self, i: usize) {
+        self.stamps[i] = self.now;
+    }
 }
 
 impl DepthBins {
-    fn new(image: &DepthImage, p: &CentreParams) -> Self {
+    /// The bins of `image`, in this one's buffers.
+    fn fill(&mut self, image: &DepthImage, p: &CentreParams) {
         let buckets = (p.max_depth - p.min_depth).ceil() as usize + 1;
-        let mut left = vec![0usize; buckets];
+        self.min_depth = p.min_depth;
+        let left = &mut self.left;
+        left.clear();
+        left.resize(buckets, 0);
         let bucket = |d: f32| (d - p.min_depth) as usize;
         for &d in image.pixels() {
             if in_range(d, p) {
                 left[bucket(d)] += 1;
             }
         }
-        let mut start = Vec::with_capacity(buckets + 1);
+        let start = &mut self.start;
+        start.clear();
         start.push(0);
-        for &n in &left {
+        for &n in left.iter() {
             start.push(start.last().copied().unwrap_or(0) + n);
         }
-        let mut next = start[..buckets].to_vec();
-        let mut order = vec![0u32; start[buckets]];
+        let next = &mut self.next;
+        next.clear();
+        next.extend_from_slice(&start[..buckets]);
+        // Every entry is written below: what a longer frame left there needs no clearing.
+        self.order.resize(start[buckets], 0);
         for (i, &d) in image.pixels().iter().enumerate() {
             if in_range(d, p) {
                 let b = bucket(d);
-                order[next[b]] = i as u32;
+                self.order[next[b]] = i as u32;
                 next[b] += 1;
             }
         }
-        Self { min_depth: p.min_depth, left, order, start }
     }
 
     /// The in-range pixels of depths [near, near + 20 mm], in raster order (the seeds of the
@@ -496,7 +564,7 @@ fn nearest_blob(
     image: &DepthImage,
     p: &CentreParams,
     near: f32,
-    seen: &mut [bool],
+    seen: &mut Marks,
     bins: &mut DepthBins,
 ) -> Vec<usize> {
     let (w, h) = (image.width(), image.height());
@@ -505,18 +573,18 @@ fn nearest_blob(
     let mut best: Vec<usize> = Vec::new();
     let mut stack = Vec::new();
     for seed in bins.surface_pixels(near) {
-        if seen[seed] || !(in_band(px[seed]) && px[seed] <= near + 20.0) {
+        if seen.get(seed) || !(in_band(px[seed]) && px[seed] <= near + 20.0) {
             continue;
         }
         let mut blob = Vec::new();
-        seen[seed] = true;
+        seen.set(seed);
         bins.claim(px[seed]);
         stack.push(seed);
         while let Some(i) = stack.pop() {
             blob.push(i);
             for n in neighbours(i, w, h) {
-                if !seen[n] && in_band(px[n]) && (px[n] - px[i]).abs() <= p.max_step_mm {
-                    seen[n] = true;
+                if !seen.get(n) && in_band(px[n]) && (px[n] - px[i]).abs() <= p.max_step_mm {
+                    seen.set(n);
                     bins.claim(px[n]);
                     stack.push(n);
                 }

@@ -13,7 +13,9 @@
 
 use crate::camera::CameraIntrinsics;
 use crate::depth_image::DepthImage;
-use crate::hand_centre::{CentreParams, FREE_END_REFINEMENTS, distance, estimate_centre, recentre};
+use crate::hand_centre::{
+    CentreParams, CentreScratch, FREE_END_REFINEMENTS, distance, estimate_centre_with, recentre,
+};
 
 /// How the tracker searches.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -70,12 +72,14 @@ pub struct HandTracker {
     last: Option<[f64; 3]>,
     /// Whether the last frame located was tracked (not detected).
     tracking: bool,
+    /// The whole-frame estimate's buffers, kept from frame to frame.
+    scratch: CentreScratch,
 }
 
 impl HandTracker {
     /// A tracker that has seen no hand yet.
     pub fn new(params: TrackerParams) -> Self {
-        Self { params, last: None, tracking: false }
+        Self { params, last: None, tracking: false, scratch: CentreScratch::default() }
     }
 
     /// Locates the hand of the next frame.
@@ -86,7 +90,7 @@ impl HandTracker {
     }
 
     fn search(&mut self, image: &DepthImage, camera: &CameraIntrinsics) -> Located {
-        let whole = estimate_centre(image, camera, &self.params.centre).ok();
+        let whole = estimate_centre_with(image, camera, &self.params.centre, &mut self.scratch).ok();
         if let Some(last) = self.last {
             if let Some(c) = whole.filter(|c| distance(*c, last) <= self.params.max_jump_mm) {
                 self.last = Some(c);

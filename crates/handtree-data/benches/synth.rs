@@ -1,14 +1,17 @@
 //! Synthetic hands rendered per second (640x480 NYU camera), on all cores with one synthesizer
 //! per thread: the hand alone (its box only) with and without sensor effects, and the realistic
 //! scenes (the whole frame: arm, body, planes, objects), with the depth-only hand centre of each
-//! frame as training computes it; and both distributions rendered only inside each frame's
+//! frame as training computes it (made afresh, and with its buffers kept from frame to frame as
+//! the live tracker keeps them); and both distributions rendered only inside each frame's
 //! training crop, as the training pipeline renders them.
 //! Run: `cargo bench -p handtree-data --bench synth`.
 
 use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use handtree_core::{CentreParams, CropSpec, CropTransform, estimate_centre, palm_centre};
+use handtree_core::{
+    CentreParams, CentreScratch, CropSpec, CropTransform, estimate_centre, estimate_centre_with, palm_centre,
+};
 use handtree_data::{SynthConfig, Synthesizer};
 use rayon::prelude::*;
 
@@ -76,6 +79,18 @@ fn bench(c: &mut Criterion) {
                 frames
                     .par_iter()
                     .map(|d| estimate_centre(d, &camera, &CentreParams::default()).map_or(0.0, |c| c[2]))
+                    .sum::<f64>()
+            })
+        });
+        // As the live tracker estimates: its buffers kept from frame to frame.
+        g.bench_function(format!("{name}_reused"), |b| {
+            b.iter(|| {
+                frames
+                    .par_iter()
+                    .map_init(CentreScratch::default, |scratch, d| {
+                        estimate_centre_with(d, &camera, &CentreParams::default(), scratch)
+                            .map_or(0.0, |c| c[2])
+                    })
                     .sum::<f64>()
             })
         });

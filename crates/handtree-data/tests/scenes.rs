@@ -2,8 +2,8 @@
 //! and the depth-only hand centre finding the hand among a body, planes and nearer objects.
 
 use handtree_core::{
-    CentreParams, CropSpec, CropTransform, DepthImage, HandTracker, JOINT_COUNT, PixelBox, TrackerParams,
-    estimate_centre, palm_centre,
+    CentreParams, CentreScratch, CropSpec, CropTransform, DepthImage, HandTracker, JOINT_COUNT, PixelBox,
+    TrackerParams, estimate_centre, estimate_centre_with, palm_centre,
 };
 use handtree_data::synth::render::SensorEffects;
 use handtree_data::synth::{
@@ -265,4 +265,29 @@ fn sensor_models_make_the_same_shadows_in_part() {
     assert!(shadowed > 1000, "{shadowed} pixels without a reading");
     let mean = diff / n as f64;
     assert!(mean > 0.1 && mean < 3.0, "mean difference {mean} mm: the noise alone");
+}
+
+/// The depth-only estimate with its buffers kept from frame to frame (as the live tracker keeps
+/// them) is the estimate made afresh, bit for bit, over scenes, hands alone and frames of
+/// another size in turn.
+#[test]
+fn the_estimate_reusing_its_buffers_is_the_estimate() {
+    let configs = [
+        SynthConfig::realistic(),
+        SynthConfig::default(),
+        SynthConfig::realistic().with_sensor(SensorModel::TimeOfFlight),
+    ];
+    let mut synths: Vec<Synthesizer> = configs.iter().map(|c| Synthesizer::new(c.clone())).collect();
+    let mut scratch = CentreScratch::default();
+    let mut found = 0;
+    for i in 0..36u64 {
+        let k = (i % 3) as usize;
+        synths[k].generate(13, i);
+        let (depth, camera) = (synths[k].depth(), configs[k].camera);
+        let fresh = estimate_centre(depth, &camera, &CentreParams::default());
+        let reused = estimate_centre_with(depth, &camera, &CentreParams::default(), &mut scratch);
+        assert_eq!(fresh, reused, "frame {i}");
+        found += usize::from(fresh.is_ok());
+    }
+    assert!(found > 30, "{found} of 36 frames with a centre");
 }
