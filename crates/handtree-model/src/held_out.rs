@@ -64,7 +64,11 @@ impl HeldOut {
             depths.truncate(0);
             joints.truncate(0);
             for i in first..first + size {
-                let f = reader.read(i as u64)?;
+                // As in training, a synthetic frame whose centre is known before its depth is
+                // rendered only where its crop reads.
+                let needed =
+                    |j: &[[f64; 3]], frame| localiser.crop_pixels(i as u64, &camera, frame, j, spec.crop);
+                let f = reader.read_part(i as u64, &needed)?;
                 depths.push(f.depth.clone());
                 joints.push(f.joints.to_vec());
             }

@@ -61,11 +61,7 @@ impl<'a> Localiser<'a> {
         frames: &[(&DepthImage, &[[f64; 3]])],
         camera: &CameraIntrinsics,
     ) -> Result<Vec<[f64; 3]>, (usize, SampleError)> {
-        let source = match self.strategy {
-            CentreStrategy::GroundTruth => CentreSource::GroundTruth,
-            CentreStrategy::File => CentreSource::Given(self.given.clone().unwrap_or_default()),
-            CentreStrategy::Depth => CentreSource::Estimated(CentreParams::default()),
-        };
+        let source = self.source();
         let layout = self.layout.hand();
         // Estimating is per frame and independent: in parallel.
         let coarse: Vec<_> = frames
@@ -83,6 +79,30 @@ impl<'a> Localiser<'a> {
             }
             _ => Ok(coarse),
         }
+    }
+
+    /// The centres the data crate can compute, before any refinement.
+    fn source(&self) -> CentreSource {
+        match self.strategy {
+            CentreStrategy::GroundTruth => CentreSource::GroundTruth,
+            CentreStrategy::File => CentreSource::Given(self.given.clone().unwrap_or_default()),
+            CentreStrategy::Depth => CentreSource::Estimated(CentreParams::default()),
+        }
+    }
+
+    /// The image pixels of a `size` (width, height) frame that the crop `spec` of frame `index`
+    /// will read, where its centre is known before the depth (ground-truth and file centres;
+    /// `None` for the depth path, which reads the whole frame): what a reader must make
+    /// ([`CentreSource::crop_pixels`]).
+    pub fn crop_pixels(
+        &self,
+        index: u64,
+        camera: &CameraIntrinsics,
+        size: (usize, usize),
+        joints: &[[f64; 3]],
+        spec: handtree_core::CropSpec,
+    ) -> Option<handtree_core::PixelBox> {
+        self.source().crop_pixels(index, camera, size, self.layout.hand(), joints, spec)
     }
 
     /// The centre of one frame.
