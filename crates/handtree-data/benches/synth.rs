@@ -17,32 +17,18 @@ use rayon::prelude::*;
 
 const FRAMES: usize = 256;
 
-fn render_batch(config: &SynthConfig, seed: u64) -> f32 {
-    (0..FRAMES)
-        .into_par_iter()
-        .map_init(
-            || Synthesizer::new(config.clone()),
-            |s, i| {
-                let sample = s.generate(seed, i as u64);
-                sample.joints[0][2] as f32 + s.depth().at(0, 0)
-            },
-        )
-        .sum()
-}
-
-/// As [`render_batch`], each frame rendered only inside the crop a training sample reads: the
-/// 300 mm cube around the palm centre.
-fn render_crops(config: &SynthConfig, seed: u64) -> f32 {
-    let spec = CropSpec { cube_mm: 300.0, size: 96 };
-    let (camera, size) = (config.camera, (config.width, config.height));
+/// Renders 256 frames of `config` (stream `seed`), each whole, or with `crop` only inside the
+/// crop a training sample reads (that cube around the palm centre).
+fn render_batch(config: &SynthConfig, seed: u64, crop: Option<CropSpec>) -> f32 {
+    let (camera, (w, h)) = (config.camera, (config.width, config.height));
     (0..FRAMES)
         .into_par_iter()
         .map_init(
             || Synthesizer::new(config.clone()),
             |s, i| {
                 let sample = s.generate_within(seed, i as u64, &mut |sample| {
-                    let t = CropTransform::new(camera, palm_centre(&sample.joints), spec).ok()?;
-                    Some(t.image_box(size.0, size.1))
+                    let t = CropTransform::new(camera, palm_centre(&sample.joints), crop?).ok()?;
+                    Some(t.image_box(w, h))
                 });
                 sample.joints[0][2] as f32 + s.depth().at(0, 0)
             },
@@ -57,12 +43,15 @@ fn bench(c: &mut Criterion) {
     let with_sensor = SynthConfig::default();
     let exact =
         SynthConfig { sensor: handtree_data::synth::render::SensorEffects::NONE, ..SynthConfig::default() };
-    g.bench_function("render_256_sensor", |b| b.iter(|| black_box(render_batch(&with_sensor, 1))));
-    g.bench_function("render_256_exact", |b| b.iter(|| black_box(render_batch(&exact, 1))));
+    let crop = Some(CropSpec { cube_mm: 300.0, size: 96 });
+    g.bench_function("render_256_sensor", |b| b.iter(|| black_box(render_batch(&with_sensor, 1, None))));
+    g.bench_function("render_256_exact", |b| b.iter(|| black_box(render_batch(&exact, 1, None))));
     let realistic = SynthConfig::realistic();
-    g.bench_function("render_256_realistic", |b| b.iter(|| black_box(render_batch(&realistic, 1))));
-    g.bench_function("render_256_realistic_crop", |b| b.iter(|| black_box(render_crops(&realistic, 1))));
-    g.bench_function("render_256_sensor_crop", |b| b.iter(|| black_box(render_crops(&with_sensor, 1))));
+    g.bench_function("render_256_realistic", |b| b.iter(|| black_box(render_batch(&realistic, 1, None))));
+    g.bench_function("render_256_realistic_crop", |b| {
+        b.iter(|| black_box(render_batch(&realistic, 1, crop)))
+    });
+    g.bench_function("render_256_sensor_crop", |b| b.iter(|| black_box(render_batch(&with_sensor, 1, crop))));
     for (name, config) in
         [("centre_256_hand_only", SynthConfig::default()), ("centre_256_realistic", realistic)]
     {

@@ -19,10 +19,8 @@
 //! Each acts on the frame in place (mm, 0 = no reading), drawing its randomness from the
 //! sample's stream; the labels are not touched.
 
-use handtree_core::{CameraIntrinsics, DepthImage, Rng};
+use handtree_core::{CameraIntrinsics, DepthImage, PixelBox, Rng};
 use serde::{Deserialize, Serialize};
-
-use handtree_core::PixelBox;
 
 /// A depth camera by the principle it measures with. One list: [`SensorModel::ALL`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
