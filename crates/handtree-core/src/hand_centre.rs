@@ -91,7 +91,61 @@ pub fn estimate_centre_with(
     scratch: &mut CentreScratch,
 ) -> Result<[f64; 3], NoHand> {
     let no_hand = NoHand { min_pixels: p.min_pixels };
-    let blob = hand_blob(image, camera, p, scratch).ok_or(no_hand)?;
+    let mut blobs = examine_blobs(image, camera, p, scratch, 1);
+    let pick = pick_blob(&blobs).ok_or(no_hand)?;
+    blob_centre(image, camera, p, blobs.swap_remove(pick), &mut scratch.inside).ok_or(no_hand)
+}
+
+/// Where the hand of `image` may be (camera mm), at most `most` places: the blob rules' choice
+/// first (the centre [`estimate_centre_with`] returns, bit for bit), then the centres of the
+/// other blobs it examines (up to [`MAX_CANDIDATES`]), nearest first, each as the estimate would
+/// centre it were it the chosen blob; a centre within [`SAME_CANDIDATE_MM`] of an earlier one is
+/// left out. For a chooser that can tell a hand from a body, an arm or an object better than the
+/// rules (the centre network's hand score): the rules pick the nearest blob attached to an arm,
+/// which in a scene is often a forearm, a table's edge or a ball. Empty where no blob is found.
+pub fn hand_candidates_with(
+    image: &DepthImage,
+    camera: &CameraIntrinsics,
+    p: &CentreParams,
+    scratch: &mut CentreScratch,
+    most: usize,
+) -> Vec<[f64; 3]> {
+    let mut blobs = examine_blobs(image, camera, p, scratch, most);
+    let Some(pick) = pick_blob(&blobs) else { return Vec::new() };
+    let chosen = blobs.remove(pick);
+    let mut centres: Vec<[f64; 3]> = Vec::with_capacity(most);
+    for blob in std::iter::once(chosen).chain(blobs) {
+        if centres.len() == most {
+            break;
+        }
+        if let Some(c) = blob_centre(image, camera, p, blob, &mut scratch.inside)
+            && centres.iter().all(|&k| distance(k, c) > SAME_CANDIDATE_MM)
+        {
+            centres.push(c);
+        }
+    }
+    centres
+}
+
+/// Candidate centres nearer each other than this are one place (mm): a quarter of a hand.
+pub const SAME_CANDIDATE_MM: f64 = 40.0;
+
+/// The centre (camera mm) the estimate gives `blob`: an arm seen from its shoulder's side is
+/// followed to its far end first; then the free end's hand, refined
+/// [`FREE_END_REFINEMENTS`] times, or a compact blob's centre of mass, refined until it settles.
+fn blob_centre(
+    image: &DepthImage,
+    camera: &CameraIntrinsics,
+    p: &CentreParams,
+    mut blob: Blob,
+    inside: &mut Marks,
+) -> Option<[f64; 3]> {
+    if let Some(cut) = blob.cut
+        && let Some(grown) = follow_arm(image, camera, p, &blob, cut, inside)
+    {
+        blob.pixels.extend(grown);
+        blob.arm = Some(cut);
+    }
     let point = |i: usize| {
         let (u, v) = (i % image.width(), i / image.width());
         camera.uvd_to_xyz([u as f64, v as f64, image.pixels()[i] as f64])
@@ -100,9 +154,9 @@ pub fn estimate_centre_with(
     let (mut centre, iterations) = match free_end(&points, blob.arm) {
         Some(end) => {
             let start = mean(points.iter().copied().filter(|q| distance(*q, end) <= HAND_REACH_MM));
-            (start.ok_or(no_hand)?, FREE_END_REFINEMENTS)
+            (start?, FREE_END_REFINEMENTS)
         }
-        None => (mean(points.iter().copied()).ok_or(no_hand)?, p.iterations),
+        None => (mean(points.iter().copied())?, p.iterations),
     };
     for _ in 0..iterations {
         let Some(next) = mean_inside_cube(image, camera, centre, p) else { break };
@@ -112,7 +166,7 @@ pub fn estimate_centre_with(
             break;
         }
     }
-    Ok(centre)
+    Some(centre)
 }
 
 /// The free end of a blob that holds a hand and some arm (camera mm): the point farthest from
@@ -191,7 +245,7 @@ pub(crate) fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
     (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
 }
 
-/// A blob found by [`hand_blob`]: its pixels and, when attached to an arm, where the arm
+/// A blob found by [`examine_blobs`]: its pixels and, when attached to an arm, where the arm
 /// leaves it (the mean of those pixels' points, camera mm).
 struct Blob {
     pixels: Vec<usize>,
@@ -204,19 +258,22 @@ struct Blob {
     cut: Option<[f64; 3]>,
 }
 
-/// The blob of the hand: blobs are taken nearest first (each the pixels within `band_mm`
-/// behind its nearest surface and connected to it), up to [`MAX_CANDIDATES`]; the first
-/// hand-sized one attached to an arm wins, else the first hand-sized one, else the nearest.
-fn hand_blob(
+/// The blobs of a frame, nearest first (each the pixels within `band_mm` behind its nearest
+/// surface and connected to it), up to [`MAX_CANDIDATES`]; none more once a hand-sized one
+/// attached to an arm was found (the rules' choice, [`pick_blob`], is then known) and there
+/// are `at_least` of them.
+fn examine_blobs(
     image: &DepthImage,
     camera: &CameraIntrinsics,
     p: &CentreParams,
     scratch: &mut CentreScratch,
-) -> Option<Blob> {
-    let CentreScratch { claimed, inside, bins } = scratch;
+    at_least: usize,
+) -> Vec<Blob> {
+    let CentreScratch { claimed, bins, .. } = scratch;
     claimed.clear(image.pixels().len());
     bins.fill(image, p);
     let mut blobs: Vec<Blob> = Vec::new();
+    let mut settled = false;
     // Each search claims at least `min_pixels` pixels, so this ends; the bound keeps a frame of
     // scattered noise from costing more than a few passes.
     for _ in 0..4 * MAX_CANDIDATES {
@@ -229,14 +286,20 @@ fn hand_blob(
             continue;
         }
         let blob = describe(image, camera, p, near, pixels);
-        let settled = blob.hand_sized && blob.arm.is_some();
+        settled |= blob.hand_sized && blob.arm.is_some();
         blobs.push(blob);
-        if settled {
+        if settled && blobs.len() >= at_least {
             break;
         }
     }
-    // An attached blob far behind the first hand-sized one is a body, not the hand behind an
-    // object.
+    blobs
+}
+
+/// The blob rules' choice among `blobs` (nearest first): the first hand-sized one attached to
+/// an arm, unless it lies more than [`MAX_BEHIND_MM`] behind the first hand-sized one (a body,
+/// not the hand behind an object); else the first hand-sized one; else the nearest. `None`
+/// without blobs.
+fn pick_blob(blobs: &[Blob]) -> Option<usize> {
     let first_sized = blobs.iter().position(|b| b.hand_sized);
     let near_enough = |b: &Blob| first_sized.is_none_or(|f| b.near <= blobs[f].near + MAX_BEHIND_MM);
     let pick = blobs
@@ -244,17 +307,7 @@ fn hand_blob(
         .position(|b| b.hand_sized && b.arm.is_some() && near_enough(b))
         .or(first_sized)
         .unwrap_or(0);
-    if pick >= blobs.len() {
-        return None;
-    }
-    let mut blob = blobs.swap_remove(pick);
-    if let Some(cut) = blob.cut
-        && let Some(grown) = follow_arm(image, camera, p, &blob, cut, inside)
-    {
-        blob.pixels.extend(grown);
-        blob.arm = Some(cut);
-    }
-    Some(blob)
+    (pick < blobs.len()).then_some(pick)
 }
 
 /// How far behind its nearest surface an arm from the camera's side is followed towards its
@@ -753,6 +806,48 @@ pub(crate) mod tests {
         }
         let c = estimate_centre(&img, &cam, &CentreParams::default()).unwrap();
         assert!(c[2] < 700.0, "{c:?}");
+    }
+
+    /// The candidates start with the estimate, bit for bit, and hold the other blobs: an arm and
+    /// hand with two squares of a hand's size farther back, one on each side. A candidate is
+    /// each blob's centre as the estimate would give it; `most` bounds them.
+    #[test]
+    fn the_candidates_are_the_estimate_then_the_other_blobs() {
+        let cam = CameraIntrinsics::MSRA;
+        let (mut img, hand) = arm_and_hand(&cam, 760.0, 450.0);
+        let square = |img: &mut DepthImage, u0: usize, d: f32| {
+            for v in 80..130 {
+                for u in u0..u0 + 45 {
+                    img.pixels_mut()[v * 320 + u] = d;
+                }
+            }
+        };
+        square(&mut img, 20, 900.0);
+        square(&mut img, 250, 1000.0);
+        let p = CentreParams::default();
+        let mut scratch = CentreScratch::default();
+        let estimate = estimate_centre(&img, &cam, &p).unwrap();
+        assert!(distance(estimate, hand) < 30.0, "{estimate:?}");
+        let all = hand_candidates_with(&img, &cam, &p, &mut scratch, 8);
+        assert_eq!(all[0], estimate);
+        // The forearm's far stretches (beyond the hand's depth band, 150 mm each) are blobs of
+        // their own, then come the squares, nearest first.
+        let at = |u: f64, d: f64| cam.uvd_to_xyz([u, 104.5, d]);
+        assert_eq!(all.len(), 5, "{all:?}");
+        for arm in &all[1..3] {
+            assert!(arm[1] > hand[1] + 150.0 && arm[2] > 600.0, "the forearm below the hand: {arm:?}");
+        }
+        for (k, square) in [(3, at(42.0, 900.0)), (4, at(272.0, 1000.0))] {
+            assert!(distance(all[k], square) < 15.0, "candidate {k}: {:?}, square at {square:?}", all[k]);
+        }
+        assert!(
+            all.iter()
+                .enumerate()
+                .all(|(k, a)| all[..k].iter().all(|b| distance(*a, *b) > SAME_CANDIDATE_MM))
+        );
+        assert_eq!(hand_candidates_with(&img, &cam, &p, &mut scratch, 2), all[..2]);
+        assert_eq!(hand_candidates_with(&img, &cam, &p, &mut scratch, 1), vec![estimate]);
+        assert!(hand_candidates_with(&DepthImage::zeros(64, 48), &cam, &p, &mut scratch, 4).is_empty());
     }
 
     #[test]

@@ -8,13 +8,19 @@
 //! tracker re-detect (take the whole-frame estimate wherever it is). No hand anywhere is a
 //! state ([`Located::NoHand`]), not an error.
 //!
+//! Given a chooser (the centre network's hand score, [`HandTracker::locate_choosing`]), a
+//! detection takes the candidate blob it prefers, and a tracker whose rules' choice lies
+//! elsewhere weighs the hand it follows against the frame's candidates, so that a followed
+//! forearm or body gives way to the hand.
+//!
 //! (Following the cube's centre of mass alone, the tracker slid along arms that come from the
 //! camera's side, frame after frame: `tests/scenes.rs` in handtree-data measures both.)
 
 use crate::camera::CameraIntrinsics;
 use crate::depth_image::DepthImage;
 use crate::hand_centre::{
-    CentreParams, CentreScratch, FREE_END_REFINEMENTS, distance, estimate_centre_with, recentre,
+    CentreParams, CentreScratch, FREE_END_REFINEMENTS, SAME_CANDIDATE_MM, distance, hand_candidates_with,
+    recentre,
 };
 
 /// How the tracker searches.
@@ -82,17 +88,48 @@ impl HandTracker {
         Self { params, last: None, tracking: false, scratch: CentreScratch::default() }
     }
 
-    /// Locates the hand of the next frame.
+    /// Locates the hand of the next frame by the blob rules alone.
     pub fn locate(&mut self, image: &DepthImage, camera: &CameraIntrinsics) -> Located {
-        let located = self.search(image, camera);
+        self.locate_choosing(image, camera, 1, &mut |_| 0)
+    }
+
+    /// Locates the hand of the next frame, with `choose` telling a hand among candidate centres
+    /// (camera mm; it returns the index of the one it takes): the centre network's hand score
+    /// where the run has one. Detection takes the chosen one of the frame's first `most`
+    /// candidates (the blob rules' choice first) instead of the rules' choice. While a hand is
+    /// tracked and the rules' choice lies elsewhere, `choose` weighs the followed hand (offered
+    /// first) against the frame's candidates: a followed forearm, body or object loses to the
+    /// hand elsewhere, which is then detected there. With `most` 1, this is [`Self::locate`].
+    pub fn locate_choosing(
+        &mut self,
+        image: &DepthImage,
+        camera: &CameraIntrinsics,
+        most: usize,
+        choose: &mut dyn FnMut(&[[f64; 3]]) -> usize,
+    ) -> Located {
+        let located = self.search(image, camera, most.max(1), choose);
         self.tracking = matches!(located, Located::Tracked(_));
         located
     }
 
-    fn search(&mut self, image: &DepthImage, camera: &CameraIntrinsics) -> Located {
-        let whole = estimate_centre_with(image, camera, &self.params.centre, &mut self.scratch).ok();
+    fn search(
+        &mut self,
+        image: &DepthImage,
+        camera: &CameraIntrinsics,
+        most: usize,
+        choose: &mut dyn FnMut(&[[f64; 3]]) -> usize,
+    ) -> Located {
+        // The rules' choice first; the other candidates only where a choice is to be made (a
+        // second search, which most frames of a tracked hand do not need).
+        let p = self.params.centre;
+        let mut candidates = hand_candidates_with(image, camera, &p, &mut self.scratch, 1);
+        let all = |candidates: &mut Vec<[f64; 3]>, scratch: &mut CentreScratch| {
+            if most > 1 && !candidates.is_empty() {
+                *candidates = hand_candidates_with(image, camera, &p, scratch, most);
+            }
+        };
         if let Some(last) = self.last {
-            if let Some(c) = whole.filter(|c| distance(*c, last) <= self.params.max_jump_mm) {
+            if let Some(&c) = candidates.first().filter(|c| distance(**c, last) <= self.params.max_jump_mm) {
                 self.last = Some(c);
                 return Located::Tracked(c);
             }
@@ -102,10 +139,28 @@ impl HandTracker {
             if let Some(c) = recentre(image, camera, last, &window, FREE_END_REFINEMENTS)
                 && distance(c, last) <= self.params.max_jump_mm
             {
+                all(&mut candidates, &mut self.scratch);
+                if candidates.len() > 1
+                    || candidates.first().is_some_and(|&w| distance(w, c) > SAME_CANDIDATE_MM)
+                {
+                    candidates.insert(0, c);
+                    let k = choose(&candidates);
+                    if k != 0 {
+                        let found = candidates[k.min(candidates.len() - 1)];
+                        self.last = Some(found);
+                        return Located::Detected(found);
+                    }
+                }
                 self.last = Some(c);
                 return Located::Tracked(c);
             }
         }
+        all(&mut candidates, &mut self.scratch);
+        let whole = match candidates.len() {
+            0 => None,
+            1 => Some(candidates[0]),
+            n => Some(candidates[choose(&candidates).min(n - 1)]),
+        };
         match whole {
             Some(c) => {
                 self.last = Some(c);
@@ -170,6 +225,46 @@ mod tests {
         assert_eq!(t.follow(near), near, "a refinement within a hand's move is taken");
         let Located::Tracked(c) = t.locate(&frame(&[hand(78)]), &CAM) else { panic!("tracked") };
         assert_eq!(t.follow([c[0], c[1], c[2] + 300.0]), c, "the located centre is kept");
+    }
+
+    /// A chooser that tells the hand (here: the blob at 600 mm) among the candidates detects it
+    /// behind a nearer object the rules take, and moves a tracker that follows the object to it;
+    /// a chooser taking the first candidate, or one candidate, is the rules' tracker.
+    #[test]
+    fn a_chooser_detects_the_hand_and_moves_a_tracker_off_another_blob() {
+        let hand = |u| (u, 60, 8, 600.0f32);
+        let object = |u| (u, 30, 9, 450.0f32);
+        let mut prefer_600 = |c: &[[f64; 3]]| {
+            (0..c.len()).min_by(|&a, &b| (c[a][2] - 600.0).abs().total_cmp(&(c[b][2] - 600.0).abs())).unwrap()
+        };
+        // Detection: the rules take the nearer object, the chooser the hand.
+        let mut rules = HandTracker::new(TrackerParams::default());
+        let Located::Detected(c) = rules.locate(&frame(&[hand(70), object(120)]), &CAM) else { panic!() };
+        assert!((c[2] - 450.0).abs() < 20.0, "{c:?}");
+        let mut chosen = HandTracker::new(TrackerParams::default());
+        let Located::Detected(c) =
+            chosen.locate_choosing(&frame(&[hand(70), object(120)]), &CAM, 4, &mut prefer_600)
+        else {
+            panic!()
+        };
+        assert!((c[2] - 600.0).abs() < 5.0, "{c:?}");
+        // Tracking the object (the rules' detection) while a nearer surface takes the rules'
+        // choice elsewhere: the rules' tracker keeps the object, the chooser moves to the hand.
+        let intruder = (20, 100, 9, 300.0f32);
+        let scene = frame(&[hand(70), object(122), intruder]);
+        for (most, expect_mm) in [(1, 450.0), (4, 600.0)] {
+            let mut t = HandTracker::new(TrackerParams::default());
+            t.locate(&frame(&[hand(70), object(120)]), &CAM);
+            let c = t.locate_choosing(&scene, &CAM, most, &mut prefer_600).centre().unwrap();
+            assert!((c[2] - expect_mm).abs() < 20.0, "most {most}: {c:?}");
+        }
+        // A chooser that keeps the first is the rules' tracker, frame for frame.
+        let frames = [frame(&[hand(70), object(120)]), scene.clone(), frame(&[hand(72)]), frame(&[])];
+        let (mut a, mut b) =
+            (HandTracker::new(TrackerParams::default()), HandTracker::new(TrackerParams::default()));
+        for f in &frames {
+            assert_eq!(a.locate(f, &CAM), b.locate_choosing(f, &CAM, 4, &mut |_| 0));
+        }
     }
 
     #[test]

@@ -32,7 +32,10 @@ pub use dedup::remove_redundant;
 pub use depth_image::{DepthImage, PixelBox};
 pub use finger_dynamics::{DynamicsParams, FingerDynamics, FingerState, hand_dynamics};
 pub use hand::{Hand, Mirror};
-pub use hand_centre::{CentreParams, CentreScratch, NoHand, estimate_centre, estimate_centre_with};
+pub use hand_centre::{
+    CentreParams, CentreScratch, NoHand, SAME_CANDIDATE_MM, estimate_centre, estimate_centre_with,
+    hand_candidates_with,
+};
 pub use hand_tracker::{HandTracker, Located, TrackerParams};
 pub use joint_layout::{HandLayout, JointLayout};
 pub use kinematics::{HandFrame, Kinematics};

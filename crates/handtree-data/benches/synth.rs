@@ -2,7 +2,7 @@
 //! per thread: the hand alone (its box only) with and without sensor effects, and the realistic
 //! scenes (the whole frame: arm, body, planes, objects), with the depth-only hand centre of each
 //! frame as training computes it (made afresh, and with its buffers kept from frame to frame as
-//! the live tracker keeps them); and both distributions rendered only inside each frame's
+//! the live tracker keeps them), and the first four candidate centres a hand score chooses among; and both distributions rendered only inside each frame's
 //! training crop, as the training pipeline renders them.
 //! Run: `cargo bench -p handtree-data --bench synth`.
 
@@ -10,7 +10,8 @@ use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use handtree_core::{
-    CentreParams, CentreScratch, CropSpec, CropTransform, estimate_centre, estimate_centre_with, palm_centre,
+    CentreParams, CentreScratch, CropSpec, CropTransform, estimate_centre, estimate_centre_with,
+    hand_candidates_with, palm_centre,
 };
 use handtree_data::{SynthConfig, Synthesizer};
 use rayon::prelude::*;
@@ -81,6 +82,18 @@ fn bench(c: &mut Criterion) {
                             .map_or(0.0, |c| c[2])
                     })
                     .sum::<f64>()
+            })
+        });
+        // The candidates a hand score chooses among (the centre network's default four), as
+        // the live tracker asks for them every frame.
+        g.bench_function(format!("{name}_candidates4"), |b| {
+            b.iter(|| {
+                frames
+                    .par_iter()
+                    .map_init(CentreScratch::default, |scratch, d| {
+                        hand_candidates_with(d, &camera, &CentreParams::default(), scratch, 4).len()
+                    })
+                    .sum::<usize>()
             })
         });
     }
