@@ -229,7 +229,9 @@ pub fn run(
         let t_read = Instant::now();
         first.get_or_insert(t0);
         let read_ms = frame.read_ms;
-        let located = tracker.locate(&frame.depth, &camera);
+        let located = tracker.locate_choosing(&frame.depth, &camera, predictor.candidates(), &mut |c| {
+            predictor.choose_centre(&frame.depth, &camera, c)
+        });
         let centre =
             located.centre().map(|c| tracker.follow(predictor.refine_centre(&frame.depth, &camera, c)));
         let t_located = Instant::now();

@@ -70,6 +70,10 @@ pub struct CentreConfig {
     /// The fine pass; absent (run folders from before it): the coarse pass alone.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fine: Option<FineConfig>,
+    /// The coarse pass's hand score, which chooses among the depth-only estimate's candidate
+    /// blobs; absent (run folders from before it): the blob rules' choice alone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub score: Option<ScoreConfig>,
 }
 
 fn is_zero(x: &f64) -> bool {
@@ -93,6 +97,7 @@ impl Default for CentreConfig {
             jitter_max_mm: 0.0,
             max_seconds: 0.0,
             fine: Some(FineConfig::default()),
+            score: Some(ScoreConfig::default()),
         }
     }
 }
@@ -111,6 +116,12 @@ impl CentreConfig {
     /// The fine pass's crop, where there is one (same pixels as the coarse crop).
     pub fn fine_spec(&self) -> Option<CropSpec> {
         self.fine.as_ref().map(|f| CropSpec { cube_mm: f.cube_mm, size: self.input_size })
+    }
+
+    /// Candidate centres per frame the network chooses among: the score's count, or 1 (the blob
+    /// rules' choice) without a score.
+    pub fn candidates(&self) -> usize {
+        self.score.as_ref().map_or(1, |s| s.candidates)
     }
 
     /// The jitter offsets to draw from `measured` (all of them, or those within
@@ -142,6 +153,19 @@ impl CentreConfig {
         {
             return Err(
                 "centre.fine: cube_mm must be positive, jitter_mm finite and >= 0, passes and crops_per_frame >= 1"
+                    .into(),
+            );
+        }
+        if let Some(sc) = &self.score
+            && !(sc.candidates >= 1
+                && sc.hand_mm > 0.0
+                && sc.not_hand_mm >= sc.hand_mm
+                && sc.not_hand_mm.is_finite()
+                && sc.weight > 0.0
+                && sc.weight.is_finite())
+        {
+            return Err(
+                "centre.score: candidates must be >= 1, 0 < hand_mm <= not_hand_mm (finite), weight positive and finite"
                     .into(),
             );
         }
@@ -195,6 +219,35 @@ impl Default for FineConfig {
     }
 }
 
+/// The coarse pass's hand score (a fourth output, a logit): whether the palm centre lies near the
+/// crop's centre. In a scene the blob rules of `handtree_core::estimate_centre` often take a
+/// forearm, a table's edge, a ball or the body for the hand (on the realistic scenes the rules'
+/// choice is within 60 mm of the palm in 72 % of frames, and one of their first four candidate
+/// blobs in 82 %); the score reads the crop around each candidate
+/// (`handtree_core::hand_candidates_with`) and the highest one is refined. It trains on crops
+/// around the candidates of the centre network's training frames, by logistic loss: hands
+/// within `hand_mm` of the palm centre, not hands beyond `not_hand_mm`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScoreConfig {
+    /// Candidates per frame scored at test time and trained on (the rules' choice first).
+    pub candidates: usize,
+    /// A candidate this near the palm centre (mm) is the hand: inside the coarse cube, from
+    /// where the coarse pass's offset reaches the palm.
+    pub hand_mm: f64,
+    /// A candidate farther than this from the palm centre (mm) is not the hand; between the two
+    /// the score is not trained.
+    pub not_hand_mm: f64,
+    /// Weight of the score's logistic loss beside the offset's squared error (half-cube units).
+    pub weight: f64,
+}
+
+impl Default for ScoreConfig {
+    fn default() -> Self {
+        Self { candidates: 4, hand_mm: 100.0, not_hand_mm: 150.0, weight: 0.1 }
+    }
+}
+
 /// The refinement: the coarse pass, then the fine pass where configured.
 #[derive(Debug)]
 pub struct CentreNet {
@@ -204,7 +257,7 @@ pub struct CentreNet {
 }
 
 /// One pass: a small CNN over a cube crop around a centre, regressing the offset to the palm
-/// centre in units of half its cube.
+/// centre in units of half its cube, and, for a scored coarse pass, the hand score's logit.
 #[derive(Debug)]
 struct Pass {
     vs: nn::VarStore,
@@ -212,13 +265,16 @@ struct Pass {
     fc: nn::Linear,
     out: nn::Linear,
     spec: CropSpec,
+    /// Outputs per crop: the offset's three, and the hand score's logit where scored.
+    outputs: usize,
     /// The pass in ONNX Runtime, where inference runs there ([`CentreNet::use_onnx_runtime`]).
     ort: Option<OrtSingle>,
 }
 
 impl Pass {
-    /// Fresh weights under `name` (the prefix of its tensors in `centre.safetensors`).
-    fn new(config: &CentreConfig, spec: CropSpec, name: &str, device: Device) -> Self {
+    /// Fresh weights under `name` (the prefix of its tensors in `centre.safetensors`), with a
+    /// hand score where `scored`.
+    fn new(config: &CentreConfig, spec: CropSpec, name: &str, scored: bool, device: Device) -> Self {
         let vs = nn::VarStore::new(device);
         let root = vs.root() / name;
         let conv3 = nn::ConvConfig { padding: 1, ..Default::default() };
@@ -240,12 +296,14 @@ impl Pass {
             bs_init: Some(nn::Init::Const(0.0)),
             bias: true,
         };
-        let out = nn::linear(&root / "out", config.hidden, 3, zero);
-        Self { vs, convs, fc, out, spec, ort: None }
+        let outputs = if scored { 4 } else { 3 };
+        let out = nn::linear(&root / "out", config.hidden, outputs as i64, zero);
+        Self { vs, convs, fc, out, spec, outputs, ort: None }
     }
 
     /// The pass as an ONNX graph, op for op as [`Pass::forward`]: input `input` `[B, 1, S, S]`,
-    /// output `offset` `[B, 3]` (half-cube units); initializers under `name`.
+    /// output `offset` `[B, 3]` (half-cube units; `[B, 4]` with the hand score's logit last);
+    /// initializers under `name`.
     fn onnx_graph(&self, name: &str) -> Vec<u8> {
         let mut g = GraphBuilder::new(Mode::Float);
         let s = self.spec.size as i64;
@@ -262,7 +320,7 @@ impl Pass {
         let h = onnx_linear(&mut g, &flat, &self.fc, &fc);
         let h = g.relu(&h, &fc);
         let y = onnx_linear(&mut g, &h, &self.out, &format!("{name}.out"));
-        g.output(&y, "offset", 3);
+        g.output(&y, "offset", self.outputs as i64);
         g.finish("handtree", "centre network pass: offset to the palm centre, half-cube units")
     }
 
@@ -274,10 +332,16 @@ impl Pass {
         h.flatten(1, -1).apply(&self.fc).relu().apply(&self.out)
     }
 
-    /// `centres[i]` moved by this pass's offset for frame `depth[i]` (camera mm). A centre
-    /// without depth in front of the camera (no crop) stays where it is.
-    fn apply(&self, depths: &[&DepthImage], centres: &mut [[f64; 3]], camera: &CameraIntrinsics) {
-        let (spec, half, s) = (self.spec, self.spec.cube_mm / 2.0, self.spec.size);
+    /// The pass's outputs (`outputs` per crop: the offset in half-cube units, then the score's
+    /// logit where scored) for the crops of frames `depth[i]` around `centres[i]` (camera mm);
+    /// `None` for a centre without depth in front of the camera (no crop).
+    fn run(
+        &self,
+        depths: &[&DepthImage],
+        centres: &[[f64; 3]],
+        camera: &CameraIntrinsics,
+    ) -> Vec<Option<Vec<f64>>> {
+        let (spec, s) = (self.spec, self.spec.size);
         let mut input = vec![0.0f32; depths.len() * s * s];
         let mut crop = handtree_data::Sample::blank(spec).crop;
         let mut valid = vec![false; depths.len()];
@@ -298,17 +362,25 @@ impl Pass {
                     false
                 }
             });
-        let off: Vec<f64> = if on_ort {
+        let out: Vec<f64> = if on_ort {
             from_ort.iter().map(|&v| v as f64).collect()
         } else {
             let x = Tensor::from_slice(&input).view([depths.len() as i64, 1, s as i64, s as i64]);
-            let off = tch::no_grad(|| self.forward(&x.to_device(self.vs.device())))
+            let out = tch::no_grad(|| self.forward(&x.to_device(self.vs.device())))
                 .to_device(Device::Cpu)
                 .to_kind(Kind::Double);
-            Vec::try_from(off.flatten(0, -1)).expect("f64 offsets")
+            Vec::try_from(out.flatten(0, -1)).expect("f64 outputs")
         };
-        for ((c, o), valid) in centres.iter_mut().zip(off.chunks_exact(3)).zip(valid) {
-            if valid {
+        out.chunks_exact(self.outputs).zip(valid).map(|(o, valid)| valid.then(|| o.to_vec())).collect()
+    }
+
+    /// `centres[i]` moved by this pass's offset for frame `depth[i]` (camera mm). A centre
+    /// without depth in front of the camera (no crop) stays where it is.
+    fn apply(&self, depths: &[&DepthImage], centres: &mut [[f64; 3]], camera: &CameraIntrinsics) {
+        let half = self.spec.cube_mm / 2.0;
+        let outputs = self.run(depths, centres, camera);
+        for (c, o) in centres.iter_mut().zip(outputs) {
+            if let Some(o) = o {
                 *c = [c[0] + o[0] * half, c[1] + o[1] * half, c[2] + o[2] * half];
             }
         }
@@ -335,6 +407,10 @@ impl Pass {
         let s2 = (s * s) as usize;
         let mut x = vec![0.0f32; c.batch * s2];
         let mut y = vec![0.0f32; c.batch * 3];
+        // Scored: per sample, whether its offset is learnt, and the score's label and weight.
+        let (mut w_offset, mut label, mut w_score) =
+            (vec![0.0f32; c.batch], vec![0.0f32; c.batch], vec![0.0f32; c.batch]);
+        let score_weight = c.score.as_ref().map_or(0.0, |s| s.weight);
         let device = self.vs.device();
         let mut step = 0;
         while step < steps {
@@ -352,11 +428,31 @@ impl Pass {
                 let i = (rng.next_u64() % n as u64) as usize;
                 x[b * s2..(b + 1) * s2].copy_from_slice(&set.inputs[i * s2..(i + 1) * s2]);
                 y[b * 3..b * 3 + 3].copy_from_slice(&set.targets[i]);
+                w_offset[b] = f32::from(u8::from(set.learn_offset[i]));
+                (label[b], w_score[b]) = match set.hand[i] {
+                    Some(hand) => (f32::from(u8::from(hand)), 1.0),
+                    None => (0.0, 0.0),
+                };
             }
             let xt = Tensor::from_slice(&x).view([c.batch as i64, 1, s, s]).to_device(device);
             let yt = Tensor::from_slice(&y).view([c.batch as i64, 3]).to_device(device);
-            let loss =
-                (self.forward(&xt) - yt).square().sum_dim_intlist(1, false, Kind::Float).mean(Kind::Float);
+            let out = self.forward(&xt);
+            let loss = if self.outputs == 4 {
+                // The offset where the palm is in the crop, plus the score's logistic loss
+                // where the sample has a label; both averaged over the batch.
+                let on = |v: &[f32]| Tensor::from_slice(v).to_device(device);
+                let offset = (out.narrow(1, 0, 3) - yt).square().sum_dim_intlist(1, false, Kind::Float);
+                let score = out.select(1, 3).binary_cross_entropy_with_logits::<Tensor>(
+                    &on(&label),
+                    None,
+                    None,
+                    tch::Reduction::None,
+                );
+                (offset * on(&w_offset)).mean(Kind::Float)
+                    + (score * on(&w_score)).mean(Kind::Float) * score_weight
+            } else {
+                (out - yt).square().sum_dim_intlist(1, false, Kind::Float).mean(Kind::Float)
+            };
             opt.backward_step(&loss);
             if step + 50 >= steps {
                 window += loss.double_value(&[]);
@@ -378,8 +474,8 @@ const FINE: &str = "centre_fine";
 impl CentreNet {
     /// Fresh weights from libtorch's generator (seed it first for determinism).
     pub fn new(config: &CentreConfig, device: Device) -> Self {
-        let coarse = Pass::new(config, config.crop_spec(), COARSE, device);
-        let fine = config.fine_spec().map(|spec| Pass::new(config, spec, FINE, device));
+        let coarse = Pass::new(config, config.crop_spec(), COARSE, config.score.is_some(), device);
+        let fine = config.fine_spec().map(|spec| Pass::new(config, spec, FINE, false, device));
         Self { coarse, fine, config: config.clone() }
     }
 
@@ -407,6 +503,42 @@ impl CentreNet {
         if let Some(f) = &mut self.fine {
             f.ort = None;
         }
+    }
+
+    /// Whether the coarse pass scores candidates ([`ScoreConfig`]).
+    pub fn scores(&self) -> bool {
+        self.coarse.outputs == 4
+    }
+
+    /// Which candidate each frame's hand is refined from: of frame `depth[i]`'s candidate
+    /// centres `candidates[i]` (camera mm; the blob rules' choice first, as
+    /// `handtree_core::hand_candidates_with` gives them; at least one), among the first
+    /// [`CentreConfig::candidates`], the index of the one the hand score rates highest; without a
+    /// score, 0.
+    pub fn choose(&self, frames: &[(&DepthImage, &[[f64; 3]])], camera: &CameraIntrinsics) -> Vec<usize> {
+        if !self.scores() {
+            return vec![0; frames.len()];
+        }
+        let most = self.config.candidates();
+        let (mut depths, mut centres) = (Vec::new(), Vec::new());
+        for (depth, cands) in frames {
+            for c in cands.iter().take(most) {
+                depths.push(*depth);
+                centres.push(*c);
+            }
+        }
+        let mut outputs = self.coarse.run(&depths, &centres, camera).into_iter();
+        frames
+            .iter()
+            .map(|(_, cands)| {
+                let scores: Vec<f64> = outputs
+                    .by_ref()
+                    .take(cands.len().min(most))
+                    .map(|o| o.map_or(f64::NEG_INFINITY, |o| o[3]))
+                    .collect();
+                (0..scores.len()).fold(0, |best, k| if scores[k] > scores[best] { k } else { best })
+            })
+            .collect()
     }
 
     /// Refined centres (camera mm) of frames `depth[i]` from their coarse estimates: the coarse
@@ -513,6 +645,12 @@ pub struct CentreTrainingSet {
     pub inputs: Vec<f32>,
     /// `[N]` (palm centre - coarse estimate) / half the coarse cube.
     pub targets: Vec<[f32; 3]>,
+    /// `[N]` whether a scored pass learns the sample's offset: false for a candidate whose crop
+    /// does not hold the palm centre (another blob; its offset would teach a jump the crop
+    /// cannot show). An unscored pass learns every offset.
+    pub learn_offset: Vec<bool>,
+    /// `[N]` the hand score's label (hand, not hand), `None` where it is not trained.
+    pub hand: Vec<Option<bool>>,
 }
 
 impl CentreTrainingSet {
@@ -528,12 +666,42 @@ impl CentreTrainingSet {
 
     /// Appends one frame: its coarse crop around `coarse` and the offset to `palm` (camera mm).
     pub fn push(&mut self, crop: &Crop, coarse: [f64; 3], palm: [f64; 3]) {
+        self.push_labelled(crop, coarse, palm, true, None);
+    }
+
+    /// Appends one candidate of a frame for a scored pass: its crop around `at` (camera mm), the
+    /// offset to `palm`, learnt where the palm lies inside the crop's cube, and the score's label
+    /// by the candidate's distance from the palm ([`ScoreConfig`]).
+    pub fn push_candidate(&mut self, crop: &Crop, at: [f64; 3], palm: [f64; 3], score: &ScoreConfig) {
+        let half = crop.transform().spec().cube_mm / 2.0;
+        let inside = (0..3).all(|k| (palm[k] - at[k]).abs() <= half);
+        let d = (0..3).map(|k| (palm[k] - at[k]).powi(2)).sum::<f64>().sqrt();
+        let hand = if d <= score.hand_mm {
+            Some(true)
+        } else if d > score.not_hand_mm {
+            Some(false)
+        } else {
+            None
+        };
+        self.push_labelled(crop, at, palm, inside, hand);
+    }
+
+    fn push_labelled(
+        &mut self,
+        crop: &Crop,
+        at: [f64; 3],
+        palm: [f64; 3],
+        learn_offset: bool,
+        hand: Option<bool>,
+    ) {
         let half = crop.transform().spec().cube_mm / 2.0;
         let s2 = crop.size() * crop.size();
         let start = self.inputs.len();
         self.inputs.resize(start + s2, 0.0);
         network_input(crop, &mut self.inputs[start..]);
-        self.targets.push(std::array::from_fn(|k| ((palm[k] - coarse[k]) / half) as f32));
+        self.targets.push(std::array::from_fn(|k| ((palm[k] - at[k]) / half) as f32));
+        self.learn_offset.push(learn_offset);
+        self.hand.push(hand);
     }
 }
 
@@ -647,6 +815,50 @@ mod tests {
         CentreNet::load(&old, &path, Device::Cpu).unwrap();
         let e = CentreNet::load(&config, &path, Device::Cpu).unwrap_err();
         assert!(e.contains("no tensor centre_fine."), "{e}");
+    }
+
+    /// The hand score learns which crop holds the hand (a square of readings) and which does
+    /// not (an empty stretch of the frame), `choose` takes the hand's candidate wherever it is
+    /// offered, the score goes through the weights file, and a configuration without a score
+    /// refuses a scored file.
+    #[test]
+    fn the_hand_score_tells_the_hand_from_another_place_and_choose_takes_it() {
+        tch::manual_seed(6);
+        let config = CentreConfig { cube_mm: 100.0, score: Some(ScoreConfig::default()), ..small(None) };
+        let cam = CameraIntrinsics::MSRA;
+        let mut img = DepthImage::zeros(160, 120);
+        for v in 40..70 {
+            for u in 10..40 {
+                img.pixels_mut()[v * 160 + u] = 500.0;
+            }
+        }
+        let hand = cam.uvd_to_xyz([25.0, 55.0, 500.0]);
+        let elsewhere = cam.uvd_to_xyz([130.0, 55.0, 500.0]);
+        let crop = |at| Crop::new(&img, CropTransform::new(cam, at, config.crop_spec()).unwrap());
+        let mut set = CentreTrainingSet::default();
+        let score = config.score.clone().unwrap();
+        set.push_candidate(&crop(hand), hand, hand, &score);
+        set.push_candidate(&crop(elsewhere), elsewhere, hand, &score);
+        assert_eq!(set.hand, vec![Some(true), Some(false)]);
+        assert_eq!(set.learn_offset, vec![true, false], "the palm is outside the second crop's cube");
+        let mut net = CentreNet::new(&config, Device::Cpu);
+        assert!(net.scores());
+        net.train(&set, &CentreTrainingSet::default(), 1, None).unwrap();
+        let frames = |c: &[[f64; 3]]| net.choose(&[(&img, c)], &cam)[0];
+        assert_eq!(frames(&[elsewhere, hand]), 1);
+        assert_eq!(frames(&[hand, elsewhere]), 0);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("centre.safetensors");
+        net.save(&path).unwrap();
+        let loaded = CentreNet::load(&config, &path, Device::Cpu).unwrap();
+        assert_eq!(loaded.choose(&[(&img, &[elsewhere, hand][..])], &cam), vec![1]);
+        let unscored = CentreConfig { score: None, ..config.clone() };
+        let e = CentreNet::load(&unscored, &path, Device::Cpu).unwrap_err();
+        assert!(e.contains("centre.out.") && e.contains("expected [3"), "{e}");
+        // Without a score the rules' choice stays.
+        let rules = CentreNet::new(&unscored, Device::Cpu);
+        assert_eq!(rules.choose(&[(&img, &[elsewhere, hand][..])], &cam), vec![0]);
+        assert_eq!(unscored.candidates(), 1);
     }
 
     /// A pass with a deadline trains the steps that fit it, not its configured count.

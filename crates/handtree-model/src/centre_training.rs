@@ -7,7 +7,9 @@
 
 use std::time::Instant;
 
-use handtree_core::{CentreParams, Crop, CropTransform, DepthImage, Rng, estimate_centre};
+use handtree_core::{
+    CameraIntrinsics, CentreParams, CentreScratch, Crop, CropTransform, DepthImage, Rng, hand_candidates_with,
+};
 use handtree_data::{CentreErrorStats, LabelledFrames};
 use rayon::prelude::*;
 use tch::Device;
@@ -39,16 +41,28 @@ pub fn train_centre_net(
         let fine_spec = config.fine_spec();
         let (jitter_mm, per_frame) =
             config.fine.as_ref().map_or((0.0, 0), |f| (f.jitter_mm, f.crops_per_frame));
-        type Item = (Crop, [f64; 3], [f64; 3], Vec<(Crop, [f64; 3])>);
+        // Coarse crops: around the rules' choice, or, for a scored pass, around each of the
+        // frame's first candidates.
+        type Item = (Vec<(Crop, [f64; 3])>, [f64; 3], Vec<(Crop, [f64; 3])>);
+        let most = config.candidates();
         let items: Vec<Option<Item>> = (0..train_frames as u64)
             .into_par_iter()
             .map_init(
-                || frames.reader(),
-                |reader, i| -> Result<_, TrainError> {
+                || (frames.reader(), CentreScratch::default()),
+                |(reader, scratch), i| -> Result<_, TrainError> {
                     let f = reader.read(i)?;
                     // A frame where no hand is found teaches nothing about refining: skipped.
-                    let Ok(coarse) = estimate_centre(f.depth, &camera, &params) else { return Ok(None) };
-                    let t = CropTransform::new(camera, coarse, spec).expect("an estimate has depth");
+                    let candidates = candidates(f.depth, &camera, &params, scratch, most);
+                    if candidates.is_empty() {
+                        return Ok(None);
+                    }
+                    let coarse = candidates
+                        .iter()
+                        .map(|&c| {
+                            let t = CropTransform::new(camera, c, spec).expect("an estimate has depth");
+                            (Crop::new(f.depth, t), c)
+                        })
+                        .collect();
                     let palm = layout.palm_centre(f.joints);
                     let mut rng = Rng::stream(seed ^ 0xF1AE_CE47, i);
                     let fine = fine_spec.map_or_else(Vec::new, |fine_spec| {
@@ -61,13 +75,18 @@ pub fn train_centre_net(
                             })
                             .collect()
                     });
-                    Ok(Some((Crop::new(f.depth, t), coarse, palm, fine)))
+                    Ok(Some((coarse, palm, fine)))
                 },
             )
             .collect::<Result<_, _>>()?;
         let (mut coarse_set, mut fine_set) = (CentreTrainingSet::default(), CentreTrainingSet::default());
-        for (crop, coarse, palm, fine) in items.iter().flatten() {
-            coarse_set.push(crop, *coarse, *palm);
+        for (coarse, palm, fine) in items.iter().flatten() {
+            for (crop, at) in coarse {
+                match &config.score {
+                    Some(score) => coarse_set.push_candidate(crop, *at, *palm, score),
+                    None => coarse_set.push(crop, *at, *palm),
+                }
+            }
             for (crop, at) in fine {
                 fine_set.push(crop, *at, *palm);
             }
@@ -91,34 +110,47 @@ pub fn train_centre_net(
     };
     // Calibration: the frames after the training ones.
     let first = train_frames as u64;
-    let (mut estimate_off, mut coarse_off, mut final_off) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut estimate_off, mut chosen_off, mut coarse_off, mut final_off) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let most = config.candidates();
     for start in (0..calibration_frames as u64).step_by(CHUNK) {
         let end = (start + CHUNK as u64).min(calibration_frames as u64);
-        // Each frame's depth, its estimate and its palm centre (camera mm).
-        type Read = (DepthImage, [f64; 3], [f64; 3]);
+        // Each frame's depth, its candidates (the rules' choice first) and its palm centre
+        // (camera mm).
+        type Read = (DepthImage, Vec<[f64; 3]>, [f64; 3]);
         let read: Vec<Option<Read>> = (first + start..first + end)
             .into_par_iter()
             .map_init(
-                || frames.reader(),
-                |reader, i| -> Result<_, TrainError> {
+                || (frames.reader(), CentreScratch::default()),
+                |(reader, scratch), i| -> Result<_, TrainError> {
                     let f = reader.read(i)?;
-                    Ok(estimate_centre(f.depth, &camera, &params)
-                        .ok()
-                        .map(|c| (f.depth.clone(), c, layout.palm_centre(f.joints))))
+                    let candidates = candidates(f.depth, &camera, &params, scratch, most);
+                    Ok((!candidates.is_empty())
+                        .then(|| (f.depth.clone(), candidates, layout.palm_centre(f.joints))))
                 },
             )
             .collect::<Result<_, _>>()?;
         let read: Vec<_> = read.into_iter().flatten().collect();
+        let chosen: Vec<[f64; 3]> = match &net {
+            Some(net) => {
+                let frames: Vec<_> = read.iter().map(|(d, c, _)| (d, &c[..])).collect();
+                net.choose(&frames, &camera).into_iter().zip(&read).map(|(k, (_, c, _))| c[k]).collect()
+            }
+            None => read.iter().map(|(_, c, _)| c[0]).collect(),
+        };
         let passes = match &net {
             Some(net) => {
-                let pairs: Vec<_> = read.iter().map(|(d, c, _)| (d, *c)).collect();
+                let pairs: Vec<_> = read.iter().zip(&chosen).map(|((d, _, _), c)| (d, *c)).collect();
                 net.refine_each_pass(&pairs, &camera, config.fine_passes())
             }
-            None => vec![read.iter().map(|(_, c, _)| *c).collect()],
+            None => vec![chosen.clone()],
         };
         let last = passes.len() - 1;
-        for (k, (_, coarse, palm)) in read.iter().enumerate() {
-            estimate_off.push(sub(*coarse, *palm));
+        for (k, (_, candidates, palm)) in read.iter().enumerate() {
+            estimate_off.push(sub(candidates[0], *palm));
+            if net.as_ref().is_some_and(|n| n.scores()) {
+                chosen_off.push(sub(chosen[k], *palm));
+            }
             if last > 0 {
                 coarse_off.push(sub(passes[0][k], *palm));
             }
@@ -130,12 +162,29 @@ pub fn train_centre_net(
         seconds: t0.elapsed().as_secs_f64(),
         refined: net.is_some(),
         estimate_error: CentreErrorStats::of(&estimate_off),
+        chosen_error: CentreErrorStats::of(&chosen_off),
         coarse_error: CentreErrorStats::of(&coarse_off),
         calibration_error: CentreErrorStats::of(&final_off),
         held_out_error: None,
         residuals_mm: final_off,
     };
     Ok((net, report))
+}
+
+/// The depth-only estimate's first `most` candidate centres of `depth` (camera mm), the blob
+/// rules' choice first (`estimate_centre`'s centre alone where `most` is 1); empty where no hand
+/// is found.
+fn candidates(
+    depth: &DepthImage,
+    camera: &CameraIntrinsics,
+    params: &CentreParams,
+    scratch: &mut CentreScratch,
+    most: usize,
+) -> Vec<[f64; 3]> {
+    if most == 1 {
+        return handtree_core::estimate_centre_with(depth, camera, params, scratch).into_iter().collect();
+    }
+    hand_candidates_with(depth, camera, params, scratch, most)
 }
 
 /// The (training, calibration) frame counts: the configured ones, unless a finite set is too

@@ -174,13 +174,49 @@ impl Predictor {
     /// where the run has none.
     pub fn refine_centre(&self, depth: &DepthImage, camera: &CameraIntrinsics, coarse: [f64; 3]) -> [f64; 3] {
         let Some(net) = &self.model.centre else { return coarse };
+        self.as_trained(depth, camera, |depth, camera, map| {
+            map(net.refine(&[(depth, map(coarse))], camera)[0])
+        })
+    }
+
+    /// Candidates a live frame's hand is chosen among ([`crate::centre_net::CentreConfig::candidates`]):
+    /// 1 (the blob rules' choice) where the run's centre network has no hand score.
+    pub fn candidates(&self) -> usize {
+        self.model.centre.as_ref().map_or(1, |net| if net.scores() { net.config().candidates() } else { 1 })
+    }
+
+    /// Which of a live frame's candidate centres (camera mm) the run's centre network scores as
+    /// the hand ([`crate::centre_net::CentreNet::choose`]); 0 where it has no score.
+    pub fn choose_centre(
+        &self,
+        depth: &DepthImage,
+        camera: &CameraIntrinsics,
+        candidates: &[[f64; 3]],
+    ) -> usize {
+        let Some(net) = self.model.centre.as_ref().filter(|n| n.scores()) else { return 0 };
+        self.as_trained(depth, camera, |depth, camera, map| {
+            let candidates: Vec<[f64; 3]> = candidates.iter().map(|&c| map(c)).collect();
+            net.choose(&[(depth, &candidates[..])], camera)[0]
+        })
+    }
+
+    /// `f` run on the frame as the run's networks (trained on right hands) see the served hand:
+    /// `depth` and `camera` themselves, or for a left hand the mirror image and its camera; `f`
+    /// is given the map of camera points (mm) between the two frames (the identity, or the
+    /// mirror, its own inverse).
+    fn as_trained<T>(
+        &self,
+        depth: &DepthImage,
+        camera: &CameraIntrinsics,
+        f: impl FnOnce(&DepthImage, &CameraIntrinsics, &dyn Fn([f64; 3]) -> [f64; 3]) -> T,
+    ) -> T {
         match self.hand {
-            Hand::Right => net.refine(&[(depth, coarse)], camera)[0],
+            Hand::Right => f(depth, camera, &|p| p),
             Hand::Left => {
                 let mirror = Mirror::new(depth.width());
                 let mut mirrored = self.mirrored.lock().unwrap_or_else(|p| p.into_inner());
                 mirror.depth_into(depth, &mut mirrored);
-                mirror.point(net.refine(&[(&*mirrored, mirror.point(coarse))], &mirror.camera(camera))[0])
+                f(&mirrored, &mirror.camera(camera), &|p| mirror.point(p))
             }
         }
     }

@@ -1,11 +1,14 @@
 //! Test-time hand centres: one [`Localiser`] for every consumer (the training loop's held-out
 //! set, `eval --model`, `predict`, the ablation), so that a score is made on the path a user
-//! runs. `depth` is the nearest-blob estimate refined by the run's centre network; `file` reads
-//! a centres file; `ground-truth` is the labelled diagnostic.
+//! runs. `depth` is the nearest-blob estimate refined by the run's centre network (where the
+//! network has a hand score, the candidate blob it scores highest, refined); `file` reads a
+//! centres file; `ground-truth` is the labelled diagnostic.
 
 use std::sync::Arc;
 
-use handtree_core::{CameraIntrinsics, CentreParams, DepthImage, JointLayout};
+use handtree_core::{
+    CameraIntrinsics, CentreParams, CentreScratch, DepthImage, JointLayout, NoHand, hand_candidates_with,
+};
 use handtree_data::{CentreSource, CentreStrategy, SampleError};
 use rayon::prelude::*;
 
@@ -22,7 +25,8 @@ pub struct Localiser<'a> {
 }
 
 impl<'a> Localiser<'a> {
-    /// From the depth alone: the estimate, refined by `net` where the run has one.
+    /// From the depth alone: the estimate, refined by `net` where the run has one; where `net`
+    /// scores hands, the estimate's candidate it scores highest, refined.
     pub fn depth(net: Option<&'a CentreNet>) -> Self {
         Self { strategy: CentreStrategy::Depth, net, given: None, layout: JointLayout::default() }
     }
@@ -61,6 +65,14 @@ impl<'a> Localiser<'a> {
         frames: &[(&DepthImage, &[[f64; 3]])],
         camera: &CameraIntrinsics,
     ) -> Result<Vec<[f64; 3]>, (usize, SampleError)> {
+        if let (CentreStrategy::Depth, Some(net)) = (self.strategy, self.net)
+            && net.scores()
+        {
+            let chosen = Self::chosen(net, frames, camera)?;
+            let pairs: Vec<(&DepthImage, [f64; 3])> =
+                frames.iter().zip(chosen).map(|((d, _), c)| (*d, c)).collect();
+            return Ok(net.refine(&pairs, camera));
+        }
         let source = self.source();
         let layout = self.layout.hand();
         // Estimating is per frame and independent: in parallel.
@@ -79,6 +91,30 @@ impl<'a> Localiser<'a> {
             }
             _ => Ok(coarse),
         }
+    }
+
+    /// For each frame, the candidate `net`'s hand score chooses among the depth-only estimate's
+    /// (camera mm); on failure, the position in `frames` of the first frame without a hand.
+    fn chosen(
+        net: &CentreNet,
+        frames: &[(&DepthImage, &[[f64; 3]])],
+        camera: &CameraIntrinsics,
+    ) -> Result<Vec<[f64; 3]>, (usize, SampleError)> {
+        let params = CentreParams::default();
+        let most = net.config().candidates();
+        let candidates: Vec<Vec<[f64; 3]>> = frames
+            .par_iter()
+            .map_init(CentreScratch::default, |scratch, (depth, _)| {
+                hand_candidates_with(depth, camera, &params, scratch, most)
+            })
+            .collect();
+        if let Some(k) = candidates.iter().position(|c| c.is_empty()) {
+            return Err((k, SampleError::NoHand(NoHand { min_pixels: params.min_pixels })));
+        }
+        let pairs: Vec<(&DepthImage, &[[f64; 3]])> =
+            frames.iter().zip(&candidates).map(|((d, _), c)| (*d, &c[..])).collect();
+        let chosen = net.choose(&pairs, camera);
+        Ok(chosen.into_iter().zip(&candidates).map(|(k, c)| c[k]).collect())
     }
 
     /// The centres the data crate can compute, before any refinement.

@@ -140,6 +140,10 @@ pub struct CentreReport {
     pub refined: bool,
     /// Error of the unrefined depth estimate on the calibration frames.
     pub estimate_error: Option<CentreErrorStats>,
+    /// Error of the candidate the hand score chose on the calibration frames, where the centre
+    /// network scores candidates (`centre.score`), before any pass refines it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub chosen_error: Option<CentreErrorStats>,
     /// Error of the coarse pass alone on the calibration frames, where a fine pass follows it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub coarse_error: Option<CentreErrorStats>,

@@ -304,4 +304,13 @@ fn the_centre_network_refines_the_same_in_onnx_runtime() {
         let d = (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0, f64::max);
         assert!(d < 1e-3, "ONNX Runtime's centre differs by {d} mm");
     }
+    // The hand score chooses the same candidates in both engines: each frame's own palm, moved,
+    // and the other frames'.
+    assert!(net.scores());
+    let candidates: Vec<Vec<[f64; 3]>> =
+        (0..4).map(|i| (0..4).map(|k| pairs[(i + k) % 4].1).collect()).collect();
+    let offered: Vec<_> = pairs.iter().zip(&candidates).map(|((d, _), c)| (*d, &c[..])).collect();
+    let on_ort = net.choose(&offered, &synth.camera);
+    net.use_libtorch();
+    assert_eq!(net.choose(&offered, &synth.camera), on_ort);
 }

@@ -13,6 +13,11 @@ use handtree_model::train::{Silent, train};
 use handtree_model::{ConvLayout, DataConfig, Precision};
 use tch::{Device, Kind, Tensor, nn};
 
+/// libtorch's random generator is one per process: the two tests, run in parallel threads, would
+/// draw each other's weights (the gradient test then compares networks other than its seed's,
+/// and failed about one run in ten). Each holds this while it runs.
+static GENERATOR: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Two networks of `config` holding the same random weights (output layers included, small, so
 /// that every loss term sees a non-trivial pose within the crop), the second computing in bf16.
 fn twin_networks(config: &RunConfig) -> ((nn::VarStore, TreeNet), (nn::VarStore, TreeNet)) {
@@ -48,6 +53,7 @@ fn twin_networks(config: &RunConfig) -> ((nn::VarStore, TreeNet), (nn::VarStore,
 
 #[test]
 fn bf16_gradients_of_the_whole_objective_follow_fp32s() {
+    let _alone = GENERATOR.lock().unwrap_or_else(|p| p.into_inner());
     let config = RunConfig::preset(Preset::Cpu);
     let batch = &sample_batches(&config, 1)[0];
     let bt = handtree_model::batch::BatchTensors::new(batch, Device::Cpu, Kind::Float);
@@ -111,6 +117,7 @@ fn bf16_config(steps: usize) -> RunConfig {
 
 #[test]
 fn a_resumed_bf16_run_ends_with_the_uninterrupted_weights_in_fp32() {
+    let _alone = GENERATOR.lock().unwrap_or_else(|p| p.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let (whole, split) = (dir.path().join("whole"), dir.path().join("split"));
     let s = train(&whole, &bf16_config(40), false, Device::Cpu, &mut Silent).unwrap();

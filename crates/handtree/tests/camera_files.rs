@@ -118,6 +118,20 @@ fn a_cameras_16_bit_frames_run_through_predict_and_live() {
     for (input, mirrored) in inputs[..3].iter().zip(&mirrored_inputs) {
         let (depth, flipped) = (read_mm(Path::new(input)), read_mm(Path::new(mirrored)));
         let coarse = handtree_core::estimate_centre(&depth, &intrinsics, &Default::default()).unwrap();
+        // The hand score's choice among the candidates is the mirrored frame's too.
+        let most = as_right.candidates();
+        let candidates = handtree_core::hand_candidates_with(
+            &depth,
+            &intrinsics,
+            &Default::default(),
+            &mut Default::default(),
+            most,
+        );
+        let flipped_candidates: Vec<[f64; 3]> = candidates.iter().map(|&c| mirror.point(c)).collect();
+        assert_eq!(
+            as_right.choose_centre(&depth, &intrinsics, &candidates),
+            as_left.choose_centre(&flipped, &intrinsics, &flipped_candidates)
+        );
         let c = as_right.refine_centre(&depth, &intrinsics, coarse);
         let c_left = as_left.refine_centre(&flipped, &intrinsics, mirror.point(coarse));
         assert!((0..3).all(|k| (mirror.point(c)[k] - c_left[k]).abs() < 1e-6), "{c:?} vs {c_left:?}");

@@ -226,10 +226,12 @@ impl Observer for Progress {
         };
         let show = |e: &Option<handtree_data::CentreErrorStats>| e.map(stats).unwrap_or_else(|| "-".into());
         let coarse = r.coarse_error.map(|e| format!(" (coarse pass alone {})", stats(e)));
+        let chosen = r.chosen_error.map(|e| format!(", the candidate the hand score chose {}", stats(e)));
         self.say(format!(
-            "centres ({:.0} s): depth estimate {}; test-time centre{} {}{} (calibration frames)",
+            "centres ({:.0} s): depth estimate {}{}; test-time centre{} {}{} (calibration frames)",
             r.seconds,
             show(&r.estimate_error),
+            chosen.unwrap_or_default(),
             if r.refined { ", refined by the centre network," } else { "" },
             show(&r.calibration_error),
             coarse.unwrap_or_default()
