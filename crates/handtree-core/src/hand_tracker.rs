@@ -107,18 +107,6 @@ impl HandTracker {
         most: usize,
         choose: &mut dyn FnMut(&[[f64; 3]]) -> usize,
     ) -> Located {
-        let located = self.search(image, camera, most.max(1), choose);
-        self.tracking = matches!(located, Located::Tracked(_));
-        located
-    }
-
-    fn search(
-        &mut self,
-        image: &DepthImage,
-        camera: &CameraIntrinsics,
-        most: usize,
-        choose: &mut dyn FnMut(&[[f64; 3]]) -> usize,
-    ) -> Located {
         // The rules' choice first; the other candidates only where a choice is to be made (a
         // second search, which most frames of a tracked hand do not need).
         let p = self.params.centre;
@@ -130,8 +118,7 @@ impl HandTracker {
         };
         if let Some(last) = self.last {
             if let Some(&c) = candidates.first().filter(|c| distance(**c, last) <= self.params.max_jump_mm) {
-                self.last = Some(c);
-                return Located::Tracked(c);
+                return self.found(Located::Tracked(c));
             }
             let mut window = self.params.centre;
             window.min_depth = window.min_depth.max(last[2] as f32 - self.params.window_mm);
@@ -146,31 +133,25 @@ impl HandTracker {
                     candidates.insert(0, c);
                     let k = choose(&candidates);
                     if k != 0 {
-                        let found = candidates[k.min(candidates.len() - 1)];
-                        self.last = Some(found);
-                        return Located::Detected(found);
+                        return self.found(Located::Detected(candidates[k.min(candidates.len() - 1)]));
                     }
                 }
-                self.last = Some(c);
-                return Located::Tracked(c);
+                return self.found(Located::Tracked(c));
             }
         }
         all(&mut candidates, &mut self.scratch);
-        let whole = match candidates.len() {
-            0 => None,
-            1 => Some(candidates[0]),
-            n => Some(candidates[choose(&candidates).min(n - 1)]),
-        };
-        match whole {
-            Some(c) => {
-                self.last = Some(c);
-                Located::Detected(c)
-            }
-            None => {
-                self.last = None;
-                Located::NoHand
-            }
-        }
+        self.found(match candidates.len() {
+            0 => Located::NoHand,
+            1 => Located::Detected(candidates[0]),
+            n => Located::Detected(candidates[choose(&candidates).min(n - 1)]),
+        })
+    }
+
+    /// `located`, now the hand followed (none after [`Located::NoHand`]).
+    fn found(&mut self, located: Located) -> Located {
+        self.last = located.centre();
+        self.tracking = matches!(located, Located::Tracked(_));
+        located
     }
 
     /// The centre of the frame just located, given its refinement (the centre network's, camera
