@@ -332,15 +332,15 @@ impl Pass {
         h.flatten(1, -1).apply(&self.fc).relu().apply(&self.out)
     }
 
-    /// The pass's outputs (`outputs` per crop: the offset in half-cube units, then the score's
-    /// logit where scored) for the crops of frames `depth[i]` around `centres[i]` (camera mm);
-    /// `None` for a centre without depth in front of the camera (no crop).
+    /// The pass's outputs for the crops of frames `depth[i]` around `centres[i]` (camera mm):
+    /// the offset in half-cube units, then the score's logit (NaN for an unscored pass); `None`
+    /// for a centre without depth in front of the camera (no crop).
     fn run(
         &self,
         depths: &[&DepthImage],
         centres: &[[f64; 3]],
         camera: &CameraIntrinsics,
-    ) -> Vec<Option<Vec<f64>>> {
+    ) -> Vec<Option<[f64; 4]>> {
         let (spec, s) = (self.spec, self.spec.size);
         let mut input = vec![0.0f32; depths.len() * s * s];
         let mut crop = handtree_data::Sample::blank(spec).crop;
@@ -371,7 +371,10 @@ impl Pass {
                 .to_kind(Kind::Double);
             Vec::try_from(out.flatten(0, -1)).expect("f64 outputs")
         };
-        out.chunks_exact(self.outputs).zip(valid).map(|(o, valid)| valid.then(|| o.to_vec())).collect()
+        out.chunks_exact(self.outputs)
+            .zip(valid)
+            .map(|(o, valid)| valid.then(|| std::array::from_fn(|k| o.get(k).copied().unwrap_or(f64::NAN))))
+            .collect()
     }
 
     /// `centres[i]` moved by this pass's offset for frame `depth[i]` (camera mm). A centre

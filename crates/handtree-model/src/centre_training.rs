@@ -8,7 +8,7 @@
 use std::time::Instant;
 
 use handtree_core::{
-    CameraIntrinsics, CentreParams, CentreScratch, Crop, CropTransform, DepthImage, Rng, hand_candidates_with,
+    CentreParams, CentreScratch, Crop, CropTransform, DepthImage, Rng, hand_candidates_with,
 };
 use handtree_data::{CentreErrorStats, LabelledFrames};
 use rayon::prelude::*;
@@ -52,7 +52,7 @@ pub fn train_centre_net(
                 |(reader, scratch), i| -> Result<_, TrainError> {
                     let f = reader.read(i)?;
                     // A frame where no hand is found teaches nothing about refining: skipped.
-                    let candidates = candidates(f.depth, &camera, &params, scratch, most);
+                    let candidates = hand_candidates_with(f.depth, &camera, &params, scratch, most);
                     if candidates.is_empty() {
                         return Ok(None);
                     }
@@ -124,7 +124,7 @@ pub fn train_centre_net(
                 || (frames.reader(), CentreScratch::default()),
                 |(reader, scratch), i| -> Result<_, TrainError> {
                     let f = reader.read(i)?;
-                    let candidates = candidates(f.depth, &camera, &params, scratch, most);
+                    let candidates = hand_candidates_with(f.depth, &camera, &params, scratch, most);
                     Ok((!candidates.is_empty())
                         .then(|| (f.depth.clone(), candidates, layout.palm_centre(f.joints))))
                 },
@@ -169,22 +169,6 @@ pub fn train_centre_net(
         residuals_mm: final_off,
     };
     Ok((net, report))
-}
-
-/// The depth-only estimate's first `most` candidate centres of `depth` (camera mm), the blob
-/// rules' choice first (`estimate_centre`'s centre alone where `most` is 1); empty where no hand
-/// is found.
-fn candidates(
-    depth: &DepthImage,
-    camera: &CameraIntrinsics,
-    params: &CentreParams,
-    scratch: &mut CentreScratch,
-    most: usize,
-) -> Vec<[f64; 3]> {
-    if most == 1 {
-        return handtree_core::estimate_centre_with(depth, camera, params, scratch).into_iter().collect();
-    }
-    hand_candidates_with(depth, camera, params, scratch, most)
 }
 
 /// The (training, calibration) frame counts: the configured ones, unless a finite set is too

@@ -182,7 +182,7 @@ impl Predictor {
     /// Candidates a live frame's hand is chosen among ([`crate::centre_net::CentreConfig::candidates`]):
     /// 1 (the blob rules' choice) where the run's centre network has no hand score.
     pub fn candidates(&self) -> usize {
-        self.model.centre.as_ref().map_or(1, |net| if net.scores() { net.config().candidates() } else { 1 })
+        self.model.centre.as_ref().map_or(1, |net| net.config().candidates())
     }
 
     /// Which of a live frame's candidate centres (camera mm) the run's centre network scores as

@@ -65,9 +65,7 @@ impl<'a> Localiser<'a> {
         frames: &[(&DepthImage, &[[f64; 3]])],
         camera: &CameraIntrinsics,
     ) -> Result<Vec<[f64; 3]>, (usize, SampleError)> {
-        if let (CentreStrategy::Depth, Some(net)) = (self.strategy, self.net)
-            && net.scores()
-        {
+        if let (CentreStrategy::Depth, Some(net)) = (self.strategy, self.net) {
             let chosen = Self::chosen(net, frames, camera)?;
             let pairs: Vec<(&DepthImage, [f64; 3])> =
                 frames.iter().zip(chosen).map(|((d, _), c)| (*d, c)).collect();
@@ -83,18 +81,12 @@ impl<'a> Localiser<'a> {
                 source.centre(first + k as u64, depth, camera, layout, joints).map_err(|e| (k, e))
             })
             .collect::<Result<_, _>>()?;
-        match (self.strategy, self.net) {
-            (CentreStrategy::Depth, Some(net)) => {
-                let pairs: Vec<(&DepthImage, [f64; 3])> =
-                    frames.iter().zip(&coarse).map(|((d, _), c)| (*d, *c)).collect();
-                Ok(net.refine(&pairs, camera))
-            }
-            _ => Ok(coarse),
-        }
+        Ok(coarse)
     }
 
     /// For each frame, the candidate `net`'s hand score chooses among the depth-only estimate's
-    /// (camera mm); on failure, the position in `frames` of the first frame without a hand.
+    /// (camera mm; the estimate itself where `net` has no score, its one candidate); on failure,
+    /// the position in `frames` of the first frame without a hand.
     fn chosen(
         net: &CentreNet,
         frames: &[(&DepthImage, &[[f64; 3]])],
