@@ -37,6 +37,12 @@ pub enum LiveError {
     /// The recording could not be written (the message names the file).
     #[error("{0}")]
     Record(String),
+    /// A thread of the session could not be started.
+    #[error("cannot start the session's threads: {0}")]
+    Spawn(#[from] std::io::Error),
+    /// The model's networks could not be set up for the session.
+    #[error("{0}")]
+    Model(String),
 }
 
 /// How a session runs.
@@ -108,6 +114,28 @@ pub struct LiveSummary {
     pub page: PageStats,
     /// The inference engine.
     pub engine: String,
+}
+
+/// What the locating stage hands to the pose network's.
+enum Found {
+    /// A frame, with when it was asked for and when it arrived, where its hand is, the
+    /// milliseconds that took, and the frames the source had dropped by then.
+    Frame {
+        t0: Instant,
+        t_read: Instant,
+        frame: handtree_data::DepthFrame,
+        state: &'static str,
+        centre: Option<[f64; 3]>,
+        localise_ms: f64,
+        dropped: u64,
+    },
+    /// A frame the source could not read.
+    Unreadable { index: u64, error: String },
+}
+
+/// Milliseconds from `a` to `b`.
+fn ms(a: Instant, b: Instant) -> f64 {
+    (b - a).as_secs_f64() * 1e3
 }
 
 /// Frames written by a background thread, so that recording does not slow the loop.
@@ -198,7 +226,9 @@ pub fn run(
     let sensor = source.sensor();
     // The networks' convention (y up): a source's positive fy gives the same pixels.
     let camera = sensor.camera().y_up();
-    predictor.warm_up(&camera, sensor.width, sensor.height);
+    // The locating stage has a core of its own (one thread).
+    let mut finder = predictor.centre_finder(1).map_err(|e| LiveError::Model(e.to_string()))?;
+    predictor.warm_up(&mut finder, &camera, sensor.width, sensor.height);
     // The recording's joints: the dataset's evaluated ones where the run predicts them.
     let (_, selection) = model.output_layout(options.dataset.eval_layout());
     // Scoring against the labels: the labels' joints, taken from the run's.
@@ -206,7 +236,6 @@ pub fn run(
         source.labels().and_then(|l| l.selection_from(own).map(|s| (l, s)));
     let record_labels = source.labels().and_then(|l| options.dataset.eval_layout().selection_from(l));
     let mut recorder = options.record.as_deref().map(Recorder::start).transpose()?;
-    let mut tracker = HandTracker::new(options.tracker);
     let (mut rolling, mut session) = (Rolling::default(), SessionTimes::default());
     let (mut frames, mut predicted, mut unreadable) = (0u64, 0u64, 0u64);
     let (mut error_sum, mut scored) = (0.0, 0u64);
@@ -214,112 +243,165 @@ pub fn run(
     let mut bytes = Vec::new();
     let mut first: Option<Instant> = None;
     let mut last = Instant::now();
-    while !stop.load(Ordering::Relaxed) {
-        let t0 = Instant::now();
-        let frame = match source.next() {
-            Next::Frame(f) => f,
-            Next::Unreadable { index, error } => {
-                unreadable += 1;
-                observer.unreadable(index, &error.to_string());
-                continue;
-            }
-            Next::End => break,
-        };
-        // The source waits for the frame's time; reading starts when it is due.
-        let t_read = Instant::now();
-        first.get_or_insert(t0);
-        let read_ms = frame.read_ms;
-        let located = tracker.locate_choosing(&frame.depth, &camera, predictor.candidates(), &mut |c| {
-            predictor.choose_centre(&frame.depth, &camera, c)
-        });
-        let centre =
-            located.centre().map(|c| tracker.follow(predictor.refine_centre(&frame.depth, &camera, c)));
-        let t_located = Instant::now();
-        let prediction = centre.and_then(|c| predictor.predict_at(&frame.depth, &camera, c).ok());
-        let t_inferred = Instant::now();
-        frames += 1;
-        let mut header = FrameHeader {
-            index: frame.index,
-            state: if prediction.is_some() { located.name() } else { Located::NoHand.name() },
-            fps: rolling.fps(),
-            stages: rolling.medians(),
-            dropped: source.dropped(),
-            skipped: server.skipped(),
-            unreadable,
-            preview: message::preview_size(frame.depth.width(), frame.depth.height()),
-            crop_size: 0,
-            crop_box: Vec::new(),
-            joints_2d: Vec::new(),
-            joints_3d: Vec::new(),
-            centre,
-            error_mm: None,
-            mean_error_mm: None,
-        };
-        let mut near_far = (400.0, 1600.0);
-        if let (Some(_), Some(_)) = (&scoring, &frame.labels) {
-            labelled += 1;
-        }
-        if let (Some(p), Some(c)) = (&prediction, centre) {
-            predicted += 1;
-            let t = p.crop.transform();
-            let s = t.spec().size as f64;
-            header.crop_size = t.spec().size;
-            header.crop_box =
-                [[0.0, 0.0], [s, 0.0], [s, s], [0.0, s]].map(|[u, v]| t.image_uv(u, v)).to_vec();
-            header.joints_2d = p.joints.iter().map(|&j| t.forward(j)).map(|[u, v, _]| [u, v]).collect();
-            header.joints_3d = p.joints.iter().map(|j| [j[0] - c[0], j[1] - c[1], j[2] - c[2]]).collect();
-            let half = t.spec().cube_mm as f32 / 2.0;
-            near_far = (c[2] as f32 - half, c[2] as f32 + 2.0 * half);
-            if let (Some((layout, sel)), Some(labels)) = (&scoring, &frame.labels) {
-                let pred: Vec<[f64; 3]> = sel.iter().map(|&j| p.joints[j]).collect();
-                let e = JointErrors::between(layout.len(), labels, &pred).mean();
-                header.error_mm = Some(e);
-                error_sum += e;
-                scored += 1;
-                let (a, b) = (layout.hand().palm_centre(&pred), layout.hand().palm_centre(labels));
-                if (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt() <= TRACKED_MM {
-                    tracked += 1;
+    let mut dropped = 0;
+    // Three stages on their own threads, each handing its one frame to the next as that one
+    // takes it (rendezvous channels: nothing queues, a source that runs ahead still drops):
+    // reading, locating (the tracker and the centre network), and this thread's pose network,
+    // page and recording. A frame's centre depends on the last frame's centre, never on its
+    // pose, so on 2 cores the stages overlap and a frame costs the slowest stage, not the sum.
+    std::thread::scope(|scope| -> Result<(), LiveError> {
+        let (read_tx, read_rx) = mpsc::sync_channel::<(Instant, Instant, Next, u64)>(0);
+        let (found_tx, found_rx) = mpsc::sync_channel::<Found>(0);
+        let source = &mut *source;
+        let stage = |name: &str| std::thread::Builder::new().name(format!("live-{name}"));
+        stage("read").spawn_scoped(scope, move || {
+            while !stop.load(Ordering::Relaxed) {
+                let t0 = Instant::now();
+                let next = source.next();
+                // The source waits for the frame's time; reading starts when it is due.
+                let t_read = Instant::now();
+                let end = matches!(next, Next::End);
+                if read_tx.send((t0, t_read, next, source.dropped())).is_err() || end {
+                    break;
                 }
             }
-            if let Some(r) = &mut recorder {
-                let labels = match (&record_labels, &frame.labels) {
-                    (Some(sel), Some(l)) => Some(sel.iter().map(|&j| camera.xyz_to_uvd(l[j])).collect()),
-                    _ => None,
+        })?;
+        let tracker = options.tracker;
+        let camera = &camera;
+        stage("locate").spawn_scoped(scope, move || {
+            let mut tracker = HandTracker::new(tracker);
+            for (t0, t_read, next, dropped) in read_rx {
+                let found = match next {
+                    Next::Frame(frame) => {
+                        let t_start = Instant::now();
+                        let located =
+                            tracker.locate_choosing(&frame.depth, camera, finder.candidates(), &mut |c| {
+                                finder.choose(&frame.depth, camera, c)
+                            });
+                        let centre =
+                            located.centre().map(|c| tracker.follow(finder.refine(&frame.depth, camera, c)));
+                        let localise_ms = ms(t_start, Instant::now());
+                        Found::Frame {
+                            t0,
+                            t_read,
+                            frame,
+                            state: located.name(),
+                            centre,
+                            localise_ms,
+                            dropped,
+                        }
+                    }
+                    Next::Unreadable { index, error } => {
+                        Found::Unreadable { index, error: error.to_string() }
+                    }
+                    Next::End => break,
                 };
-                r.record(&frame.depth, selection.iter().map(|&j| camera.xyz_to_uvd(p.joints[j])), labels);
+                if found_tx.send(found).is_err() {
+                    break;
+                }
             }
+        })?;
+        for found in found_rx {
+            let (t0, t_read, frame, state, centre, localise_ms) = match found {
+                Found::Unreadable { index, error } => {
+                    unreadable += 1;
+                    observer.unreadable(index, &error);
+                    continue;
+                }
+                Found::Frame { t0, t_read, frame, state, centre, localise_ms, dropped: d } => {
+                    dropped = d;
+                    (t0, t_read, frame, state, centre, localise_ms)
+                }
+            };
+            first.get_or_insert(t0);
+            let read_ms = frame.read_ms;
+            let t_start = Instant::now();
+            let prediction = centre.and_then(|c| predictor.predict_at(&frame.depth, camera, c).ok());
+            let t_inferred = Instant::now();
+            frames += 1;
+            let mut header = FrameHeader {
+                index: frame.index,
+                state: if prediction.is_some() { state } else { Located::NoHand.name() },
+                fps: rolling.fps(),
+                stages: rolling.medians(),
+                dropped,
+                skipped: server.skipped(),
+                unreadable,
+                preview: message::preview_size(frame.depth.width(), frame.depth.height()),
+                crop_size: 0,
+                crop_box: Vec::new(),
+                joints_2d: Vec::new(),
+                joints_3d: Vec::new(),
+                centre,
+                error_mm: None,
+                mean_error_mm: None,
+            };
+            let mut near_far = (400.0, 1600.0);
+            if let (Some(_), Some(_)) = (&scoring, &frame.labels) {
+                labelled += 1;
+            }
+            if let (Some(p), Some(c)) = (&prediction, centre) {
+                predicted += 1;
+                let t = p.crop.transform();
+                let s = t.spec().size as f64;
+                header.crop_size = t.spec().size;
+                header.crop_box =
+                    [[0.0, 0.0], [s, 0.0], [s, s], [0.0, s]].map(|[u, v]| t.image_uv(u, v)).to_vec();
+                header.joints_2d = p.joints.iter().map(|&j| t.forward(j)).map(|[u, v, _]| [u, v]).collect();
+                header.joints_3d = p.joints.iter().map(|j| [j[0] - c[0], j[1] - c[1], j[2] - c[2]]).collect();
+                let half = t.spec().cube_mm as f32 / 2.0;
+                near_far = (c[2] as f32 - half, c[2] as f32 + 2.0 * half);
+                if let (Some((layout, sel)), Some(labels)) = (&scoring, &frame.labels) {
+                    let pred: Vec<[f64; 3]> = sel.iter().map(|&j| p.joints[j]).collect();
+                    let e = JointErrors::between(layout.len(), labels, &pred).mean();
+                    header.error_mm = Some(e);
+                    error_sum += e;
+                    scored += 1;
+                    let (a, b) = (layout.hand().palm_centre(&pred), layout.hand().palm_centre(labels));
+                    if (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt() <= TRACKED_MM {
+                        tracked += 1;
+                    }
+                }
+                if let Some(r) = &mut recorder {
+                    let labels = match (&record_labels, &frame.labels) {
+                        (Some(sel), Some(l)) => Some(sel.iter().map(|&j| camera.xyz_to_uvd(l[j])).collect()),
+                        _ => None,
+                    };
+                    r.record(&frame.depth, selection.iter().map(|&j| camera.xyz_to_uvd(p.joints[j])), labels);
+                }
+            }
+            header.mean_error_mm = (scored > 0).then(|| error_sum / scored as f64);
+            message::encode_frame(
+                &header,
+                &frame.depth,
+                near_far,
+                prediction.as_ref().map(|p| &p.crop),
+                &mut bytes,
+            );
+            server.publish(std::mem::take(&mut bytes));
+            let t_sent = Instant::now();
+            let times = StageTimes {
+                read_ms,
+                localise_ms,
+                infer_ms: ms(t_start, t_inferred),
+                send_ms: ms(t_inferred, t_sent),
+                total_ms: read_ms + ms(t_read, t_sent),
+            };
+            rolling.push(times);
+            session.push(&times, t_sent);
+            last = t_sent;
+            server.set_stats(
+                serde_json::json!({
+                    "frames": frames, "predicted": predicted, "fps": rolling.fps(), "stages": rolling.medians(),
+                    "dropped": dropped, "skipped": server.skipped(), "unreadable": unreadable,
+                    "viewers": server.viewers(), "page": server.page_stats(),
+                })
+                .to_string(),
+            );
+            observer.frame(&header);
         }
-        header.mean_error_mm = (scored > 0).then(|| error_sum / scored as f64);
-        message::encode_frame(
-            &header,
-            &frame.depth,
-            near_far,
-            prediction.as_ref().map(|p| &p.crop),
-            &mut bytes,
-        );
-        server.publish(std::mem::take(&mut bytes));
-        let t_sent = Instant::now();
-        let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
-        let times = StageTimes {
-            read_ms,
-            localise_ms: ms(t_read, t_located),
-            infer_ms: ms(t_located, t_inferred),
-            send_ms: ms(t_inferred, t_sent),
-            total_ms: read_ms + ms(t_read, t_sent),
-        };
-        rolling.push(times);
-        session.push(&times, t_sent);
-        last = t_sent;
-        server.set_stats(
-            serde_json::json!({
-                "frames": frames, "predicted": predicted, "fps": rolling.fps(), "stages": rolling.medians(),
-                "dropped": source.dropped(), "skipped": server.skipped(), "unreadable": unreadable,
-                "viewers": server.viewers(), "page": server.page_stats(),
-            })
-            .to_string(),
-        );
-        observer.frame(&header);
-    }
+        Ok(())
+    })?;
     let seconds = first.map_or(0.0, |f| (last - f).as_secs_f64());
     let summary = LiveSummary {
         source: source.describe(),

@@ -296,11 +296,6 @@ pub fn median(v: &[f64]) -> f64 {
     }
 }
 
-/// Sets libtorch's intra-op threads.
-pub fn set_threads(n: usize) {
-    tch::set_num_threads(n as i32);
-}
-
 /// An empty CPU parameter store (to build a network whose structure is to be described).
 pub fn var_store() -> nn::VarStore {
     nn::VarStore::new(Device::Cpu)

@@ -254,6 +254,8 @@ pub struct CentreNet {
     coarse: Pass,
     fine: Option<Pass>,
     config: CentreConfig,
+    /// The intra-op threads of the passes' ONNX Runtime sessions, where inference runs there.
+    ort_threads: Option<usize>,
 }
 
 /// One pass: a small CNN over a cube crop around a centre, regressing the offset to the palm
@@ -479,7 +481,25 @@ impl CentreNet {
     pub fn new(config: &CentreConfig, device: Device) -> Self {
         let coarse = Pass::new(config, config.crop_spec(), COARSE, config.score.is_some(), device);
         let fine = config.fine_spec().map(|spec| Pass::new(config, spec, FINE, false, device));
-        Self { coarse, fine, config: config.clone() }
+        Self { coarse, fine, config: config.clone(), ort_threads: None }
+    }
+
+    /// A copy with weights of its own, for another thread (libtorch's tensors may move between
+    /// threads but not be shared), and sessions of its own with `ort_threads` intra-op threads
+    /// where this one runs on ONNX Runtime. Its fresh weights are drawn, then overwritten, as
+    /// [`CentreNet::load`]'s are.
+    pub fn try_clone(&self, ort_threads: usize) -> Result<Self, EngineError> {
+        let mut copy = Self::new(&self.config, self.coarse.vs.device());
+        tch::no_grad(|| {
+            for ((name, mut to), (from_name, from)) in copy.variables().into_iter().zip(self.variables()) {
+                assert_eq!(name, from_name, "the same configuration names the same tensors");
+                to.copy_(&from);
+            }
+        });
+        if self.ort_threads.is_some() {
+            copy.use_onnx_runtime(ort_threads)?;
+        }
+        Ok(copy)
     }
 
     /// The configuration.
@@ -497,11 +517,13 @@ impl CentreNet {
                 pass.ort = Some(OrtSingle::from_bytes(&pass.onnx_graph(name), size, threads)?);
             }
         }
+        self.ort_threads = Some(threads);
         Ok(())
     }
 
     /// Runs the passes' inference on libtorch.
     pub fn use_libtorch(&mut self) {
+        self.ort_threads = None;
         self.coarse.ort = None;
         if let Some(f) = &mut self.fine {
             f.ort = None;
@@ -850,6 +872,11 @@ mod tests {
         let frames = |c: &[[f64; 3]]| net.choose(&[(&img, c)], &cam)[0];
         assert_eq!(frames(&[elsewhere, hand]), 1);
         assert_eq!(frames(&[hand, elsewhere]), 0);
+        // A copy for another thread refines and chooses as the original does, bit for bit.
+        let copy = net.try_clone(1).unwrap();
+        let probe = [(&img, hand), (&img, elsewhere)];
+        assert_eq!(copy.refine(&probe, &cam), net.refine(&probe, &cam));
+        assert_eq!(copy.choose(&[(&img, &[elsewhere, hand][..])], &cam), vec![1]);
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("centre.safetensors");
         net.save(&path).unwrap();

@@ -12,6 +12,7 @@ use handtree_data::CentreStrategy;
 use handtree_data::{Sample, SampleError};
 use tch::Device;
 
+use crate::centre_net::CentreNet;
 use crate::error::TrainError;
 use crate::localiser::Localiser;
 use crate::model::{Engine, Model};
@@ -169,64 +170,21 @@ impl Predictor {
         Ok(s.crop)
     }
 
-    /// A live frame's centre: the coarse depth-only centre (camera mm, from the nearest blob or
-    /// a tracker) refined by the run's centre network, as on `predict`'s depth path; unchanged
-    /// where the run has none.
-    pub fn refine_centre(&self, depth: &DepthImage, camera: &CameraIntrinsics, coarse: [f64; 3]) -> [f64; 3] {
-        let Some(net) = &self.model.centre else { return coarse };
-        self.as_trained(depth, camera, |depth, camera, map| {
-            map(net.refine(&[(depth, map(coarse))], camera)[0])
-        })
-    }
-
-    /// Candidates a live frame's hand is chosen among ([`crate::centre_net::CentreConfig::candidates`]):
-    /// 1 (the blob rules' choice) where the run's centre network has no hand score.
-    pub fn candidates(&self) -> usize {
-        self.model.centre.as_ref().map_or(1, |net| net.config().candidates())
-    }
-
-    /// Which of a live frame's candidate centres (camera mm) the run's centre network scores as
-    /// the hand ([`crate::centre_net::CentreNet::choose`]); 0 where it has no score.
-    pub fn choose_centre(
-        &self,
-        depth: &DepthImage,
-        camera: &CameraIntrinsics,
-        candidates: &[[f64; 3]],
-    ) -> usize {
-        let Some(net) = self.model.centre.as_ref().filter(|n| n.scores()) else { return 0 };
-        self.as_trained(depth, camera, |depth, camera, map| {
-            let candidates: Vec<[f64; 3]> = candidates.iter().map(|&c| map(c)).collect();
-            net.choose(&[(depth, &candidates[..])], camera)[0]
-        })
-    }
-
-    /// `f` run on the frame as the run's networks (trained on right hands) see the served hand:
-    /// `depth` and `camera` themselves, or for a left hand the mirror image and its camera; `f`
-    /// is given the map of camera points (mm) between the two frames (the identity, or the
-    /// mirror, its own inverse).
-    fn as_trained<T>(
-        &self,
-        depth: &DepthImage,
-        camera: &CameraIntrinsics,
-        f: impl FnOnce(&DepthImage, &CameraIntrinsics, &dyn Fn([f64; 3]) -> [f64; 3]) -> T,
-    ) -> T {
-        match self.hand {
-            Hand::Right => f(depth, camera, &|p| p),
-            Hand::Left => {
-                let mirror = Mirror::new(depth.width());
-                let mut mirrored = self.mirrored.lock().unwrap_or_else(|p| p.into_inner());
-                mirror.depth_into(depth, &mut mirrored);
-                f(&mirrored, &mirror.camera(camera), &|p| mirror.point(p))
-            }
-        }
+    /// The live path's hand finder: this run's centre network, copied so that it can locate
+    /// the next frame's hand on a thread of its own while this predictor poses the last one;
+    /// on ONNX Runtime with `threads` intra-op threads.
+    pub fn centre_finder(&self, threads: usize) -> Result<CentreFinder, TrainError> {
+        let net = self.model.centre.as_ref().map(|n| n.try_clone(threads)).transpose();
+        let net = net.map_err(|e| TrainError::Run(format!("the centre network's copy: {e}")))?;
+        Ok(CentreFinder { net, hand: self.hand, mirrored: DepthImage::zeros(0, 0) })
     }
 
     /// Runs both networks once on an empty `width` x `height` frame, so that the first real
     /// frame does not pay for the engines' first-run set-up (a live source would drop frames
     /// meanwhile).
-    pub fn warm_up(&self, camera: &CameraIntrinsics, width: usize, height: usize) {
+    pub fn warm_up(&self, finder: &mut CentreFinder, camera: &CameraIntrinsics, width: usize, height: usize) {
         let depth = DepthImage::zeros(width, height);
-        let centre = self.refine_centre(&depth, camera, [0.0, 0.0, 600.0]);
+        let centre = finder.refine(&depth, camera, [0.0, 0.0, 600.0]);
         let centre = if centre.iter().all(|c| c.is_finite()) && centre[2] > 100.0 {
             centre
         } else {
@@ -247,14 +205,80 @@ impl Predictor {
             let joints = self.model.predict_crops(&[&crop]).remove(0);
             return Ok(Prediction { crop, joints });
         }
-        let mirror = Mirror::new(depth.width());
         let seen = {
             let mut mirrored = self.mirrored.lock().unwrap_or_else(|p| p.into_inner());
-            mirror.depth_into(depth, &mut mirrored);
-            self.crop_at(&mirrored, &mirror.camera(camera), mirror.point(centre))?
+            as_trained(self.hand, &mut mirrored, depth, camera, |depth, camera, map| {
+                self.crop_at(depth, camera, map(centre))
+            })?
         };
+        let mirror = Mirror::new(depth.width());
         let joints =
             self.model.predict_crops(&[&seen]).remove(0).into_iter().map(|j| mirror.point(j)).collect();
         Ok(Prediction { crop, joints })
+    }
+}
+
+/// The hand centres of the live path (camera mm): the coarse depth-only centre refined by the
+/// run's centre network, as on `predict`'s depth path, and the choice among a frame's
+/// candidates. Made by [`Predictor::centre_finder`]; it owns its networks and buffers, so one
+/// thread locates while another poses.
+#[derive(Debug)]
+pub struct CentreFinder {
+    net: Option<CentreNet>,
+    hand: Hand,
+    /// The mirrored frame of a left hand.
+    mirrored: DepthImage,
+}
+
+impl CentreFinder {
+    /// Candidates a frame's hand is chosen among ([`crate::centre_net::CentreConfig::candidates`]):
+    /// 1 (the blob rules' choice) where the run's centre network has no hand score.
+    pub fn candidates(&self) -> usize {
+        self.net.as_ref().map_or(1, |net| net.config().candidates())
+    }
+
+    /// `coarse` (camera mm, from the nearest blob or a tracker) refined by the run's centre
+    /// network; unchanged where the run has none.
+    pub fn refine(&mut self, depth: &DepthImage, camera: &CameraIntrinsics, coarse: [f64; 3]) -> [f64; 3] {
+        let Some(net) = &self.net else { return coarse };
+        as_trained(self.hand, &mut self.mirrored, depth, camera, |depth, camera, map| {
+            map(net.refine(&[(depth, map(coarse))], camera)[0])
+        })
+    }
+
+    /// Which of a frame's candidate centres (camera mm) the run's centre network scores as the
+    /// hand ([`CentreNet::choose`]); 0 where it has no score.
+    pub fn choose(
+        &mut self,
+        depth: &DepthImage,
+        camera: &CameraIntrinsics,
+        candidates: &[[f64; 3]],
+    ) -> usize {
+        let Some(net) = self.net.as_ref().filter(|n| n.scores()) else { return 0 };
+        as_trained(self.hand, &mut self.mirrored, depth, camera, |depth, camera, map| {
+            let candidates: Vec<[f64; 3]> = candidates.iter().map(|&c| map(c)).collect();
+            net.choose(&[(depth, &candidates[..])], camera)[0]
+        })
+    }
+}
+
+/// `f` run on the frame as the run's networks (trained on right hands) see `hand`: `depth` and
+/// `camera` themselves, or for a left hand the mirror image (drawn into `mirrored`) and its
+/// camera; `f` is given the map of camera points (mm) between the two frames (the identity, or
+/// the mirror, its own inverse).
+fn as_trained<T>(
+    hand: Hand,
+    mirrored: &mut DepthImage,
+    depth: &DepthImage,
+    camera: &CameraIntrinsics,
+    f: impl FnOnce(&DepthImage, &CameraIntrinsics, &dyn Fn([f64; 3]) -> [f64; 3]) -> T,
+) -> T {
+    match hand {
+        Hand::Right => f(depth, camera, &|p| p),
+        Hand::Left => {
+            let mirror = Mirror::new(depth.width());
+            mirror.depth_into(depth, mirrored);
+            f(mirrored, &mirror.camera(camera), &|p| mirror.point(p))
+        }
     }
 }

@@ -35,3 +35,9 @@ pub use cuda::{cuda_available, load_cuda_backend};
 pub use error::TrainError;
 pub use precision::{ConvLayout, Precision};
 pub use tch::Device;
+
+/// Sets libtorch's intra-op threads, which are also those of the ONNX Runtime sessions a model
+/// loaded afterwards runs on ([`model::Model::use_engine`]).
+pub fn set_threads(n: usize) {
+    tch::set_num_threads(n.max(1) as i32);
+}

@@ -113,13 +113,15 @@ fn a_cameras_16_bit_frames_run_through_predict_and_live() {
         .with_hand(hand)
     };
     let (as_right, as_left) = (load(handtree_core::Hand::Right), load(handtree_core::Hand::Left));
+    let (mut right_finder, mut left_finder) =
+        (as_right.centre_finder(1).unwrap(), as_left.centre_finder(1).unwrap());
     let intrinsics =
         handtree_core::CameraIntrinsics { fx: 475.065948, fy: -475.065857, cx: 319.5, cy: 245.287079 };
     for (input, mirrored) in inputs[..3].iter().zip(&mirrored_inputs) {
         let (depth, flipped) = (read_mm(Path::new(input)), read_mm(Path::new(mirrored)));
         let coarse = handtree_core::estimate_centre(&depth, &intrinsics, &Default::default()).unwrap();
         // The hand score's choice among the candidates is the mirrored frame's too.
-        let most = as_right.candidates();
+        let most = right_finder.candidates();
         let candidates = handtree_core::hand_candidates_with(
             &depth,
             &intrinsics,
@@ -129,11 +131,11 @@ fn a_cameras_16_bit_frames_run_through_predict_and_live() {
         );
         let flipped_candidates: Vec<[f64; 3]> = candidates.iter().map(|&c| mirror.point(c)).collect();
         assert_eq!(
-            as_right.choose_centre(&depth, &intrinsics, &candidates),
-            as_left.choose_centre(&flipped, &intrinsics, &flipped_candidates)
+            right_finder.choose(&depth, &intrinsics, &candidates),
+            left_finder.choose(&flipped, &intrinsics, &flipped_candidates)
         );
-        let c = as_right.refine_centre(&depth, &intrinsics, coarse);
-        let c_left = as_left.refine_centre(&flipped, &intrinsics, mirror.point(coarse));
+        let c = right_finder.refine(&depth, &intrinsics, coarse);
+        let c_left = left_finder.refine(&flipped, &intrinsics, mirror.point(coarse));
         assert!((0..3).all(|k| (mirror.point(c)[k] - c_left[k]).abs() < 1e-6), "{c:?} vs {c_left:?}");
         let r = as_right.predict_at(&depth, &intrinsics, c).unwrap().joints;
         let l = as_left.predict_at(&flipped, &intrinsics, c_left).unwrap().joints;

@@ -177,6 +177,25 @@ fn live_streams_a_sequence_to_a_browser_and_records_it() {
         "{summary}"
     );
     assert_eq!(summary["frames"].as_u64(), Some(239), "{summary}");
+    // The session's stages run on threads of their own; what they compute does not depend on
+    // how they are scheduled: on one core, where they take turns, the recording is the same.
+    if let Ok(taskset) = Command::new("taskset").arg("--version").output()
+        && taskset.status.success()
+    {
+        let one_core = dir.path().join("rec-one-core");
+        let o = Command::new("taskset")
+            .args(["-c", "0", env!("CARGO_BIN_EXE_handtree"), "live", "--model", &run, "--source", &seq])
+            .args(["--port", &port.to_string(), "--fps", "0", "--record", one_core.to_str().unwrap()])
+            .output()
+            .unwrap();
+        ok(&o);
+        for file in ["predictions_uvd.txt", "labels_uvd.txt"] {
+            let read = |d: &Path| std::fs::read_to_string(d.join(file)).unwrap();
+            assert!(read(&record) == read(&one_core), "{file} differs on one core");
+        }
+    } else {
+        eprintln!("taskset not found: the one-core session was skipped");
+    }
 }
 
 #[test]

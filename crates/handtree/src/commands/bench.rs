@@ -14,7 +14,7 @@ use handtree_core::write_atomic;
 use handtree_data::augment::AugmentMode;
 use handtree_model::benchmark::{
     inference_latency, median, ort_inference_latency, pipeline_alone_images_per_second,
-    pipeline_images_per_second, set_threads, train_steps,
+    pipeline_images_per_second, train_steps,
 };
 use handtree_model::config::Preset;
 use handtree_model::network::{Heads, TreeNet};
@@ -49,7 +49,7 @@ pub struct BenchArgs {
 /// Runs `handtree bench`.
 pub fn run(args: BenchArgs) -> Result<()> {
     let device = args.device.device()?;
-    set_threads(args.threads);
+    handtree_model::set_threads(args.threads);
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
     let cpu = RunConfig::preset(Preset::Cpu);
     let paper = RunConfig::preset(Preset::Paper);

@@ -134,6 +134,10 @@ pub fn run(args: LiveArgs) -> Result<()> {
     };
     let model = args.model.resolve()?;
     let engine = args.engine.unwrap_or_else(Engine::fastest);
+    // The session locates each frame's hand on one core while the pose network runs on the
+    // others (handtree_live::run): the pose network's engine takes the cores less that one.
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    handtree_model::set_threads(cores.saturating_sub(1));
     let predictor = Predictor::load(&model, handtree_model::Device::Cpu, engine)
         .with_context(|| format!("{}: cannot load the run", model.display()))?
         .with_hand(args.hand.hand);
