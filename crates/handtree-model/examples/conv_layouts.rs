@@ -13,6 +13,8 @@ use handtree_model::{Preset, RunConfig};
 use tch::{Device, Kind, Tensor};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    // As the handtree binary does.
+    handtree_model::keep_freed_memory();
     let mut args = std::env::args().skip(1);
     let preset: Preset = args.next().unwrap_or_else(|| "cpu".into()).parse()?;
     let repeats: usize = args.next().map_or(Ok(20), |a| a.parse())?;

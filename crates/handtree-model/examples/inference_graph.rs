@@ -11,6 +11,8 @@ use handtree_model::config::{Preset, RunConfig};
 use handtree_model::network::Heads;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    // As the handtree binary does.
+    handtree_model::keep_freed_memory();
     let mut args = std::env::args().skip(1);
     let repeats: usize = args.next().map_or(Ok(200), |a| a.parse())?;
     let threads: usize = args.next().map_or(Ok(2), |a| a.parse())?;

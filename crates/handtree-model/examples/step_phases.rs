@@ -15,6 +15,8 @@ use handtree_model::network::TreeNet;
 use handtree_model::{ConvLayout, Device, Precision, Preset, RunConfig};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    // As the handtree binary does.
+    handtree_model::keep_freed_memory();
     let mut args = std::env::args().skip(1);
     let arithmetic = args.next().unwrap_or_else(|| "bf16".into());
     let (precision, layout) = arithmetic.split_once(':').unwrap_or((&arithmetic, "auto"));

@@ -16,6 +16,8 @@ use handtree_model::run_dir::RunDir;
 use tch::{Device, Kind, Tensor};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    // As the handtree binary does.
+    handtree_model::keep_freed_memory();
     let mut args = std::env::args().skip(1);
     let run = args.next().ok_or("usage: term_gradients RUN [FRAMES]")?;
     let frames: usize = args.next().map_or(Ok(256), |a| a.parse())?;

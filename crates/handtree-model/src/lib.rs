@@ -36,6 +36,23 @@ pub use error::TrainError;
 pub use precision::{ConvLayout, Precision};
 pub use tch::Device;
 
+/// Keeps the memory libtorch frees for its next allocation instead of handing it back to the
+/// kernel. glibc serves a block above its mmap threshold (adaptive, from 128 KiB) with a fresh
+/// mapping and unmaps it on free, so every training step faulted its activations back in and
+/// the kernel zeroed their pages: in `perf`, 14 % of a cpu-preset step's samples were in the
+/// kernel (page faults, page clearing, unmapping). Blocks up to glibc's largest threshold
+/// (32 MiB) now come from the heap, which is trimmed only when 1 GiB lies free at its top; the
+/// step is 1.2x as fast on an AVX2-only EPYC (docs/training.md). Call once, first thing in
+/// `main`. Elsewhere than glibc it does nothing.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets the allocator's parameters; any value is valid for these two.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+    }
+}
+
 /// Sets libtorch's intra-op threads, which are also those of the ONNX Runtime sessions a model
 /// loaded afterwards runs on ([`model::Model::use_engine`]).
 pub fn set_threads(n: usize) {

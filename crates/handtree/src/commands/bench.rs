@@ -80,7 +80,16 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
     for (suffix, c) in &configs {
         let p = c.train.precision.resolve(device).0;
-        let full = median(&train_steps(c, device, args.repeats, false));
+        // The two steps in alternating blocks, so that a host whose speed drifts (a shared
+        // machine's does, by 15 % and more) gives both the same conditions: their ratio is
+        // the constrained loss's cost.
+        let (mut full, mut simple) = (Vec::new(), Vec::new());
+        let block = (args.repeats / 5).max(2);
+        for _ in 0..5 {
+            full.extend(train_steps(c, device, block, false));
+            simple.extend(train_steps(c, device, block, true));
+        }
+        let (full, simple) = (median(&full), median(&simple));
         say(
             &mut results,
             &format!("cpu_train_step{suffix}_ms"),
@@ -91,18 +100,18 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 c.train.batch as f64 / full * 1e3
             ),
         );
-        let simple = median(&train_steps(c, device, args.repeats, true));
         say(
             &mut results,
             &format!("cpu_train_step_simple{suffix}_ms"),
             simple,
             format!(
-                "cpu preset, training step ({p}, squared error only): {simple:.1} ms = {:.0} images/s",
-                c.train.batch as f64 / simple * 1e3
+                "cpu preset, training step ({p}, squared error only): {simple:.1} ms = {:.0} images/s; \
+                 the constrained loss costs {:+.1} % of it (alternated blocks)",
+                c.train.batch as f64 / simple * 1e3,
+                100.0 * (full / simple - 1.0)
             ),
         );
     }
-    let simple = results["cpu_train_step_simple_ms"].as_f64().unwrap_or(f64::NAN);
     let steps = args.repeats.max(10);
     let fed = pipeline_images_per_second(&cpu, device, steps)?;
     say(
@@ -282,60 +291,59 @@ pub fn run(args: BenchArgs) -> Result<()> {
             let batch = if name == "cpu" { c.train.batch } else { 1 };
             let r = reference(&path, batch, &[])?;
             if name == "cpu" {
-                let t = r["train_step_ms"].as_f64().unwrap_or(f64::NAN);
-                say(
-                    &mut results,
-                    "pytorch_cpu_train_step_ms",
-                    t,
-                    format!(
-                        "PyTorch {} fp32, cpu preset training step (squared error): {t:.1} ms; handtree ({precision}) is {:.2}x as fast",
-                        r["torch"],
-                        t / simple
-                    ),
-                );
-                // PyTorch's best recipe on this CPU: the fastest of fp32 in NCHW, fp32 in
-                // channels_last and, where the CPU computes bf16, autocast with channels_last.
-                let mut recipes = vec![("fp32 NCHW", t)];
-                let r = reference(&path, batch, &["--channels-last", "--skip-latency"])?;
-                let t = r["train_step_ms"].as_f64().unwrap_or(f64::NAN);
-                recipes.push(("fp32 channels_last", t));
-                say(
-                    &mut results,
-                    "pytorch_cpu_train_step_channels_last_ms",
-                    t,
-                    format!(
-                        "PyTorch fp32 channels_last, the same step: {t:.1} ms; handtree ({precision}) is {:.2}x as fast",
-                        t / simple
-                    ),
-                );
-                if precision.is_bf16() {
-                    let r = reference(&path, batch, &["--precision", "bf16", "--skip-latency"])?;
+                // handtree's step timed again right after each PyTorch recipe, and each ratio
+                // taken against that: a shared host's speed drifts by 15 % and more between
+                // measurements minutes apart.
+                let beside = || median(&train_steps(&cpu, device, (args.repeats / 2).max(5), true));
+                let mut recipes = Vec::new();
+                let mut recipe = |results: &mut serde_json::Map<String, serde_json::Value>,
+                                  key: &str,
+                                  name: &'static str,
+                                  r: serde_json::Value| {
                     let t = r["train_step_ms"].as_f64().unwrap_or(f64::NAN);
-                    recipes.push(("bf16 autocast + channels_last", t));
+                    let ours = beside();
+                    results.insert(format!("{key}_handtree_beside_ms"), ours.into());
                     say(
-                        &mut results,
-                        "pytorch_cpu_train_step_bf16_ms",
+                        results,
+                        key,
                         t,
                         format!(
-                            "PyTorch bf16 autocast + channels_last, the same step: {t:.1} ms; handtree (bf16) is {:.2}x as fast",
-                            t / simple
+                            "PyTorch {} {name}, cpu preset training step (squared error): {t:.1} ms; handtree ({precision}) beside it {ours:.1} ms, {:.2}x as fast",
+                            r["torch"],
+                            t / ours
                         ),
                     );
+                    recipes.push((name, t, ours));
+                };
+                recipe(&mut results, "pytorch_cpu_train_step_ms", "fp32 NCHW", r.clone());
+                // PyTorch's best recipe on this CPU: the fastest of fp32 in NCHW, fp32 in
+                // channels_last and, where the CPU computes bf16, autocast with channels_last.
+                let r = reference(&path, batch, &["--channels-last", "--skip-latency"])?;
+                recipe(&mut results, "pytorch_cpu_train_step_channels_last_ms", "fp32 channels_last", r);
+                if precision.is_bf16() {
+                    let r = reference(&path, batch, &["--precision", "bf16", "--skip-latency"])?;
+                    recipe(
+                        &mut results,
+                        "pytorch_cpu_train_step_bf16_ms",
+                        "bf16 autocast + channels_last",
+                        r,
+                    );
                 }
-                let (best, t) = recipes
+                let (best, t, ours) = recipes
                     .iter()
                     .copied()
-                    .filter(|(_, t)| t.is_finite())
+                    .filter(|(_, t, _)| t.is_finite())
                     .min_by(|a, b| a.1.total_cmp(&b.1))
-                    .unwrap_or(("none", f64::NAN));
+                    .unwrap_or(("none", f64::NAN, f64::NAN));
+                results.insert("pytorch_best_train_step_handtree_beside_ms".into(), ours.into());
                 say(
                     &mut results,
                     "pytorch_best_train_step_ms",
                     t,
                     format!(
                         "PyTorch's best recipe on this CPU ({best}, of {}): {t:.1} ms; handtree ({precision}) is {:.2}x as fast",
-                        recipes.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "),
-                        t / simple
+                        recipes.iter().map(|(n, ..)| *n).collect::<Vec<_>>().join(", "),
+                        t / ours
                     ),
                 );
                 let mut a: Vec<String> = vec![
