@@ -19,7 +19,7 @@ use std::time::Instant;
 use crate::batch::network_input;
 use crate::network::{onnx_conv, onnx_linear};
 use crate::onnx::{Attribute, GraphBuilder, Mode};
-use crate::onnx_engine::{EngineError, OrtSingle};
+use crate::onnx_engine::{EngineError, OrtSingle, calibrate_graph};
 use handtree_core::{CameraIntrinsics, Crop, CropSpec, CropTransform, DepthImage, Rng};
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig as _};
@@ -67,6 +67,13 @@ pub struct CentreConfig {
     /// network its share.
     #[serde(skip_serializing_if = "is_zero")]
     pub max_seconds: f64,
+    /// Under the int8 inference engine, run the passes on their int8 graphs too
+    /// ([`CentreNet::quantise`]); false (the default; left out of files when false): fp32 in
+    /// ONNX Runtime. On the shipped model and a scene replay int8 made the live path 7 % faster
+    /// and tracked 275 frames of 300 where fp32 tracks 296 (docs/training.md), a trade left to
+    /// the user.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub int8: bool,
     /// The fine pass; absent (run folders from before it): the coarse pass alone.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fine: Option<FineConfig>,
@@ -96,6 +103,7 @@ impl Default for CentreConfig {
             jitter: true,
             jitter_max_mm: 0.0,
             max_seconds: 0.0,
+            int8: false,
             fine: Some(FineConfig::default()),
             score: Some(ScoreConfig::default()),
         }
@@ -254,8 +262,26 @@ pub struct CentreNet {
     coarse: Pass,
     fine: Option<Pass>,
     config: CentreConfig,
-    /// The intra-op threads of the passes' ONNX Runtime sessions, where inference runs there.
-    ort_threads: Option<usize>,
+    /// How the passes run in ONNX Runtime, where inference runs there.
+    ort: Option<OnOrt>,
+}
+
+/// The ONNX Runtime setting of the passes, which a copy for another thread repeats: their int8
+/// graphs where they run in int8 (else fp32 graphs of the weights).
+#[derive(Debug, Clone)]
+struct OnOrt {
+    int8: Option<CentreInt8>,
+}
+
+/// The int8 graphs of the centre network's passes (static QDQ quantisation, as the pose
+/// network's `model_int8.onnx`), written by [`CentreNet::quantise`]; a run keeps them as
+/// `centre_int8.onnx` and `centre_fine_int8.onnx`.
+#[derive(Debug, Clone)]
+pub struct CentreInt8 {
+    /// The coarse pass's graph.
+    pub coarse: Vec<u8>,
+    /// The fine pass's graph, for a network with one.
+    pub fine: Option<Vec<u8>>,
 }
 
 /// One pass: a small CNN over a cube crop around a centre, regressing the offset to the palm
@@ -303,11 +329,11 @@ impl Pass {
         Self { vs, convs, fc, out, spec, outputs, ort: None }
     }
 
-    /// The pass as an ONNX graph, op for op as [`Pass::forward`]: input `input` `[B, 1, S, S]`,
-    /// output `offset` `[B, 3]` (half-cube units; `[B, 4]` with the hand score's logit last);
-    /// initializers under `name`.
-    fn onnx_graph(&self, name: &str) -> Vec<u8> {
-        let mut g = GraphBuilder::new(Mode::Float);
+    /// The pass as an ONNX graph in `mode` (fp32, calibration, int8 QDQ), op for op as
+    /// [`Pass::forward`]: input `input` `[B, 1, S, S]`, output `offset` `[B, 3]` (half-cube
+    /// units; `[B, 4]` with the hand score's logit last); initializers under `name`.
+    fn onnx_graph(&self, name: &str, mode: Mode) -> Vec<u8> {
+        let mut g = GraphBuilder::new(mode);
         let s = self.spec.size as i64;
         let mut x = g.input("input", [1, s, s]);
         let pool = [Attribute::Ints("kernel_shape", vec![2, 2]), Attribute::Ints("strides", vec![2, 2])];
@@ -324,6 +350,30 @@ impl Pass {
         let y = onnx_linear(&mut g, &h, &self.out, &format!("{name}.out"));
         g.output(&y, "offset", self.outputs as i64);
         g.finish("handtree", "centre network pass: offset to the palm centre, half-cube units")
+    }
+
+    /// The pass's int8 graph, its activations' ranges calibrated on the crops of frames
+    /// `depths[i]` around `centres[i]` (camera mm; those without depth left out).
+    fn quantise(
+        &self,
+        name: &str,
+        depths: &[&DepthImage],
+        centres: &[[f64; 3]],
+        camera: &CameraIntrinsics,
+    ) -> Result<Vec<u8>, EngineError> {
+        let (input, valid) = self.inputs(depths, centres, camera);
+        let per = self.spec.size * self.spec.size;
+        let input: Vec<f32> = input
+            .chunks_exact(per)
+            .zip(valid)
+            .filter(|(_, v)| *v)
+            .flat_map(|(c, _)| c.iter().copied())
+            .collect();
+        if input.is_empty() {
+            return Err(EngineError::Runtime(format!("{name}: no calibration crop has depth")));
+        }
+        let ranges = calibrate_graph(&self.onnx_graph(name, Mode::Calibrate), self.spec.size as i64, &input)?;
+        Ok(self.onnx_graph(name, Mode::Int8(ranges)))
     }
 
     fn forward(&self, x: &Tensor) -> Tensor {
@@ -343,17 +393,8 @@ impl Pass {
         centres: &[[f64; 3]],
         camera: &CameraIntrinsics,
     ) -> Vec<Option<[f64; 4]>> {
-        let (spec, s) = (self.spec, self.spec.size);
-        let mut input = vec![0.0f32; depths.len() * s * s];
-        let mut crop = handtree_data::Sample::blank(spec).crop;
-        let mut valid = vec![false; depths.len()];
-        for (k, (depth, c)) in depths.iter().zip(centres.iter()).enumerate() {
-            if let Ok(t) = CropTransform::new(*camera, *c, spec) {
-                crop.fill(depth, t);
-                network_input(&crop, &mut input[k * s * s..(k + 1) * s * s]);
-                valid[k] = true;
-            }
-        }
+        let s = self.spec.size;
+        let (input, valid) = self.inputs(depths, centres, camera);
         let mut from_ort = Vec::new();
         let on_ort =
             self.ort.as_ref().is_some_and(|ort| match ort.run_into(&input, depths.len(), &mut from_ort) {
@@ -377,6 +418,29 @@ impl Pass {
             .zip(valid)
             .map(|(o, valid)| valid.then(|| std::array::from_fn(|k| o.get(k).copied().unwrap_or(f64::NAN))))
             .collect()
+    }
+
+    /// The network input (`[B, 1, S, S]` row-major) of the crops of frames `depth[i]` around
+    /// `centres[i]` (camera mm), and whether each has one (a centre without depth in front of
+    /// the camera has none: its input stays 0).
+    fn inputs(
+        &self,
+        depths: &[&DepthImage],
+        centres: &[[f64; 3]],
+        camera: &CameraIntrinsics,
+    ) -> (Vec<f32>, Vec<bool>) {
+        let (spec, s) = (self.spec, self.spec.size);
+        let mut input = vec![0.0f32; depths.len() * s * s];
+        let mut crop = handtree_data::Sample::blank(spec).crop;
+        let mut valid = vec![false; depths.len()];
+        for (k, (depth, c)) in depths.iter().zip(centres.iter()).enumerate() {
+            if let Ok(t) = CropTransform::new(*camera, *c, spec) {
+                crop.fill(depth, t);
+                network_input(&crop, &mut input[k * s * s..(k + 1) * s * s]);
+                valid[k] = true;
+            }
+        }
+        (input, valid)
     }
 
     /// `centres[i]` moved by this pass's offset for frame `depth[i]` (camera mm). A centre
@@ -481,7 +545,7 @@ impl CentreNet {
     pub fn new(config: &CentreConfig, device: Device) -> Self {
         let coarse = Pass::new(config, config.crop_spec(), COARSE, config.score.is_some(), device);
         let fine = config.fine_spec().map(|spec| Pass::new(config, spec, FINE, false, device));
-        Self { coarse, fine, config: config.clone(), ort_threads: None }
+        Self { coarse, fine, config: config.clone(), ort: None }
     }
 
     /// A copy with weights of its own, for another thread (libtorch's tensors may move between
@@ -496,8 +560,8 @@ impl CentreNet {
                 to.copy_(&from);
             }
         });
-        if self.ort_threads.is_some() {
-            copy.use_onnx_runtime(ort_threads)?;
+        if let Some(on) = &self.ort {
+            copy.use_onnx_runtime(ort_threads, on.int8.clone())?;
         }
         Ok(copy)
     }
@@ -507,23 +571,75 @@ impl CentreNet {
         &self.config
     }
 
-    /// Runs the passes' inference in ONNX Runtime (fp32, `threads` intra-op threads), as the
-    /// pose network does on its ONNX engines, so that inference starts no libtorch thread
-    /// pool; the offsets agree with libtorch's to fp32 rounding.
-    pub fn use_onnx_runtime(&mut self, threads: usize) -> Result<(), EngineError> {
-        for (pass, name) in [(Some(&mut self.coarse), COARSE), (self.fine.as_mut(), FINE)] {
-            if let Some(pass) = pass {
-                let size = pass.spec.size as i64;
-                pass.ort = Some(OrtSingle::from_bytes(&pass.onnx_graph(name), size, threads)?);
+    /// Runs the passes' inference in ONNX Runtime, `threads` intra-op threads each, so that
+    /// inference starts no libtorch thread pool: fp32 graphs of the weights (the offsets agree
+    /// with libtorch's to fp32 rounding), or the `int8` graphs of [`CentreNet::quantise`].
+    pub fn use_onnx_runtime(&mut self, threads: usize, int8: Option<CentreInt8>) -> Result<(), EngineError> {
+        let graphs = [
+            (Some(&mut self.coarse), COARSE, int8.as_ref().map(|q| &q.coarse)),
+            (self.fine.as_mut(), FINE, int8.as_ref().and_then(|q| q.fine.as_ref())),
+        ];
+        for (pass, name, quantised) in graphs {
+            let Some(pass) = pass else { continue };
+            let size = pass.spec.size as i64;
+            pass.ort = Some(match (&int8, quantised) {
+                (None, _) => OrtSingle::from_bytes(&pass.onnx_graph(name, Mode::Float), size, threads)?,
+                (Some(_), Some(bytes)) => OrtSingle::from_bytes(bytes, size, threads)
+                    .map_err(|e| EngineError::Runtime(format!("the {name} pass's int8 graph: {e}")))?,
+                (Some(_), None) => {
+                    return Err(EngineError::Runtime(format!("the int8 graphs lack the {name} pass")));
+                }
+            });
+        }
+        self.ort = Some(OnOrt { int8 });
+        Ok(())
+    }
+
+    /// The passes' int8 graphs, each calibrated (min/max) on the crops it reads at inference:
+    /// the coarse pass's around each of frame `calibration[i]`'s candidate centres (camera mm,
+    /// the first [`CentreConfig::candidates`], as it trains), the fine pass's around the
+    /// centres the passes before it give (on the engine the network runs on now).
+    pub fn quantise(
+        &self,
+        calibration: &[(&DepthImage, &[[f64; 3]])],
+        camera: &CameraIntrinsics,
+    ) -> Result<CentreInt8, EngineError> {
+        let most = self.config.candidates();
+        let (mut depths, mut centres) = (Vec::new(), Vec::new());
+        for (depth, cands) in calibration {
+            for c in cands.iter().take(most) {
+                depths.push(*depth);
+                centres.push(*c);
             }
         }
-        self.ort_threads = Some(threads);
-        Ok(())
+        let coarse = self.coarse.quantise(COARSE, &depths, &centres, camera)?;
+        let fine = match &self.fine {
+            None => None,
+            Some(fine) => {
+                let chosen = self.choose(calibration, camera);
+                let frames: Vec<(&DepthImage, [f64; 3])> =
+                    calibration.iter().zip(chosen).map(|((d, c), k)| (*d, c[k])).collect();
+                let mut passes = self.refine_each_pass(&frames, camera, self.config.fine_passes());
+                passes.pop();
+                let (mut depths, mut centres) = (Vec::new(), Vec::new());
+                for pass in passes {
+                    depths.extend(frames.iter().map(|(d, _)| *d));
+                    centres.extend(pass);
+                }
+                Some(fine.quantise(FINE, &depths, &centres, camera)?)
+            }
+        };
+        Ok(CentreInt8 { coarse, fine })
+    }
+
+    /// Whether the passes run on their int8 graphs.
+    pub fn is_int8(&self) -> bool {
+        self.ort.as_ref().is_some_and(|o| o.int8.is_some())
     }
 
     /// Runs the passes' inference on libtorch.
     pub fn use_libtorch(&mut self) {
-        self.ort_threads = None;
+        self.ort = None;
         self.coarse.ort = None;
         if let Some(f) = &mut self.fine {
             f.ort = None;

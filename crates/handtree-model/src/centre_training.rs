@@ -14,7 +14,7 @@ use handtree_data::{CentreErrorStats, LabelledFrames};
 use rayon::prelude::*;
 use tch::Device;
 
-use crate::centre_net::{CentreConfig, CentreNet, CentreTrainingSet};
+use crate::centre_net::{CentreConfig, CentreInt8, CentreNet, CentreTrainingSet};
 use crate::error::TrainError;
 use crate::run_dir::CentreReport;
 
@@ -115,22 +115,7 @@ pub fn train_centre_net(
     let most = config.candidates();
     for start in (0..calibration_frames as u64).step_by(CHUNK) {
         let end = (start + CHUNK as u64).min(calibration_frames as u64);
-        // Each frame's depth, its candidates (the rules' choice first) and its palm centre
-        // (camera mm).
-        type Read = (DepthImage, Vec<[f64; 3]>, [f64; 3]);
-        let read: Vec<Option<Read>> = (first + start..first + end)
-            .into_par_iter()
-            .map_init(
-                || (frames.reader(), CentreScratch::default()),
-                |(reader, scratch), i| -> Result<_, TrainError> {
-                    let f = reader.read(i)?;
-                    let candidates = hand_candidates_with(f.depth, &camera, &params, scratch, most);
-                    Ok((!candidates.is_empty())
-                        .then(|| (f.depth.clone(), candidates, layout.palm_centre(f.joints))))
-                },
-            )
-            .collect::<Result<_, _>>()?;
-        let read: Vec<_> = read.into_iter().flatten().collect();
+        let read = read_candidates(frames, first + start..first + end, most)?;
         let chosen: Vec<[f64; 3]> = match &net {
             Some(net) => {
                 let frames: Vec<_> = read.iter().map(|(d, c, _)| (d, &c[..])).collect();
@@ -169,6 +154,50 @@ pub fn train_centre_net(
         residuals_mm: final_off,
     };
     Ok((net, report))
+}
+
+/// A frame's depth, its candidate centres (the blob rules' choice first) and its palm centre
+/// (camera mm).
+type Candidates = (DepthImage, Vec<[f64; 3]>, [f64; 3]);
+
+/// Each of frames `range` (in parallel) where a hand is found, with at most `most` candidates.
+fn read_candidates(
+    frames: &dyn LabelledFrames,
+    range: std::ops::Range<u64>,
+    most: usize,
+) -> Result<Vec<Candidates>, TrainError> {
+    let (camera, layout, params) = (frames.camera(), frames.layout().hand(), CentreParams::default());
+    let read: Vec<Option<_>> = range
+        .into_par_iter()
+        .map_init(
+            || (frames.reader(), CentreScratch::default()),
+            |(reader, scratch), i| -> Result<_, TrainError> {
+                let f = reader.read(i)?;
+                let candidates = hand_candidates_with(f.depth, &camera, &params, scratch, most);
+                Ok((!candidates.is_empty())
+                    .then(|| (f.depth.clone(), candidates, layout.palm_centre(f.joints))))
+            },
+        )
+        .collect::<Result<_, _>>()?;
+    Ok(read.into_iter().flatten().collect())
+}
+
+/// Frames the centre network's int8 graphs are calibrated on.
+pub const INT8_CALIBRATION_FRAMES: usize = 256;
+
+/// The int8 graphs of `net` ([`CentreNet::quantise`]), calibrated on the first
+/// [`INT8_CALIBRATION_FRAMES`] of stage 1's calibration frames of `frames` (the run's training
+/// frames after those the network trained on), from their depth-only candidates as at test time.
+pub fn quantise_centre_net(
+    net: &CentreNet,
+    frames: &dyn LabelledFrames,
+    config: &CentreConfig,
+) -> Result<CentreInt8, TrainError> {
+    let (first, calibration) = split_frames(frames.len(), config);
+    let n = calibration.clamp(1, INT8_CALIBRATION_FRAMES);
+    let read = read_candidates(frames, first as u64..(first + n) as u64, config.candidates())?;
+    let pairs: Vec<(&DepthImage, &[[f64; 3]])> = read.iter().map(|(d, c, _)| (d, &c[..])).collect();
+    net.quantise(&pairs, &frames.camera()).map_err(|e| TrainError::Run(format!("centre network int8: {e}")))
 }
 
 /// The (training, calibration) frame counts: the configured ones, unless a finite set is too

@@ -11,7 +11,7 @@ use handtree_eval::JointErrors;
 use tch::{Device, Kind, Tensor, nn};
 
 use crate::batch::{BatchData, BatchTensors};
-use crate::centre_net::CentreNet;
+use crate::centre_net::{CentreInt8, CentreNet};
 use crate::config::RunConfig;
 use crate::error::{TrainError, run_err};
 use crate::held_out::HeldOut;
@@ -21,6 +21,7 @@ use crate::network::{Heads, Outputs, TreeNet};
 use crate::onnx_engine::OrtNet;
 use crate::precision::Precision;
 use crate::run_dir::{RunDir, write_tensors_atomic};
+use crate::sources::RunFrames;
 
 /// The per-run seed of libtorch's generator for a purpose (`step` = a training step, or a
 /// reserved value for initialisation).
@@ -74,7 +75,9 @@ pub enum Engine {
     OnnxRuntime,
     /// ONNX Runtime with the network quantised to int8 (static: uint8 activations calibrated
     /// on the run's own training crops, int8 per-channel weights), stored in the run folder as
-    /// `model_int8.onnx` the first time.
+    /// `model_int8.onnx` the first time; the centre network's passes too where its configuration
+    /// says `centre.int8` (calibrated on the crops they read at test time, `centre_int8.onnx`,
+    /// `centre_fine_int8.onnx`).
     OnnxRuntimeInt8,
     /// libtorch (tch), on any device.
     Libtorch,
@@ -212,8 +215,9 @@ impl Model {
     }
 
     /// Runs the pose network's inference on `engine` (a new model runs on libtorch), and the
-    /// centre network's on ONNX Runtime (fp32) with an ONNX engine; `run` is the model's
-    /// folder, where the int8 engine keeps its quantised graph. Returns the engine used.
+    /// centre network's on ONNX Runtime with an ONNX engine (fp32, or int8 with the int8
+    /// engine); `run` is the model's folder, where the int8 engine keeps its quantised graphs.
+    /// Returns the engine used.
     pub fn use_engine(&mut self, engine: Engine, run: &RunDir) -> Result<Engine, TrainError> {
         let on_cpu = self.vs.device() == Device::Cpu;
         let threads = usize::try_from(tch::get_num_threads()).unwrap_or(1);
@@ -246,13 +250,27 @@ impl Model {
                 }
             },
         };
-        // The centre network follows the pose network onto ONNX Runtime (fp32), so that an ONNX
-        // engine's inference runs no libtorch thread pool.
+        // The centre network follows the pose network onto ONNX Runtime, in int8 only where its
+        // configuration asks for it (`centre.int8`), so that an ONNX engine's inference runs no
+        // libtorch thread pool.
+        let centre_int8 = match (&self.centre, used) {
+            (Some(centre), Engine::OnnxRuntimeInt8) if self.config.centre.int8 => {
+                Some(self.centre_int8(centre, run)?)
+            }
+            _ => None,
+        };
         if let Some(centre) = &mut self.centre {
             match used {
-                Engine::OnnxRuntime | Engine::OnnxRuntimeInt8 => {
-                    centre.use_onnx_runtime(threads).map_err(|e| run_err(&run.centre_net(), e))?
+                Engine::OnnxRuntime | Engine::OnnxRuntimeInt8 if centre_int8.is_none() => {
+                    centre.use_onnx_runtime(threads, None).map_err(|e| run_err(&run.centre_net(), e))?
                 }
+                Engine::OnnxRuntimeInt8 => centre.use_onnx_runtime(threads, centre_int8).map_err(|e| {
+                    let files = [run.centre_int8(), run.centre_fine_int8()].map(|p| p.display().to_string());
+                    TrainError::Run(format!(
+                        "{e} ({} or {}: delete them to quantise the centre network again)",
+                        files[0], files[1]
+                    ))
+                })?,
                 _ => centre.use_libtorch(),
             }
         }
@@ -280,6 +298,33 @@ impl Model {
         handtree_core::write_atomic(&path, &bytes).map_err(|e| run_err(&path, e))?;
         eprintln!("int8: calibrated on {} training crops, wrote {}", crops.len(), path.display());
         Ok(bytes)
+    }
+
+    /// The int8 graphs of this run's centre network: `centre_int8.onnx` (and, with a fine pass,
+    /// `centre_fine_int8.onnx`) of its folder where they are newer than its weights, else
+    /// quantised now (calibrated on stage 1's calibration frames,
+    /// `centre_training::quantise_centre_net`) and written there.
+    fn centre_int8(&self, centre: &CentreNet, run: &RunDir) -> Result<CentreInt8, TrainError> {
+        let modified = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+        let weights = modified(&run.centre_net());
+        let fresh = |p: &Path| matches!((modified(p), weights), (Some(q), Some(w)) if q >= w);
+        let (coarse, fine) = (run.centre_int8(), run.centre_fine_int8());
+        let has_fine = self.config.centre.fine.is_some();
+        if fresh(&coarse) && (!has_fine || fresh(&fine)) {
+            let read = |p: &Path| std::fs::read(p).map_err(|e| run_err(p, e));
+            return Ok(CentreInt8 {
+                coarse: read(&coarse)?,
+                fine: has_fine.then(|| read(&fine)).transpose()?,
+            });
+        }
+        let frames = RunFrames::open(&self.config)?;
+        let int8 = crate::centre_training::quantise_centre_net(centre, &*frames.train, &self.config.centre)?;
+        handtree_core::write_atomic(&coarse, &int8.coarse).map_err(|e| run_err(&coarse, e))?;
+        if let Some(bytes) = &int8.fine {
+            handtree_core::write_atomic(&fine, bytes).map_err(|e| run_err(&fine, e))?;
+        }
+        eprintln!("int8: calibrated the centre network, wrote {}", coarse.display());
+        Ok(int8)
     }
 
     /// The engine inference runs on.

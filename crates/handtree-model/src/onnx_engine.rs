@@ -111,8 +111,13 @@ fn session(bytes: &[u8], threads: usize) -> Result<Session, EngineError> {
 /// and gemm output after its ReLU) over the calibration crops `input` (`[n, 1, S, S]` row-major), by layer
 /// name: static quantisation's calibration, by min/max.
 pub fn calibrate(net: &TreeNet, input: &[f32], heads: Heads) -> Result<HashMap<String, Range>, EngineError> {
-    let mut session = session(&export_as(net, Mode::Calibrate, heads), 1)?;
-    let s = net.config().input_size as i64;
+    calibrate_graph(&export_as(net, Mode::Calibrate, heads), net.config().input_size as i64, input)
+}
+
+/// The ranges of the `calib.<layer>` outputs of `graph` (written in [`Mode::Calibrate`], input
+/// `input` of side `s`) over the crops `input` (`[n, 1, s, s]` row-major), by layer name.
+pub fn calibrate_graph(graph: &[u8], s: i64, input: &[f32]) -> Result<HashMap<String, Range>, EngineError> {
+    let mut session = session(graph, 1)?;
     let per = (s * s) as usize;
     assert!(!input.is_empty() && input.len().is_multiple_of(per), "calibration input of whole {s}x{s} crops");
     let mut ranges: HashMap<String, Range> = HashMap::new();

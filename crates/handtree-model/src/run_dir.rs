@@ -1,6 +1,8 @@
 //! A run folder and the one checkpoint type: what `handtree train` writes and every other verb
 //! reads. Files: `config.toml` (the resolved configuration), `palm_template.json`,
 //! `centre.safetensors` + `centre.json` (the centre network and its measured errors),
+//! `model_int8.onnx`, `centre_int8.onnx` and `centre_fine_int8.onnx` (the int8 graphs, written
+//! the first time the int8 engine runs),
 //! `checkpoint.safetensors` (weights, momentum, step, seconds), `model.safetensors` (final
 //! weights, PyTorch names), `metrics.jsonl`, `report/`. Every file is written atomically. A
 //! folder that is shipped (the repository's `models/`) adds `SHA256SUMS` (`sha256sum`'s
@@ -45,6 +47,14 @@ impl RunDir {
     /// The centre network's weights.
     pub fn centre_net(&self) -> PathBuf {
         self.dir.join("centre.safetensors")
+    }
+    /// The int8 ONNX graph of the centre network's coarse pass (written by the int8 engine).
+    pub fn centre_int8(&self) -> PathBuf {
+        self.dir.join("centre_int8.onnx")
+    }
+    /// The int8 ONNX graph of the centre network's fine pass (written by the int8 engine).
+    pub fn centre_fine_int8(&self) -> PathBuf {
+        self.dir.join("centre_fine_int8.onnx")
     }
     /// The centre network's report: its errors and the offsets the training crops are jittered by.
     pub fn centre_report(&self) -> PathBuf {

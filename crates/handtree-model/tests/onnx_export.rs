@@ -295,7 +295,7 @@ fn the_centre_network_refines_the_same_in_onnx_runtime() {
         .collect();
     let pairs: Vec<_> = frames.iter().map(|(d, c)| (d, [c[0] + 20.0, c[1] - 15.0, c[2] + 30.0])).collect();
     let torch = net.refine(&pairs, &synth.camera);
-    net.use_onnx_runtime(1).unwrap();
+    net.use_onnx_runtime(1, None).unwrap();
     let ort = net.refine(&pairs, &synth.camera);
     let moved =
         torch.iter().zip(&pairs).map(|(a, (_, b))| (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0, f64::max));
@@ -311,6 +311,23 @@ fn the_centre_network_refines_the_same_in_onnx_runtime() {
         (0..4).map(|i| (0..4).map(|k| pairs[(i + k) % 4].1).collect()).collect();
     let offered: Vec<_> = pairs.iter().zip(&candidates).map(|((d, _), c)| (*d, &c[..])).collect();
     let on_ort = net.choose(&offered, &synth.camera);
+    // int8, calibrated on these frames' candidates: near fp32, and a copy for another thread
+    // refines as the original does, bit for bit.
+    let int8 = net.quantise(&offered, &synth.camera).unwrap();
+    assert!(int8.fine.is_some(), "the default network has a fine pass");
+    let mut q = net.try_clone(1).unwrap();
+    q.use_onnx_runtime(1, Some(int8)).unwrap();
+    assert!(q.is_int8() && !net.is_int8());
+    let quantised = q.refine(&pairs, &synth.camera);
+    let moved =
+        ort.iter().zip(&pairs).map(|(a, (_, b))| (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0, f64::max));
+    let moved = moved.fold(0.0, f64::max);
+    let off =
+        quantised.iter().zip(&ort).map(|(a, b)| (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0, f64::max));
+    let off = off.fold(0.0, f64::max);
+    assert!(off > 0.0 && off < 0.05 * moved, "int8 centres {off} mm off fp32's, of a {moved} mm move");
+    assert_eq!(q.try_clone(1).unwrap().refine(&pairs, &synth.camera), quantised);
+    assert_eq!(q.choose(&offered, &synth.camera), on_ort, "int8 chooses the same candidates");
     net.use_libtorch();
     assert_eq!(net.choose(&offered, &synth.camera), on_ort);
 }

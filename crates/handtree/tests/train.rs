@@ -251,6 +251,32 @@ fn a_trained_run_predicts_and_is_scored() {
         assert_eq!(o.status.code(), Some(2));
         assert!(stderr(&o).contains("model_int8.onnx") && !stderr(&o).contains("panicked"), "{}", stderr(&o));
         assert!(!bad.exists(), "nothing is written");
+        // The centre network runs in int8 too where the run's configuration asks for it
+        // (`centre.int8`): quantised once and kept in the run folder; a damaged graph is an
+        // error naming it.
+        std::fs::remove_file(run.join("model_int8.onnx")).unwrap();
+        assert!(!run.join("centre_int8.onnx").exists(), "the centre network stays fp32 unless asked");
+        let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+        assert!(config.contains("[centre]\n"));
+        std::fs::write(run.join("config.toml"), config.replace("[centre]\n", "[centre]\nint8 = true\n"))
+            .unwrap();
+        let out = dir.path().join("pred_centre_int8");
+        ok(&predict(&run, &out, &["--engine", "onnxruntime-int8"], &frames));
+        assert!(run.join("centre_int8.onnx").is_file() && run.join("centre_fine_int8.onnx").is_file());
+        let text = std::fs::read_to_string(out.join("predictions_uvd.txt")).unwrap();
+        let d: Vec<f64> = text.split_whitespace().map(|v| v.parse().unwrap()).collect();
+        let diff = c.iter().zip(&d).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        assert!(d.len() == c.len() && diff < 30.0, "int8 centres move predictions by {diff} (px or mm)");
+        std::fs::write(run.join("centre_fine_int8.onnx"), b"not an onnx file").unwrap();
+        let o = predict(&run, &bad, &["--engine", "onnxruntime-int8"], &frames);
+        assert_eq!(o.status.code(), Some(2));
+        assert!(
+            stderr(&o).contains("centre_fine_int8.onnx") && !stderr(&o).contains("panicked"),
+            "{}",
+            stderr(&o)
+        );
+        assert!(!bad.exists(), "nothing is written");
+        std::fs::write(run.join("config.toml"), config).unwrap();
     }
 
     // The network exported in both formats; bad arguments are errors naming what is wrong.
