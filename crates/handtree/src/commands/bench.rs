@@ -373,17 +373,26 @@ pub fn run(args: BenchArgs) -> Result<()> {
                     Err(e) => println!("PyTorch pipeline reference skipped: {e:#}"),
                 }
             }
+            // handtree's latencies timed again right after PyTorch's, the ratios taken against
+            // those (as the training step's above).
             let l = r["latency_ms"].as_f64().unwrap_or(f64::NAN);
-            let ours = results[&format!("{name}_latency_ms")].as_f64().unwrap_or(f64::NAN);
-            let int8 = results.get(&format!("{name}_latency_int8_ms")).and_then(|v| v.as_f64());
+            let (ours, int8) = if ort {
+                let fp32 = median(&ort_inference_latency(c, args.threads, args.repeats, false, Heads::Pose)?);
+                let int8 = median(&ort_inference_latency(c, args.threads, args.repeats, true, Heads::Pose)?);
+                results.insert(format!("pytorch_{name}_latency_int8_beside_ms"), int8.into());
+                (fp32, Some(int8))
+            } else {
+                (median(&inference_latency(c, device, args.repeats)), None)
+            };
+            results.insert(format!("pytorch_{name}_latency_handtree_beside_ms"), ours.into());
             say(
                 &mut results,
                 &format!("pytorch_{name}_latency_ms"),
                 l,
                 format!(
-                    "PyTorch fp32, {name} preset batch-1 inference: {l:.2} ms; handtree's default engine is {:.2}x as fast{}",
+                    "PyTorch fp32, {name} preset batch-1 inference: {l:.2} ms; handtree's default engine beside it {ours:.2} ms, {:.2}x as fast{}",
                     l / ours,
-                    int8.map(|i| format!(", its int8 {:.2}x", l / i)).unwrap_or_default()
+                    int8.map(|i| format!(", its int8 {i:.2} ms, {:.2}x", l / i)).unwrap_or_default()
                 ),
             );
         }

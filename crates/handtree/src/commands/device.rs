@@ -15,7 +15,8 @@ pub struct DeviceArg {
     /// Where a trained network runs inference (predict, test, eval --model, reports):
     /// `auto` (ONNX Runtime on the CPU where it is installed, else libtorch), `onnxruntime`,
     /// `onnxruntime-int8` (quantised, calibrated on the run's training crops; kept in the run
-    /// folder as model_int8.onnx), `libtorch`. Training always runs on libtorch.
+    /// folder as model_int8.onnx; the centre network too where the run's config says
+    /// centre.int8 = true), `libtorch`. Training always runs on libtorch.
     #[arg(long, default_value = "auto", value_parser = engine_arg())]
     pub engine: Engine,
 }
