@@ -53,6 +53,34 @@ pub fn keep_freed_memory() {
     }
 }
 
+/// The spin count of libgomp's idle threads (`GOMP_SPINCOUNT`) for the commands that train.
+/// At libgomp's default (300,000 spins) libtorch's OpenMP threads keep spinning between a
+/// step's parallel regions on the cores the data workers need: on 2 AVX2 cores, 21 % of a
+/// pipeline-fed training run's samples were that spin. At 1,000, fed training ran at 201
+/// against 180 images/s (medians of 4 alternated pairs) and the step alone at 106.6 against
+/// 105.6 ms, unchanged (docs/training.md); at 0 (`OMP_WAIT_POLICY=PASSIVE`) the step alone was
+/// up to 1.3x slower.
+pub const TRAINING_GOMP_SPINCOUNT: &str = "1000";
+
+/// Replaces this process with itself (the same program, arguments and environment) plus
+/// `GOMP_SPINCOUNT` at [`TRAINING_GOMP_SPINCOUNT`], where the environment sets neither it nor
+/// `OMP_WAIT_POLICY` (a user's setting stands): libgomp reads them once, when it is loaded with
+/// libtorch, before `main` runs. Returns `Ok` where there is nothing to do, and the error where
+/// the restart failed (the process then goes on as it is). Call it first in `main`, before any
+/// thread starts, for a command that trains.
+pub fn restart_with_training_openmp_spin() -> std::io::Result<()> {
+    if std::env::var_os("GOMP_SPINCOUNT").is_some() || std::env::var_os("OMP_WAIT_POLICY").is_some() {
+        return Ok(());
+    }
+    use std::os::unix::process::CommandExt;
+    let mut args = std::env::args_os();
+    let mut command = std::process::Command::new(std::env::current_exe()?);
+    if let Some(arg0) = args.next() {
+        command.arg0(arg0);
+    }
+    Err(command.args(args).env("GOMP_SPINCOUNT", TRAINING_GOMP_SPINCOUNT).exec())
+}
+
 /// Sets libtorch's intra-op threads, which are also those of the ONNX Runtime sessions a model
 /// loaded afterwards runs on ([`model::Model::use_engine`]).
 pub fn set_threads(n: usize) {

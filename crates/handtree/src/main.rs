@@ -57,6 +57,18 @@ fn main() -> ExitCode {
     }
     handtree_model::keep_freed_memory();
     let cli = Cli::parse();
+    // The commands that train restart with libgomp's idle threads spinning briefly, so that
+    // they leave the cores to the data workers.
+    if matches!(
+        cli.command,
+        Command::Train(_) | Command::Demo(_) | Command::Ablation(_) | Command::Crossval(_)
+    ) && let Err(e) = handtree_model::restart_with_training_openmp_spin()
+    {
+        eprintln!(
+            "note: training goes on with libgomp's own spin count: restarting with GOMP_SPINCOUNT={} failed ({e})",
+            handtree_model::TRAINING_GOMP_SPINCOUNT
+        );
+    }
     let result = match cli.command {
         Command::Eval(args) => commands::eval::run(args),
         Command::Crop(args) => commands::crop::run(args),

@@ -656,3 +656,28 @@ fn an_unreadable_training_frame_stops_the_run_or_is_skipped_by_setting() {
     assert!(stderr(&bad_policy).contains("ignore"), "{}", stderr(&bad_policy));
     assert!(!dir.path().join("bad").exists());
 }
+
+/// `train` restarts itself with libgomp's short spin (`GOMP_SPINCOUNT=1000`) unless the
+/// environment sets the spin or the wait policy, which then stands; the precision line says
+/// which spin the run trained with.
+#[test]
+fn training_runs_with_a_short_openmp_spin_unless_told_otherwise() {
+    let dir = tempfile::tempdir().unwrap();
+    let train = |name: &str, env: &[(&str, &str)]| -> String {
+        let out = dir.path().join(name);
+        let mut c = Command::new(env!("CARGO_BIN_EXE_handtree"));
+        c.args(["train", "--preset", "tiny", "--steps", "2", "--out", out.to_str().unwrap()]);
+        c.env_remove("GOMP_SPINCOUNT").env_remove("OMP_WAIT_POLICY").envs(env.iter().copied());
+        let o = c.output().unwrap();
+        ok(&o);
+        let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+        stdout
+            .lines()
+            .find(|l| l.starts_with("precision: "))
+            .unwrap_or_else(|| panic!("{stdout}"))
+            .to_string()
+    };
+    assert!(train("default", &[]).contains("GOMP_SPINCOUNT=1000"));
+    assert!(train("set", &[("GOMP_SPINCOUNT", "5000")]).contains("GOMP_SPINCOUNT=5000"));
+    assert!(!train("passive", &[("OMP_WAIT_POLICY", "PASSIVE")]).contains("GOMP_SPINCOUNT"));
+}

@@ -238,7 +238,10 @@ impl Observer for Progress {
         ));
     }
     fn precision(&mut self, precision: Precision, why: &str) {
-        self.say(format!("precision: {precision} ({why})"));
+        // libgomp's spin count where it is set (the training commands set it: `main`).
+        let spin =
+            std::env::var("GOMP_SPINCOUNT").map(|n| format!(", GOMP_SPINCOUNT={n}")).unwrap_or_default();
+        self.say(format!("precision: {precision} ({why}{spin})"));
     }
     fn started(&mut self, step: usize, total: usize) {
         self.bar.set_length(total as u64);
