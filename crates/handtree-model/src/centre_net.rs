@@ -604,14 +604,7 @@ impl CentreNet {
         calibration: &[(&DepthImage, &[[f64; 3]])],
         camera: &CameraIntrinsics,
     ) -> Result<CentreInt8, EngineError> {
-        let most = self.config.candidates();
-        let (mut depths, mut centres) = (Vec::new(), Vec::new());
-        for (depth, cands) in calibration {
-            for c in cands.iter().take(most) {
-                depths.push(*depth);
-                centres.push(*c);
-            }
-        }
+        let (depths, centres) = self.each_candidate(calibration);
         let coarse = self.coarse.quantise(COARSE, &depths, &centres, camera)?;
         let fine = match &self.fine {
             None => None,
@@ -661,13 +654,7 @@ impl CentreNet {
             return vec![0; frames.len()];
         }
         let most = self.config.candidates();
-        let (mut depths, mut centres) = (Vec::new(), Vec::new());
-        for (depth, cands) in frames {
-            for c in cands.iter().take(most) {
-                depths.push(*depth);
-                centres.push(*c);
-            }
-        }
+        let (depths, centres) = self.each_candidate(frames);
         let mut outputs = self.coarse.run(&depths, &centres, camera).into_iter();
         frames
             .iter()
@@ -680,6 +667,16 @@ impl CentreNet {
                 (0..scores.len()).fold(0, |best, k| if scores[k] > scores[best] { k } else { best })
             })
             .collect()
+    }
+
+    /// Each frame's first [`CentreConfig::candidates`] candidate centres as (frame, centre)
+    /// columns, the coarse pass's batch over `frames`' candidates.
+    fn each_candidate<'a>(
+        &self,
+        frames: &[(&'a DepthImage, &[[f64; 3]])],
+    ) -> (Vec<&'a DepthImage>, Vec<[f64; 3]>) {
+        let most = self.config.candidates();
+        frames.iter().flat_map(|(depth, cands)| cands.iter().take(most).map(move |c| (*depth, *c))).unzip()
     }
 
     /// Refined centres (camera mm) of frames `depth[i]` from their coarse estimates: the coarse
