@@ -261,16 +261,17 @@ impl Model {
         };
         if let Some(centre) = &mut self.centre {
             match used {
-                Engine::OnnxRuntime | Engine::OnnxRuntimeInt8 if centre_int8.is_none() => {
-                    centre.use_onnx_runtime(threads, None).map_err(|e| run_err(&run.centre_net(), e))?
+                Engine::OnnxRuntime | Engine::OnnxRuntimeInt8 => {
+                    let int8 = centre_int8.is_some();
+                    centre.use_onnx_runtime(threads, centre_int8).map_err(|e| match int8 {
+                        false => run_err(&run.centre_net(), e),
+                        true => TrainError::Run(format!(
+                            "{e} ({} or {}: delete them to quantise the centre network again)",
+                            run.centre_int8().display(),
+                            run.centre_fine_int8().display()
+                        )),
+                    })?
                 }
-                Engine::OnnxRuntimeInt8 => centre.use_onnx_runtime(threads, centre_int8).map_err(|e| {
-                    let files = [run.centre_int8(), run.centre_fine_int8()].map(|p| p.display().to_string());
-                    TrainError::Run(format!(
-                        "{e} ({} or {}: delete them to quantise the centre network again)",
-                        files[0], files[1]
-                    ))
-                })?,
                 _ => centre.use_libtorch(),
             }
         }
@@ -283,11 +284,8 @@ impl Model {
     /// training crops, centred on their labels as in training, unaugmented) and written there.
     fn int8_graph(&self, run: &RunDir) -> Result<Vec<u8>, TrainError> {
         let path = run.model_int8();
-        let modified = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
         let weights = if run.model().is_file() { run.model() } else { run.checkpoint() };
-        if let (Some(q), Some(w)) = (modified(&path), modified(&weights))
-            && q >= w
-        {
+        if made_after(&path, &weights) {
             return std::fs::read(&path).map_err(|e| run_err(&path, e));
         }
         let crops = crate::held_out::training_samples(self, INT8_CALIBRATION_CROPS)
@@ -305,9 +303,7 @@ impl Model {
     /// quantised now (calibrated on stage 1's calibration frames,
     /// `centre_training::quantise_centre_net`) and written there.
     fn centre_int8(&self, centre: &CentreNet, run: &RunDir) -> Result<CentreInt8, TrainError> {
-        let modified = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
-        let weights = modified(&run.centre_net());
-        let fresh = |p: &Path| matches!((modified(p), weights), (Some(q), Some(w)) if q >= w);
+        let fresh = |p: &Path| made_after(p, &run.centre_net());
         let (coarse, fine) = (run.centre_int8(), run.centre_fine_int8());
         let has_fine = self.config.centre.fine.is_some();
         if fresh(&coarse) && (!has_fine || fresh(&fine)) {
@@ -442,6 +438,13 @@ impl Model {
 fn camera_joints(p: &[f64], t: &CropTransform) -> Vec<[f64; 3]> {
     let m = t.centre();
     p.chunks_exact(3).map(|q| t.from_crop_camera([q[0] + m[0], q[1] + m[1], q[2] + m[2]])).collect()
+}
+
+/// Whether `derived` (a graph quantised from weights) exists and was written no earlier than
+/// `weights`, so that it still matches them.
+fn made_after(derived: &Path, weights: &Path) -> bool {
+    let modified = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+    matches!((modified(derived), modified(weights)), (Some(d), Some(w)) if d >= w)
 }
 
 /// The centre network of a run, if its configuration asks for one and it was trained.
