@@ -20,6 +20,7 @@ pub mod names;
 pub mod normals;
 pub mod palm;
 pub mod random;
+pub mod rounding;
 pub mod skeleton;
 pub mod tps;
 pub mod upright;

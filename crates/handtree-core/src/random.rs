@@ -72,11 +72,18 @@ impl Rng {
         ((self.next_u64() as u128 * n as u128) >> 64) as usize
     }
 
-    /// Standard normal (Box-Muller).
+    /// Standard normal (Box-Muller): [`box_muller`] of [`Rng::box_muller_uniforms`].
     pub fn normal(&mut self) -> f64 {
-        let u1 = 1.0 - self.unit(); // (0, 1]
-        let u2 = self.unit();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        let (u1, u2) = self.box_muller_uniforms();
+        box_muller(u1, u2)
+    }
+
+    /// The two uniforms a [`Rng::normal`] draws: `u1` in (0, 1], `u2` in [0, 1). For callers that
+    /// compute the normal another way from the same draws (the renderer's depth noise).
+    #[inline]
+    pub fn box_muller_uniforms(&mut self) -> (f64, f64) {
+        let u1 = 1.0 - self.unit();
+        (u1, self.unit())
     }
 
     /// True with probability `p`.
@@ -97,6 +104,12 @@ impl Rng {
         }
         weights.len() - 1
     }
+}
+
+/// The Box-Muller transform, `sqrt(-2 ln u1) cos(2 pi u2)`: a standard normal from `u1` in
+/// (0, 1] and `u2` in [0, 1), with libm's logarithm and cosine.
+pub fn box_muller(u1: f64, u2: f64) -> f64 {
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
 #[cfg(test)]

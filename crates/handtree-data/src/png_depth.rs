@@ -5,6 +5,7 @@
 
 use std::path::Path;
 
+use handtree_core::rounding::round_half_away;
 use handtree_core::{DepthImage, write_atomic};
 
 use crate::error::DataError;
@@ -315,7 +316,7 @@ fn write_depth_png_in(
         }
         // The raw value big-endian in the last two bytes: grey16's sample, or NYU's G and B
         // after a zero R.
-        out[bpp - 2..].copy_from_slice(&(raw.round() as u16).to_be_bytes());
+        out[bpp - 2..].copy_from_slice(&(round_half_away(raw) as u16).to_be_bytes());
     }
     let mut bytes = Vec::new();
     {

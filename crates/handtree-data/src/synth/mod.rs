@@ -7,6 +7,7 @@
 //! hand ([`scene`]: arm, body, planes, objects, a second hand) -> exact z-buffer ([`render`]) ->
 //! sensor effects.
 
+pub mod depth_noise;
 pub mod fit;
 pub mod hand_model;
 pub mod layouts;

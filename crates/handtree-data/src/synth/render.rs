@@ -6,7 +6,9 @@
 //! Camera frame here: x right, y down, z forward (mm), positive focal lengths. A pixel's ray is
 //! `d = ((u - cx)/fx, (v - cy)/fy, 1)`, so a hit at ray parameter s has depth z = s.
 
+use super::depth_noise::NoiseBatch;
 pub use handtree_core::PixelBox;
+use handtree_core::rounding::round_half_away;
 use handtree_core::{CameraIntrinsics, DepthImage, Rng};
 use nalgebra::{Matrix3, Vector3};
 
@@ -583,6 +585,8 @@ pub struct Renderer {
     along: Vec<(usize, f32)>,
     /// Scratch: the frame as it was before a sensor effect that reads neighbours.
     snapshot: Vec<f32>,
+    /// Scratch: a row's noise draws ([`Renderer::apply_sensor`]).
+    noise: NoiseBatch,
 }
 
 impl Renderer {
@@ -603,6 +607,7 @@ impl Renderer {
             cand: Vec::new(),
             along: Vec::new(),
             snapshot: Vec::new(),
+            noise: NoiseBatch::default(),
         }
     }
 
@@ -838,22 +843,28 @@ impl Renderer {
                 }
             }
         }
+        // Noise rounded to whole mm (the default sensor) is drawn for a row first and computed
+        // after, several readings at a time: the same draws in the same order.
+        let batched = fx.noise_mm_at_1m > 0.0 && fx.quantise_mm;
+        let batch = &mut self.noise;
         for v in b.v0..b.v1 {
-            for z in &mut px[v * w + b.u0..v * w + b.u1] {
+            batch.clear();
+            let row = v * w + b.u0..v * w + b.u1;
+            for (i, z) in row.clone().zip(&mut px[row]) {
                 if *z < 0.0 || (*z > 0.0 && fx.speckle > 0.0 && rng.chance(fx.speckle)) {
                     *z = 0.0;
-                    continue;
-                }
-                if *z > 0.0 {
+                } else if *z > 0.0 && batched {
+                    batch.push(i, rng);
+                } else if *z > 0.0 {
                     if fx.noise_mm_at_1m > 0.0 {
                         let sigma = fx.noise_mm_at_1m * (*z as f64 / 1000.0).powi(2);
                         *z = (*z as f64 + sigma * rng.normal()).max(1.0) as f32;
-                    }
-                    if fx.quantise_mm {
-                        *z = z.round();
+                    } else if fx.quantise_mm {
+                        *z = round_half_away(*z);
                     }
                 }
             }
+            batch.apply(px, fx.noise_mm_at_1m);
         }
     }
 }
@@ -1061,5 +1072,56 @@ mod tests {
         let img = r.render(&[moved]);
         assert_eq!(img.at(160, 120), 0.0, "previous frame not cleared");
         assert!(img.at(260, 120) > 0.0);
+    }
+
+    /// The sensor effects with the row's noise drawn first and computed after give, bit for bit,
+    /// each pixel's noise drawn and rounded in turn (speckles interleaved with the draws), and
+    /// leave the generator where the pixel-by-pixel loop leaves it.
+    #[test]
+    fn batched_sensor_noise_equals_the_pixel_by_pixel_effects() {
+        let cam = CameraIntrinsics { fx: 500.0, fy: 500.0, cx: 160.0, cy: 120.0 };
+        let mut r = Renderer::new(cam, 320, 240);
+        let wall = Primitive::plane(Vector3::new(0.0, 0.0, 1500.0), Vector3::new(0.2, 0.1, -1.0), 0.0);
+        let ball = Primitive::round_cone(
+            Vector3::new(20.0, 0.0, 600.0),
+            Vector3::new(-30.0, 40.0, 650.0),
+            40.0,
+            25.0,
+        );
+        let fx = SensorEffects { speckle: 0.02, ..SensorEffects::default() };
+        r.render(&[wall, ball]);
+        let mut want = r.image.clone();
+        let (mut rng, mut reference) = (Rng::new(21), Rng::new(21));
+        r.apply_sensor(&fx, &mut rng);
+        // The grazing pass as the renderer runs it, then the per-pixel loop it replaced.
+        let w = want.width();
+        let tan_graze = fx.grazing_deg.to_radians().tan() as f32;
+        let px = want.pixels_mut();
+        for v in 1..239 {
+            for u in 1..319 {
+                let i = v * w + u;
+                let z = px[i];
+                let (l, rr, t, d) = (px[i - 1], px[i + 1], px[i - w], px[i + w]);
+                if z <= 0.0 || l <= 0.0 || rr <= 0.0 || t <= 0.0 || d <= 0.0 {
+                    continue;
+                }
+                let slope = (((rr - l) * 0.5).powi(2) + ((d - t) * 0.5).powi(2)).sqrt() * 500.0 / z;
+                if slope > tan_graze && reference.chance(fx.grazing_dropout) {
+                    px[i] = -z;
+                }
+            }
+        }
+        for z in px.iter_mut() {
+            if *z < 0.0 || (*z > 0.0 && reference.chance(fx.speckle)) {
+                *z = 0.0;
+            } else if *z > 0.0 {
+                let sigma = fx.noise_mm_at_1m * (*z as f64 / 1000.0).powi(2);
+                *z = ((*z as f64 + sigma * reference.normal()).max(1.0) as f32).round();
+            }
+        }
+        let got = r.image.pixels();
+        assert!(got.iter().filter(|&&z| z > 0.0).count() > 50_000, "a frame full of readings");
+        assert!(got.iter().zip(want.pixels()).all(|(a, b)| a.to_bits() == b.to_bits()));
+        assert_eq!(rng, reference);
     }
 }

@@ -19,6 +19,7 @@
 //! Each acts on the frame in place (mm, 0 = no reading), drawing its randomness from the
 //! sample's stream; the labels are not touched.
 
+use handtree_core::rounding::round_half_away;
 use handtree_core::{CameraIntrinsics, DepthImage, PixelBox, Rng};
 use serde::{Deserialize, Serialize};
 
@@ -259,7 +260,7 @@ fn quantise(image: &mut DepthImage, area: PixelBox, unit_mm: f32) {
     for (_, row) in rows(area, w) {
         for z in &mut px[row] {
             if *z > 0.0 {
-                *z = (*z / unit_mm).round() * unit_mm;
+                *z = round_half_away(*z / unit_mm) * unit_mm;
             }
         }
     }
