@@ -4,6 +4,7 @@
 use std::fs::{self, File};
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 /// What follows the target's name in a temporary sibling, before the writer's process id.
 const TEMP_MARK: &str = ".tmp";
@@ -78,6 +79,118 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
     write_atomic_with(path, |w| w.write_all(bytes))
 }
 
+/// Many files written atomically, made durable together: what a writer of thousands of frames
+/// uses (`handtree synth`, the datasets' fixtures), where one `fsync` per file cost a fifth of
+/// the run. Each file goes to its temporary sibling unsynced; once [`AtomicBatch::SIZE`] files
+/// are waiting (and at [`AtomicBatch::finish`]), one sync of their file system (`syncfs` on
+/// Linux, each file's own sync elsewhere) makes them durable, and then each is renamed over its
+/// target. So, as with [`write_atomic`], a file appears under its name only whole and on disk.
+/// Dropped before `finish` (an error on the way), the batch removes the temporary files it
+/// still holds; files already renamed stay.
+#[derive(Debug, Default)]
+pub struct AtomicBatch {
+    /// Written and closed, not yet synced: (temporary sibling, target).
+    pending: Mutex<Vec<(PathBuf, PathBuf)>>,
+}
+
+impl AtomicBatch {
+    /// Files waiting before the batch syncs and renames them.
+    pub const SIZE: usize = 64;
+
+    /// An empty batch.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Writes `bytes` into `path`'s temporary sibling; the file takes its name at a later sync
+    /// (this call's, once enough are waiting, or [`AtomicBatch::finish`]'s). Safe to call from
+    /// several threads. An error comes with the file it concerns (this one, or one of the batch
+    /// this call synced).
+    pub fn write(&self, path: &Path, bytes: &[u8]) -> Result<(), (PathBuf, io::Error)> {
+        let tmp = temp_sibling(path);
+        if let Err(e) = fs::write(&tmp, bytes) {
+            let _ = fs::remove_file(&tmp);
+            return Err((path.to_path_buf(), e));
+        }
+        let due = {
+            let mut pending = self.pending.lock().unwrap_or_else(|e| e.into_inner());
+            pending.push((tmp, path.to_path_buf()));
+            (pending.len() >= Self::SIZE).then(|| std::mem::take(&mut *pending))
+        };
+        match due {
+            Some(files) => self.commit(files),
+            None => Ok(()),
+        }
+    }
+
+    /// Syncs and renames every file still waiting; an error comes with the file it concerns.
+    pub fn finish(self) -> Result<(), (PathBuf, io::Error)> {
+        let files = std::mem::take(&mut *self.pending.lock().unwrap_or_else(|e| e.into_inner()));
+        self.commit(files)
+    }
+
+    /// Makes `files` durable, then gives each its name; on an error the files not yet renamed
+    /// are removed.
+    fn commit(&self, files: Vec<(PathBuf, PathBuf)>) -> Result<(), (PathBuf, io::Error)> {
+        let mut result = sync_all_of(&files);
+        let mut renamed = 0;
+        if result.is_ok() {
+            for (tmp, path) in &files {
+                if let Err(e) = fs::rename(tmp, path) {
+                    result = Err((path.clone(), e));
+                    break;
+                }
+                renamed += 1;
+            }
+        }
+        for (tmp, _) in &files[renamed..] {
+            let _ = fs::remove_file(tmp);
+        }
+        result
+    }
+}
+
+impl Drop for AtomicBatch {
+    fn drop(&mut self) {
+        let pending = self.pending.get_mut().unwrap_or_else(|e| e.into_inner());
+        for (tmp, _) in pending.drain(..) {
+            let _ = fs::remove_file(tmp);
+        }
+    }
+}
+
+/// Makes the written, closed `files` durable: one `syncfs` of each file system they lie on (on
+/// Linux; a batch's files nearly always share one), else each file's own `fsync`. An error
+/// names the target whose file failed.
+fn sync_all_of(files: &[(PathBuf, PathBuf)]) -> Result<(), (PathBuf, io::Error)> {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::fs::MetadataExt;
+        use std::os::unix::io::AsRawFd;
+        let mut devices = Vec::new();
+        for (tmp, path) in files {
+            let named = |e| (path.clone(), e);
+            let device = fs::metadata(tmp).map_err(named)?.dev();
+            if !devices.contains(&device) {
+                devices.push(device);
+                let file = File::open(tmp).map_err(named)?;
+                // SAFETY: a valid open descriptor; syncfs reads nothing else.
+                if unsafe { libc::syncfs(file.as_raw_fd()) } != 0 {
+                    return Err(named(io::Error::last_os_error()));
+                }
+            }
+        }
+        Ok(())
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        for (tmp, path) in files {
+            File::open(tmp).and_then(|f| f.sync_all()).map_err(|e| (path.clone(), e))?;
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -138,5 +251,40 @@ mod tests {
         for not in ["a.json.tmp42", ".tmp42", ".a.tmp", ".a.tmp4x", "plain"] {
             assert_eq!(temp_writer(not), None, "{not}");
         }
+    }
+
+    #[test]
+    fn a_batch_names_its_files_only_when_synced_and_cleans_up_when_dropped() {
+        let dir = std::env::temp_dir().join(format!("handtree-atomic-batch-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        let name = |i: usize| dir.join(format!("f{i}.bin"));
+        let batch = AtomicBatch::new();
+        for i in 0..AtomicBatch::SIZE - 1 {
+            batch.write(&name(i), &[i as u8; 3]).unwrap();
+        }
+        // Nothing has its name yet: only temporary siblings.
+        assert!((0..AtomicBatch::SIZE - 1).all(|i| !name(i).exists()));
+        batch.write(&name(AtomicBatch::SIZE - 1), b"last").unwrap();
+        assert!((0..AtomicBatch::SIZE - 1).all(|i| fs::read(name(i)).unwrap() == [i as u8; 3]));
+        assert_eq!(fs::read(name(AtomicBatch::SIZE - 1)).unwrap(), b"last");
+        // A second round: finish names what waits.
+        batch.write(&name(100), b"a").unwrap();
+        batch.finish().unwrap();
+        assert_eq!(fs::read(name(100)).unwrap(), b"a");
+        assert_eq!(fs::read_dir(&dir).unwrap().count(), AtomicBatch::SIZE + 1, "no temporary file left");
+        // Dropped unfinished (an error elsewhere): its waiting files are removed, the named kept.
+        let batch = AtomicBatch::new();
+        batch.write(&name(200), b"never").unwrap();
+        batch.write(&name(0), b"not over the old one").unwrap();
+        drop(batch);
+        assert!(!name(200).exists());
+        assert_eq!(fs::read(name(0)).unwrap(), [0u8; 3]);
+        assert_eq!(fs::read_dir(&dir).unwrap().count(), AtomicBatch::SIZE + 1);
+        // A file that cannot be written is an error naming nothing half-written.
+        let batch = AtomicBatch::new();
+        assert!(batch.write(&dir.join("no-such-folder").join("x"), b"x").is_err());
+        batch.finish().unwrap();
+        fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -25,7 +25,7 @@ pub mod skeleton;
 pub mod tps;
 pub mod upright;
 
-pub use atomic_file::{remove_stale_temps, temp_sibling, write_atomic, write_atomic_with};
+pub use atomic_file::{AtomicBatch, remove_stale_temps, temp_sibling, write_atomic, write_atomic_with};
 pub use camera::CameraIntrinsics;
 pub use crop::{BadCentre, Crop, CropSpec, CropTransform, cone_background};
 pub use dataset::{Dataset, EvalJoint, UnknownDataset};

@@ -91,6 +91,12 @@ pub fn write_depth(path: &Path, depth: &DepthImage) -> Result<(), DataError> {
     write_depth_png(path, depth, DepthPng::Gray16)
 }
 
+/// The file of a HANDS2017 depth frame as [`write_depth`] writes it, for writers of many frames at once;
+/// `path` names the file in errors.
+pub fn depth_bytes(path: &Path, depth: &DepthImage) -> Result<Vec<u8>, DataError> {
+    crate::png_depth::depth_png_bytes(path, depth, DepthPng::Gray16, 1.0)
+}
+
 /// Labelled HANDS2017 frames: an annotation file's lines with the folder their images are in.
 #[derive(Debug, Clone)]
 pub struct Hands2017Set {

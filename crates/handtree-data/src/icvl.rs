@@ -48,3 +48,9 @@ pub fn read_depth(path: &Path) -> Result<DepthImage, DataError> {
 pub fn write_depth(path: &Path, depth: &DepthImage) -> Result<(), DataError> {
     write_depth_png(path, depth, DepthPng::Gray16)
 }
+
+/// The file of an ICVL depth frame as [`write_depth`] writes it, for writers of many frames at once;
+/// `path` names the file in errors.
+pub fn depth_bytes(path: &Path, depth: &DepthImage) -> Result<Vec<u8>, DataError> {
+    crate::png_depth::depth_png_bytes(path, depth, DepthPng::Gray16, 1.0)
+}

@@ -168,6 +168,12 @@ pub fn write_depth(path: &Path, depth: &DepthImage) -> Result<(), DataError> {
     write_depth_png(path, depth, DepthPng::NyuRgb8)
 }
 
+/// The file of an NYU depth frame (640x480 RGB8 PNG) as [`write_depth`] writes it, for writers of many frames at once;
+/// `path` names the file in errors.
+pub fn depth_bytes(path: &Path, depth: &DepthImage) -> Result<Vec<u8>, DataError> {
+    crate::png_depth::depth_png_bytes(path, depth, DepthPng::NyuRgb8, 1.0)
+}
+
 /// An NYU-format folder: `joint_data.mat` and the depth frames of one kinect or of all
 /// (frame `i` of the view is frame `i % frames` of kinect `kinects[i / frames]`).
 #[derive(Debug, Clone)]

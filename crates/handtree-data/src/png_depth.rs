@@ -287,21 +287,26 @@ fn unfilter_row<const BPP: usize>(filter: u8, cur: &mut [u8], prev: Option<&[u8]
 /// Writes `depth` as a depth PNG of the given kind, atomically. Depths are rounded to whole mm
 /// and must lie in 0..=65535.
 pub fn write_depth_png(path: &Path, depth: &DepthImage, kind: DepthPng) -> Result<(), DataError> {
-    write_depth_png_in(path, depth, kind, 1.0)
+    let bytes = depth_png_bytes(path, depth, kind, 1.0)?;
+    write_atomic(path, &bytes).map_err(|e| DataError::io(path, e))
 }
 
 /// Writes `depth` (mm) as a 16-bit grey PNG in raw units of `unit_mm` millimetres, as a camera's
 /// software exports its frames (a RealSense SR300's 1/8 mm: `unit_mm` 0.125), atomically.
 pub fn write_raw_depth_png(path: &Path, depth: &DepthImage, unit_mm: f64) -> Result<(), DataError> {
-    write_depth_png_in(path, depth, DepthPng::Gray16, unit_mm)
+    let bytes = depth_png_bytes(path, depth, DepthPng::Gray16, unit_mm)?;
+    write_atomic(path, &bytes).map_err(|e| DataError::io(path, e))
 }
 
-fn write_depth_png_in(
+/// The PNG file of `depth` (mm) in raw units of `unit_mm` millimetres, rounded; for writers that
+/// store many frames together (`handtree_core::AtomicBatch`). `path` only names the file in the
+/// error of a depth that does not fit 0..=65535 raw units.
+pub fn depth_png_bytes(
     path: &Path,
     depth: &DepthImage,
     kind: DepthPng,
     unit_mm: f64,
-) -> Result<(), DataError> {
+) -> Result<Vec<u8>, DataError> {
     let (w, h) = (depth.width(), depth.height());
     let bpp = kind.bpp();
     let mut data = vec![0u8; w * h * bpp];
@@ -333,7 +338,7 @@ fn write_depth_png_in(
         let mut writer = enc.write_header().map_err(|e| DataError::format(path, e.to_string()))?;
         writer.write_image_data(&data).map_err(|e| DataError::format(path, e.to_string()))?;
     }
-    write_atomic(path, &bytes).map_err(|e| DataError::io(path, e))
+    Ok(bytes)
 }
 
 #[cfg(test)]

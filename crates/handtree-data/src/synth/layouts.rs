@@ -11,9 +11,10 @@
 
 use std::path::Path;
 
-use handtree_core::{CameraIntrinsics, Dataset, DepthImage, HandFrame, JointLayout, Joints};
+use handtree_core::{CameraIntrinsics, Dataset, HandFrame, JointLayout, Joints};
 use nalgebra::Vector3;
 
+use super::writer::EncodeFrame;
 use super::{SynthConfig, SynthSample, TEST_STREAM_SALT};
 use crate::error::DataError;
 use crate::hands2017;
@@ -89,14 +90,14 @@ pub fn config_for(dataset: Dataset, base: &SynthConfig) -> SynthConfig {
     c
 }
 
-/// Renders `count` frames of stream `seed` in parallel; `write` stores frame `i`'s depth.
+/// Renders `count` frames of stream `seed` in parallel; `encode` gives frame `i`'s file.
 fn render(
     config: &SynthConfig,
     seed: u64,
     count: usize,
-    write: &(dyn Fn(usize, &DepthImage) -> Result<(), DataError> + Sync),
+    encode: &EncodeFrame,
 ) -> Result<Vec<SynthSample>, DataError> {
-    super::writer::render_frames(config, seed, count, &|_| {}, write)
+    super::writer::render_frames(config, seed, count, &|_| {}, encode)
 }
 
 /// The seed of NYU kinect `k`'s frames (each kinect renders hands of its own).
@@ -138,7 +139,8 @@ pub fn write_nyu(
         let (mut uvd, mut xyz, mut evaluated) = (Vec::new(), Vec::new(), Vec::new());
         for k in 0..3 {
             let samples = render(&config, kinect_seed(seed, k), n, &|i, s| {
-                nyu::write_depth(&dir.join(nyu::depth_file_name(k, i)), s)
+                let path = dir.join(nyu::depth_file_name(k, i));
+                Ok((nyu::depth_bytes(&path, s)?, path))
             })?;
             for s in &samples {
                 let labels = labels_in(JointLayout::Nyu36, &s.joints);
@@ -186,7 +188,8 @@ pub fn write_icvl(
         std::fs::create_dir_all(&depth_dir).map_err(|e| DataError::io(&depth_dir, e))?;
         let image = |i: usize| format!("{seq}/image_{i:04}.png");
         let samples = render(&config, seed, n, &|i, s| {
-            icvl::write_depth(&root.join(split).join("Depth").join(image(i)), s)
+            let path = root.join(split).join("Depth").join(image(i));
+            Ok((icvl::depth_bytes(&path, s)?, path))
         })?;
         let labels: Vec<IcvlLabel> = samples
             .iter()
@@ -237,7 +240,7 @@ pub fn write_msra(
             std::fs::create_dir_all(&dir).map_err(|e| DataError::io(&dir, e))?;
             let stream = seed ^ ((s * 64 + g) as u64).wrapping_mul(0x35A_0000_0000_0001);
             let samples = render(&config, stream, n, &|i, depth| {
-                msra::write_bin(&dir.join(msra::bin_file_name(i)), depth)
+                Ok((msra::bin_bytes(depth), dir.join(msra::bin_file_name(i))))
             })?;
             let joints: Vec<[[f64; 3]; 21]> = samples
                 .iter()
@@ -275,7 +278,8 @@ pub fn write_hands2017(
         let images = root.join(split).join("images");
         std::fs::create_dir_all(&images).map_err(|e| DataError::io(&images, e))?;
         let samples = render(&config, seed, n, &|i, s| {
-            hands2017::write_depth(&images.join(hands2017::image_name(i)), s)
+            let path = images.join(hands2017::image_name(i));
+            Ok((hands2017::depth_bytes(&path, s)?, path))
         })?;
         let labels: Vec<_> = samples
             .iter()
