@@ -86,11 +86,15 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
 /// Linux, each file's own sync elsewhere) makes them durable, and then each is renamed over its
 /// target. So, as with [`write_atomic`], a file appears under its name only whole and on disk.
 /// Dropped before `finish` (an error on the way), the batch removes the temporary files it
-/// still holds; files already renamed stay.
+/// still holds; files already renamed stay. A run killed outright leaves up to a batch of
+/// hidden temporary files per folder: the next batch to write into that folder removes them
+/// first ([`remove_stale_temps`]).
 #[derive(Debug, Default)]
 pub struct AtomicBatch {
     /// Written and closed, not yet synced: (temporary sibling, target).
     pending: Mutex<Vec<(PathBuf, PathBuf)>>,
+    /// The folders written into so far, each cleared of dead writers' temporary files once.
+    folders: Mutex<Vec<PathBuf>>,
 }
 
 impl AtomicBatch {
@@ -107,6 +111,7 @@ impl AtomicBatch {
     /// several threads. An error comes with the file it concerns (this one, or one of the batch
     /// this call synced).
     pub fn write(&self, path: &Path, bytes: &[u8]) -> Result<(), (PathBuf, io::Error)> {
+        self.clear_folder_of(path).map_err(|e| (path.to_path_buf(), e))?;
         let tmp = temp_sibling(path);
         if let Err(e) = fs::write(&tmp, bytes) {
             let _ = fs::remove_file(&tmp);
@@ -121,6 +126,21 @@ impl AtomicBatch {
             Some(files) => self.commit(files),
             None => Ok(()),
         }
+    }
+
+    /// Removes dead writers' temporary files from `path`'s folder, the first time the batch
+    /// writes there.
+    fn clear_folder_of(&self, path: &Path) -> io::Result<()> {
+        let folder = match path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+        let mut folders = self.folders.lock().unwrap_or_else(|e| e.into_inner());
+        if !folders.iter().any(|f| f == folder) {
+            remove_stale_temps(folder)?;
+            folders.push(folder.to_path_buf());
+        }
+        Ok(())
     }
 
     /// Syncs and renames every file still waiting; an error comes with the file it concerns.
@@ -280,6 +300,14 @@ mod tests {
         drop(batch);
         assert!(!name(200).exists());
         assert_eq!(fs::read(name(0)).unwrap(), [0u8; 3]);
+        assert_eq!(fs::read_dir(&dir).unwrap().count(), AtomicBatch::SIZE + 1);
+        // A killed writer's temporary files are removed by the next batch writing there.
+        let dead = dir.join(".f1.bin.tmp4294967295");
+        fs::write(&dead, b"half").unwrap();
+        let batch = AtomicBatch::new();
+        batch.write(&name(1), b"again").unwrap();
+        batch.finish().unwrap();
+        assert!(!dead.exists());
         assert_eq!(fs::read_dir(&dir).unwrap().count(), AtomicBatch::SIZE + 1);
         // A file that cannot be written is an error naming nothing half-written.
         let batch = AtomicBatch::new();
