@@ -29,9 +29,7 @@ pub fn train_centre_net(
     device: Device,
 ) -> Result<(Option<CentreNet>, CentreReport), TrainError> {
     let t0 = Instant::now();
-    let params = CentreParams::default();
     let camera = frames.camera();
-    let layout = frames.layout().hand();
     let (train_frames, calibration_frames) = split_frames(frames.len(), config);
     let spec = config.crop_spec();
     let net = if config.refine {
@@ -45,42 +43,30 @@ pub fn train_centre_net(
         // frame's first candidates.
         type Item = (Vec<(Crop, [f64; 3])>, [f64; 3], Vec<(Crop, [f64; 3])>);
         let most = config.candidates();
-        let items: Vec<Option<Item>> = (0..train_frames as u64)
-            .into_par_iter()
-            .map_init(
-                || (frames.reader(), CentreScratch::default()),
-                |(reader, scratch), i| -> Result<_, TrainError> {
-                    let f = reader.read(i)?;
-                    // A frame where no hand is found teaches nothing about refining: skipped.
-                    let candidates = hand_candidates_with(f.depth, &camera, &params, scratch, most);
-                    if candidates.is_empty() {
-                        return Ok(None);
-                    }
-                    let coarse = candidates
-                        .iter()
-                        .map(|&c| {
-                            let t = CropTransform::new(camera, c, spec).expect("an estimate has depth");
-                            (Crop::new(f.depth, t), c)
+        // A frame where no hand is found teaches nothing about refining: skipped.
+        let items: Vec<Item> =
+            map_candidates(frames, 0..train_frames as u64, most, |i, depth, candidates, palm| {
+                let coarse = candidates
+                    .iter()
+                    .map(|&c| {
+                        let t = CropTransform::new(camera, c, spec).expect("an estimate has depth");
+                        (Crop::new(depth, t), c)
+                    })
+                    .collect();
+                let mut rng = Rng::stream(seed ^ 0xF1AE_CE47, i);
+                let fine = fine_spec.map_or_else(Vec::new, |fine_spec| {
+                    (0..per_frame)
+                        .filter_map(|_| {
+                            let at: [f64; 3] = std::array::from_fn(|k| palm[k] + jitter_mm * rng.normal());
+                            let t = CropTransform::new(camera, at, fine_spec).ok()?;
+                            Some((Crop::new(depth, t), at))
                         })
-                        .collect();
-                    let palm = layout.palm_centre(f.joints);
-                    let mut rng = Rng::stream(seed ^ 0xF1AE_CE47, i);
-                    let fine = fine_spec.map_or_else(Vec::new, |fine_spec| {
-                        (0..per_frame)
-                            .filter_map(|_| {
-                                let at: [f64; 3] =
-                                    std::array::from_fn(|k| palm[k] + jitter_mm * rng.normal());
-                                let t = CropTransform::new(camera, at, fine_spec).ok()?;
-                                Some((Crop::new(f.depth, t), at))
-                            })
-                            .collect()
-                    });
-                    Ok(Some((coarse, palm, fine)))
-                },
-            )
-            .collect::<Result<_, _>>()?;
+                        .collect()
+                });
+                (coarse, palm, fine)
+            })?;
         let (mut coarse_set, mut fine_set) = (CentreTrainingSet::default(), CentreTrainingSet::default());
-        for (coarse, palm, fine) in items.iter().flatten() {
+        for (coarse, palm, fine) in &items {
             for (crop, at) in coarse {
                 match &config.score {
                     Some(score) => coarse_set.push_candidate(crop, *at, *palm, score),
@@ -166,8 +152,20 @@ fn read_candidates(
     range: std::ops::Range<u64>,
     most: usize,
 ) -> Result<Vec<Candidates>, TrainError> {
+    map_candidates(frames, range, most, |_, depth, candidates, palm| (depth.clone(), candidates, palm))
+}
+
+/// `per_frame(index, depth, candidates, palm centre)` of each of frames `range` (in parallel, a
+/// reader per job) where the depth-only estimate finds a hand (at most `most` candidates, camera
+/// mm; the labels' palm centre), in order; frames without one are left out.
+fn map_candidates<T: Send>(
+    frames: &dyn LabelledFrames,
+    range: std::ops::Range<u64>,
+    most: usize,
+    per_frame: impl Fn(u64, &DepthImage, Vec<[f64; 3]>, [f64; 3]) -> T + Sync,
+) -> Result<Vec<T>, TrainError> {
     let (camera, layout, params) = (frames.camera(), frames.layout().hand(), CentreParams::default());
-    let read: Vec<Option<_>> = range
+    let mapped: Vec<Option<T>> = range
         .into_par_iter()
         .map_init(
             || (frames.reader(), CentreScratch::default()),
@@ -175,11 +173,11 @@ fn read_candidates(
                 let f = reader.read(i)?;
                 let candidates = hand_candidates_with(f.depth, &camera, &params, scratch, most);
                 Ok((!candidates.is_empty())
-                    .then(|| (f.depth.clone(), candidates, layout.palm_centre(f.joints))))
+                    .then(|| per_frame(i, f.depth, candidates, layout.palm_centre(f.joints))))
             },
         )
         .collect::<Result<_, _>>()?;
-    Ok(read.into_iter().flatten().collect())
+    Ok(mapped.into_iter().flatten().collect())
 }
 
 /// Frames the centre network's int8 graphs are calibrated on.

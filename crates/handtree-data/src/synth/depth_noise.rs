@@ -61,7 +61,7 @@ impl NoiseBatch {
         fast_normals(&self.u1, &self.u2, &mut self.n);
         for (k, &i) in self.at.iter().enumerate() {
             let z = px[i];
-            let sigma = noise_mm_at_1m * (z as f64 / 1000.0).powi(2);
+            let sigma = noise_sigma_mm(noise_mm_at_1m, z);
             // At least 1 (a NaN too, as `max` gives): the casts below truncate x exactly.
             let x = (z as f64 + sigma * self.n[k]).max(1.0);
             let whole = x as i64 as f64;
@@ -72,6 +72,13 @@ impl NoiseBatch {
             };
         }
     }
+}
+
+/// The default sensor's noise at depth `z` (mm): its standard deviation at 1 m times the square
+/// of the depth in metres, as a structured-light sensor's grows.
+#[inline]
+pub fn noise_sigma_mm(noise_mm_at_1m: f64, z: f32) -> f64 {
+    noise_mm_at_1m * (z as f64 / 1000.0).powi(2)
 }
 
 /// [`fast_box_muller`] of each pair, with AVX2 and FMA where the CPU has them (the polynomials'

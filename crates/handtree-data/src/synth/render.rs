@@ -6,7 +6,7 @@
 //! Camera frame here: x right, y down, z forward (mm), positive focal lengths. A pixel's ray is
 //! `d = ((u - cx)/fx, (v - cy)/fy, 1)`, so a hit at ray parameter s has depth z = s.
 
-use super::depth_noise::NoiseBatch;
+use super::depth_noise::{NoiseBatch, noise_sigma_mm};
 pub use handtree_core::PixelBox;
 use handtree_core::rounding::round_half_away;
 use handtree_core::{CameraIntrinsics, DepthImage, Rng};
@@ -857,7 +857,7 @@ impl Renderer {
                     batch.push(i, rng);
                 } else if *z > 0.0 {
                     if fx.noise_mm_at_1m > 0.0 {
-                        let sigma = fx.noise_mm_at_1m * (*z as f64 / 1000.0).powi(2);
+                        let sigma = noise_sigma_mm(fx.noise_mm_at_1m, *z);
                         *z = (*z as f64 + sigma * rng.normal()).max(1.0) as f32;
                     } else if fx.quantise_mm {
                         *z = round_half_away(*z);
