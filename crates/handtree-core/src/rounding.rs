@@ -6,13 +6,16 @@
 #[inline]
 pub fn round_half_away(x: f32) -> f32 {
     let a = x.abs();
-    if a < 0.5 {
-        0.0f32.copysign(x)
-    } else if a < 2_097_152.0 {
-        ((a + 0.5) as i32 as f32).copysign(x)
-    } else {
-        x.round()
-    }
+    if a < 2_097_152.0 { (round_small(a) as f32).copysign(x) } else { x.round() }
+}
+
+/// `a.round()` as an integer for `0 <= a < 2^21` (a raw depth unit, say), exact as
+/// [`round_half_away`] is, and without a branch, so that a row of pixels is rounded several
+/// lanes at a time. Outside that range the answer is unspecified.
+#[inline(always)]
+pub fn round_small(a: f32) -> u32 {
+    // Below 1/2, `a + 1/2` may round up to 1 (0.49999997 does): zero instead.
+    if a < 0.5 { 0 } else { (a + 0.5) as i32 as u32 }
 }
 
 #[cfg(test)]
@@ -26,6 +29,13 @@ mod tests {
         let specials = [0.0f32, -0.0, 0.5, -0.5, 1.5, 2.5, 0.49999997, 1e-30, 2_097_151.5, 2_097_152.5, 1e9];
         for x in specials.into_iter().chain((0..200_000).map(|_| rng.uniform(-10_000.0, 10_000.0) as f32)) {
             assert_eq!(round_half_away(x).to_bits(), x.round().to_bits(), "{x}");
+        }
+        for x in specials
+            .into_iter()
+            .filter(|x| (0.0..2_097_152.0).contains(x))
+            .chain((0..200_000).map(|_| rng.uniform(0.0, 70_000.0) as f32))
+        {
+            assert_eq!(round_small(x) as f32, x.round(), "{x}");
         }
         assert!(round_half_away(f32::NAN).is_nan());
         assert_eq!(round_half_away(f32::INFINITY), f32::INFINITY);

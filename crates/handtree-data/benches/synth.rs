@@ -1,6 +1,7 @@
 //! Synthetic hands rendered per second (640x480 NYU camera), on all cores with one synthesizer
 //! per thread: the hand alone (its box only) with and without sensor effects, and the realistic
-//! scenes (the whole frame: arm, body, planes, objects), with the depth-only hand centre of each
+//! scenes (the whole frame: arm, body, planes, objects; with the default sensor, and without any
+//! sensor effect: the ray casting alone), with the depth-only hand centre of each
 //! frame as training computes it (made afresh, and with its buffers kept from frame to frame as
 //! the live tracker keeps them), and the first four candidate centres a hand score chooses among; and both distributions rendered only inside each frame's
 //! training crop, as the training pipeline renders them.
@@ -49,6 +50,11 @@ fn bench(c: &mut Criterion) {
     g.bench_function("render_256_exact", |b| b.iter(|| black_box(render_batch(&exact, 1, None))));
     let realistic = SynthConfig::realistic();
     g.bench_function("render_256_realistic", |b| b.iter(|| black_box(render_batch(&realistic, 1, None))));
+    let realistic_exact =
+        SynthConfig { sensor: handtree_data::synth::render::SensorEffects::NONE, ..realistic.clone() };
+    g.bench_function("render_256_realistic_exact", |b| {
+        b.iter(|| black_box(render_batch(&realistic_exact, 1, None)))
+    });
     g.bench_function("render_256_realistic_crop", |b| {
         b.iter(|| black_box(render_batch(&realistic, 1, crop)))
     });

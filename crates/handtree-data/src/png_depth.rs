@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use handtree_core::rounding::round_half_away;
+use handtree_core::rounding::round_small;
 use handtree_core::{DepthImage, write_atomic};
 
 use crate::error::DataError;
@@ -309,19 +309,31 @@ pub fn depth_png_bytes(
 ) -> Result<Vec<u8>, DataError> {
     let (w, h) = (depth.width(), depth.height());
     let bpp = kind.bpp();
-    let mut data = vec![0u8; w * h * bpp];
     let per_mm = 1.0 / unit_mm as f32;
-    for (i, (&d, out)) in depth.pixels().iter().zip(data.chunks_exact_mut(bpp)).enumerate() {
-        let raw = d * per_mm;
-        if !(0.0..=65535.0).contains(&raw) {
-            return Err(DataError::format(
-                path,
-                format!("pixel {i}: depth {d} mm cannot be stored in a PNG in units of {unit_mm} mm"),
-            ));
+    let storable = |d: f32| (0.0..=65535.0).contains(&(d * per_mm));
+    if !depth.pixels().iter().fold(true, |ok, &d| ok & storable(d)) {
+        let (i, d) =
+            depth.pixels().iter().enumerate().find(|(_, d)| !storable(**d)).expect("a pixel out of range");
+        return Err(DataError::format(
+            path,
+            format!("pixel {i}: depth {d} mm cannot be stored in a PNG in units of {unit_mm} mm"),
+        ));
+    }
+    // The raw value big-endian in the last two bytes: grey16's sample, or NYU's G and B after a
+    // zero R. One loop per pixel size, so that the rounding runs several pixels at a time.
+    let raw = |d: f32| (round_small(d * per_mm) as u16).to_be_bytes();
+    let mut data = vec![0u8; w * h * bpp];
+    match kind {
+        DepthPng::Gray16 => {
+            for (&d, out) in depth.pixels().iter().zip(data.chunks_exact_mut(2)) {
+                out.copy_from_slice(&raw(d));
+            }
         }
-        // The raw value big-endian in the last two bytes: grey16's sample, or NYU's G and B
-        // after a zero R.
-        out[bpp - 2..].copy_from_slice(&(round_half_away(raw) as u16).to_be_bytes());
+        DepthPng::NyuRgb8 => {
+            for (&d, out) in depth.pixels().iter().zip(data.chunks_exact_mut(3)) {
+                out[1..].copy_from_slice(&raw(d));
+            }
+        }
     }
     let mut bytes = Vec::new();
     {
@@ -335,6 +347,7 @@ pub fn depth_png_bytes(
             DepthPng::Gray16 => png::BitDepth::Sixteen,
         });
         enc.set_compression(png::Compression::Fast);
+        enc.set_filter(png::Filter::Sub);
         let mut writer = enc.write_header().map_err(|e| DataError::format(path, e.to_string()))?;
         writer.write_image_data(&data).map_err(|e| DataError::format(path, e.to_string()))?;
     }
@@ -388,6 +401,22 @@ mod tests {
         bytes[25] = 3;
         let err = DepthPng::of_png(&bytes, &nyu).unwrap_err().to_string();
         assert!(err.contains("8-bit palette PNG is not a depth frame"), "{err}");
+    }
+
+    /// A depth that 16 bits cannot hold in the unit asked for (too far, negative, NaN) is an
+    /// error naming the file and the first such pixel, and nothing is written.
+    #[test]
+    fn depths_out_of_range_are_refused_by_pixel() {
+        let dir = tempfile::tempdir().unwrap();
+        for (bad, unit) in [(70_000.0f32, 1.0), (9_000.0, 0.125), (-3.0, 1.0), (f32::NAN, 1.0)] {
+            let mut depth = sample();
+            depth.pixels_mut()[40] = bad;
+            depth.pixels_mut()[90] = bad;
+            let p = dir.path().join("far.png");
+            let err = write_raw_depth_png(&p, &depth, unit).unwrap_err().to_string();
+            assert!(err.contains("far.png") && err.contains("pixel 40:"), "{err}");
+            assert!(!p.exists(), "{bad}: nothing written");
+        }
     }
 
     #[test]

@@ -28,27 +28,34 @@ pub const FAST_BELOW_MM: f64 = 8000.0;
 pub struct NoiseBatch {
     /// Each reading's index in the frame.
     at: Vec<usize>,
+    /// Its depth (mm).
+    z: Vec<f32>,
     /// Its Box-Muller uniforms, as [`Rng::box_muller_uniforms`] draws them.
     u1: Vec<f64>,
     u2: Vec<f64>,
-    /// Its fast normal draw.
-    n: Vec<f64>,
+    /// Its rounded noisy depth by the fast draw (mm), or [`EXACT`] where the exact one decides.
+    out: Vec<f32>,
 }
+
+/// The mark of a reading whose rounding the fast draw cannot decide (a rounded depth is >= 1).
+const EXACT: f32 = -1.0;
 
 impl NoiseBatch {
     /// Starts a new row.
     pub fn clear(&mut self) {
         self.at.clear();
+        self.z.clear();
         self.u1.clear();
         self.u2.clear();
     }
 
-    /// Draws the next normal's uniforms from `rng` for the reading at index `i`: the draws a
-    /// [`Rng::normal`] there would consume.
+    /// Draws the next normal's uniforms from `rng` for the reading `z` (mm) at index `i`: the
+    /// draws a [`Rng::normal`] there would consume.
     #[inline]
-    pub fn push(&mut self, i: usize, rng: &mut Rng) {
+    pub fn push(&mut self, i: usize, z: f32, rng: &mut Rng) {
         let (u1, u2) = rng.box_muller_uniforms();
         self.at.push(i);
+        self.z.push(z);
         self.u1.push(u1);
         self.u2.push(u2);
     }
@@ -57,17 +64,13 @@ impl NoiseBatch {
     /// noise_mm_at_1m (z / 1 m)^2` and `n` its draw: bit for bit
     /// `((z as f64 + sigma * n).max(1.0) as f32).round()` with `n` from [`Rng::normal`].
     pub fn apply(&mut self, px: &mut [f32], noise_mm_at_1m: f64) {
-        self.n.resize(self.at.len(), 0.0);
-        fast_normals(&self.u1, &self.u2, &mut self.n);
+        self.out.resize(self.at.len(), 0.0);
+        fast_rounded(&self.z, &self.u1, &self.u2, noise_mm_at_1m, &mut self.out);
         for (k, &i) in self.at.iter().enumerate() {
-            let z = px[i];
-            let sigma = noise_sigma_mm(noise_mm_at_1m, z);
-            // At least 1 (a NaN too, as `max` gives): the casts below truncate x exactly.
-            let x = (z as f64 + sigma * self.n[k]).max(1.0);
-            let whole = x as i64 as f64;
-            px[i] = if x < FAST_BELOW_MM && (x - whole - 0.5).abs() > MARGIN_MM && sigma.abs() < 1e3 {
-                (x + 0.5) as i64 as f32
+            px[i] = if self.out[k] != EXACT {
+                self.out[k]
             } else {
+                let (z, sigma) = (self.z[k], noise_sigma_mm(noise_mm_at_1m, self.z[k]));
                 round_half_away((z as f64 + sigma * box_muller(self.u1[k], self.u2[k])).max(1.0) as f32)
             };
         }
@@ -81,28 +84,36 @@ pub fn noise_sigma_mm(noise_mm_at_1m: f64, z: f32) -> f64 {
     noise_mm_at_1m * (z as f64 / 1000.0).powi(2)
 }
 
-/// [`fast_box_muller`] of each pair, with AVX2 and FMA where the CPU has them (the polynomials'
-/// last bits then differ, well inside [`MARGIN_MM`]).
-fn fast_normals(u1: &[f64], u2: &[f64], out: &mut [f64]) {
+/// Each reading's rounded noisy depth by [`fast_box_muller`], or [`EXACT`] where the noisy
+/// depth lies within [`MARGIN_MM`] of a half millimetre (or beyond [`FAST_BELOW_MM`], or under
+/// noise too large for the margin). In AVX2 and FMA where the CPU has them: the polynomials'
+/// last bits then differ, well inside the margin, and the rest is the same IEEE arithmetic.
+fn fast_rounded(z: &[f32], u1: &[f64], u2: &[f64], noise_mm_at_1m: f64, out: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
         // SAFETY: the CPU has the features the function is compiled for.
-        unsafe { fast_normals_avx2(u1, u2, out) };
+        unsafe { fast_rounded_avx2(z, u1, u2, noise_mm_at_1m, out) };
         return;
     }
-    fast_normals_in(u1, u2, out);
+    fast_rounded_in(z, u1, u2, noise_mm_at_1m, out);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn fast_normals_avx2(u1: &[f64], u2: &[f64], out: &mut [f64]) {
-    fast_normals_in(u1, u2, out);
+fn fast_rounded_avx2(z: &[f32], u1: &[f64], u2: &[f64], noise_mm_at_1m: f64, out: &mut [f32]) {
+    fast_rounded_in(z, u1, u2, noise_mm_at_1m, out);
 }
 
+/// Branch-free, so that several readings are computed at once.
 #[inline(always)]
-fn fast_normals_in(u1: &[f64], u2: &[f64], out: &mut [f64]) {
-    for ((n, &a), &b) in out.iter_mut().zip(u1).zip(u2) {
-        *n = fast_box_muller(a, b);
+fn fast_rounded_in(z: &[f32], u1: &[f64], u2: &[f64], noise_mm_at_1m: f64, out: &mut [f32]) {
+    for (((out, &z), &a), &b) in out.iter_mut().zip(z).zip(u1).zip(u2) {
+        let sigma = noise_sigma_mm(noise_mm_at_1m, z);
+        // At least 1 (a NaN too, as `max` gives); below FAST_BELOW_MM `trunc` is the integer
+        // part, and `x + 1/2` truncated is the rounded millimetre.
+        let x = (z as f64 + sigma * fast_box_muller(a, b)).max(1.0);
+        let decided = (x < FAST_BELOW_MM) & ((x - x.trunc() - 0.5).abs() > MARGIN_MM) & (sigma.abs() < 1e3);
+        *out = if decided { (x + 0.5).trunc() as f32 } else { EXACT };
     }
 }
 
@@ -201,12 +212,19 @@ mod tests {
             check(a, b);
         }
         assert!(worst < 1e-12, "worst {worst:e}");
-        // The same through the batch's path (AVX2 and FMA where this CPU has them).
-        let mut n = vec![0.0; u1.len()];
-        fast_normals(&u1, &u2, &mut n);
-        let worst = n.iter().zip(u1.iter().zip(&u2)).map(|(n, (&a, &b))| (n - box_muller(a, b)).abs());
-        let worst = worst.fold(0.0f64, f64::max);
-        assert!(worst < 1e-12, "batch: worst {worst:e}");
+        // The same compiled as the batch's path is where this CPU has AVX2 and FMA.
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            #[target_feature(enable = "avx2,fma")]
+            fn normals_avx2(u1: &[f64], u2: &[f64]) -> Vec<f64> {
+                u1.iter().zip(u2).map(|(&a, &b)| fast_box_muller(a, b)).collect()
+            }
+            // SAFETY: the CPU has the features the function is compiled for.
+            let n = unsafe { normals_avx2(&u1, &u2) };
+            let worst = n.iter().zip(u1.iter().zip(&u2)).map(|(n, (&a, &b))| (n - box_muller(a, b)).abs());
+            let worst = worst.fold(0.0f64, f64::max);
+            assert!(worst < 1e-12, "AVX2: worst {worst:e}");
+        }
     }
 
     /// The batch's rounded depths equal the slow ones bit for bit, and consume the same draws,
@@ -230,8 +248,8 @@ mod tests {
                 .collect();
             let mut px = zs.clone();
             batch.clear();
-            for i in 0..len {
-                batch.push(i, &mut fast);
+            for (i, &z) in zs.iter().enumerate() {
+                batch.push(i, z, &mut fast);
             }
             batch.apply(&mut px, noise);
             for (&z, &got) in zs.iter().zip(&px) {

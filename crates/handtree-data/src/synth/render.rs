@@ -85,7 +85,8 @@ impl Primitive {
     /// Depth of the first hit of the ray `s * d` (s > 0), if any. Exact; see `Prepared` for the
     /// fast version the renderer uses. Used by tests as the reference.
     pub fn hit(&self, d: Vector3<f64>) -> Option<f64> {
-        Prepared::new(self).hit(d.x as f32, d.y as f32).map(f64::from)
+        let s = Prepared::new(self).depth(d.x as f32, d.y as f32);
+        s.is_finite().then_some(f64::from(s))
     }
 
     /// Spheres that bound the primitive (not called for planes, which are unbounded).
@@ -149,15 +150,14 @@ fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
-/// Nearest positive root of s^2 dd - 2 s dc + c0 = 0 (a sphere-like quadric).
+/// Nearest positive root of s^2 dd - 2 s dc + c0 = 0 (a sphere-like quadric); infinity where
+/// there is none. Written without branches, as every `*_depth` function below, so that a row of
+/// pixels is cast several lanes at a time (see [`draw`]).
 #[inline(always)]
-fn near_root(dd: f32, dc: f32, c0: f32) -> Option<f32> {
+fn near_root(dd: f32, dc: f32, c0: f32) -> f32 {
     let disc = dc * dc - dd * c0;
-    if disc < 0.0 {
-        return None;
-    }
     let s = (dc - disc.sqrt()) / dd;
-    (s > 0.0).then_some(s)
+    if (disc >= 0.0) & (s > 0.0) { s } else { f32::INFINITY }
 }
 
 impl Prepared {
@@ -209,47 +209,67 @@ impl Prepared {
         }
     }
 
-    /// Depth of the first hit along d = (x, y, 1).
-    #[inline]
-    fn hit(&self, x: f32, y: f32) -> Option<f32> {
-        let d = [x, y, 1.0];
-        let dd = x * x + y * y + 1.0;
+    /// Depth of the first hit along d = (x, y, 1) (mm), infinity for a miss.
+    #[inline(always)]
+    fn depth(&self, x: f32, y: f32) -> f32 {
         match self {
             Prepared::Cone { a, a2r, b, b2r, body } => {
-                let mut best = near_root(dd, dot(d, *a), *a2r);
-                if let Some(s) = near_root(dd, dot(d, *b), *b2r) {
-                    best = Some(best.map_or(s, |t| t.min(s)));
-                }
-                if let Some(c) = body {
-                    // The lateral surface: (|Q|^2 - h^2) cos^2 = (ra - h sin)^2 with Q = s d - A,
-                    // h = Q.w, valid between the two tangent circles.
-                    let hd = dot(d, c.w);
-                    let a2 = c.c2 * dd - hd * hd;
-                    let a1 = c.c2 * (-dot(d, c.a) - c.h0 * hd) + hd * c.sn * (c.ra - c.h0 * c.sn);
-                    let disc = a1 * a1 - a2 * c.a0;
-                    if disc >= 0.0 && a2.abs() > 1e-12 {
-                        let sq = disc.sqrt();
-                        for s in [(-a1 - sq) / a2, (-a1 + sq) / a2] {
-                            let h = s * hd + c.h0;
-                            if s > 0.0 && h >= c.h_lo && h <= c.h_hi && best.is_none_or(|t| s < t) {
-                                best = Some(s);
-                            }
-                        }
-                    }
-                }
-                best
+                let ends = ends_depth(x, y, *a, *a2r, *b, *b2r);
+                body.as_ref().map_or(ends, |c| c.depth(x, y, ends))
             }
-            Prepared::Ellipsoid { m, k, k2 } => {
-                let md = [dot(m[0], d), dot(m[1], d), dot(m[2], d)];
-                near_root(dot(md, md), dot(md, *k), *k2)
-            }
-            Prepared::Plane { n, np, near_z } => {
-                let nd = dot(*n, d);
-                let s = *np / nd;
-                (nd.abs() > 1e-9 && s > 0.0 && s >= *near_z && s < PLANE_FAR_MM).then_some(s)
-            }
+            Prepared::Ellipsoid { m, k, k2 } => ellipsoid_depth(x, y, m, *k, *k2),
+            Prepared::Plane { n, np, near_z } => plane_depth(x, y, *n, *np, *near_z),
         }
     }
+}
+
+/// The nearer hit of a round cone's two end spheres along d = (x, y, 1).
+#[inline(always)]
+fn ends_depth(x: f32, y: f32, a: [f32; 3], a2r: f32, b: [f32; 3], b2r: f32) -> f32 {
+    let (d, dd) = ([x, y, 1.0], x * x + y * y + 1.0);
+    near_root(dd, dot(d, a), a2r).min(near_root(dd, dot(d, b), b2r))
+}
+
+impl ConeBody {
+    /// The nearer of `best` and the hits of the lateral surface, (|Q|^2 - h^2) cos^2 = (ra - h
+    /// sin)^2 with Q = s d - A and h = Q.w, valid between the two tangent circles.
+    #[inline(always)]
+    fn depth(&self, x: f32, y: f32, best: f32) -> f32 {
+        let c = self;
+        let (d, dd) = ([x, y, 1.0], x * x + y * y + 1.0);
+        let hd = dot(d, c.w);
+        let a2 = c.c2 * dd - hd * hd;
+        let a1 = c.c2 * (-dot(d, c.a) - c.h0 * hd) + hd * c.sn * (c.ra - c.h0 * c.sn);
+        let disc = a1 * a1 - a2 * c.a0;
+        let solvable = (disc >= 0.0) & (a2.abs() > 1e-12);
+        let sq = disc.sqrt();
+        // The nearer root first, then the farther against what that left (`&`, not `&&`: no
+        // branch, so that eight pixels are solved together).
+        let (near, far) = ((-a1 - sq) / a2, (-a1 + sq) / a2);
+        let on = |s: f32| {
+            let h = s * hd + c.h0;
+            solvable & (s > 0.0) & (h >= c.h_lo) & (h <= c.h_hi)
+        };
+        let best = if on(near) & (near < best) { near } else { best };
+        if on(far) & (far < best) { far } else { best }
+    }
+}
+
+/// An ellipsoid's first hit along d = (x, y, 1): a unit sphere in the frame of `m` (rows: axes
+/// over radii), centred at `k`.
+#[inline(always)]
+fn ellipsoid_depth(x: f32, y: f32, m: &[[f32; 3]; 3], k: [f32; 3], k2: f32) -> f32 {
+    let d = [x, y, 1.0];
+    let md = [dot(m[0], d), dot(m[1], d), dot(m[2], d)];
+    near_root(dot(md, md), dot(md, k), k2)
+}
+
+/// A plane's hit along d = (x, y, 1), seen from `near_z` to [`PLANE_FAR_MM`].
+#[inline(always)]
+fn plane_depth(x: f32, y: f32, n: [f32; 3], np: f32, near_z: f32) -> f32 {
+    let nd = dot(n, [x, y, 1.0]);
+    let s = np / nd;
+    if (nd.abs() > 1e-9) & (s > 0.0) & (s >= near_z) & (s < PLANE_FAR_MM) { s } else { f32::INFINITY }
 }
 
 /// A primitive's signed distance in f32 (camera frame, mm): negative inside. Exact for round
@@ -352,20 +372,87 @@ fn smooth_min(a: f32, b: f32, k: f32) -> f32 {
 /// Draws `prims` into the z-buffer `px` (row length `w`; unset pixels +inf), keeping the
 /// nearest hit per pixel.
 fn draw(px: &mut [f32], w: usize, xs: &[f32], ys: &[f32], prims: &[(Prepared, PixelBox, f32, bool)]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has the feature the function is compiled for.
+        unsafe { draw_avx2(px, w, xs, ys, prims) };
+        return;
+    }
+    draw_in(px, w, xs, ys, prims);
+}
+
+/// [`draw`] in 8 lanes. The same IEEE operations in the same order as the scalar path (no fused
+/// multiply-add: Rust never contracts), so every depth is the same bit for bit.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn draw_avx2(px: &mut [f32], w: usize, xs: &[f32], ys: &[f32], prims: &[(Prepared, PixelBox, f32, bool)]) {
+    draw_in(px, w, xs, ys, prims);
+}
+
+/// One loop over the box's rows per kind of primitive, so that the pixels of a row are cast
+/// without branches, several at a time.
+#[inline(always)]
+fn draw_in(px: &mut [f32], w: usize, xs: &[f32], ys: &[f32], prims: &[(Prepared, PixelBox, f32, bool)]) {
     for (prim, pb, zmin, _) in prims {
-        for v in pb.v0..pb.v1 {
-            let y = ys[v];
-            let row = &mut px[v * w + pb.u0..v * w + pb.u1];
-            for (z, &x) in row.iter_mut().zip(&xs[pb.u0..pb.u1]) {
-                if *z <= *zmin {
-                    continue;
-                }
-                if let Some(s) = prim.hit(x, y)
-                    && s < *z
-                {
-                    *z = s;
-                }
+        match prim {
+            Prepared::Cone { a, a2r, b, b2r, body: Some(c) } => {
+                draw_rows(px, w, xs, ys, pb, *zmin, |x, y| {
+                    c.depth(x, y, ends_depth(x, y, *a, *a2r, *b, *b2r))
+                })
             }
+            Prepared::Cone { a, a2r, b, b2r, body: None } => {
+                draw_rows(px, w, xs, ys, pb, *zmin, |x, y| ends_depth(x, y, *a, *a2r, *b, *b2r))
+            }
+            Prepared::Ellipsoid { m, k, k2 } => {
+                draw_rows(px, w, xs, ys, pb, *zmin, |x, y| ellipsoid_depth(x, y, m, *k, *k2))
+            }
+            Prepared::Plane { n, np, near_z } => {
+                draw_rows(px, w, xs, ys, pb, *zmin, |x, y| plane_depth(x, y, *n, *np, *near_z))
+            }
+        }
+    }
+}
+
+/// Keeps the nearer of each pixel's depth and the primitive's in `pb`; pixels already nearer
+/// than the primitive can be (`zmin`, mm) keep theirs.
+#[inline(always)]
+fn draw_rows(
+    px: &mut [f32],
+    w: usize,
+    xs: &[f32],
+    ys: &[f32],
+    pb: &PixelBox,
+    zmin: f32,
+    depth: impl Fn(f32, f32) -> f32,
+) {
+    const LANES: usize = 8;
+    #[inline(always)]
+    fn keep_nearer(zs: &mut [f32], xs: &[f32], y: f32, zmin: f32, depth: &impl Fn(f32, f32) -> f32) {
+        // Skipped where all are nearer than the primitive can be.
+        if zs.iter().all(|&z| z <= zmin) {
+            return;
+        }
+        for (z, &x) in zs.iter_mut().zip(xs) {
+            let s = depth(x, y);
+            *z = if (*z > zmin) & (s < *z) { s } else { *z };
+        }
+    }
+    let n = pb.u1 - pb.u0;
+    for v in pb.v0..pb.v1 {
+        let y = ys[v];
+        let row = &mut px[v * w + pb.u0..v * w + pb.u1];
+        let xs = &xs[pb.u0..pb.u1];
+        if n < LANES {
+            keep_nearer(row, xs, y, zmin, &depth);
+            continue;
+        }
+        // Eight pixels at a time; the last eight of the row overlap the ones before them where
+        // the width is no multiple of eight (keeping the nearer depth twice changes nothing).
+        for start in (0..n - LANES).step_by(LANES).chain([n - LANES]) {
+            let (z8, x8) = (&mut row[start..start + LANES], &xs[start..start + LANES]);
+            let z8: &mut [f32; LANES] = z8.try_into().expect("eight pixels");
+            let x8: &[f32; LANES] = x8.try_into().expect("eight pixels");
+            keep_nearer(z8, x8, y, zmin, &depth);
         }
     }
 }
@@ -587,6 +674,8 @@ pub struct Renderer {
     snapshot: Vec<f32>,
     /// Scratch: a row's noise draws ([`Renderer::apply_sensor`]).
     noise: NoiseBatch,
+    /// Scratch: a row's steep pixels, 1 where the grazing test passes ([`Renderer::apply_sensor`]).
+    steep: Vec<u8>,
 }
 
 impl Renderer {
@@ -608,6 +697,7 @@ impl Renderer {
             along: Vec::new(),
             snapshot: Vec::new(),
             noise: NoiseBatch::default(),
+            steep: Vec::new(),
         }
     }
 
@@ -817,28 +907,51 @@ impl Renderer {
 
     /// Applies sensor effects to the last frame, inside the drawn box, drawing from `rng`.
     pub fn apply_sensor(&mut self, fx: &SensorEffects, rng: &mut Rng) {
+        // The generator in a local while the passes draw from it, so that its state stays in
+        // registers rather than being stored back after every draw.
+        let mut local = rng.clone();
+        self.sensor_passes(fx, &mut local);
+        *rng = local;
+    }
+
+    /// [`Renderer::apply_sensor`]'s two passes over the drawn box.
+    #[inline(always)]
+    fn sensor_passes(&mut self, fx: &SensorEffects, rng: &mut Rng) {
         let (w, b) = (self.image.width(), self.drawn);
         let focal = self.camera.fx as f32;
         let tan_graze = (fx.grazing_deg.to_radians().tan()) as f32;
         let px = self.image.pixels_mut();
-        // Grazing test on the exact surface, before noise: slope dz/dx from neighbours.
-        if fx.grazing_dropout > 0.0 && fx.grazing_deg < 90.0 {
+        // Grazing test on the exact surface, before noise: slope dz/dx from neighbours. A pixel
+        // is dropped with probability `grazing_dropout` where the slope is steep and its four
+        // neighbours have readings; a dropped pixel is marked negative, so the pixels right of
+        // it and below it, tested after it, see a silhouette there and are left alone.
+        if fx.grazing_dropout > 0.0 && fx.grazing_deg < 90.0 && b.u1 >= b.u0 + 3 {
+            let steep = &mut self.steep;
             for v in b.v0 + 1..b.v1.saturating_sub(1) {
-                for u in b.u0 + 1..b.u1.saturating_sub(1) {
-                    let i = v * w + u;
-                    let z = px[i];
-                    if z <= 0.0 {
-                        continue;
-                    }
-                    let (l, r, t, d) = (px[i - 1], px[i + 1], px[i - w], px[i + w]);
-                    if l <= 0.0 || r <= 0.0 || t <= 0.0 || d <= 0.0 {
-                        continue; // silhouette: leave it
-                    }
+                // The slope test on the row as rendered, several pixels at a time ...
+                let (u0, n) = (b.u0 + 1, b.u1 - b.u0 - 2);
+                let (row, above, below) = (v * w + u0, (v - 1) * w + u0, (v + 1) * w + u0);
+                steep.resize(n, 0);
+                let (l, z, r) = (&px[row - 1..row + n - 1], &px[row..row + n], &px[row + 1..row + n + 1]);
+                let (t, d) = (&px[above..above + n], &px[below..below + n]);
+                for (k, flag) in steep.iter_mut().enumerate() {
+                    let (z, l, r, t, d) = (z[k], l[k], r[k], t[k], d[k]);
                     let (gu, gv) = ((r - l) * 0.5, (d - t) * 0.5);
                     let slope = (gu * gu + gv * gv).sqrt() * focal / z;
-                    if slope > tan_graze && rng.chance(fx.grazing_dropout) {
-                        // Mark for dropping; a negative value keeps neighbours' slopes intact.
-                        px[i] = -z;
+                    let seen = (z > 0.0) & (l > 0.0) & (r > 0.0) & (t > 0.0) & (d > 0.0);
+                    *flag = u8::from(seen & (slope > tan_graze));
+                }
+                // ... then the draws, in order, where it passed and no pixel before it that it
+                // reads has been dropped.
+                for (k, flags) in steep.chunks(8).enumerate() {
+                    if flags.iter().all(|&f| f == 0) {
+                        continue;
+                    }
+                    for (j, _) in flags.iter().enumerate().filter(|(_, f)| **f != 0) {
+                        let i = v * w + u0 + 8 * k + j;
+                        if px[i - 1] > 0.0 && px[i - w] > 0.0 && rng.chance(fx.grazing_dropout) {
+                            px[i] = -px[i];
+                        }
                     }
                 }
             }
@@ -854,7 +967,7 @@ impl Renderer {
                 if *z < 0.0 || (*z > 0.0 && fx.speckle > 0.0 && rng.chance(fx.speckle)) {
                     *z = 0.0;
                 } else if *z > 0.0 && batched {
-                    batch.push(i, rng);
+                    batch.push(i, *z, rng);
                 } else if *z > 0.0 {
                     if fx.noise_mm_at_1m > 0.0 {
                         let sigma = noise_sigma_mm(fx.noise_mm_at_1m, *z);
@@ -1017,6 +1130,73 @@ mod tests {
         assert_eq!(r.render_smooth(&[palm, finger], 1, k).pixels(), sharp.pixels());
     }
 
+    /// The row loop casts eight pixels at a time (in AVX2 where the CPU has it, in the baseline's
+    /// lanes otherwise): its depths equal each ray cast alone and kept where nearer than the
+    /// pixel's and than the primitive's nearest depth, bit for bit, for every kind of primitive,
+    /// boxes narrower than eight pixels and widths no multiple of eight included.
+    #[test]
+    fn rows_cast_eight_at_a_time_equal_rays_cast_one_by_one() {
+        let (w, h) = (64usize, 40usize);
+        let xs: Vec<f32> = (0..w).map(|u| (u as f32 - 31.5) / 120.0).collect();
+        let ys: Vec<f32> = (0..h).map(|v| (v as f32 - 19.5) / 120.0).collect();
+        let mut rng = Rng::new(11);
+        let v3 = |rng: &mut Rng, r: f64, z: f64| {
+            Vector3::new(rng.uniform(-r, r), rng.uniform(-r, r), z + rng.uniform(-r, r))
+        };
+        let mut changed = 0;
+        for trial in 0..40 {
+            let mut prims = Vec::new();
+            for _ in 0..6 {
+                let p = match rng.below(4) {
+                    0 => {
+                        Primitive::round_cone(v3(&mut rng, 60.0, 500.0), v3(&mut rng, 60.0, 500.0), 12.0, 6.0)
+                    }
+                    // One end sphere holding the other: no lateral surface.
+                    1 => {
+                        Primitive::round_cone(v3(&mut rng, 60.0, 500.0), v3(&mut rng, 3.0, 500.0), 20.0, 4.0)
+                    }
+                    2 => {
+                        let axes =
+                            nalgebra::Rotation3::from_euler_angles(rng.normal(), rng.normal(), rng.normal());
+                        Primitive::ellipsoid(
+                            v3(&mut rng, 60.0, 520.0),
+                            *axes.matrix(),
+                            Vector3::new(30.0, 18.0, 9.0),
+                        )
+                    }
+                    _ => Primitive::plane(v3(&mut rng, 20.0, 700.0), v3(&mut rng, 0.5, -1.0), 300.0),
+                };
+                let (u0, v0) = (rng.below(w), rng.below(h));
+                let (u1, v1) = (u0 + 1 + rng.below(w - u0), v0 + 1 + rng.below(h - v0));
+                let zmin = if trial % 2 == 0 { 0.0 } else { rng.uniform(400.0, 560.0) as f32 };
+                prims.push((Prepared::new(&p), PixelBox { u0, v0, u1, v1 }, zmin, false));
+            }
+            let start: Vec<f32> = (0..w * h)
+                .map(|_| if rng.chance(0.3) { f32::INFINITY } else { rng.uniform(420.0, 620.0) as f32 })
+                .collect();
+            let mut want = start.clone();
+            for (prim, pb, zmin, _) in &prims {
+                for v in pb.v0..pb.v1 {
+                    for u in pb.u0..pb.u1 {
+                        let z = &mut want[v * w + u];
+                        let s = prim.depth(xs[u], ys[v]);
+                        if *z > *zmin && s < *z {
+                            *z = s;
+                        }
+                    }
+                }
+            }
+            let (mut lanes, mut dispatched) = (start.clone(), start.clone());
+            draw_in(&mut lanes, w, &xs, &ys, &prims);
+            draw(&mut dispatched, w, &xs, &ys, &prims);
+            let bits = |v: &[f32]| v.iter().map(|z| z.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&lanes), bits(&want), "trial {trial}, baseline lanes");
+            assert_eq!(bits(&dispatched), bits(&want), "trial {trial}, dispatched");
+            changed += want.iter().zip(&start).filter(|(a, b)| a != b).count();
+        }
+        assert!(changed > 2000, "{changed} pixels drawn over");
+    }
+
     #[test]
     fn ellipsoid_hit_is_exact_on_its_axes() {
         let prim = Primitive::ellipsoid(
@@ -1074,9 +1254,10 @@ mod tests {
         assert!(img.at(260, 120) > 0.0);
     }
 
-    /// The sensor effects with the row's noise drawn first and computed after give, bit for bit,
-    /// each pixel's noise drawn and rounded in turn (speckles interleaved with the draws), and
-    /// leave the generator where the pixel-by-pixel loop leaves it.
+    /// The sensor effects with the row's slope test and noise computed several pixels at a time
+    /// give, bit for bit, the grazing test, each pixel's noise drawn and rounded in turn
+    /// (speckles interleaved with the draws), and leave the generator where the pixel-by-pixel
+    /// loops leave it.
     #[test]
     fn batched_sensor_noise_equals_the_pixel_by_pixel_effects() {
         let cam = CameraIntrinsics { fx: 500.0, fy: 500.0, cx: 160.0, cy: 120.0 };
@@ -1097,20 +1278,25 @@ mod tests {
         let w = want.width();
         let tan_graze = fx.grazing_deg.to_radians().tan() as f32;
         let px = want.pixels_mut();
+        let (mut dropped, mut beside_a_drop) = (0, 0);
         for v in 1..239 {
             for u in 1..319 {
                 let i = v * w + u;
                 let z = px[i];
                 let (l, rr, t, d) = (px[i - 1], px[i + 1], px[i - w], px[i + w]);
+                // Steep beside a pixel dropped just before: the renderer must skip it too.
+                beside_a_drop += usize::from(z > 0.0 && (l < 0.0 || t < 0.0));
                 if z <= 0.0 || l <= 0.0 || rr <= 0.0 || t <= 0.0 || d <= 0.0 {
                     continue;
                 }
                 let slope = (((rr - l) * 0.5).powi(2) + ((d - t) * 0.5).powi(2)).sqrt() * 500.0 / z;
                 if slope > tan_graze && reference.chance(fx.grazing_dropout) {
                     px[i] = -z;
+                    dropped += 1;
                 }
             }
         }
+        assert!(dropped > 100 && beside_a_drop > 50, "{dropped} dropped, {beside_a_drop} beside a drop");
         for z in px.iter_mut() {
             if *z < 0.0 || (*z > 0.0 && reference.chance(fx.speckle)) {
                 *z = 0.0;
