@@ -5,7 +5,9 @@
 # realistic held-out sets, seed 77; the six real NYU frames). The rows named after one part of
 # the realistic scenes train today's hand-only distribution with that part switched on;
 # `realistic` is every part, and `realistic-right` every part but the left hands; `backs` is
-# today's views with every yaw (the back of the hand towards the camera half the time). Rows already
+# today's views with every yaw (the back of the hand towards the camera half the time). A row name
+# ending in +upright turns crops with model.roll = "arm_down", in +widest with "arm_down_widest"
+# (the arm as the widest crossing of the ring). Rows already
 # trained (their folder holds model.safetensors) are only scored.
 #
 #   scripts/scene-ablation.sh [STEPS] [SEEDS] [ROWS]
@@ -23,8 +25,11 @@ row_args() {
   local extra=()
   if [[ "$1" == *+upright ]]; then
     extra=(--set 'model.roll="arm_down"')
+  elif [[ "$1" == *+widest ]]; then
+    extra=(--set 'model.roll="arm_down_widest"')
   fi
-  case "${1%+upright}" in
+  local base=${1%+upright}
+  case "${base%+widest}" in
     hand-only) args=(--scene hand-only) ;;
     chirality) args=(--scene hand-only --set 'data.synth.chirality="both"') ;;
     thickness) args=(--scene hand-only --set 'data.synth.shape.thickness=[0.95, 1.35]') ;;
@@ -35,7 +40,7 @@ row_args() {
     surface) args=(--scene hand-only --set 'data.synth.surface={kind="blended", radius_mm=8.0}') ;;
     realistic) args=(--scene realistic --set 'data.synth.chirality="both"') ;;
     realistic-right) args=(--scene realistic --set 'data.synth.chirality="right"') ;;
-    *) echo "unknown row '$1' (hand-only chirality thickness views backs surroundings sensors surface realistic realistic-right, each optionally +upright)" >&2; exit 2 ;;
+    *) echo "unknown row '$1' (hand-only chirality thickness views backs surroundings sensors surface realistic realistic-right, each optionally +upright or +widest)" >&2; exit 2 ;;
   esac
   args+=("${extra[@]}")
 }

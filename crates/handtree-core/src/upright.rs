@@ -21,9 +21,40 @@ pub enum CropRoll {
     #[default]
     AsSeen,
     /// Turned so that the arm leaves the crop at its bottom (+v); a crop whose arm is not found
-    /// stays as seen.
+    /// stays as seen. The arm is the mean direction of every pixel where the hand's blob
+    /// crosses the ring ([`ArmEstimate::AllCrossings`]).
     ArmDown,
+    /// As [`CropRoll::ArmDown`], with the arm taken as the crossing of the ring that holds the
+    /// most pixels ([`ArmEstimate::WidestCrossing`]): fingers or a thumb that reach the ring
+    /// no longer pull the direction towards them.
+    ArmDownWidest,
 }
+
+/// How the arm's direction is read from the pixels where the hand's blob crosses the ring.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ArmEstimate {
+    /// The mean direction of all of them: biased towards any finger that reaches the ring (a
+    /// spread hand's fingertips lie 100-120 mm from the palm centre, the ring 112-150 mm).
+    AllCrossings,
+    /// The mean direction of the crossing (a run of neighbouring angles, 5 degrees each, with
+    /// pixels in every one) that holds the most pixels: the arm, 55-65 mm across at the wrist
+    /// where a finger is 15-20 mm.
+    WidestCrossing,
+}
+
+impl CropRoll {
+    /// The estimate of the arm this roll turns by; `None` for crops as seen.
+    pub fn arm_estimate(self) -> Option<ArmEstimate> {
+        match self {
+            CropRoll::AsSeen => None,
+            CropRoll::ArmDown => Some(ArmEstimate::AllCrossings),
+            CropRoll::ArmDownWidest => Some(ArmEstimate::WidestCrossing),
+        }
+    }
+}
+
+/// Angular bins of the ring (5 degrees each) among which crossings are told apart.
+const BINS: usize = 72;
 
 /// Where the arm is looked for: the ring between these fractions of the crop's half side.
 const RING: [f64; 2] = [0.75, 1.0];
@@ -51,18 +82,16 @@ thread_local! {
 /// the crop's inscribed circle: the arm. The blob is the surface connected to the hand pixel
 /// nearest the centre (steps under 25 mm); `None` where it reaches the ring too little, or all
 /// round.
-pub fn arm_direction(crop: &Crop) -> Option<f64> {
-    with_scratch(|s| arm_direction_with(crop, &mut s.seen, &mut s.queue))
+pub fn arm_direction(crop: &Crop, estimate: ArmEstimate) -> Option<f64> {
+    with_scratch(|s| arm_direction_with(crop, estimate, &mut s.seen, &mut s.queue))
 }
 
 /// Turns `crop` as `roll` says (see [`CropRoll`]); returns the pixel turn applied (radians, 0
 /// where none). A crop that was already rolled is turned further, from the view it shows.
 pub fn turn(crop: &mut Crop, roll: CropRoll) -> f64 {
-    if roll == CropRoll::AsSeen {
-        return 0.0;
-    }
+    let Some(estimate) = roll.arm_estimate() else { return 0.0 };
     with_scratch(|s| {
-        let Some(arm) = arm_direction_with(crop, &mut s.seen, &mut s.queue) else { return 0.0 };
+        let Some(arm) = arm_direction_with(crop, estimate, &mut s.seen, &mut s.queue) else { return 0.0 };
         // Turn the arm to +v (pi/2); the turn in the range (-pi, pi].
         let mut turn = std::f64::consts::FRAC_PI_2 - arm;
         if turn > std::f64::consts::PI {
@@ -83,7 +112,12 @@ fn with_scratch<T>(f: impl FnOnce(&mut Scratch) -> T) -> T {
     })
 }
 
-fn arm_direction_with(crop: &Crop, seen: &mut Vec<bool>, queue: &mut VecDeque<usize>) -> Option<f64> {
+fn arm_direction_with(
+    crop: &Crop,
+    estimate: ArmEstimate,
+    seen: &mut Vec<bool>,
+    queue: &mut VecDeque<usize>,
+) -> Option<f64> {
     let s = crop.size();
     let (depth, hand) = (crop.depth(), crop.hand_mask());
     let half = s as f64 / 2.0;
@@ -106,14 +140,20 @@ fn arm_direction_with(crop: &Crop, seen: &mut Vec<bool>, queue: &mut VecDeque<us
     seen[seed] = true;
     queue.push_back(seed);
     let (inner, outer) = ((RING[0] * half).powi(2), (RING[1] * half).powi(2));
-    let (mut sum_u, mut sum_v, mut count) = (0.0, 0.0, 0usize);
+    // The sums of the crossing pixels' unit directions and their count, over the whole ring (in
+    // the order the blob is walked, as runs before the widest estimate were turned) and per
+    // angular bin.
+    let mut all = (0.0f64, 0.0f64, 0usize);
+    let mut bins = [(0.0f64, 0.0f64, 0usize); BINS];
     while let Some(p) = queue.pop_front() {
         let r2 = radius2(p);
         if r2 >= inner && r2 <= outer {
             let r = r2.sqrt();
-            sum_u += ((p % s) as f64 - centre) / r;
-            sum_v += ((p / s) as f64 - centre) / r;
-            count += 1;
+            let (u, v) = (((p % s) as f64 - centre) / r, ((p / s) as f64 - centre) / r);
+            let turns = v.atan2(u) / std::f64::consts::TAU + 0.5; // [0, 1]
+            let bin = &mut bins[((turns * BINS as f64) as usize).min(BINS - 1)];
+            (bin.0, bin.1, bin.2) = (bin.0 + u, bin.1 + v, bin.2 + 1);
+            all = (all.0 + u, all.1 + v, all.2 + 1);
         }
         let (i, j) = (p % s, p / s);
         let neighbours = [
@@ -129,9 +169,34 @@ fn arm_direction_with(crop: &Crop, seen: &mut Vec<bool>, queue: &mut VecDeque<us
             }
         }
     }
+    let (sum_u, sum_v, count) = match estimate {
+        ArmEstimate::AllCrossings => all,
+        ArmEstimate::WidestCrossing => widest_crossing(&bins).unwrap_or(all),
+    };
     let enough = (MIN_RING_FRACTION * (s * s) as f64).max(4.0);
     let agreement = (sum_u * sum_u + sum_v * sum_v).sqrt() / count.max(1) as f64;
     (count as f64 >= enough && agreement >= MIN_AGREEMENT).then(|| sum_v.atan2(sum_u))
+}
+
+/// The sums of the run of consecutive occupied bins (around the circle) holding the most
+/// pixels; `None` where every bin is occupied (a blob that fills the ring all round: the whole
+/// ring then, whose directions cancel).
+fn widest_crossing(bins: &[(f64, f64, usize); BINS]) -> Option<(f64, f64, usize)> {
+    let empty = bins.iter().position(|b| b.2 == 0)?;
+    // From an empty bin once round: every run starts after an empty bin and ends before one.
+    let (mut best, mut run) = ((0.0, 0.0, 0), (0.0, 0.0, 0));
+    for k in 1..=BINS {
+        let b = bins[(empty + k) % BINS];
+        if b.2 == 0 {
+            run = (0.0, 0.0, 0);
+        } else {
+            run = (run.0 + b.0, run.1 + b.1, run.2 + b.2);
+            if run.2 > best.2 {
+                best = run;
+            }
+        }
+    }
+    Some(best)
 }
 
 #[cfg(test)]
@@ -169,19 +234,55 @@ mod tests {
 
     #[test]
     fn finds_the_arm_in_any_direction_and_turns_it_down() {
-        for camera in [CameraIntrinsics::NYU, CameraIntrinsics::NYU.y_up(), CameraIntrinsics::MSRA] {
+        for (camera, roll) in [CameraIntrinsics::NYU, CameraIntrinsics::NYU.y_up(), CameraIntrinsics::MSRA]
+            .into_iter()
+            .flat_map(|c| [(c, CropRoll::ArmDown), (c, CropRoll::ArmDownWidest)])
+        {
+            let estimate = roll.arm_estimate().expect("a turn");
             for deg in [-170.0f64, -90.0, -30.0, 0.0, 45.0, 90.0, 135.0, 180.0] {
                 let centre = [30.0, -20.0, 600.0];
                 let img = frame(&camera, centre, deg.to_radians(), true);
                 let spec = CropSpec { cube_mm: 300.0, size: 96 };
                 let mut crop = Crop::new(&img, CropTransform::new(camera, centre, spec).unwrap());
-                let arm = arm_direction(&crop).expect("an arm");
+                let arm = arm_direction(&crop, estimate).expect("an arm");
                 let off = (arm - deg.to_radians()).sin().abs();
                 assert!(off < 0.1, "{deg}: arm at {:.1} deg", arm.to_degrees());
-                turn(&mut crop, CropRoll::ArmDown);
-                let down = arm_direction(&crop).expect("an arm after the turn");
+                turn(&mut crop, roll);
+                let down = arm_direction(&crop, estimate).expect("an arm after the turn");
                 assert!((down - std::f64::consts::FRAC_PI_2).abs() < 0.1, "{deg}: {:.1}", down.to_degrees());
             }
+        }
+    }
+
+    /// A finger that reaches the ring pulls the mean of every crossing towards it; the widest
+    /// crossing is the arm's, however the hand is turned.
+    #[test]
+    fn the_widest_crossing_is_the_arm_not_a_finger_reaching_the_ring() {
+        let camera = CameraIntrinsics::NYU;
+        let centre = [20.0, 10.0, 650.0];
+        let [mu, mv, _] = camera.xyz_to_uvd(centre);
+        let px_per_mm = camera.fx / centre[2];
+        for deg in [-150.0f64, -60.0, 0.0, 75.0, 160.0] {
+            let (arm, finger) = (deg.to_radians(), (deg + 110.0).to_radians());
+            let mut img = DepthImage::zeros(640, 480);
+            for v in 0..480 {
+                for u in 0..640 {
+                    let (x, y) = ((u as f64 - mu) / px_per_mm, (v as f64 - mv) / px_per_mm);
+                    let strip = |a: f64, half_width: f64, length: f64| {
+                        let along = x * a.cos() + y * a.sin();
+                        along > 0.0 && along < length && (-x * a.sin() + y * a.cos()).abs() < half_width
+                    };
+                    // A palm, an arm 60 mm across and a finger 18 mm across to 140 mm.
+                    if x.hypot(y) < 45.0 || strip(arm, 30.0, 1000.0) || strip(finger, 9.0, 140.0) {
+                        img.pixels_mut()[v * 640 + u] = centre[2] as f32;
+                    }
+                }
+            }
+            let spec = CropSpec { cube_mm: 300.0, size: 96 };
+            let crop = Crop::new(&img, CropTransform::new(camera, centre, spec).unwrap());
+            let off = |e| (arm_direction(&crop, e).expect("an arm") - arm).sin().asin().abs().to_degrees();
+            let (all, widest) = (off(ArmEstimate::AllCrossings), off(ArmEstimate::WidestCrossing));
+            assert!(widest < 2.0 && all > 8.0, "{deg}: all crossings {all:.1} deg off, widest {widest:.1}");
         }
     }
 
@@ -201,8 +302,11 @@ mod tests {
         let spec = CropSpec { cube_mm: 300.0, size: 96 };
         let mut crop = Crop::new(&img, CropTransform::new(camera, centre, spec).unwrap());
         let before = crop.clone();
-        assert_eq!(arm_direction(&crop), None);
+        for estimate in [ArmEstimate::AllCrossings, ArmEstimate::WidestCrossing] {
+            assert_eq!(arm_direction(&crop, estimate), None);
+        }
         assert_eq!(turn(&mut crop, CropRoll::ArmDown), 0.0);
+        assert_eq!(turn(&mut crop, CropRoll::ArmDownWidest), 0.0);
         assert_eq!(crop, before);
         assert_eq!(turn(&mut crop, CropRoll::AsSeen), 0.0);
     }

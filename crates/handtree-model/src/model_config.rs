@@ -106,7 +106,8 @@ pub struct ModelConfig {
     pub viewpoint_palm: ViewpointPalm,
     /// How crops are turned in their plane before the network reads them, in training and at
     /// inference alike (`handtree_core::upright`): `as_seen` (the default, and runs from
-    /// before the setting) or `arm_down`.
+    /// before the setting), `arm_down` (the arm as the mean of every crossing of the ring) or
+    /// `arm_down_widest` (the arm as the widest crossing).
     #[serde(default)]
     pub roll: handtree_core::CropRoll,
 }
