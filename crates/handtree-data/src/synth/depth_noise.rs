@@ -227,6 +227,42 @@ mod tests {
         }
     }
 
+    /// Both compiled paths of the fast rounding (the baseline's, which CPUs without AVX2 run,
+    /// and the one this CPU dispatches to) give the exact rounded depth wherever they decide,
+    /// and leave to the exact draw under 2 % of the readings they could decide.
+    #[test]
+    fn every_compiled_path_decides_only_exact_roundings() {
+        let mut rng = Rng::new(19);
+        let n = 200_000;
+        let z: Vec<f32> = (0..n).map(|_| rng.uniform(150.0, 9000.0) as f32).collect();
+        let (u1, u2): (Vec<f64>, Vec<f64>) = (0..n).map(|_| rng.box_muller_uniforms()).unzip();
+        for noise in [0.0, 1.5, 30.0] {
+            let (mut baseline, mut dispatched) = (vec![0.0; n], vec![0.0; n]);
+            fast_rounded_in(&z, &u1, &u2, noise, &mut baseline);
+            fast_rounded(&z, &u1, &u2, noise, &mut dispatched);
+            for out in [&baseline, &dispatched] {
+                let mut left = 0;
+                for k in 0..n {
+                    let sigma = noise_sigma_mm(noise, z[k]);
+                    let exact =
+                        round_half_away((z[k] as f64 + sigma * box_muller(u1[k], u2[k])).max(1.0) as f32);
+                    if out[k] == EXACT {
+                        left += 1;
+                    } else {
+                        assert_eq!(out[k].to_bits(), exact.to_bits(), "z {}, noise {noise}", z[k]);
+                    }
+                }
+                // Depths beyond FAST_BELOW_MM, or with noise beyond what the margin covers (1 m
+                // of sigma), always take the exact draw.
+                let beyond = z
+                    .iter()
+                    .filter(|&&z| z as f64 >= FAST_BELOW_MM - 100.0 || noise_sigma_mm(noise, z) >= 900.0)
+                    .count();
+                assert!(left < beyond + n / 50, "noise {noise}: {left} left to the exact draw");
+            }
+        }
+    }
+
     /// The batch's rounded depths equal the slow ones bit for bit, and consume the same draws,
     /// over depths and noise levels of every sensor (to 9 m, sigma to 100 mm), including depths
     /// placed just off a half millimetre, where the exact path decides; rows of every length.
