@@ -141,8 +141,8 @@ fn arm_direction_with(
     queue.push_back(seed);
     let (inner, outer) = ((RING[0] * half).powi(2), (RING[1] * half).powi(2));
     // The sums of the crossing pixels' unit directions and their count, over the whole ring (in
-    // the order the blob is walked, as runs before the widest estimate were turned) and per
-    // angular bin.
+    // the order the blob is walked, as runs before the widest estimate were turned) and, for
+    // that estimate, per angular bin.
     let mut all = (0.0f64, 0.0f64, 0usize);
     let mut bins = [(0.0f64, 0.0f64, 0usize); BINS];
     while let Some(p) = queue.pop_front() {
@@ -150,10 +150,12 @@ fn arm_direction_with(
         if r2 >= inner && r2 <= outer {
             let r = r2.sqrt();
             let (u, v) = (((p % s) as f64 - centre) / r, ((p / s) as f64 - centre) / r);
-            let turns = v.atan2(u) / std::f64::consts::TAU + 0.5; // [0, 1]
-            let bin = &mut bins[((turns * BINS as f64) as usize).min(BINS - 1)];
-            (bin.0, bin.1, bin.2) = (bin.0 + u, bin.1 + v, bin.2 + 1);
             all = (all.0 + u, all.1 + v, all.2 + 1);
+            if estimate == ArmEstimate::WidestCrossing {
+                let turns = v.atan2(u) / std::f64::consts::TAU + 0.5; // [0, 1]
+                let bin = &mut bins[((turns * BINS as f64) as usize).min(BINS - 1)];
+                (bin.0, bin.1, bin.2) = (bin.0 + u, bin.1 + v, bin.2 + 1);
+            }
         }
         let (i, j) = (p % s, p / s);
         let neighbours = [

@@ -22,7 +22,7 @@ use handtree_core::{CameraIntrinsics, DepthImage, JointLayout};
 use crate::error::{DataError, read_text};
 use crate::frames::FrameSource;
 use crate::label_lines::{self, LabelLine};
-use crate::png_depth::{DepthPng, PngScratch, read_depth_png, write_depth_png};
+use crate::png_depth::{DepthPng, PngScratch, read_depth_png};
 
 /// Joints per HANDS2017 label.
 pub const HANDS2017_JOINTS: usize = 21;
@@ -86,13 +86,8 @@ pub fn read_depth(path: &Path) -> Result<DepthImage, DataError> {
     read_depth_png(path, DepthPng::Gray16)
 }
 
-/// Writes a HANDS2017 depth frame, atomically.
-pub fn write_depth(path: &Path, depth: &DepthImage) -> Result<(), DataError> {
-    write_depth_png(path, depth, DepthPng::Gray16)
-}
-
-/// The file of a HANDS2017 depth frame as [`write_depth`] writes it, for writers of many frames at once;
-/// `path` names the file in errors.
+/// The file of a HANDS2017 depth frame (16-bit grey PNG, mm), for writers of many frames at
+/// once; `path` names the file in errors.
 pub fn depth_bytes(path: &Path, depth: &DepthImage) -> Result<Vec<u8>, DataError> {
     crate::png_depth::depth_png_bytes(path, depth, DepthPng::Gray16, 1.0)
 }

@@ -390,7 +390,8 @@ fn draw_avx2(px: &mut [f32], w: usize, xs: &[f32], ys: &[f32], prims: &[(Prepare
 }
 
 /// One loop over the box's rows per kind of primitive, so that the pixels of a row are cast
-/// without branches, several at a time.
+/// without branches, several at a time ([`Prepared::depth`]'s match inside the pixel loop keeps
+/// it scalar: 4x slower, criterion `render_256_exact`).
 #[inline(always)]
 fn draw_in(px: &mut [f32], w: usize, xs: &[f32], ys: &[f32], prims: &[(Prepared, PixelBox, f32, bool)]) {
     for (prim, pb, zmin, _) in prims {
@@ -927,9 +928,9 @@ impl Renderer {
         // it and below it, tested after it, see a silhouette there and are left alone.
         if fx.grazing_dropout > 0.0 && fx.grazing_deg < 90.0 && b.u1 >= b.u0 + 3 {
             let steep = &mut self.steep;
+            let (u0, n) = (b.u0 + 1, b.u1 - b.u0 - 2);
             for v in b.v0 + 1..b.v1.saturating_sub(1) {
                 // The slope test on the row as rendered, several pixels at a time ...
-                let (u0, n) = (b.u0 + 1, b.u1 - b.u0 - 2);
                 let (row, above, below) = (v * w + u0, (v - 1) * w + u0, (v + 1) * w + u0);
                 steep.resize(n, 0);
                 let (l, z, r) = (&px[row - 1..row + n - 1], &px[row..row + n], &px[row + 1..row + n + 1]);
