@@ -5,10 +5,13 @@
 # realistic held-out sets, seed 77; the six real NYU frames). The rows named after one part of
 # the realistic scenes train today's hand-only distribution with that part switched on;
 # `realistic` is every part, and `realistic-right` every part but the left hands; `backs` is
-# today's views with every yaw (the back of the hand towards the camera half the time). A row name
-# ending in +upright turns crops with model.roll = "arm_down", in +widest with "arm_down_widest"
-# (the arm as the widest crossing of the ring). Rows already
-# trained (their folder holds model.safetensors) are only scored.
+# today's views with every yaw (the back of the hand towards the camera half the time), and
+# `realistic-frontal` the realistic scenes with half their third-person views drawn within today's
+# pitch and yaw (data.synth.view.frontal = 0.5). Suffixes add settings: +upright turns crops with
+# model.roll = "arm_down" (the presets' default since 2026-12-18), +widest with "arm_down_widest"
+# (the arm as the widest crossing of the ring), +capMM leaves centre offsets over MM mm out of
+# the pose network's jitter (+cap60: centre.jitter_max_mm = 60); e.g. realistic-right+widest+cap60. Rows
+# already trained (their folder holds model.safetensors) are only scored.
 #
 #   scripts/scene-ablation.sh [STEPS] [SEEDS] [ROWS]
 #   e.g. scripts/scene-ablation.sh 1000 "1 2" "chirality views"
@@ -22,14 +25,17 @@ rows=${3:-chirality thickness views surroundings sensors surface realistic reali
 bin=${HANDTREE:-target/release/handtree}
 # The training arguments of each row (the realistic scenes' values).
 row_args() {
-  local extra=()
-  if [[ "$1" == *+upright ]]; then
-    extra=(--set 'model.roll="arm_down"')
-  elif [[ "$1" == *+widest ]]; then
-    extra=(--set 'model.roll="arm_down_widest"')
-  fi
-  local base=${1%+upright}
-  case "${base%+widest}" in
+  local extra=() base=${1%%+*} suffix
+  local rest=${1#"$base"}
+  for suffix in ${rest//+/ }; do
+    case $suffix in
+      upright) extra+=(--set 'model.roll="arm_down"') ;;
+      widest) extra+=(--set 'model.roll="arm_down_widest"') ;;
+      cap[0-9]*) extra+=(--set "centre.jitter_max_mm=${suffix#cap}") ;;
+      *) echo "unknown suffix '+$suffix' in row '$1' (upright widest capMM)" >&2; exit 2 ;;
+    esac
+  done
+  case "$base" in
     hand-only) args=(--scene hand-only) ;;
     chirality) args=(--scene hand-only --set 'data.synth.chirality="both"') ;;
     thickness) args=(--scene hand-only --set 'data.synth.shape.thickness=[0.95, 1.35]') ;;
@@ -40,7 +46,8 @@ row_args() {
     surface) args=(--scene hand-only --set 'data.synth.surface={kind="blended", radius_mm=8.0}') ;;
     realistic) args=(--scene realistic --set 'data.synth.chirality="both"') ;;
     realistic-right) args=(--scene realistic --set 'data.synth.chirality="right"') ;;
-    *) echo "unknown row '$1' (hand-only chirality thickness views backs surroundings sensors surface realistic realistic-right, each optionally +upright or +widest)" >&2; exit 2 ;;
+    realistic-frontal) args=(--scene realistic --set 'data.synth.view={kind="wide", roll_deg=180.0, pitch_deg=60.0, yaw_deg=100.0, egocentric=0.2, frontal=0.5}') ;;
+    *) echo "unknown row '$1' (hand-only chirality thickness views backs surroundings sensors surface realistic realistic-right realistic-frontal, each with optional suffixes +upright, +widest, +capMM)" >&2; exit 2 ;;
   esac
   args+=("${extra[@]}")
 }

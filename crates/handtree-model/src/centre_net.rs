@@ -55,8 +55,9 @@ pub struct CentreConfig {
     /// network never sees the off-centre palms of test time.
     pub jitter: bool,
     /// Largest measured offset drawn as jitter (mm, its length); larger ones (the estimate on
-    /// the wrong blob: no pose is read from such a crop) are left out. 0: every offset (the
-    /// default, and what runs from before the setting did). Left out of files when 0.
+    /// the wrong blob: no pose is read from such a crop) are left out. 0: every offset (what
+    /// runs from before the setting did, and what a configuration without it reads as; the
+    /// `cpu` and `paper` presets set 60 mm since 2026-12-23). Left out of files when 0.
     #[serde(skip_serializing_if = "is_zero")]
     pub jitter_max_mm: f64,
     /// A time budget for the whole stage (seconds, from its start: reading the frames, both

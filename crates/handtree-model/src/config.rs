@@ -402,6 +402,12 @@ impl RunConfig {
         };
         let data =
             DataConfig::Synth { synth: SynthConfig::default(), repeat: 0, protocol: Protocol::Standard };
+        // The pose network's crops are jittered only by the centre offsets within 60 mm: a crop
+        // centred farther off has lost part of the hand (a fingertip lies 100-120 mm from the
+        // palm centre, the cube's face 150 mm), and on the scenes, where one test-time centre in
+        // seven or so is that far off, training on those crops cost 6-7 mm on every held-out set
+        // at 1000 steps (docs/real.md, "Training crops that lost the hand").
+        let centre = CentreConfig { jitter_max_mm: 60.0, ..CentreConfig::default() };
         match preset {
             Preset::Paper => RunConfig {
                 name: "paper/full".into(),
@@ -451,7 +457,7 @@ impl RunConfig {
                 },
                 data,
                 augment: AugmentConfig::default(),
-                centre: CentreConfig::default(),
+                centre,
             },
             Preset::Cpu => RunConfig {
                 name: "cpu/full".into(),
@@ -501,7 +507,7 @@ impl RunConfig {
                 },
                 data,
                 augment: AugmentConfig::default(),
-                centre: CentreConfig::default(),
+                centre,
             },
             Preset::Tiny => {
                 // A minimal network for tests and smoke runs: seconds, one thread, deterministic.
@@ -713,6 +719,21 @@ mod tests {
         ] {
             let e = c.clone().with_overrides(&[set.to_string()]).unwrap_err().to_string();
             assert!(e.contains(says), "{set}: {e}");
+        }
+    }
+
+    /// The presets cap the pose network's jitter at 60 mm and write it; a run's configuration
+    /// from before the cap (no `jitter_max_mm`) reads as every offset, so it resumes as it began.
+    #[test]
+    fn presets_cap_the_jitter_and_older_runs_keep_every_offset() {
+        for preset in [Preset::Cpu, Preset::Paper] {
+            let c = RunConfig::preset(preset);
+            assert_eq!(c.centre.jitter_max_mm, 60.0);
+            let text = c.to_toml();
+            assert!(text.contains("jitter_max_mm = 60.0"), "{text}");
+            let before: String =
+                text.lines().filter(|l| !l.starts_with("jitter_max_mm")).map(|l| format!("{l}\n")).collect();
+            assert_eq!(RunConfig::from_toml(&before, "old.toml").unwrap().centre.jitter_max_mm, 0.0);
         }
     }
 

@@ -205,21 +205,41 @@ pub enum ViewRange {
         yaw_deg: f64,
         /// Probability of an egocentric view.
         egocentric: f64,
+        /// Share of the third-person views whose pitch and yaw are drawn within the frontal
+        /// range ([`FRONTAL_PITCH_DEG`], [`FRONTAL_YAW_DEG`]: today's hand-only views) instead
+        /// of the whole of `pitch_deg` and `yaw_deg`; the roll keeps its range. Real captures
+        /// see most hands near the front and fewer edge-on: 0 draws the angles uniformly over
+        /// the whole ranges, as every run before this setting (left out of files then).
+        #[serde(default, skip_serializing_if = "is_zero")]
+        frontal: f64,
     },
+}
+
+/// Pitch (±, degrees) of a frontal draw of [`ViewRange::Wide`]: the range of today's hand-only
+/// views ([`ViewRange::default`]).
+pub const FRONTAL_PITCH_DEG: f64 = 40.0;
+/// Yaw (±, degrees) of a frontal draw of [`ViewRange::Wide`], as [`FRONTAL_PITCH_DEG`].
+pub const FRONTAL_YAW_DEG: f64 = 60.0;
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl ViewRange {
     /// The views of use, as trained by the realistic scenes: every roll, up to 100 degrees of
     /// yaw, 60 of pitch, one view in five egocentric.
     pub const WIDE: ViewRange =
-        ViewRange::Wide { roll_deg: 180.0, pitch_deg: 60.0, yaw_deg: 100.0, egocentric: 0.2 };
+        ViewRange::Wide { roll_deg: 180.0, pitch_deg: 60.0, yaw_deg: 100.0, egocentric: 0.2, frontal: 0.0 };
 
     /// Checks the ranges: angles finite and non-negative, a probability in [0, 1].
     pub fn validate(&self) -> Result<(), String> {
         let (angles, p) = match *self {
             ViewRange::Sphere => return Ok(()),
             ViewRange::Around { roll_deg, pitch_deg, yaw_deg } => ([roll_deg, pitch_deg, yaw_deg], 0.0),
-            ViewRange::Wide { roll_deg, pitch_deg, yaw_deg, egocentric } => {
+            ViewRange::Wide { roll_deg, pitch_deg, yaw_deg, egocentric, frontal } => {
+                if !(0.0..=1.0).contains(&frontal) {
+                    return Err(format!("view.frontal must be a share in [0, 1], got {frontal}"));
+                }
                 ([roll_deg, pitch_deg, yaw_deg], egocentric)
             }
         };
@@ -290,7 +310,7 @@ pub fn sample_view(rng: &mut Rng, view: &ViewRange) -> View {
             let (roll, pitch, yaw) = (angle(roll_deg), angle(pitch_deg), angle(yaw_deg));
             third_person(turned(roll, pitch, yaw) * canonical_view())
         }
-        ViewRange::Wide { roll_deg, pitch_deg, yaw_deg, egocentric } => {
+        ViewRange::Wide { roll_deg, pitch_deg, yaw_deg, egocentric, frontal } => {
             if rng.chance(egocentric) {
                 // The back of the hand towards the camera (canonical view turned half about the
                 // camera's y axis), tipped so that the fingers point away and up in the image;
@@ -302,6 +322,13 @@ pub fn sample_view(rng: &mut Rng, view: &ViewRange) -> View {
                     Rotation3::from_axis_angle(&Vector3::y_axis(), rng.uniform(-70.0, 70.0).to_radians());
                 View { rotation: turned(roll, -tip, 0.0) * back * pronation.matrix(), egocentric: true }
             } else {
+                // No draw for the share where it is 0: the streams of earlier runs stay as they were.
+                let near = frontal > 0.0 && rng.chance(frontal);
+                let (pitch_deg, yaw_deg) = if near {
+                    (pitch_deg.min(FRONTAL_PITCH_DEG), yaw_deg.min(FRONTAL_YAW_DEG))
+                } else {
+                    (pitch_deg, yaw_deg)
+                };
                 let mut angle = |r: f64| rng.uniform(-r, r);
                 let (roll, pitch, yaw) = (angle(roll_deg), angle(pitch_deg), angle(yaw_deg));
                 third_person(turned(roll, pitch, yaw) * canonical_view())
@@ -319,7 +346,13 @@ mod tests {
     #[test]
     fn egocentric_views_look_from_behind_the_hand() {
         let mut rng = Rng::stream(3, 0);
-        let ego = ViewRange::Wide { roll_deg: 180.0, pitch_deg: 60.0, yaw_deg: 100.0, egocentric: 1.0 };
+        let ego = ViewRange::Wide {
+            roll_deg: 180.0,
+            pitch_deg: 60.0,
+            yaw_deg: 100.0,
+            egocentric: 1.0,
+            frontal: 0.0,
+        };
         let mut fingers_down = false;
         for _ in 0..200 {
             let v = sample_view(&mut rng, &ego);
@@ -335,15 +368,58 @@ mod tests {
         }
         assert!(fingers_down, "no fingers-down view in 200 wide draws");
         assert!(
-            ViewRange::Wide { roll_deg: 200.0, pitch_deg: 0.0, yaw_deg: 0.0, egocentric: 0.0 }
+            ViewRange::Wide { roll_deg: 200.0, pitch_deg: 0.0, yaw_deg: 0.0, egocentric: 0.0, frontal: 0.0 }
                 .validate()
                 .is_err()
         );
         assert!(
-            ViewRange::Wide { roll_deg: 10.0, pitch_deg: 0.0, yaw_deg: 0.0, egocentric: 1.5 }
+            ViewRange::Wide { roll_deg: 10.0, pitch_deg: 0.0, yaw_deg: 0.0, egocentric: 1.5, frontal: 0.0 }
                 .validate()
                 .is_err()
         );
         assert!(ViewRange::WIDE.validate().is_ok());
+    }
+
+    /// A frontal share draws that share of the third-person views within today's pitch and
+    /// yaw (the palm normal within their bound of the camera's axis), the rest over the whole
+    /// ranges; a share of 0 is the uniform draw and is left out of files.
+    #[test]
+    fn a_frontal_share_keeps_that_share_of_views_near_the_front() {
+        let wide = |frontal| ViewRange::Wide {
+            roll_deg: 180.0,
+            pitch_deg: 60.0,
+            yaw_deg: 100.0,
+            egocentric: 0.0,
+            frontal,
+        };
+        // cos(pitch) cos(yaw) at the frontal range's corner: the palm normal's least z.
+        let bound = FRONTAL_PITCH_DEG.to_radians().cos() * FRONTAL_YAW_DEG.to_radians().cos();
+        let outside = |frontal: f64| {
+            let mut rng = Rng::stream(11, 0);
+            let n = 4000;
+            let out = (0..n)
+                .filter(|_| {
+                    let v = sample_view(&mut rng, &wide(frontal));
+                    -(v.rotation * Vector3::z()).z < bound - 1e-9
+                })
+                .count();
+            out as f64 / n as f64
+        };
+        assert_eq!(outside(1.0), 0.0);
+        let (all, half) = (outside(0.0), outside(0.5));
+        assert!(all > 0.3, "{all}");
+        assert!((half - all / 2.0).abs() < 0.04, "{half} against {all}");
+        let e = wide(1.5).validate().unwrap_err();
+        assert!(e.contains("view.frontal"), "{e}");
+        #[derive(Serialize, Deserialize)]
+        struct Holder {
+            view: ViewRange,
+        }
+        let text = toml::to_string(&Holder { view: ViewRange::WIDE }).unwrap();
+        assert!(!text.contains("frontal"), "{text}");
+        let read: Holder = toml::from_str(&text).unwrap();
+        assert_eq!(read.view, ViewRange::WIDE);
+        let half: Holder = toml::from_str(&toml::to_string(&Holder { view: wide(0.5) }).unwrap()).unwrap();
+        assert_eq!(half.view, wide(0.5));
     }
 }
