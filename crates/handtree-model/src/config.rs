@@ -406,7 +406,7 @@ impl RunConfig {
         // centred farther off has lost part of the hand (a fingertip lies 100-120 mm from the
         // palm centre, the cube's face 150 mm), and on the scenes, where one test-time centre in
         // seven or so is that far off, training on those crops cost 6-7 mm on every held-out set
-        // at 1000 steps (docs/real.md, "Training crops that lost the hand").
+        // at 1000 steps (docs/real.md, "Training crops that lost the hand"). Not `tiny` (below).
         let centre = CentreConfig { jitter_max_mm: 60.0, ..CentreConfig::default() };
         match preset {
             Preset::Paper => RunConfig {
@@ -525,6 +525,11 @@ impl RunConfig {
                 // to the pixel; the turn has tests of its own (upright.rs, tests/overfit.rs).
                 c.model.roll = handtree_core::CropRoll::AsSeen;
                 let k = &mut c.centre;
+                // Every offset drawn: the tests compare runs (one process against two ranks)
+                // whose 32 calibration offsets differ in rounding, and with a cap an offset
+                // near it can fall on either side, which draws other crops for the whole run.
+                // The cap has tests of its own (centre_net.rs, the presets' test here).
+                k.jitter_max_mm = 0.0;
                 (
                     k.input_size,
                     k.channels,
