@@ -46,7 +46,7 @@ row_args() {
     surface) args=(--scene hand-only --set 'data.synth.surface={kind="blended", radius_mm=8.0}') ;;
     realistic) args=(--scene realistic --set 'data.synth.chirality="both"') ;;
     realistic-right) args=(--scene realistic --set 'data.synth.chirality="right"') ;;
-    realistic-frontal) args=(--scene realistic --set 'data.synth.view={kind="wide", roll_deg=180.0, pitch_deg=60.0, yaw_deg=100.0, egocentric=0.2, frontal=0.5}') ;;
+    realistic-frontal) args=(--scene realistic --set 'data.synth.view.frontal=0.5') ;;
     *) echo "unknown row '$1' (hand-only chirality thickness views backs surroundings sensors surface realistic realistic-right realistic-frontal, each with optional suffixes +upright, +widest, +capMM)" >&2; exit 2 ;;
   esac
   args+=("${extra[@]}")
