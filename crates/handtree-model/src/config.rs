@@ -105,6 +105,15 @@ pub struct TrainConfig {
     /// The convolutions' memory layout on the CPU ([`ConvLayout`]; speed only).
     #[serde(default)]
     pub conv_layout: ConvLayout,
+    /// A trained run folder (or a shipped model, its `SHA256SUMS` checked) the run starts from
+    /// (`train --init-from`): its pose network's weights and palm template, with zeroed momentum
+    /// and this run's schedule, and its centre network where that was trained on this run's
+    /// data, seed and centre settings (`centre.jitter_max_mm` aside, which only picks among its
+    /// offsets), else stage 1 trains one. Fine-tuning: a shipped model on other crops, a dataset
+    /// from synthetic pre-training. Absent (the default, left out of files): weights from the
+    /// seed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<std::path::PathBuf>,
 }
 
 fn yes() -> bool {
@@ -454,6 +463,7 @@ impl RunConfig {
                     plan_from_minutes: false,
                     precision: Precision::Auto,
                     conv_layout: ConvLayout::Auto,
+                    init_from: None,
                 },
                 data,
                 augment: AugmentConfig::default(),
@@ -504,6 +514,7 @@ impl RunConfig {
                     plan_from_minutes: false,
                     precision: Precision::Auto,
                     conv_layout: ConvLayout::Auto,
+                    init_from: None,
                 },
                 data,
                 augment: AugmentConfig::default(),
@@ -525,11 +536,6 @@ impl RunConfig {
                 // to the pixel; the turn has tests of its own (upright.rs, tests/overfit.rs).
                 c.model.roll = handtree_core::CropRoll::AsSeen;
                 let k = &mut c.centre;
-                // Every offset drawn: the tests compare runs (one process against two ranks)
-                // whose 32 calibration offsets differ in rounding, and with a cap an offset
-                // near it can fall on either side, which draws other crops for the whole run.
-                // The cap has tests of its own (centre_net.rs, the presets' test here).
-                k.jitter_max_mm = 0.0;
                 (
                     k.input_size,
                     k.channels,
@@ -731,7 +737,7 @@ mod tests {
     /// from before the cap (no `jitter_max_mm`) reads as every offset, so it resumes as it began.
     #[test]
     fn presets_cap_the_jitter_and_older_runs_keep_every_offset() {
-        for preset in [Preset::Cpu, Preset::Paper] {
+        for preset in Preset::ALL {
             let c = RunConfig::preset(preset);
             assert_eq!(c.centre.jitter_max_mm, 60.0);
             let text = c.to_toml();

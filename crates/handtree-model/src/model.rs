@@ -153,13 +153,20 @@ impl Model {
             .map_err(|e| TrainError::Run(e.to_string()))?;
         let template = read_template(&run.template())?;
         let mut model = Self::new(&config, template, device)?;
-        let weights = if run.model().is_file() { run.model() } else { run.checkpoint() };
-        let tensors: HashMap<String, Tensor> =
-            Tensor::read_safetensors(&weights).map_err(|e| run_err(&weights, e))?.into_iter().collect();
-        let prefix = if weights == run.model() { "" } else { "model." };
-        model.copy_in(&tensors, prefix, &weights)?;
+        model.copy_in_run(run)?;
         model.centre = load_centre_net(run, &config, device)?;
         Ok(model)
+    }
+
+    /// Copies in the pose network weights of the run in `run`: its final weights, or those of
+    /// its last checkpoint where it has not finished. A missing tensor or one of another shape
+    /// (another architecture or joint layout) is refused, naming it and the file.
+    pub fn copy_in_run(&self, run: &RunDir) -> Result<(), TrainError> {
+        let (weights, prefix) =
+            if run.model().is_file() { (run.model(), "") } else { (run.checkpoint(), "model.") };
+        let tensors: HashMap<String, Tensor> =
+            Tensor::read_safetensors(&weights).map_err(|e| run_err(&weights, e))?.into_iter().collect();
+        self.copy_in(&tensors, prefix, &weights)
     }
 
     /// The parameters by name, sorted.

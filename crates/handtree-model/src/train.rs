@@ -25,7 +25,7 @@ use handtree_data::{CentreSource, LabelledFrames};
 use tch::{Device, Kind, Tensor};
 
 use crate::batch::BatchTensors;
-use crate::centre_net::CentreNet;
+use crate::centre_net::{CentreConfig, CentreNet};
 use crate::centre_training::train_centre_net;
 use crate::config::{RunConfig, TrainConfig};
 use crate::data_parallel::DataParallel;
@@ -44,8 +44,9 @@ pub trait Observer {
     /// The run's frames are open: training frames (`None`: an endless stream) and the
     /// redundancy removal's (before, kept), where it ran.
     fn opened(&mut self, _train_frames: Option<usize>, _dedup: Option<(usize, usize)>) {}
-    /// Stage 1 ended: the centre network is trained (or kept) and its error measured.
-    fn centred(&mut self, _report: &CentreReport) {}
+    /// Stage 1 ended: the centre network is trained, or kept from the folder `kept` (the run's
+    /// own on resume, or the one it starts from), and its error measured.
+    fn centred(&mut self, _report: &CentreReport, _kept: Option<&Path>) {}
     /// Training starts at `step` of `total` (again when a budget-planned run fixes its steps).
     fn started(&mut self, _step: usize, _total: usize) {}
     /// A step finished.
@@ -130,11 +131,24 @@ fn truncate_log(path: &Path, step: usize) -> Result<(), TrainError> {
 
 /// What identifies the centre network a run needs: its configuration, data and seed. A run
 /// folder whose `centre.json` carries the same key keeps its centre network (resume, or an
-/// ablation that trains it once for every method).
+/// ablation that trains it once for every method). The jitter cap is left out: it picks among
+/// the measured offsets, after stage 1, and does not change the network (runs from before the
+/// cap have none in their key, so theirs are unchanged).
 fn centre_key(config: &RunConfig) -> String {
+    let centre = CentreConfig { jitter_max_mm: 0.0, ..config.centre.clone() };
+    key_of(config, &centre)
+}
+
+fn key_of(config: &RunConfig, centre: &CentreConfig) -> String {
     let data = toml::to_string(&config.data).unwrap_or_default();
-    let centre = toml::to_string(&config.centre).unwrap_or_default();
+    let centre = toml::to_string(centre).unwrap_or_default();
     format!("seed {}\n{centre}\n{data}", config.train.seed)
+}
+
+/// Whether a `centre.json` key `stored` names the centre network `config` needs: [`centre_key`],
+/// or the key as runs of 2026-12-23 wrote it, their cap included.
+fn centre_key_matches(stored: &str, config: &RunConfig) -> bool {
+    stored == centre_key(config) || stored == key_of(config, &config.centre)
 }
 
 /// The settings `train --resume` may change in a run's configuration: its schedule, which
@@ -254,22 +268,34 @@ pub fn amend_run(
 }
 
 /// Stage 1: the run's centre network and its report, trained now or kept from the folder.
-/// Returns them with the seconds spent in this call.
+/// Returns them with the seconds spent in this call and the folder kept from (`None`: trained).
+/// `init`: the run the pose network starts from (`train.init_from`), whose centre network is
+/// kept where its key matches, and written into `run`.
 fn centre_stage(
     run: &RunDir,
+    init: Option<&RunDir>,
     config: &RunConfig,
     frames: &dyn LabelledFrames,
     device: Device,
-) -> Result<(Option<CentreNet>, CentreReport, f64), TrainError> {
-    let key = centre_key(config);
-    if let Some(report) = run.read_centre_report()?.filter(|r| r.key == key) {
+) -> Result<(Option<CentreNet>, CentreReport, f64, Option<std::path::PathBuf>), TrainError> {
+    for (from, own) in std::iter::once((run, true)).chain(init.map(|i| (i, false))) {
+        let Some(report) = from.read_centre_report()?.filter(|r| centre_key_matches(&r.key, config)) else {
+            continue;
+        };
         let net = if report.refined {
-            Some(CentreNet::load(&config.centre, &run.centre_net(), device).map_err(TrainError::Run)?)
+            Some(CentreNet::load(&config.centre, &from.centre_net(), device).map_err(TrainError::Run)?)
         } else {
             None
         };
-        return Ok((net, report, 0.0));
+        if !own {
+            if let Some(net) = &net {
+                net.save(&run.centre_net())?;
+            }
+            write_centre_report(run, &report)?;
+        }
+        return Ok((net, report, 0.0, Some(from.dir.clone())));
     }
+    let key = centre_key(config);
     let (net, mut report) = train_centre_net(frames, &config.centre, config.train.seed, device)?;
     report.key = key;
     if let Some(net) = &net {
@@ -277,7 +303,7 @@ fn centre_stage(
     }
     write_centre_report(run, &report)?;
     let seconds = report.seconds;
-    Ok((net, report, seconds))
+    Ok((net, report, seconds, None))
 }
 
 fn write_centre_report(run: &RunDir, report: &CentreReport) -> Result<(), TrainError> {
@@ -381,6 +407,12 @@ fn prepare(
     // bad input leaves nothing behind.
     let frames = RunFrames::open(&config)?;
     observer.opened(frames.train.len(), frames.dedup);
+    // The run started from (fine-tuning) is checked before anything is written too.
+    let init = config.train.init_from.as_deref().map(RunDir::new);
+    let init_template = match &init {
+        Some(from) => Some(init_source(from)?),
+        None => None,
+    };
     std::fs::create_dir_all(dir).map_err(|e| run_err(dir, e))?;
     // A run killed while it wrote a file left that file's temporary sibling; the resume that
     // rewrites the file would keep it forever.
@@ -388,7 +420,11 @@ fn prepare(
     let template = if resume {
         read_template(&run.template())?
     } else {
-        let template = template_from(&*frames.train, 256, &config.model.viewpoint_joints())?;
+        // A network and its palm template belong together: a fine-tuned one keeps its own.
+        let template = match init_template.clone() {
+            Some(t) => t,
+            None => template_from(&*frames.train, 256, &config.model.viewpoint_joints())?,
+        };
         write_atomic(&run.config(), config.to_toml().as_bytes()).map_err(|e| run_err(&run.config(), e))?;
         let t = serde_json::to_string_pretty(&template).expect("JSON");
         write_atomic(&run.template(), t.as_bytes()).map_err(|e| run_err(&run.template(), e))?;
@@ -397,8 +433,9 @@ fn prepare(
     };
 
     // Stage 1: the centre network, and the centre error the pose network will meet.
-    let (centre_net, mut centre_report, centre_seconds) = centre_stage(run, &config, &*frames.train, device)?;
-    observer.centred(&centre_report);
+    let (centre_net, mut centre_report, centre_seconds, kept) =
+        centre_stage(run, init.as_ref(), &config, &*frames.train, device)?;
+    observer.centred(&centre_report, kept.as_deref());
 
     // Stage 2's network, optimiser and starting point.
     let (mut model, mut sgd) = pose_network(&config, &template, device)?;
@@ -426,6 +463,8 @@ fn prepare(
         });
         (start, elapsed_before) = (ck.step, ck.seconds);
         truncate_log(&run.metrics(), start)?;
+    } else if let Some(from) = &init {
+        model.copy_in_run(from)?;
     }
     let spec = batch_spec(&config, template.clone());
     let val = HeldOut::build(&*frames.held_out, config.train.val_samples, &model.localiser(), &spec)?;
@@ -442,6 +481,25 @@ fn prepare(
         elapsed_before,
         val: Some(val),
     })
+}
+
+/// Checks the run a new run starts from (`train.init_from`) and returns its palm template: a
+/// shipped folder's checksums hold, and it has trained weights. Its weights' shapes are checked
+/// as they are copied in (after the run's own network is built).
+fn init_source(from: &RunDir) -> Result<PalmTemplate, TrainError> {
+    if !from.dir.is_dir() {
+        return Err(run_err(&from.dir, "train.init_from: no such run folder"));
+    }
+    if from.checksums().is_file() {
+        from.verify_checksums()?;
+    }
+    if !from.model().is_file() && !from.checkpoint().is_file() {
+        return Err(run_err(
+            &from.dir,
+            "train.init_from: holds no trained weights (model.safetensors or checkpoint.safetensors)",
+        ));
+    }
+    read_template(&from.template())
 }
 
 /// A freshly initialised pose network in the run's precision (weights from the seed) and its

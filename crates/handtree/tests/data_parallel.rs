@@ -56,8 +56,25 @@ fn relative_difference(a: &Path, b: &Path) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// The tiny preset without L_app: the appearance term reads the depth at each predicted joint's
+/// pixel (its u, v rounded), a step function of the prediction, so the rounding of the
+/// all-reduced gradient (1e-7 relative) moves a joint across a pixel's edge now and then and the
+/// runs part from there (1.6e-3 relative by step 20 with the jitter cap, 2026-12-23). Without
+/// it, the loss is smooth and the comparison measures the data parallelism alone.
 fn train_args<'a>(out: &'a str, steps: &'a str) -> Vec<&'a str> {
-    vec!["train", "--preset", "tiny", "--steps", steps, "--batch", "8", "--out", out]
+    vec![
+        "train",
+        "--preset",
+        "tiny",
+        "--steps",
+        steps,
+        "--batch",
+        "8",
+        "--set",
+        "loss.appearance=0",
+        "--out",
+        out,
+    ]
 }
 
 #[test]

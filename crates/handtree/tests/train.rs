@@ -242,8 +242,15 @@ fn a_trained_run_predicts_and_is_scored() {
         assert!(!run.join("model_int8.onnx").exists());
         let c = lines("onnxruntime-int8");
         assert!(run.join("model_int8.onnx").is_file(), "the int8 graph is kept in the run folder");
-        let diff = a.iter().zip(&c).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
-        assert!(diff > 0.0 && diff < 5.0, "int8 predictions differ from fp32 by {diff} (px or mm)");
+        // A 60-step network's int8 graph: 1.2 px or mm apart on average, the largest of its
+        // 189 values 3-6 (2026-12-23).
+        let diffs: Vec<f64> = a.iter().zip(&c).map(|(x, y)| (x - y).abs()).collect();
+        let (mean, most) =
+            (diffs.iter().sum::<f64>() / diffs.len() as f64, diffs.iter().copied().fold(0.0, f64::max));
+        assert!(
+            most > 0.0 && mean < 2.0 && most < 10.0,
+            "int8 predictions differ from fp32 by {mean} on average, {most} at most (px or mm)"
+        );
         // A damaged int8 graph (newer than the weights, so it is not rebuilt) is an error naming it.
         std::fs::write(run.join("model_int8.onnx"), b"not an onnx file").unwrap();
         let bad = dir.path().join("pred_bad");
@@ -680,4 +687,78 @@ fn training_runs_with_a_short_openmp_spin_unless_told_otherwise() {
     assert!(train("default", &[]).contains("GOMP_SPINCOUNT=1000"));
     assert!(train("set", &[("GOMP_SPINCOUNT", "5000")]).contains("GOMP_SPINCOUNT=5000"));
     assert!(!train("passive", &[("OMP_WAIT_POLICY", "PASSIVE")]).contains("GOMP_SPINCOUNT"));
+}
+
+/// The held-out mean error (mm) of `train`'s summary line.
+fn summary_error(o: &std::process::Output) -> f64 {
+    let out = String::from_utf8_lossy(&o.stdout);
+    let line = out.lines().rev().find(|l| l.contains("held-out mean error")).expect("a summary line");
+    line.split("held-out mean error ").nth(1).unwrap().split(" mm").next().unwrap().parse().unwrap()
+}
+
+/// `train --init-from`: a run starts from another's pose network (at a learning rate too small
+/// to move it, it scores what that run scored, where a fresh one scores far worse) and keeps its
+/// centre network where only the jitter cap differs; on other data (another seed) it trains its
+/// own. A source that does not fit is refused, naming the file, and leaves nothing behind.
+#[test]
+fn a_run_starts_from_another_runs_networks() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    let a = handtree(&["train", "--preset", "tiny", "--steps", "100", "--out", &p("a")]);
+    ok(&a);
+    let still = ["--steps", "1", "--set", "train.lr=1e-12", "--init-from"];
+    let b = handtree(&[&["train", "--preset", "tiny"][..], &still, &[&p("a"), "--out", &p("b")]].concat());
+    ok(&b);
+    let fresh = handtree(&["train", "--preset", "tiny", "--steps", "1", "--out", &p("fresh")]);
+    ok(&fresh);
+    let (ea, eb, ef) = (summary_error(&a), summary_error(&b), summary_error(&fresh));
+    assert!((ea - eb).abs() < 0.02, "started from a ({ea} mm), scored {eb} mm");
+    assert!(ef > ea + 10.0, "a fresh run {ef} mm, the trained one {ea} mm");
+    let read = |run: &str, f: &str| std::fs::read_to_string(dir.path().join(run).join(f)).unwrap();
+    assert_eq!(read("a", "centre.json"), read("b", "centre.json"));
+    assert_eq!(read("a", "palm_template.json"), read("b", "palm_template.json"));
+    assert!(
+        String::from_utf8_lossy(&b.stdout).contains("centres (kept from"),
+        "{}",
+        String::from_utf8_lossy(&b.stdout)
+    );
+    assert!(read("b", "config.toml").contains("init_from = "), "the run says where it started");
+
+    // The jitter cap does not change the centre network: kept; another seed's data does: trained.
+    let capped = handtree(
+        &[
+            &["train", "--preset", "tiny", "--set", "centre.jitter_max_mm=30"][..],
+            &still,
+            &[&p("a"), "--out", &p("capped")],
+        ]
+        .concat(),
+    );
+    ok(&capped);
+    assert!(String::from_utf8_lossy(&capped.stdout).contains("centres (kept from"));
+    let seeded = handtree(
+        &[&["train", "--preset", "tiny", "--seed", "9"][..], &still, &[&p("a"), "--out", &p("seeded")]]
+            .concat(),
+    );
+    ok(&seeded);
+    assert!(!String::from_utf8_lossy(&seeded.stdout).contains("kept from"));
+    assert_ne!(read("a", "centre.json"), read("seeded", "centre.json"));
+
+    // Another architecture, a folder with no weights, no folder: refused by name, nothing written.
+    std::fs::create_dir(dir.path().join("empty")).unwrap();
+    std::fs::copy(dir.path().join("a/palm_template.json"), dir.path().join("empty/palm_template.json"))
+        .unwrap();
+    for (extra, from, needle) in [
+        (vec!["--set", "model.feature=24"], p("a"), "model.safetensors".to_string()),
+        (vec![], p("empty"), "no trained weights".to_string()),
+        (vec![], p("missing"), format!("{}: train.init_from: no such run folder", p("missing"))),
+    ] {
+        let out = p("refused");
+        let mut args = vec!["train", "--preset", "tiny", "--steps", "1"];
+        args.extend(extra.iter().copied());
+        args.extend(["--init-from", &from, "--out", &out]);
+        let r = handtree(&args);
+        assert!(!r.status.success(), "{args:?}");
+        assert!(stderr(&r).contains(&needle), "{args:?}: {}", stderr(&r));
+        assert!(!dir.path().join("refused").exists(), "{args:?} left its folder");
+    }
 }

@@ -1,6 +1,6 @@
 //! `handtree train`: trains a preset (and variant), or a TOML configuration, into a run folder.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
@@ -96,6 +96,12 @@ pub struct TrainArgs {
     /// that dies or hangs stops the others within it.
     #[arg(long, default_value_t = 300.0)]
     pub dist_timeout: f64,
+    /// Start from a trained run or a shipped model (fine-tuning; `train.init_from`): its pose
+    /// network's weights and palm template, with this run's schedule, and its centre network
+    /// where it was trained on the same data, seed and centre settings (else stage 1 trains
+    /// one). The architecture and joints must be the run's.
+    #[arg(long, value_name = "RUN")]
+    pub init_from: Option<PathBuf>,
     /// Any other setting, as `KEY=VALUE` with KEY a dotted path of config.toml
     /// (`--set augment.palm_stretch=each_axis --set loss.appearance=0.01`); applied last.
     #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -155,6 +161,9 @@ impl TrainArgs {
         }
         if let Some(p) = self.precision {
             c.train.precision = p;
+        }
+        if let Some(from) = &self.init_from {
+            c.train.init_from = Some(from.clone());
         }
         let c = c.with_overrides(&self.sets)?;
         c.validate()?;
@@ -220,16 +229,19 @@ impl Observer for Progress {
             (None, None) => {}
         }
     }
-    fn centred(&mut self, r: &CentreReport) {
+    fn centred(&mut self, r: &CentreReport, kept: Option<&Path>) {
         let stats = |e: handtree_data::CentreErrorStats| {
             format!("{:.1} mm median, {:.1} mm p90", e.median_mm, e.p90_mm)
         };
         let show = |e: &Option<handtree_data::CentreErrorStats>| e.map(stats).unwrap_or_else(|| "-".into());
         let coarse = r.coarse_error.map(|e| format!(" (coarse pass alone {})", stats(e)));
         let chosen = r.chosen_error.map(|e| format!(", the candidate the hand score chose {}", stats(e)));
+        let when = match kept {
+            Some(dir) => format!("kept from {}, trained in {:.0} s", dir.display(), r.seconds),
+            None => format!("{:.0} s", r.seconds),
+        };
         self.say(format!(
-            "centres ({:.0} s): depth estimate {}{}; test-time centre{} {}{} (calibration frames)",
-            r.seconds,
+            "centres ({when}): depth estimate {}{}; test-time centre{} {}{} (calibration frames)",
             show(&r.estimate_error),
             chosen.unwrap_or_default(),
             if r.refined { ", refined by the centre network," } else { "" },
@@ -279,7 +291,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     }
     let Some(env) = env else {
         let device = args.device.device()?;
-        println!("training {} into {} on {device:?}", config.name, args.out.display());
+        println!("training {} into {} on {device:?}{}", config.name, args.out.display(), starting(&config));
         return train_and_report(&args, &config, device, None);
     };
     let rank = format!("rank {} of {}", env.rank, env.world_size);
@@ -288,13 +300,19 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let parallel = DataParallel::join(&env, device, timeout).with_context(|| rank.clone())?;
     if parallel.is_writer() {
         println!(
-            "training {} into {} on {device:?}, {} ranks (data parallel, libtorch c10d)",
+            "training {} into {} on {device:?}, {} ranks (data parallel, libtorch c10d){}",
             config.name,
             args.out.display(),
-            env.world_size
+            env.world_size,
+            starting(&config)
         );
     }
     train_and_report(&args, &config, device, Some(&parallel)).with_context(|| rank)
+}
+
+/// `", starting from RUN"` for a fine-tuning run (`train.init_from`), else nothing.
+fn starting(config: &RunConfig) -> String {
+    config.train.init_from.as_ref().map(|d| format!(", starting from {}", d.display())).unwrap_or_default()
 }
 
 /// Trains and prints the summary (rank 0, or a lone process; the other ranks stay quiet).
