@@ -10,7 +10,9 @@
 # pitch and yaw (data.synth.view.frontal = 0.5). Suffixes add settings: +upright turns crops with
 # model.roll = "arm_down" (the presets' default since 2026-12-18), +widest with "arm_down_widest"
 # (the arm as the widest crossing of the ring), +capMM leaves centre offsets over MM mm out of
-# the pose network's jitter (+cap60: centre.jitter_max_mm = 60); e.g. realistic-right+widest+cap60. Rows
+# the pose network's jitter (+cap60: centre.jitter_max_mm = 60), +endsN has the hand score choose
+# among N places within the blobs after their centres (centre.score.ends; the presets' 2 since
+# 2026-12-23, +ends0 as before); e.g. realistic-right+widest+cap60. Rows
 # already trained (their folder holds model.safetensors) are only scored.
 #
 #   scripts/scene-ablation.sh [STEPS] [SEEDS] [ROWS]
@@ -32,7 +34,8 @@ row_args() {
       upright) extra+=(--set 'model.roll="arm_down"') ;;
       widest) extra+=(--set 'model.roll="arm_down_widest"') ;;
       cap[0-9]*) extra+=(--set "centre.jitter_max_mm=${suffix#cap}") ;;
-      *) echo "unknown suffix '+$suffix' in row '$1' (upright widest capMM)" >&2; exit 2 ;;
+      ends[0-9]*) extra+=(--set "centre.score.ends=${suffix#ends}") ;;
+      *) echo "unknown suffix '+$suffix' in row '$1' (upright widest capMM endsN)" >&2; exit 2 ;;
     esac
   done
   case "$base" in
@@ -47,7 +50,7 @@ row_args() {
     realistic) args=(--scene realistic --set 'data.synth.chirality="both"') ;;
     realistic-right) args=(--scene realistic --set 'data.synth.chirality="right"') ;;
     realistic-frontal) args=(--scene realistic --set 'data.synth.view.frontal=0.5') ;;
-    *) echo "unknown row '$1' (hand-only chirality thickness views backs surroundings sensors surface realistic realistic-right realistic-frontal, each with optional suffixes +upright, +widest, +capMM)" >&2; exit 2 ;;
+    *) echo "unknown row '$1' (hand-only chirality thickness views backs surroundings sensors surface realistic realistic-right realistic-frontal, each with optional suffixes +upright, +widest, +capMM, +endsN)" >&2; exit 2 ;;
   esac
   args+=("${extra[@]}")
 }

@@ -91,40 +91,131 @@ pub fn estimate_centre_with(
     scratch: &mut CentreScratch,
 ) -> Result<[f64; 3], NoHand> {
     let no_hand = NoHand { min_pixels: p.min_pixels };
-    let mut blobs = examine_blobs(image, camera, p, scratch, 1);
+    let blobs = examine_blobs(image, camera, p, scratch, 1);
     let pick = pick_blob(&blobs).ok_or(no_hand)?;
-    blob_centre(image, camera, p, blobs.swap_remove(pick), &mut scratch.inside).ok_or(no_hand)
+    blob_centre(image, camera, p, &blobs[pick], &mut scratch.inside).ok_or(no_hand)
 }
 
-/// Where the hand of `image` may be (camera mm), at most `most` places: the blob rules' choice
-/// first (the centre [`estimate_centre_with`] returns, bit for bit), then the centres of the
-/// other blobs it examines (up to [`MAX_CANDIDATES`]), nearest first, each as the estimate would
-/// centre it were it the chosen blob; a centre within [`SAME_CANDIDATE_MM`] of an earlier one is
-/// left out. For a chooser that can tell a hand from a body, an arm or an object better than the
-/// rules (the centre network's hand score): the rules pick the nearest blob attached to an arm,
-/// which in a scene is often a forearm, a table's edge or a ball. Empty where no blob is found.
+/// How many places [`hand_candidates_with`] gives a frame: the centres of up to `blobs` of its
+/// blobs, then places within those blobs, to `blobs + ends` in all (more than `ends` where the
+/// frame has fewer blobs), where a hand that merged with its arm, the body or an object into
+/// one blob still shows (the two ends of each blob's main axis and its nearest point, in the
+/// blobs' order).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Candidates {
+    /// Blob centres, the rules' choice first.
+    pub blobs: usize,
+    /// Places within those blobs, after their centres.
+    pub ends: usize,
+}
+
+impl Candidates {
+    /// The blob rules' choice alone.
+    pub const RULES: Self = Self::blobs(1);
+
+    /// `n` blob centres and no places within them.
+    pub const fn blobs(n: usize) -> Self {
+        Self { blobs: n, ends: 0 }
+    }
+
+    /// The most places given.
+    pub const fn total(self) -> usize {
+        self.blobs + self.ends
+    }
+}
+
+/// Where the hand of `image` may be (camera mm), at most `most.total()` places: the blob rules'
+/// choice first (the centre [`estimate_centre_with`] returns, bit for bit), then the centres of
+/// the other blobs it examines (up to `most.blobs` of them and [`MAX_CANDIDATES`]), nearest
+/// first, each as the estimate would centre it were it the chosen blob; then places within
+/// those blobs ([`blob_ends`]) to `most.total()`. A place within [`SAME_CANDIDATE_MM`] of an earlier
+/// one is left out. For a chooser that can tell a hand from a body, an arm or an object better
+/// than the rules (the centre network's hand score): the rules pick the nearest blob attached to
+/// an arm, which in a scene is often a forearm, a table's edge or a ball, and a blob's centre
+/// misses a hand that merged with its arm or the body into one blob. Empty where no blob is
+/// found.
 pub fn hand_candidates_with(
     image: &DepthImage,
     camera: &CameraIntrinsics,
     p: &CentreParams,
     scratch: &mut CentreScratch,
-    most: usize,
+    most: Candidates,
 ) -> Vec<[f64; 3]> {
-    let mut blobs = examine_blobs(image, camera, p, scratch, most);
+    let blobs = examine_blobs(image, camera, p, scratch, most.blobs);
     let Some(pick) = pick_blob(&blobs) else { return Vec::new() };
-    let chosen = blobs.remove(pick);
-    let mut centres: Vec<[f64; 3]> = Vec::with_capacity(most);
-    for blob in std::iter::once(chosen).chain(blobs) {
-        if centres.len() == most {
+    let order = std::iter::once(pick).chain((0..blobs.len()).filter(|&k| k != pick));
+    let mut centres: Vec<[f64; 3]> = Vec::with_capacity(most.total());
+    let new = |centres: &[[f64; 3]], c: [f64; 3]| centres.iter().all(|&k| distance(k, c) > SAME_CANDIDATE_MM);
+    // The blobs whose centres were asked for, in that order: the places within them follow.
+    let mut asked = Vec::with_capacity(most.blobs);
+    for k in order {
+        if centres.len() == most.blobs {
             break;
         }
-        if let Some(c) = blob_centre(image, camera, p, blob, &mut scratch.inside)
-            && centres.iter().all(|&k| distance(k, c) > SAME_CANDIDATE_MM)
+        asked.push(k);
+        if let Some(c) = blob_centre(image, camera, p, &blobs[k], &mut scratch.inside)
+            && new(&centres, c)
         {
             centres.push(c);
         }
     }
+    // A blob's places are found only while more are wanted (the first blob's usually suffice).
+    for k in asked.into_iter().filter(|_| most.ends > 0) {
+        if centres.len() >= most.total() {
+            break;
+        }
+        for c in blob_ends(image, camera, p, &blobs[k]) {
+            if centres.len() >= most.total() {
+                break;
+            }
+            if new(&centres, c) {
+                centres.push(c);
+            }
+        }
+    }
     centres
+}
+
+/// Places within `blob` (camera mm) where a hand may be that its centre misses: the points
+/// within [`HAND_REACH_MM`] of each end of its main axis and of its nearest point, each mean
+/// refined [`FREE_END_REFINEMENTS`] times as the centre of mass inside the cube. Within one
+/// blob, a hand merged with its forearm, the body or an object lies at an end or in front.
+/// On 1000 realistic frames (`cargo run --release -p handtree-data --example candidates -- 1000
+/// 4 2`), four blob centres and such places to six in all put some candidate within 60 mm of the
+/// palm centre in 884 frames, where four blob centres reach 817 and eight 821.
+fn blob_ends(image: &DepthImage, camera: &CameraIntrinsics, p: &CentreParams, blob: &Blob) -> Vec<[f64; 3]> {
+    let points = blob_points(image, camera, &blob.pixels);
+    let mut moments = Moments::default();
+    points.iter().for_each(|&q| moments.add(q));
+    let Some(m) = moments.mean() else { return Vec::new() };
+    let axis = moments.main_axis();
+    let along = |q: &[f64; 3]| (0..3).map(|k| (q[k] - m[k]) * axis[k]).sum::<f64>();
+    let lo = points.iter().min_by(|a, b| along(a).total_cmp(&along(b)));
+    let hi = points.iter().max_by(|a, b| along(a).total_cmp(&along(b)));
+    let nearest = points.iter().min_by(|a, b| a[2].total_cmp(&b[2]));
+    [lo, hi, nearest]
+        .into_iter()
+        .flatten()
+        .filter_map(|&end| {
+            let mut c = mean(points.iter().copied().filter(|q| distance(*q, end) <= HAND_REACH_MM))?;
+            for _ in 0..FREE_END_REFINEMENTS {
+                let Some(next) = mean_inside_cube(image, camera, c, p) else { break };
+                c = next;
+            }
+            Some(c)
+        })
+        .collect()
+}
+
+/// The camera points (mm) of a blob's `pixels`.
+fn blob_points(image: &DepthImage, camera: &CameraIntrinsics, pixels: &[usize]) -> Vec<[f64; 3]> {
+    pixels
+        .iter()
+        .map(|&i| {
+            let (u, v) = (i % image.width(), i / image.width());
+            camera.uvd_to_xyz([u as f64, v as f64, image.pixels()[i] as f64])
+        })
+        .collect()
 }
 
 /// Candidate centres nearer each other than this are one place (mm): a quarter of a hand.
@@ -137,21 +228,18 @@ fn blob_centre(
     image: &DepthImage,
     camera: &CameraIntrinsics,
     p: &CentreParams,
-    mut blob: Blob,
+    blob: &Blob,
     inside: &mut Marks,
 ) -> Option<[f64; 3]> {
+    let mut points = blob_points(image, camera, &blob.pixels);
+    let mut arm = blob.arm;
     if let Some(cut) = blob.cut
-        && let Some(grown) = follow_arm(image, camera, p, &blob, cut, inside)
+        && let Some(grown) = follow_arm(image, camera, p, blob, cut, inside)
     {
-        blob.pixels.extend(grown);
-        blob.arm = Some(cut);
+        points.extend(blob_points(image, camera, &grown));
+        arm = Some(cut);
     }
-    let point = |i: usize| {
-        let (u, v) = (i % image.width(), i / image.width());
-        camera.uvd_to_xyz([u as f64, v as f64, image.pixels()[i] as f64])
-    };
-    let points: Vec<[f64; 3]> = blob.pixels.iter().map(|&i| point(i)).collect();
-    let (mut centre, iterations) = match free_end(&points, blob.arm) {
+    let (mut centre, iterations) = match free_end(&points, arm) {
         Some(end) => {
             let start = mean(points.iter().copied().filter(|q| distance(*q, end) <= HAND_REACH_MM));
             (start?, FREE_END_REFINEMENTS)
@@ -828,7 +916,7 @@ pub(crate) mod tests {
         let mut scratch = CentreScratch::default();
         let estimate = estimate_centre(&img, &cam, &p).unwrap();
         assert!(distance(estimate, hand) < 30.0, "{estimate:?}");
-        let all = hand_candidates_with(&img, &cam, &p, &mut scratch, 8);
+        let all = hand_candidates_with(&img, &cam, &p, &mut scratch, Candidates::blobs(8));
         assert_eq!(all[0], estimate);
         // The forearm's far stretches (beyond the hand's depth band, 150 mm each) are blobs of
         // their own, then come the squares, nearest first.
@@ -845,9 +933,12 @@ pub(crate) mod tests {
                 .enumerate()
                 .all(|(k, a)| all[..k].iter().all(|b| distance(*a, *b) > SAME_CANDIDATE_MM))
         );
-        assert_eq!(hand_candidates_with(&img, &cam, &p, &mut scratch, 2), all[..2]);
-        assert_eq!(hand_candidates_with(&img, &cam, &p, &mut scratch, 1), vec![estimate]);
-        assert!(hand_candidates_with(&DepthImage::zeros(64, 48), &cam, &p, &mut scratch, 4).is_empty());
+        assert_eq!(hand_candidates_with(&img, &cam, &p, &mut scratch, Candidates::blobs(2)), all[..2]);
+        assert_eq!(hand_candidates_with(&img, &cam, &p, &mut scratch, Candidates::RULES), vec![estimate]);
+        assert!(
+            hand_candidates_with(&DepthImage::zeros(64, 48), &cam, &p, &mut scratch, Candidates::blobs(4))
+                .is_empty()
+        );
     }
 
     #[test]

@@ -19,8 +19,8 @@
 use crate::camera::CameraIntrinsics;
 use crate::depth_image::DepthImage;
 use crate::hand_centre::{
-    CentreParams, CentreScratch, FREE_END_REFINEMENTS, SAME_CANDIDATE_MM, distance, hand_candidates_with,
-    recentre,
+    Candidates, CentreParams, CentreScratch, FREE_END_REFINEMENTS, SAME_CANDIDATE_MM, distance,
+    hand_candidates_with, recentre,
 };
 
 /// How the tracker searches.
@@ -90,29 +90,30 @@ impl HandTracker {
 
     /// Locates the hand of the next frame by the blob rules alone.
     pub fn locate(&mut self, image: &DepthImage, camera: &CameraIntrinsics) -> Located {
-        self.locate_choosing(image, camera, 1, &mut |_| 0)
+        self.locate_choosing(image, camera, Candidates::RULES, &mut |_| 0)
     }
 
     /// Locates the hand of the next frame, with `choose` telling a hand among candidate centres
     /// (camera mm; it returns the index of the one it takes): the centre network's hand score
-    /// where the run has one. Detection takes the chosen one of the frame's first `most`
+    /// where the run has one. Detection takes the chosen one of the frame's `most`
     /// candidates (the blob rules' choice first) instead of the rules' choice. While a hand is
     /// tracked and the rules' choice lies elsewhere, `choose` weighs the followed hand (offered
     /// first) against the frame's candidates: a followed forearm, body or object loses to the
-    /// hand elsewhere, which is then detected there. With `most` 1, this is [`Self::locate`].
+    /// hand elsewhere, which is then detected there. With [`Candidates::RULES`], this is
+    /// [`Self::locate`].
     pub fn locate_choosing(
         &mut self,
         image: &DepthImage,
         camera: &CameraIntrinsics,
-        most: usize,
+        most: Candidates,
         choose: &mut dyn FnMut(&[[f64; 3]]) -> usize,
     ) -> Located {
         // The rules' choice first; the other candidates only where a choice is to be made (a
         // second search, which most frames of a tracked hand do not need).
         let p = self.params.centre;
-        let mut candidates = hand_candidates_with(image, camera, &p, &mut self.scratch, 1);
+        let mut candidates = hand_candidates_with(image, camera, &p, &mut self.scratch, Candidates::RULES);
         let all = |candidates: &mut Vec<[f64; 3]>, scratch: &mut CentreScratch| {
-            if most > 1 && !candidates.is_empty() {
+            if most.total() > 1 && !candidates.is_empty() {
                 *candidates = hand_candidates_with(image, camera, &p, scratch, most);
             }
         };
@@ -223,9 +224,12 @@ mod tests {
         let Located::Detected(c) = rules.locate(&frame(&[hand(70), object(120)]), &CAM) else { panic!() };
         assert!((c[2] - 450.0).abs() < 20.0, "{c:?}");
         let mut chosen = HandTracker::new(TrackerParams::default());
-        let Located::Detected(c) =
-            chosen.locate_choosing(&frame(&[hand(70), object(120)]), &CAM, 4, &mut prefer_600)
-        else {
+        let Located::Detected(c) = chosen.locate_choosing(
+            &frame(&[hand(70), object(120)]),
+            &CAM,
+            Candidates::blobs(4),
+            &mut prefer_600,
+        ) else {
             panic!()
         };
         assert!((c[2] - 600.0).abs() < 5.0, "{c:?}");
@@ -233,18 +237,18 @@ mod tests {
         // choice elsewhere: the rules' tracker keeps the object, the chooser moves to the hand.
         let intruder = (20, 100, 9, 300.0f32);
         let scene = frame(&[hand(70), object(122), intruder]);
-        for (most, expect_mm) in [(1, 450.0), (4, 600.0)] {
+        for (most, expect_mm) in [(Candidates::RULES, 450.0), (Candidates::blobs(4), 600.0)] {
             let mut t = HandTracker::new(TrackerParams::default());
             t.locate(&frame(&[hand(70), object(120)]), &CAM);
             let c = t.locate_choosing(&scene, &CAM, most, &mut prefer_600).centre().unwrap();
-            assert!((c[2] - expect_mm).abs() < 20.0, "most {most}: {c:?}");
+            assert!((c[2] - expect_mm).abs() < 20.0, "most {most:?}: {c:?}");
         }
         // A chooser that keeps the first is the rules' tracker, frame for frame.
         let frames = [frame(&[hand(70), object(120)]), scene.clone(), frame(&[hand(72)]), frame(&[])];
         let (mut a, mut b) =
             (HandTracker::new(TrackerParams::default()), HandTracker::new(TrackerParams::default()));
         for f in &frames {
-            assert_eq!(a.locate(f, &CAM), b.locate_choosing(f, &CAM, 4, &mut |_| 0));
+            assert_eq!(a.locate(f, &CAM), b.locate_choosing(f, &CAM, Candidates::blobs(4), &mut |_| 0));
         }
     }
 

@@ -11,7 +11,7 @@ use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use handtree_core::{
-    CentreParams, CentreScratch, CropSpec, CropTransform, estimate_centre, estimate_centre_with,
+    Candidates, CentreParams, CentreScratch, CropSpec, CropTransform, estimate_centre, estimate_centre_with,
     hand_candidates_with, palm_centre,
 };
 use handtree_data::{SynthConfig, Synthesizer};
@@ -90,18 +90,23 @@ fn bench(c: &mut Criterion) {
                     .sum::<f64>()
             })
         });
-        // The candidates a hand score chooses among (the centre network's default four), as
-        // the live tracker asks for them every frame.
-        g.bench_function(format!("{name}_candidates4"), |b| {
-            b.iter(|| {
-                frames
-                    .par_iter()
-                    .map_init(CentreScratch::default, |scratch, d| {
-                        hand_candidates_with(d, &camera, &CentreParams::default(), scratch, 4).len()
-                    })
-                    .sum::<usize>()
-            })
-        });
+        // The candidates a hand score chooses among (four blob centres, the default of runs
+        // from 2026-12-20; and two places within the blobs after them, since 2026-12-23), as the
+        // live tracker asks for them where it chooses.
+        for (label, most) in
+            [("candidates4", Candidates::blobs(4)), ("candidates4+2", Candidates { blobs: 4, ends: 2 })]
+        {
+            g.bench_function(format!("{name}_{label}"), |b| {
+                b.iter(|| {
+                    frames
+                        .par_iter()
+                        .map_init(CentreScratch::default, |scratch, d| {
+                            hand_candidates_with(d, &camera, &CentreParams::default(), scratch, most).len()
+                        })
+                        .sum::<usize>()
+                })
+            });
+        }
     }
     g.finish();
 }

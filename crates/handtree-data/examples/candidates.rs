@@ -3,14 +3,17 @@
 //! (`estimate_centre`) and the best of `hand_candidates_with` (the candidate nearest the labelled
 //! palm centre: what a perfect chooser among them would take, a ceiling, not a result); then the
 //! counts within 60 mm and the candidates' ranks.
-//! `cargo run --release -p handtree-data --example candidates -- [N]`
+//! `cargo run --release -p handtree-data --example candidates -- [N] [BLOBS] [ENDS]`: BLOBS blob
+//! centres (8), then ENDS places within the blobs (0; new runs score 4 + 2).
 
-use handtree_core::{CentreParams, CentreScratch, hand_candidates_with, palm_centre};
+use handtree_core::{Candidates, CentreParams, CentreScratch, hand_candidates_with, palm_centre};
 use handtree_data::synth::{SynthConfig, Synthesizer};
 
 fn main() {
     let n: u64 = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(500);
-    let most: usize = std::env::args().nth(2).and_then(|s| s.parse().ok()).unwrap_or(8);
+    let blobs: usize = std::env::args().nth(2).and_then(|s| s.parse().ok()).unwrap_or(8);
+    let ends: usize = std::env::args().nth(3).and_then(|s| s.parse().ok()).unwrap_or(0);
+    let most = Candidates { blobs, ends };
     let config = SynthConfig::realistic();
     let camera = config.camera;
     let mut s = Synthesizer::new(config);

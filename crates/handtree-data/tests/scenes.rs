@@ -2,8 +2,8 @@
 //! and the depth-only hand centre finding the hand among a body, planes and nearer objects.
 
 use handtree_core::{
-    CentreParams, CentreScratch, CropSpec, CropTransform, DepthImage, HandTracker, JOINT_COUNT, PixelBox,
-    TrackerParams, estimate_centre, estimate_centre_with, palm_centre,
+    Candidates, CentreParams, CentreScratch, CropSpec, CropTransform, DepthImage, HandTracker, JOINT_COUNT,
+    PixelBox, TrackerParams, estimate_centre, estimate_centre_with, hand_candidates_with, palm_centre,
 };
 use handtree_data::synth::render::SensorEffects;
 use handtree_data::synth::{
@@ -290,4 +290,44 @@ fn the_estimate_reusing_its_buffers_is_the_estimate() {
         found += usize::from(fresh.is_ok());
     }
     assert!(found > 30, "{found} of 36 frames with a centre");
+}
+
+/// The places within the blobs (`Candidates::ends`) after four blob centres: the blob centres
+/// come first, unchanged; at most six places in all; and some place lies within 60 mm of the
+/// palm centre in more realistic frames than eight blob centres reach. Measured 2026-12-23 on
+/// 1000 frames of another stream (the `candidates` example): 884 against 821 (four blob centres
+/// alone: 817); on these 300, 261 against 240.
+#[test]
+fn places_within_the_blobs_find_hands_their_centres_miss() {
+    let config = SynthConfig::realistic();
+    let mut s = Synthesizer::new(config.clone());
+    let (p, mut scratch) = (CentreParams::default(), CentreScratch::default());
+    let (mut with_ends, mut eight) = (0, 0);
+    let within = |cands: &[[f64; 3]], palm: [f64; 3]| cands.iter().any(|&c| distance(c, palm) <= 60.0);
+    for i in 0..300 {
+        let sample = s.generate(21, 0x5CE0_0000 + i);
+        let palm = palm_centre(&sample.joints);
+        let blobs = hand_candidates_with(s.depth(), &config.camera, &p, &mut scratch, Candidates::blobs(4));
+        let all = hand_candidates_with(
+            s.depth(),
+            &config.camera,
+            &p,
+            &mut scratch,
+            Candidates { blobs: 4, ends: 2 },
+        );
+        assert_eq!(all[..blobs.len()], blobs[..], "frame {i}: the blob centres come first, unchanged");
+        assert!(all.len() <= 6, "frame {i}: {} places", all.len());
+        with_ends += usize::from(within(&all, palm));
+        eight += usize::from(within(
+            &hand_candidates_with(s.depth(), &config.camera, &p, &mut scratch, Candidates::blobs(8)),
+            palm,
+        ));
+    }
+    eprintln!(
+        "within 60 mm of 300: four blob centres and places to six {with_ends}, eight blob centres {eight}"
+    );
+    assert!(
+        with_ends >= eight + 9,
+        "within 60 mm: four blobs and two places {with_ends}, eight blobs {eight}"
+    );
 }

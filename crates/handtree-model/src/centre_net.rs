@@ -20,7 +20,7 @@ use crate::batch::network_input;
 use crate::network::{onnx_conv, onnx_linear};
 use crate::onnx::{Attribute, GraphBuilder, Mode};
 use crate::onnx_engine::{EngineError, OrtSingle, calibrate_graph};
-use handtree_core::{CameraIntrinsics, Crop, CropSpec, CropTransform, DepthImage, Rng};
+use handtree_core::{CameraIntrinsics, Candidates, Crop, CropSpec, CropTransform, DepthImage, Rng};
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig as _};
 
@@ -88,6 +88,10 @@ fn is_zero(x: &f64) -> bool {
     *x == 0.0
 }
 
+fn is_zero_count(n: &usize) -> bool {
+    *n == 0
+}
+
 impl Default for CentreConfig {
     fn default() -> Self {
         Self {
@@ -127,10 +131,10 @@ impl CentreConfig {
         self.fine.as_ref().map(|f| CropSpec { cube_mm: f.cube_mm, size: self.input_size })
     }
 
-    /// Candidate centres per frame the network chooses among: the score's count, or 1 (the blob
-    /// rules' choice) without a score.
-    pub fn candidates(&self) -> usize {
-        self.score.as_ref().map_or(1, |s| s.candidates)
+    /// Candidate centres per frame the network chooses among: the score's blob centres and
+    /// places within them, or the blob rules' choice alone without a score.
+    pub fn candidates(&self) -> Candidates {
+        self.score.as_ref().map_or(Candidates::RULES, |s| Candidates { blobs: s.candidates, ends: s.ends })
     }
 
     /// The jitter offsets to draw from `measured` (all of them, or those within
@@ -239,8 +243,15 @@ impl Default for FineConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ScoreConfig {
-    /// Candidates per frame scored at test time and trained on (the rules' choice first).
+    /// Blob centres per frame scored at test time and trained on (the rules' choice first).
     pub candidates: usize,
+    /// Places within those blobs scored too, after their centres, to `candidates + ends` in all
+    /// (`handtree_core::Candidates`: the ends of each blob's main axis, its nearest point),
+    /// where a hand merged with its arm or the body into one blob. New runs: 2 (since
+    /// 2026-12-23); a `[centre.score]` table without the key (runs from before) reads 0, and its
+    /// candidates are those it trained on. Left out of files when 0.
+    #[serde(default, skip_serializing_if = "is_zero_count")]
+    pub ends: usize,
     /// A candidate this near the palm centre (mm) is the hand: inside the coarse cube, from
     /// where the coarse pass's offset reaches the palm.
     pub hand_mm: f64,
@@ -253,7 +264,7 @@ pub struct ScoreConfig {
 
 impl Default for ScoreConfig {
     fn default() -> Self {
-        Self { candidates: 4, hand_mm: 100.0, not_hand_mm: 150.0, weight: 0.1 }
+        Self { candidates: 4, ends: 2, hand_mm: 100.0, not_hand_mm: 150.0, weight: 0.1 }
     }
 }
 
@@ -654,7 +665,7 @@ impl CentreNet {
         if !self.scores() {
             return vec![0; frames.len()];
         }
-        let most = self.config.candidates();
+        let most = self.config.candidates().total();
         let (depths, centres) = self.each_candidate(frames);
         let mut outputs = self.coarse.run(&depths, &centres, camera).into_iter();
         frames
@@ -676,7 +687,7 @@ impl CentreNet {
         &self,
         frames: &[(&'a DepthImage, &[[f64; 3]])],
     ) -> (Vec<&'a DepthImage>, Vec<[f64; 3]>) {
-        let most = self.config.candidates();
+        let most = self.config.candidates().total();
         frames.iter().flat_map(|(depth, cands)| cands.iter().take(most).map(move |c| (*depth, *c))).unzip()
     }
 
@@ -1002,7 +1013,7 @@ mod tests {
         // Without a score the rules' choice stays.
         let rules = CentreNet::new(&unscored, Device::Cpu);
         assert_eq!(rules.choose(&[(&img, &[elsewhere, hand][..])], &cam), vec![0]);
-        assert_eq!(unscored.candidates(), 1);
+        assert_eq!(unscored.candidates(), Candidates::RULES);
     }
 
     /// A pass with a deadline trains the steps that fit it, not its configured count.

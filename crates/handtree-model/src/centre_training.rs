@@ -8,7 +8,7 @@
 use std::time::Instant;
 
 use handtree_core::{
-    CentreParams, CentreScratch, Crop, CropTransform, DepthImage, Rng, hand_candidates_with,
+    Candidates, CentreParams, CentreScratch, Crop, CropTransform, DepthImage, Rng, hand_candidates_with,
 };
 use handtree_data::{CentreErrorStats, LabelledFrames};
 use rayon::prelude::*;
@@ -144,14 +144,14 @@ pub fn train_centre_net(
 
 /// A frame's depth, its candidate centres (the blob rules' choice first) and its palm centre
 /// (camera mm).
-type Candidates = (DepthImage, Vec<[f64; 3]>, [f64; 3]);
+type FrameCandidates = (DepthImage, Vec<[f64; 3]>, [f64; 3]);
 
 /// Each of frames `range` (in parallel) where a hand is found, with at most `most` candidates.
 fn read_candidates(
     frames: &dyn LabelledFrames,
     range: std::ops::Range<u64>,
-    most: usize,
-) -> Result<Vec<Candidates>, TrainError> {
+    most: Candidates,
+) -> Result<Vec<FrameCandidates>, TrainError> {
     map_candidates(frames, range, most, |_, depth, candidates, palm| (depth.clone(), candidates, palm))
 }
 
@@ -161,7 +161,7 @@ fn read_candidates(
 fn map_candidates<T: Send>(
     frames: &dyn LabelledFrames,
     range: std::ops::Range<u64>,
-    most: usize,
+    most: Candidates,
     per_frame: impl Fn(u64, &DepthImage, Vec<[f64; 3]>, [f64; 3]) -> T + Sync,
 ) -> Result<Vec<T>, TrainError> {
     let (camera, layout, params) = (frames.camera(), frames.layout().hand(), CentreParams::default());

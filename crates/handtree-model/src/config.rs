@@ -748,6 +748,23 @@ mod tests {
         }
     }
 
+    /// New runs score two places within the blobs after four blob centres and write it; a
+    /// `[centre.score]` table from before (no `ends`) reads 0, choosing among what it trained on.
+    #[test]
+    fn presets_score_places_within_the_blobs_and_older_runs_do_not() {
+        for preset in Preset::ALL {
+            let c = RunConfig::preset(preset);
+            assert_eq!(c.centre.candidates(), handtree_core::Candidates { blobs: 4, ends: 2 });
+            let text = c.to_toml();
+            assert!(text.contains("ends = 2"), "{text}");
+            let before: String =
+                text.lines().filter(|l| !l.starts_with("ends = ")).map(|l| format!("{l}\n")).collect();
+            let old = RunConfig::from_toml(&before, "old.toml").unwrap();
+            assert_eq!(old.centre.candidates(), handtree_core::Candidates::blobs(4));
+            assert!(!old.to_toml().contains("ends = "), "left out when 0");
+        }
+    }
+
     #[test]
     fn bad_toml_names_the_file() {
         let e = RunConfig::from_toml("name = 3", "run.toml").unwrap_err().to_string();

@@ -232,9 +232,9 @@ pub struct CentreFinder {
 
 impl CentreFinder {
     /// Candidates a frame's hand is chosen among ([`crate::centre_net::CentreConfig::candidates`]):
-    /// 1 (the blob rules' choice) where the run's centre network has no hand score.
-    pub fn candidates(&self) -> usize {
-        self.net.as_ref().map_or(1, |net| net.config().candidates())
+    /// the blob rules' choice alone where the run's centre network has no hand score.
+    pub fn candidates(&self) -> handtree_core::Candidates {
+        self.net.as_ref().map_or(handtree_core::Candidates::RULES, |net| net.config().candidates())
     }
 
     /// `coarse` (camera mm, from the nearest blob or a tracker) refined by the run's centre
