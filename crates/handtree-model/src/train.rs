@@ -407,8 +407,10 @@ fn prepare(
     // bad input leaves nothing behind.
     let frames = RunFrames::open(&config)?;
     observer.opened(frames.train.len(), frames.dedup);
-    // The run started from (fine-tuning) is checked before anything is written too.
-    let init = config.train.init_from.as_deref().map(RunDir::new);
+    // The run started from (fine-tuning) is checked before anything is written too; a run
+    // resumed from its checkpoint no longer needs it.
+    let from_checkpoint = resume && run.checkpoint().exists();
+    let init = config.train.init_from.as_deref().filter(|_| !from_checkpoint).map(RunDir::new);
     let init_template = match &init {
         Some(from) => Some(init_source(from)?),
         None => None,
@@ -442,7 +444,7 @@ fn prepare(
     model.centre = centre_net;
     let names: Vec<String> = model.named_params().into_iter().map(|(n, _)| n).collect();
     let (mut start, mut elapsed_before) = (0, centre_seconds);
-    if resume && run.checkpoint().exists() {
+    if from_checkpoint {
         let ck = Checkpoint::read(&run.checkpoint(), &names)?;
         if ck.world_size != world {
             return Err(run_err(

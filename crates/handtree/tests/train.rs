@@ -743,6 +743,12 @@ fn a_run_starts_from_another_runs_networks() {
     assert!(!String::from_utf8_lossy(&seeded.stdout).contains("kept from"));
     assert_ne!(read("a", "centre.json"), read("seeded", "centre.json"));
 
+    // A run resumed from its checkpoint no longer needs the folder it started from.
+    assert!(Command::new("cp").args(["-r", &p("a"), &p("a2")]).status().unwrap().success());
+    ok(&handtree(&[&["train", "--preset", "tiny"][..], &still, &[&p("a2"), "--out", &p("d")]].concat()));
+    std::fs::remove_dir_all(dir.path().join("a2")).unwrap();
+    ok(&handtree(&["train", "--out", &p("d"), "--resume", "--steps", "2"]));
+
     // Another architecture, a folder with no weights, no folder: refused by name, nothing written.
     std::fs::create_dir(dir.path().join("empty")).unwrap();
     std::fs::copy(dir.path().join("a/palm_template.json"), dir.path().join("empty/palm_template.json"))
