@@ -11,8 +11,8 @@
 # model.roll = "arm_down" (the presets' default since 2026-12-18), +widest with "arm_down_widest"
 # (the arm as the widest crossing of the ring), +capMM leaves centre offsets over MM mm out of
 # the pose network's jitter (+cap60: centre.jitter_max_mm = 60), +endsN has the hand score choose
-# among N places within the blobs after their centres (centre.score.ends; the presets' 2 since
-# 2026-12-23, +ends0 as before); e.g. realistic-right+widest+cap60. Rows
+# among N places within the blobs after their centres (centre.score.ends, 0 in the presets;
+# +ends2 is the scenes' setting); e.g. realistic-right+widest+cap60. Rows
 # already trained (their folder holds model.safetensors) are only scored.
 #
 #   scripts/scene-ablation.sh [STEPS] [SEEDS] [ROWS]

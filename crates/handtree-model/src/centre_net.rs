@@ -247,9 +247,12 @@ pub struct ScoreConfig {
     pub candidates: usize,
     /// Places within those blobs scored too, after their centres, to `candidates + ends` in all
     /// (`handtree_core::Candidates`: the ends of each blob's main axis, its nearest point),
-    /// where a hand merged with its arm or the body into one blob. New runs: 2 (since
-    /// 2026-12-23); a `[centre.score]` table without the key (runs from before) reads 0, and its
-    /// candidates are those it trained on. Left out of files when 0.
+    /// where a hand merged with its arm or the body into one blob. 0 (the presets' default, and
+    /// what a table without the key reads; left out of files when 0): blob centres alone. 2 is
+    /// the realistic scenes' setting (docs/real.md, "Places within the blobs": 4.7 mm better on
+    /// their held-out set at 1000 steps); on today's hand-only hands it chose a wrong place on
+    /// a real NYU frame (1740: 176.6 mm, 100.7 with the blob centres alone), so it is not a
+    /// default.
     #[serde(default, skip_serializing_if = "is_zero_count")]
     pub ends: usize,
     /// A candidate this near the palm centre (mm) is the hand: inside the coarse cube, from
@@ -264,7 +267,7 @@ pub struct ScoreConfig {
 
 impl Default for ScoreConfig {
     fn default() -> Self {
-        Self { candidates: 4, ends: 2, hand_mm: 100.0, not_hand_mm: 150.0, weight: 0.1 }
+        Self { candidates: 4, ends: 0, hand_mm: 100.0, not_hand_mm: 150.0, weight: 0.1 }
     }
 }
 

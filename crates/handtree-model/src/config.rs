@@ -748,20 +748,19 @@ mod tests {
         }
     }
 
-    /// New runs score two places within the blobs after four blob centres and write it; a
-    /// `[centre.score]` table from before (no `ends`) reads 0, choosing among what it trained on.
+    /// The presets score blob centres alone (`centre.score.ends` 0, left out of files); the
+    /// realistic scenes' setting, two places within the blobs, is written and read back.
     #[test]
-    fn presets_score_places_within_the_blobs_and_older_runs_do_not() {
+    fn presets_score_blob_centres_and_the_places_within_them_are_a_setting() {
         for preset in Preset::ALL {
             let c = RunConfig::preset(preset);
-            assert_eq!(c.centre.candidates(), handtree_core::Candidates { blobs: 4, ends: 2 });
-            let text = c.to_toml();
+            assert_eq!(c.centre.candidates(), handtree_core::Candidates::blobs(4));
+            assert!(!c.to_toml().contains("ends = "), "left out when 0");
+            let set = c.with_overrides(&["centre.score.ends=2".into()]).unwrap();
+            assert_eq!(set.centre.candidates(), handtree_core::Candidates { blobs: 4, ends: 2 });
+            let text = set.to_toml();
             assert!(text.contains("ends = 2"), "{text}");
-            let before: String =
-                text.lines().filter(|l| !l.starts_with("ends = ")).map(|l| format!("{l}\n")).collect();
-            let old = RunConfig::from_toml(&before, "old.toml").unwrap();
-            assert_eq!(old.centre.candidates(), handtree_core::Candidates::blobs(4));
-            assert!(!old.to_toml().contains("ends = "), "left out when 0");
+            assert_eq!(RunConfig::from_toml(&text, "run.toml").unwrap().centre.candidates().ends, 2);
         }
     }
 
