@@ -29,6 +29,10 @@ fn ablation_trains_each_method_and_reproduces_its_table() {
             "0.04".into(),
             "--frames".into(),
             "24".into(),
+            // No time cap: under load (a CI beside other builds) a method that also trains the
+            // centre network overran three times its planned minutes and stopped early.
+            "--set".into(),
+            "train.minutes=0".into(),
             "--methods".into(),
             "m1_local,m4_fusion,single_channel".into(),
             "--out".into(),
@@ -77,7 +81,7 @@ fn ablation_trains_each_method_and_reproduces_its_table() {
     assert!(config.contains("dropout = 0.25"), "{config}");
     let rows: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(c.join("ablation.json")).unwrap()).unwrap();
-    assert_eq!(rows[0]["settings"], serde_json::json!(["model.dropout=0.25"]));
+    assert_eq!(rows[0]["settings"], serde_json::json!(["train.minutes=0", "model.dropout=0.25"]));
 }
 
 /// The command: the cross-subject protocol is recorded in every row, method 6 trains
