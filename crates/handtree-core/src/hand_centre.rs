@@ -185,15 +185,9 @@ pub fn hand_candidates_with(
 /// palm centre in 884 frames, where four blob centres reach 817 and eight 821.
 fn blob_ends(image: &DepthImage, camera: &CameraIntrinsics, p: &CentreParams, blob: &Blob) -> Vec<[f64; 3]> {
     let points = blob_points(image, camera, &blob.pixels);
-    let mut moments = Moments::default();
-    points.iter().for_each(|&q| moments.add(q));
-    let Some(m) = moments.mean() else { return Vec::new() };
-    let axis = moments.main_axis();
-    let along = |q: &[f64; 3]| (0..3).map(|k| (q[k] - m[k]) * axis[k]).sum::<f64>();
-    let lo = points.iter().min_by(|a, b| along(a).total_cmp(&along(b)));
-    let hi = points.iter().max_by(|a, b| along(a).total_cmp(&along(b)));
+    let Some((lo, hi, _)) = axis_ends(&points) else { return Vec::new() };
     let nearest = points.iter().min_by(|a, b| a[2].total_cmp(&b[2]));
-    [lo, hi, nearest]
+    [Some(lo), Some(hi), nearest]
         .into_iter()
         .flatten()
         .filter_map(|&end| {
@@ -266,6 +260,18 @@ fn free_end(points: &[[f64; 3]], arm: Option<[f64; 3]>) -> Option<[f64; 3]> {
     if let Some(arm) = arm {
         return points.iter().copied().max_by(|a, b| distance(*a, arm).total_cmp(&distance(*b, arm)));
     }
+    let (lo, hi, length) = axis_ends(points)?;
+    if length <= ELONGATED_MM {
+        return None;
+    }
+    // The hand's end holds more of the blob within a hand's reach than a forearm's does.
+    let mass = |end: &[f64; 3]| points.iter().filter(|q| distance(**q, *end) <= HAND_REACH_MM).count();
+    Some(if mass(lo) >= mass(hi) { *lo } else { *hi })
+}
+
+/// The two extreme points of `points` along their main axis, and the distance between them
+/// along it (mm). `None` without points.
+fn axis_ends(points: &[[f64; 3]]) -> Option<(&[f64; 3], &[f64; 3], f64)> {
     let mut moments = Moments::default();
     points.iter().for_each(|&q| moments.add(q));
     let m = moments.mean()?;
@@ -273,12 +279,7 @@ fn free_end(points: &[[f64; 3]], arm: Option<[f64; 3]>) -> Option<[f64; 3]> {
     let along = |q: &[f64; 3]| (0..3).map(|k| (q[k] - m[k]) * axis[k]).sum::<f64>();
     let lo = points.iter().min_by(|a, b| along(a).total_cmp(&along(b)))?;
     let hi = points.iter().max_by(|a, b| along(a).total_cmp(&along(b)))?;
-    if along(hi) - along(lo) <= ELONGATED_MM {
-        return None;
-    }
-    // The hand's end holds more of the blob within a hand's reach than a forearm's does.
-    let mass = |end: &[f64; 3]| points.iter().filter(|q| distance(**q, *end) <= HAND_REACH_MM).count();
-    Some(if mass(lo) >= mass(hi) { *lo } else { *hi })
+    Some((lo, hi, along(hi) - along(lo)))
 }
 
 /// The 4-connected neighbours of pixel `i` of a `w` x `h` image.

@@ -423,7 +423,7 @@ fn prepare(
         read_template(&run.template())?
     } else {
         // A network and its palm template belong together: a fine-tuned one keeps its own.
-        let template = match init_template.clone() {
+        let template = match init_template {
             Some(t) => t,
             None => template_from(&*frames.train, 256, &config.model.viewpoint_joints())?,
         };
