@@ -49,14 +49,18 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    let cli = Cli::parse();
     // A closed stdout (`handtree eval ... | head`) ends the process quietly, as it does for the
-    // shell's own tools, instead of panicking in `println!`.
-    // SAFETY: restoring the default action of SIGPIPE before any thread is started.
-    unsafe {
-        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    // shell's own tools, instead of panicking in `println!`. Not for `train`: a data-parallel
+    // rank writes to its peers' sockets through Gloo, and a peer that died must be an error
+    // naming it, not a SIGPIPE that ends this rank unheard (seen under load, 2026-12-24).
+    if !matches!(cli.command, Command::Train(_)) {
+        // SAFETY: restoring the default action of SIGPIPE before any thread is started.
+        unsafe {
+            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        }
     }
     handtree_model::keep_freed_memory();
-    let cli = Cli::parse();
     // The commands that train restart with libgomp's idle threads spinning briefly, so that
     // they leave the cores to the data workers.
     if matches!(
