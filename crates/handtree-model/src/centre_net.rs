@@ -17,7 +17,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use crate::batch::network_input;
-use crate::network::{onnx_conv, onnx_linear};
+use crate::network::{onnx_block, onnx_linear};
 use crate::onnx::{Attribute, GraphBuilder, Mode};
 use crate::onnx_engine::{EngineError, OrtSingle, calibrate_graph};
 use handtree_core::{CameraIntrinsics, Candidates, Crop, CropSpec, CropTransform, DepthImage, Rng};
@@ -351,12 +351,9 @@ impl Pass {
         let mut g = GraphBuilder::new(mode);
         let s = self.spec.size as i64;
         let mut x = g.input("input", [1, s, s]);
-        let pool = [Attribute::Ints("kernel_shape", vec![2, 2]), Attribute::Ints("strides", vec![2, 2])];
         for (k, c) in self.convs.iter().enumerate() {
             let layer = format!("{name}.conv{k}");
-            let y = onnx_conv(&mut g, &x, c, &layer, 1);
-            let y = g.relu(&y, &layer);
-            x = g.pass("MaxPool", &y, &pool);
+            x = onnx_block(&mut g, &x, c, &layer, 1);
         }
         let flat = g.pass("Flatten", &x, &[Attribute::Int("axis", 1)]);
         let fc = format!("{name}.fc");

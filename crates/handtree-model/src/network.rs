@@ -454,7 +454,6 @@ impl TreeNet {
             (self.computes_local(heads_wanted), self.computes_quaternion(heads_wanted));
         let s = self.config.input_size as i64;
         let input = g.input("input", [1, s, s]);
-        let pool = [Attribute::Ints("kernel_shape", vec![2, 2]), Attribute::Ints("strides", vec![2, 2])];
         let mut maps: Vec<String> = Vec::with_capacity(self.blocks.len());
         for (i, convs) in self.blocks.iter().enumerate() {
             let mut x = match self.layout.parents[i] {
@@ -463,9 +462,7 @@ impl TreeNet {
             };
             for (k, c) in convs.iter().enumerate() {
                 let name = format!("tree.{}.{k}", self.layout.nodes[i].name);
-                let y = onnx_conv(g, &x, c, &name, BLOCK_PADDING);
-                let y = g.relu(&y, &name);
-                x = g.pass("MaxPool", &y, &pool);
+                x = onnx_block(g, &x, c, &name, BLOCK_PADDING);
             }
             maps.push(x);
         }
@@ -476,9 +473,8 @@ impl TreeNet {
             .zip(&self.leaf_convs)
             .map(|(&l, c)| {
                 let name = format!("tree.{}.feature", self.layout.nodes[l].name);
-                let y = onnx_conv(g, &maps[l], c, &name, 0);
-                let y = g.relu(&y, &name);
-                g.pass("Flatten", &y, &[Attribute::Int("axis", 1)])
+                let bias = tensor_values(c.bs.as_ref().expect("convs have biases"));
+                g.map_conv(&maps[l], &name, &c.ws.size(), &tensor_values(&c.ws), &bias)
             })
             .collect();
         let mut fused = Vec::new();
@@ -542,9 +538,10 @@ pub(crate) fn tensor_values(t: &Tensor) -> Vec<f32> {
     Vec::<f32>::try_from(&flat).expect("fp32 values")
 }
 
-pub(crate) fn onnx_conv(g: &mut GraphBuilder, x: &str, c: &nn::Conv2D, name: &str, padding: i64) -> String {
+/// A conv block (conv, ReLU, 2x2 max-pool) of `x` with `c`'s parameters ([`GraphBuilder::conv_block`]).
+pub(crate) fn onnx_block(g: &mut GraphBuilder, x: &str, c: &nn::Conv2D, name: &str, padding: i64) -> String {
     let bias = tensor_values(c.bs.as_ref().expect("convs have biases"));
-    g.conv(x, name, &c.ws.size(), &tensor_values(&c.ws), &bias, padding)
+    g.conv_block(x, name, &c.ws.size(), &tensor_values(&c.ws), &bias, padding)
 }
 
 pub(crate) fn onnx_linear(g: &mut GraphBuilder, x: &str, l: &nn::Linear, name: &str) -> String {

@@ -241,6 +241,35 @@ impl GraphBuilder {
         (wd, bd)
     }
 
+    /// A conv block of `x` (paper section 3.1: a conv of `padding` px per side, ReLU, 2x2
+    /// max-pool), its parameters as [`Self::conv`]'s. In int8 mode ONNX Runtime fuses the conv
+    /// and its quantised ReLU output into one QLinearConv, and pools on uint8.
+    pub fn conv_block(&mut self, x: &str, layer: &str, dims: &[i64], w: &[f32], b: &[f32], padding: i64) -> String {
+        let pool = [Attribute::Ints("kernel_shape", vec![2, 2]), Attribute::Ints("strides", vec![2, 2])];
+        let y = self.conv(x, layer, dims, w, b, padding);
+        let r = self.relu(&y, layer);
+        self.pass("MaxPool", &r, &pool)
+    }
+
+    /// A leaf's feature vector (section 3.1): a conv whose kernel covers the whole map `x`
+    /// (`dims` `[O, I, k, k]` on a `k`x`k` map, no padding), ReLU, flattened to `[batch, O]`.
+    /// fp32 keeps it a Conv, whose NCHWc kernel reads the weights faster than ONNX Runtime's
+    /// GEMV; int8 makes it a Gemm over the flattened map (the same products, weights
+    /// `[O, I k k]` in the same order), as QGemm 1.7x faster than QLinearConv (docs/training.md,
+    /// "The leaves' feature layers in int8").
+    pub fn map_conv(&mut self, x: &str, layer: &str, dims: &[i64], w: &[f32], b: &[f32]) -> String {
+        let flatten = [Attribute::Int("axis", 1)];
+        if let Mode::Int8(_) = self.mode {
+            let x = self.pass("Flatten", x, &flatten);
+            let y = self.gemm(&x, layer, &[dims[0], dims[1] * dims[2] * dims[3]], w, b);
+            self.relu(&y, layer)
+        } else {
+            let y = self.conv(x, layer, dims, w, b, 0);
+            let y = self.relu(&y, layer);
+            self.pass("Flatten", &y, &flatten)
+        }
+    }
+
     /// ReLU of `y`, the output of `layer`, observed as that layer's activation.
     pub fn relu(&mut self, y: &str, layer: &str) -> String {
         let r = self.node("Relu", &[y], &[]);
