@@ -70,8 +70,9 @@ pub struct CentreConfig {
     pub max_seconds: f64,
     /// Under the int8 inference engine, run the passes on their int8 graphs too
     /// ([`CentreNet::quantise`]); false (the default; left out of files when false): fp32 in
-    /// ONNX Runtime. On the shipped model and a scene replay int8 made the live path 7 % faster
-    /// and tracked 275 frames of 300 where fp32 tracks 296 (docs/training.md), a trade left to
+    /// ONNX Runtime. On the shipped model and a scene replay int8 made the live path 12 % faster
+    /// and tracked 295 frames of 300 where fp32 tracks 296, 2994 of twelve sequences' 3600
+    /// where fp32 tracks 3002 (docs/training.md, "The centre network in int8"), a trade left to
     /// the user.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub int8: bool,

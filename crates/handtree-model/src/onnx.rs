@@ -150,11 +150,11 @@ impl GraphBuilder {
         Self { mode, ..Self::default() }
     }
 
-    /// The graph's input: fp32 `[batch, c, h, w]` with a symbolic batch dimension (quantised
-    /// on entry in int8 mode).
+    /// The graph's input: fp32 `[batch, c, h, w]` with a symbolic batch dimension. It stays
+    /// fp32 in int8 mode too: the block that reads it convolves in fp32 ([`Self::conv_block`]).
     pub fn input(&mut self, name: &str, chw: [i64; 3]) -> String {
         self.input = Some((name.to_string(), chw));
-        self.observe(name, "input")
+        name.to_string()
     }
 
     /// `x` as the rest of the graph sees an activation of `layer`: itself (fp32), itself and a
@@ -209,10 +209,11 @@ impl GraphBuilder {
     /// quantisations behind DequantizeLinear nodes.
     fn layer_params(&mut self, x: &str, layer: &str, dims: &[i64], w: &[f32], b: &[f32]) -> (String, String) {
         let (wname, bname) = (format!("{layer}.weight"), format!("{layer}.bias"));
-        let Mode::Int8(_) = self.mode else {
-            return (self.weight(&wname, dims, w), self.weight(&bname, &[dims[0]], b));
+        // A layer on an fp32 value (the graph's input) computes in fp32.
+        let xq = match (&self.mode, self.quantised.get(x)) {
+            (Mode::Int8(_), Some(xq)) => *xq,
+            _ => return (self.weight(&wname, dims, w), self.weight(&bname, &[dims[0]], b)),
         };
-        let xq = *self.quantised.get(x).unwrap_or_else(|| panic!("{layer}: its input is not quantised"));
         let (o, per) = (dims[0] as usize, w.len() / dims[0] as usize);
         let scales: Vec<f32> = w
             .chunks_exact(per)
@@ -242,13 +243,26 @@ impl GraphBuilder {
     }
 
     /// A conv block of `x` (paper section 3.1: a conv of `padding` px per side, ReLU, 2x2
-    /// max-pool), its parameters as [`Self::conv`]'s. In int8 mode ONNX Runtime fuses the conv
-    /// and its quantised ReLU output into one QLinearConv, and pools on uint8.
+    /// max-pool), its parameters as [`Self::conv`]'s. In int8 mode a block reading a quantised
+    /// activation convolves in int8 and quantises its ReLU output, which ONNX Runtime fuses into
+    /// one QLinearConv before a uint8 pool. The block reading the graph's fp32 input convolves
+    /// and pools in fp32 and quantises the pool's output: its one input channel makes an int8
+    /// GEMM of K = 9, slower than fp32's (788 against 262 us on the paper preset, AVX2), and the
+    /// input keeps its precision. ONNX Runtime must then not move that quantisation before the
+    /// pool (its NCHW uint8 pool takes 2.2 ms): sessions disable `QDQPropagationTransformer`
+    /// (`onnx_engine`; docs/training.md, "The first conv in fp32").
     pub fn conv_block(&mut self, x: &str, layer: &str, dims: &[i64], w: &[f32], b: &[f32], padding: i64) -> String {
         let pool = [Attribute::Ints("kernel_shape", vec![2, 2]), Attribute::Ints("strides", vec![2, 2])];
+        let reads_input = self.input.as_ref().is_some_and(|(name, _)| name == x);
         let y = self.conv(x, layer, dims, w, b, padding);
-        let r = self.relu(&y, layer);
-        self.pass("MaxPool", &r, &pool)
+        if reads_input {
+            let r = self.node("Relu", &[&y], &[]);
+            let p = self.node("MaxPool", &[&r], &pool);
+            self.observe(&p, layer)
+        } else {
+            let r = self.relu(&y, layer);
+            self.pass("MaxPool", &r, &pool)
+        }
     }
 
     /// A leaf's feature vector (section 3.1): a conv whose kernel covers the whole map `x`

@@ -103,6 +103,10 @@ fn session(bytes: &[u8], threads: usize) -> Result<Session, EngineError> {
         // wants is what multiplies latency on a loaded machine.
         .with_intra_op_spinning(false)
         .map_err(runtime)?
+        // A quantisation after a max-pool stays there: moved before it, the pool of the fp32
+        // first block would run on uint8 in NCHW, ONNX Runtime's slow pool (GraphBuilder::conv_block).
+        .with_disabled_optimizers("QDQPropagationTransformer")
+        .map_err(runtime)?
         .commit_from_memory(bytes)
         .map_err(runtime)
 }

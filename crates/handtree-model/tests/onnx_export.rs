@@ -254,7 +254,9 @@ fn the_int8_graph_calibrated_on_crops_stays_near_fp32() {
     randomise(&vs);
     // Calibrated on one batch, tested on the other.
     let ranges = calibrate(&net, &batches[0].input, Heads::Pose).unwrap();
-    assert!(ranges.contains_key("input") && ranges.contains_key("fusion.fc"), "{:?}", ranges.keys());
+    assert!(ranges.contains_key("tree.root.0") && ranges.contains_key("fusion.fc"), "{:?}", ranges.keys());
+    // The input stays fp32: the first block convolves in fp32 and is quantised after its pool.
+    assert!(!ranges.contains_key("input"), "{:?}", ranges.keys());
     let s = c.model.input_size as i64;
     let int8 = OrtNet::from_bytes(&export_as(&net, Mode::Int8(ranges), Heads::Pose), s, 1).unwrap();
     let fp32 = OrtNet::new(&net, 1).unwrap();
