@@ -251,7 +251,15 @@ impl GraphBuilder {
     /// input keeps its precision. ONNX Runtime must then not move that quantisation before the
     /// pool (its NCHW uint8 pool takes 2.2 ms): sessions disable `QDQPropagationTransformer`
     /// (`onnx_engine`; docs/training.md, "The first conv in fp32").
-    pub fn conv_block(&mut self, x: &str, layer: &str, dims: &[i64], w: &[f32], b: &[f32], padding: i64) -> String {
+    pub fn conv_block(
+        &mut self,
+        x: &str,
+        layer: &str,
+        dims: &[i64],
+        w: &[f32],
+        b: &[f32],
+        padding: i64,
+    ) -> String {
         let pool = [Attribute::Ints("kernel_shape", vec![2, 2]), Attribute::Ints("strides", vec![2, 2])];
         let reads_input = self.input.as_ref().is_some_and(|(name, _)| name == x);
         let y = self.conv(x, layer, dims, w, b, padding);
