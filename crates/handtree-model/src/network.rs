@@ -389,7 +389,11 @@ impl TreeNet {
                 Some(p) => maps[p].as_ref().expect("parents first").shallow_clone(),
             };
             for c in convs {
-                x = k.conv(c, &x, BLOCK_PADDING).relu().max_pool2d_default(2); // [B, C, s/2, s/2]
+                // Pooled before the ReLU: the same values and gradients bit for bit (max and
+                // ReLU commute), with a quarter of the elements to activate forwards and back
+                // (4 % of the cpu preset's fp32 step, docs/training.md). The ONNX graphs keep
+                // conv, ReLU, pool: ONNX Runtime fuses the ReLU into the conv.
+                x = k.conv(c, &x, BLOCK_PADDING).max_pool2d_default(2).relu(); // [B, C, s/2, s/2]
             }
             maps[i] = Some(x);
         }
