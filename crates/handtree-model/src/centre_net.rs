@@ -392,7 +392,8 @@ impl Pass {
     fn forward(&self, x: &Tensor) -> Tensor {
         let mut h = x.shallow_clone();
         for c in &self.convs {
-            h = h.apply(c).relu().max_pool2d_default(2);
+            // Pooled before the ReLU, as TreeNet::forward: the same values and gradients.
+            h = h.apply(c).max_pool2d_default(2).relu();
         }
         h.flatten(1, -1).apply(&self.fc).relu().apply(&self.out)
     }
