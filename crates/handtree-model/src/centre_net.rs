@@ -17,9 +17,10 @@ use std::path::Path;
 use std::time::Instant;
 
 use crate::batch::network_input;
-use crate::network::{onnx_block, onnx_linear};
+use crate::network::{channels_last, onnx_block, onnx_linear};
 use crate::onnx::{Attribute, GraphBuilder, Mode};
 use crate::onnx_engine::{EngineError, OrtSingle, calibrate_graph};
+use crate::precision::ConvLayout;
 use handtree_core::{CameraIntrinsics, Candidates, Crop, CropSpec, CropTransform, DepthImage, Rng};
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig as _};
@@ -313,6 +314,9 @@ struct Pass {
     outputs: usize,
     /// The pass in ONNX Runtime, where inference runs there ([`CentreNet::use_onnx_runtime`]).
     ort: Option<OrtSingle>,
+    /// Conv weights and activations in channels_last (on the CPU, as the pose network's):
+    /// libtorch's NCHW max-pool and conv backward made a stage-1 step 1.3x slower.
+    channels_last: bool,
 }
 
 impl Pass {
@@ -323,12 +327,16 @@ impl Pass {
         let root = vs.root() / name;
         let conv3 = nn::ConvConfig { padding: 1, ..Default::default() };
         let mut c = 1;
+        let strided = ConvLayout::Auto.resolve(device) == ConvLayout::ChannelsLast;
         let convs = config
             .channels
             .iter()
             .enumerate()
             .map(|(k, &o)| {
-                let conv = nn::conv2d(&root / format!("conv{k}"), c, o, 3, conv3);
+                let mut conv = nn::conv2d(&root / format!("conv{k}"), c, o, 3, conv3);
+                if strided {
+                    tch::no_grad(|| conv.ws.set_data(&channels_last(&conv.ws)));
+                }
                 c = o;
                 conv
             })
@@ -342,7 +350,7 @@ impl Pass {
         };
         let outputs = if scored { 4 } else { 3 };
         let out = nn::linear(&root / "out", config.hidden, outputs as i64, zero);
-        Self { vs, convs, fc, out, spec, outputs, ort: None }
+        Self { vs, convs, fc, out, spec, outputs, ort: None, channels_last: strided }
     }
 
     /// The pass as an ONNX graph in `mode` (fp32, calibration, int8 QDQ), op for op as
@@ -390,7 +398,7 @@ impl Pass {
     }
 
     fn forward(&self, x: &Tensor) -> Tensor {
-        let mut h = x.shallow_clone();
+        let mut h = if self.channels_last { channels_last(x) } else { x.shallow_clone() };
         for c in &self.convs {
             // Pooled before the ReLU, as TreeNet::forward: the same values and gradients.
             h = h.apply(c).max_pool2d_default(2).relu();
