@@ -41,10 +41,11 @@ pub enum Mode {
     /// fp32 throughout.
     #[default]
     Float,
-    /// fp32, and every quantisable activation (the input, each conv/gemm + ReLU output) is
-    /// also a graph output named `calib.<layer>`, for [`Mode::Int8`]'s ranges.
+    /// fp32, and every quantisable activation (each conv/gemm + ReLU output; the first block's
+    /// after its pool) is also a graph output named `calib.<layer>`, for [`Mode::Int8`]'s ranges.
     Calibrate,
-    /// int8 QDQ with the activations' ranges by layer name (`input` for the graph input).
+    /// int8 QDQ with the activations' ranges by layer name; the graph input and the block that
+    /// reads it stay fp32 ([`GraphBuilder::conv_block`]).
     Int8(std::collections::HashMap<String, Range>),
 }
 

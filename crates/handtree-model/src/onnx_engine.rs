@@ -111,9 +111,9 @@ fn session(bytes: &[u8], threads: usize) -> Result<Session, EngineError> {
         .map_err(runtime)
 }
 
-/// The range of every quantisable activation of `net`'s graph of `heads` (the input; each conv
-/// and gemm output after its ReLU) over the calibration crops `input` (`[n, 1, S, S]` row-major), by layer
-/// name: static quantisation's calibration, by min/max.
+/// The range of every quantisable activation of `net`'s graph of `heads` (each conv and gemm
+/// output after its ReLU; the first block's after its pool) over the calibration crops `input`
+/// (`[n, 1, S, S]` row-major), by layer name: static quantisation's calibration, by min/max.
 pub fn calibrate(net: &TreeNet, input: &[f32], heads: Heads) -> Result<HashMap<String, Range>, EngineError> {
     calibrate_graph(&export_as(net, Mode::Calibrate, heads), net.config().input_size as i64, input)
 }
