@@ -86,12 +86,9 @@ pub struct CentreConfig {
     pub score: Option<ScoreConfig>,
 }
 
-fn is_zero(x: &f64) -> bool {
-    *x == 0.0
-}
-
-fn is_zero_count(n: &usize) -> bool {
-    *n == 0
+/// Whether a setting is at its zero, which files leave out.
+fn is_zero<T: Default + PartialEq>(x: &T) -> bool {
+    *x == T::default()
 }
 
 impl Default for CentreConfig {
@@ -255,7 +252,7 @@ pub struct ScoreConfig {
     /// their held-out set at 1000 steps); on today's hand-only hands it chose a wrong place on
     /// a real NYU frame (1740: 176.6 mm, 100.7 with the blob centres alone), so it is not a
     /// default.
-    #[serde(default, skip_serializing_if = "is_zero_count")]
+    #[serde(default, skip_serializing_if = "is_zero")]
     pub ends: usize,
     /// A candidate this near the palm centre (mm) is the hand: inside the coarse cube, from
     /// where the coarse pass's offset reaches the palm.

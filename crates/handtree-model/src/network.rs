@@ -477,8 +477,8 @@ impl TreeNet {
             .zip(&self.leaf_convs)
             .map(|(&l, c)| {
                 let name = format!("tree.{}.feature", self.layout.nodes[l].name);
-                let bias = tensor_values(c.bs.as_ref().expect("convs have biases"));
-                g.map_conv(&maps[l], &name, &c.ws.size(), &tensor_values(&c.ws), &bias)
+                let (dims, w, b) = conv_values(c);
+                g.map_conv(&maps[l], &name, &dims, &w, &b)
             })
             .collect();
         let mut fused = Vec::new();
@@ -542,10 +542,15 @@ pub(crate) fn tensor_values(t: &Tensor) -> Vec<f32> {
     Vec::<f32>::try_from(&flat).expect("fp32 values")
 }
 
+/// A conv's weight shape `[O, I, k, k]`, its weights (row-major) and its bias.
+fn conv_values(c: &nn::Conv2D) -> (Vec<i64>, Vec<f32>, Vec<f32>) {
+    (c.ws.size(), tensor_values(&c.ws), tensor_values(c.bs.as_ref().expect("convs have biases")))
+}
+
 /// A conv block (conv, ReLU, 2x2 max-pool) of `x` with `c`'s parameters ([`GraphBuilder::conv_block`]).
 pub(crate) fn onnx_block(g: &mut GraphBuilder, x: &str, c: &nn::Conv2D, name: &str, padding: i64) -> String {
-    let bias = tensor_values(c.bs.as_ref().expect("convs have biases"));
-    g.conv_block(x, name, &c.ws.size(), &tensor_values(&c.ws), &bias, padding)
+    let (dims, w, b) = conv_values(c);
+    g.conv_block(x, name, &dims, &w, &b, padding)
 }
 
 pub(crate) fn onnx_linear(g: &mut GraphBuilder, x: &str, l: &nn::Linear, name: &str) -> String {

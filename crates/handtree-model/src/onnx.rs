@@ -158,6 +158,11 @@ impl GraphBuilder {
         name.to_string()
     }
 
+    /// Whether `x` is the graph's input.
+    fn is_input(&self, x: &str) -> bool {
+        self.input.as_ref().is_some_and(|(name, _)| name == x)
+    }
+
     /// `x` as the rest of the graph sees an activation of `layer`: itself (fp32), itself and a
     /// calibration output, or quantised and dequantised with the layer's calibrated range.
     fn observe(&mut self, x: &str, layer: &str) -> String {
@@ -210,11 +215,13 @@ impl GraphBuilder {
     /// quantisations behind DequantizeLinear nodes.
     fn layer_params(&mut self, x: &str, layer: &str, dims: &[i64], w: &[f32], b: &[f32]) -> (String, String) {
         let (wname, bname) = (format!("{layer}.weight"), format!("{layer}.bias"));
-        // A layer on an fp32 value (the graph's input) computes in fp32.
-        let xq = match (&self.mode, self.quantised.get(x)) {
-            (Mode::Int8(_), Some(xq)) => *xq,
-            _ => return (self.weight(&wname, dims, w), self.weight(&bname, &[dims[0]], b)),
-        };
+        let fp32 = |g: &mut Self| (g.weight(&wname, dims, w), g.weight(&bname, &[dims[0]], b));
+        let Mode::Int8(_) = self.mode else { return fp32(self) };
+        // The layer reading the graph's input computes in fp32 ([`Self::conv_block`]).
+        if self.is_input(x) {
+            return fp32(self);
+        }
+        let xq = *self.quantised.get(x).unwrap_or_else(|| panic!("{layer}: its input is not quantised"));
         let (o, per) = (dims[0] as usize, w.len() / dims[0] as usize);
         let scales: Vec<f32> = w
             .chunks_exact(per)
@@ -262,7 +269,7 @@ impl GraphBuilder {
         padding: i64,
     ) -> String {
         let pool = [Attribute::Ints("kernel_shape", vec![2, 2]), Attribute::Ints("strides", vec![2, 2])];
-        let reads_input = self.input.as_ref().is_some_and(|(name, _)| name == x);
+        let reads_input = self.is_input(x);
         let y = self.conv(x, layer, dims, w, b, padding);
         if reads_input {
             let r = self.node("Relu", &[&y], &[]);
