@@ -7,7 +7,8 @@
 # (union24: writes NYU's 14, ICVL's 16, MSRA's and HANDS2017's 21). Interrupted, it is run again
 # with the same arguments: the training resumes from its last checkpoint (`train --resume`).
 # The schedule: 14,500 steps of batch 32, the learning rate 0.01, dropped tenfold at step 2,987
-# and again at 12,500 (docs/model.md says how the shipped folder came to it, in three legs).
+# and again at 12,500 (docs/model.md says how the shipped folder came to it, in legs); the
+# centre network's hand score chooses among four blob centres and two places within the blobs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUN=${1:-runs/synth-v1}
@@ -19,7 +20,7 @@ if [[ -f "$RUN/checkpoint.safetensors" && ! -f "$RUN/model.safetensors" ]]; then
 elif [[ ! -f "$RUN/model.safetensors" ]]; then
   "$HANDTREE" train --preset cpu --scene realistic --joints union24 --steps 14500 --seed 1 \
     --set 'train.lr_steps=[2987, 12500]' \
-    --set centre.steps=3000 --set centre.train_frames=16384 \
+    --set centre.steps=3000 --set centre.train_frames=16384 --set centre.score.ends=2 \
     --set train.eval_every=1000 --set train.checkpoint_every=500 \
     --out "$RUN"
 fi

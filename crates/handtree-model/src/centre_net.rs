@@ -251,7 +251,9 @@ pub struct ScoreConfig {
     /// the realistic scenes' setting (docs/real.md, "Places within the blobs": 4.7 mm better on
     /// their held-out set at 1000 steps); on today's hand-only hands it chose a wrong place on
     /// a real NYU frame (1740: 176.6 mm, 100.7 with the blob centres alone), so it is not a
-    /// default.
+    /// default. The shipped model sets 2: its hand score, trained on blob centres alone, keeps
+    /// every real frame's choice with them and gains 6.1 mm on its own held-out scenes
+    /// (docs/model.md, leg 5).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub ends: usize,
     /// A candidate this near the palm centre (mm) is the hand: inside the coarse cube, from
