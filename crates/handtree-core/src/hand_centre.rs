@@ -329,8 +329,8 @@ const NEAR_END_MM: f64 = 45.0;
 /// Reach of a hand from its free end (mm): fingertip to wrist.
 const HAND_REACH_MM: f64 = 170.0;
 
-/// The distance between two points (mm).
-pub(crate) fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+/// The distance between two points (camera mm).
+pub fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
     (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
 }
 

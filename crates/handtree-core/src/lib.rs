@@ -34,7 +34,7 @@ pub use depth_image::{DepthImage, PixelBox};
 pub use finger_dynamics::{DynamicsParams, FingerDynamics, FingerState, hand_dynamics};
 pub use hand::{Hand, Mirror};
 pub use hand_centre::{
-    Candidates, CentreParams, CentreScratch, NoHand, SAME_CANDIDATE_MM, estimate_centre,
+    Candidates, CentreParams, CentreScratch, NoHand, SAME_CANDIDATE_MM, distance, estimate_centre,
     estimate_centre_with, hand_candidates_with,
 };
 pub use hand_tracker::{HandTracker, Located, TrackerParams};

@@ -17,7 +17,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::time::Instant;
 
-use handtree_core::{Dataset, DepthImage, HandTracker, JointLayout, Located, TrackerParams, write_atomic};
+use handtree_core::{
+    Dataset, DepthImage, HandTracker, JointLayout, Located, TrackerParams, distance, write_atomic,
+};
 use handtree_data::{DepthSource, Next};
 use handtree_eval::PoseTable;
 use handtree_eval::metrics::JointErrors;
@@ -274,12 +276,8 @@ pub fn run(
                 let found = match next {
                     Next::Frame(frame) => {
                         let t_start = Instant::now();
-                        let located =
-                            tracker.locate_choosing(&frame.depth, camera, finder.candidates(), &mut |c| {
-                                finder.choose(&frame.depth, camera, c)
-                            });
-                        let centre =
-                            located.centre().map(|c| tracker.follow(finder.refine(&frame.depth, camera, c)));
+                        let tracked = finder.track(&mut tracker, &frame.depth, camera, &mut |_, _| {});
+                        let (located, centre) = (tracked.located, tracked.centre);
                         let localise_ms = ms(t_start, Instant::now());
                         Found::Frame {
                             t0,
@@ -358,7 +356,7 @@ pub fn run(
                     error_sum += e;
                     scored += 1;
                     let (a, b) = (layout.hand().palm_centre(&pred), layout.hand().palm_centre(labels));
-                    if (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt() <= TRACKED_MM {
+                    if distance(a, b) <= TRACKED_MM {
                         tracked += 1;
                     }
                 }

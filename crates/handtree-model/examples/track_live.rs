@@ -6,7 +6,7 @@
 //!
 //!     cargo run --release -p handtree-model --example track_live -- RUN FOLDER [FIRST LAST]
 
-use handtree_core::{Dataset, HandTracker, JointLayout, TrackerParams};
+use handtree_core::{Dataset, HandTracker, JointLayout, TrackerParams, distance};
 use handtree_data::read_depth;
 use handtree_eval::PoseTable;
 use handtree_model::Device;
@@ -27,38 +27,32 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut finder = predictor.centre_finder(1)?;
     let camera = Dataset::Synth.camera();
     let mut tracker = HandTracker::new(TrackerParams::default());
-    let error = |c: [f64; 3], t: [f64; 3]| (0..3).map(|k| (c[k] - t[k]).powi(2)).sum::<f64>().sqrt();
     let mut tracked = 0;
     for i in 0..labels.frames().min(last) {
         let joints: Vec<[f64; 3]> = labels.frame(i).iter().map(|&p| camera.uvd_to_xyz(p)).collect();
         let truth = JointLayout::Canonical21.hand().palm_centre(&joints);
         let depth = read_depth(Dataset::Synth, &dir.join(format!("depth_1_{:07}.png", i + 1)))?;
         let mut asked = Vec::new();
-        let located = tracker.locate_choosing(&depth, &camera, finder.candidates(), &mut |c| {
-            let k = finder.choose(&depth, &camera, c);
-            asked.push(
-                c.iter()
-                    .enumerate()
-                    .map(|(j, &p)| format!("{}{:.0}", if j == k { "*" } else { "" }, error(p, truth)))
-                    .collect::<Vec<_>>()
-                    .join(" "),
-            );
-            k
+        let t = finder.track(&mut tracker, &depth, &camera, &mut |c, k| {
+            let each = c
+                .iter()
+                .enumerate()
+                .map(|(j, &p)| format!("{}{:.0}", if j == k { "*" } else { "" }, distance(p, truth)));
+            asked.push(each.collect::<Vec<_>>().join(" "));
         });
-        let line = match located.centre() {
-            Some(c) => {
-                let refined = finder.refine(&depth, &camera, c);
-                let kept = tracker.follow(refined);
-                tracked += usize::from(error(kept, truth) <= 30.0);
+        let line = match (t.located.centre(), t.refined, t.centre) {
+            (Some(c), Some(refined), Some(kept)) => {
+                // As `handtree live` counts a frame tracked (its `TRACKED_MM`).
+                tracked += usize::from(distance(kept, truth) <= 30.0);
                 format!(
                     "{} located {:.0} refined {:.0} kept {:.0}",
-                    located.name(),
-                    error(c, truth),
-                    error(refined, truth),
-                    error(kept, truth)
+                    t.located.name(),
+                    distance(c, truth),
+                    distance(refined, truth),
+                    distance(kept, truth)
                 )
             }
-            None => "no hand".to_string(),
+            _ => "no hand".to_string(),
         };
         if i >= first {
             println!("{i}: {line}; asked [{}]", asked.join("] ["));

@@ -7,7 +7,7 @@
 use std::path::Path;
 use std::sync::Mutex;
 
-use handtree_core::{CameraIntrinsics, Crop, CropSpec, DepthImage, Hand, Mirror};
+use handtree_core::{CameraIntrinsics, Crop, CropSpec, DepthImage, Hand, HandTracker, Located, Mirror};
 use handtree_data::CentreStrategy;
 use handtree_data::{Sample, SampleError};
 use tch::Device;
@@ -246,6 +246,27 @@ impl CentreFinder {
         })
     }
 
+    /// One frame of the live path's localisation: `tracker` locates the hand, this finder's hand
+    /// score choosing among candidates where the tracker asks (`observe` is shown each choice:
+    /// the candidates, camera mm, and the index taken), then the centre network refines the
+    /// located centre and the tracker keeps or refuses the refinement
+    /// ([`HandTracker::follow`]).
+    pub fn track(
+        &mut self,
+        tracker: &mut HandTracker,
+        depth: &DepthImage,
+        camera: &CameraIntrinsics,
+        observe: &mut dyn FnMut(&[[f64; 3]], usize),
+    ) -> Tracked {
+        let located = tracker.locate_choosing(depth, camera, self.candidates(), &mut |c| {
+            let k = self.choose(depth, camera, c);
+            observe(c, k);
+            k
+        });
+        let refined = located.centre().map(|c| self.refine(depth, camera, c));
+        Tracked { located, refined, centre: refined.map(|r| tracker.follow(r)) }
+    }
+
     /// Which of a frame's candidate centres (camera mm) the run's centre network scores as the
     /// hand ([`CentreNet::choose`]); 0 where it has no score.
     pub fn choose(
@@ -260,6 +281,17 @@ impl CentreFinder {
             net.choose(&[(depth, &candidates[..])], camera)[0]
         })
     }
+}
+
+/// A frame located by [`CentreFinder::track`] (camera mm).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tracked {
+    /// Where the tracker found the hand, before the refinement.
+    pub located: Located,
+    /// The centre network's refinement of the located centre.
+    pub refined: Option<[f64; 3]>,
+    /// The hand's centre: the refinement, or the located centre where the tracker refused it.
+    pub centre: Option<[f64; 3]>,
 }
 
 /// `f` run on the frame as the run's networks (trained on right hands) see `hand`: `depth` and
