@@ -81,6 +81,8 @@ pub struct CentreScratch {
     /// Pixels of an arm being followed.
     inside: Marks,
     bins: DepthBins,
+    /// The cells of [`scene_places_with`].
+    grid: SceneGrid,
 }
 
 /// [`estimate_centre`] with its buffers in `scratch`: the same centre, bit for bit.
@@ -174,6 +176,87 @@ pub fn hand_candidates_with(
         }
     }
     centres
+}
+
+/// Places spread over the whole frame (camera mm), for a chooser that found no hand among the
+/// blobs' candidates ([`hand_candidates_with`]): the frame's in-range readings (every second
+/// pixel of every second row) gathered in cubic cells of `cell_mm` on a grid fixed in the camera
+/// frame, each cell holding at least [`SCENE_CELL_READINGS`] of them given as their mean, nearest
+/// cells first, at most `most`. A hand lies within about a cell's edge of its cell's mean, so a
+/// chooser that recognises a hand that far from its crop's centre (the hand score's `hand_mm`)
+/// finds it among them, wherever the blob rules' places are (a hand merged with an arm or a body
+/// whose blob's centre and ends miss it). Empty where the frame has no such cell.
+pub fn scene_places_with(
+    image: &DepthImage,
+    camera: &CameraIntrinsics,
+    p: &CentreParams,
+    scratch: &mut CentreScratch,
+    cell_mm: f64,
+    most: usize,
+) -> Vec<[f64; 3]> {
+    let grid = &mut scratch.grid;
+    let (w, h) = (image.width(), image.height());
+    // The grid spans the frustum between the depth limits: its corner at the frame's corner
+    // pixels at the farthest depth, on both sides of the optical axis.
+    let far = f64::from(p.max_depth);
+    let lo = camera.uvd_to_xyz([0.0, 0.0, far]);
+    let hi = camera.uvd_to_xyz([w as f64, h as f64, far]);
+    let origin = [lo[0].min(hi[0]), lo[1].min(hi[1]), f64::from(p.min_depth)];
+    let size = |k: usize, top: f64| ((top - origin[k]) / cell_mm).floor() as usize + 1;
+    let dims = [size(0, lo[0].max(hi[0])), size(1, lo[1].max(hi[1])), size(2, far)];
+    grid.reset(dims[0] * dims[1] * dims[2]);
+    for v in (0..h).step_by(2) {
+        for u in (0..w).step_by(2) {
+            let d = image.pixels()[v * w + u];
+            if !in_range(d, p) {
+                continue;
+            }
+            let q = camera.uvd_to_xyz([u as f64, v as f64, f64::from(d)]);
+            let at = |k: usize| (((q[k] - origin[k]) / cell_mm).max(0.0) as usize).min(dims[k] - 1);
+            grid.add((at(2) * dims[1] + at(1)) * dims[0] + at(0), q);
+        }
+    }
+    let mut places: Vec<[f64; 3]> = grid.means(SCENE_CELL_READINGS).collect();
+    places.sort_by(|a, b| a[2].total_cmp(&b[2]).then(a[0].total_cmp(&b[0])).then(a[1].total_cmp(&b[1])));
+    places.truncate(most);
+    places
+}
+
+/// Readings a cell of [`scene_places_with`] needs to be a place (of the sampled quarter of the
+/// pixels): 80 pixels, a hand's palm at 2 m, an isolated speck of noise not.
+pub const SCENE_CELL_READINGS: usize = 20;
+
+/// The cells of [`scene_places_with`]: per cell the sum of its points and their count, and the
+/// cells touched since the last reset, so that a frame clears only those.
+#[derive(Debug, Clone, Default)]
+struct SceneGrid {
+    sums: Vec<PointSum>,
+    touched: Vec<usize>,
+}
+
+impl SceneGrid {
+    /// No cell holds a point; `n` cells.
+    fn reset(&mut self, n: usize) {
+        if self.sums.len() != n {
+            self.sums.clear();
+            self.sums.resize(n, PointSum::default());
+        } else {
+            self.touched.iter().for_each(|&i| self.sums[i] = PointSum::default());
+        }
+        self.touched.clear();
+    }
+
+    fn add(&mut self, cell: usize, q: [f64; 3]) {
+        if self.sums[cell].count == 0 {
+            self.touched.push(cell);
+        }
+        self.sums[cell].add(q);
+    }
+
+    /// The mean point of each cell with at least `min` points, in the order first touched.
+    fn means(&self, min: usize) -> impl Iterator<Item = [f64; 3]> + '_ {
+        self.touched.iter().filter_map(move |&i| self.sums[i].mean_of_at_least(min))
+    }
 }
 
 /// Places within `blob` (camera mm) where a hand may be that its centre misses: the points
@@ -626,7 +709,7 @@ fn describe(
 
 /// The running sum and count of points (camera mm), for their mean: where a blob leaves the
 /// image or its band, what lies in a cube.
-#[derive(Default, Clone, Copy)]
+#[derive(Debug, Default, Clone, Copy)]
 struct PointSum {
     sum: [f64; 3],
     count: usize,
@@ -940,6 +1023,36 @@ pub(crate) mod tests {
             hand_candidates_with(&DepthImage::zeros(64, 48), &cam, &p, &mut scratch, Candidates::blobs(4))
                 .is_empty()
         );
+    }
+
+    /// The scene's places cover every surface in range, nearest first: a square of a hand's
+    /// size in front of a wall gives a place within a cell of its centre, ahead of the wall's;
+    /// `most` bounds them, a frame with nothing in range has none, and a reused scratch gives
+    /// the same places.
+    #[test]
+    fn the_scene_places_cover_every_surface_nearest_first() {
+        let cam = CameraIntrinsics::MSRA;
+        let mut img = DepthImage::zeros(320, 240);
+        img.pixels_mut().iter_mut().for_each(|d| *d = 1500.0);
+        for v in 100..140 {
+            for u in 60..100 {
+                img.pixels_mut()[v * 320 + u] = 600.0;
+            }
+        }
+        let square = cam.uvd_to_xyz([79.5, 119.5, 600.0]);
+        let p = CentreParams::default();
+        let mut scratch = CentreScratch::default();
+        let all = scene_places_with(&img, &cam, &p, &mut scratch, 120.0, 1000);
+        assert!(all.len() > 20, "the wall's cells: {}", all.len());
+        assert!(distance(all[0], square) < 120.0, "{:?} for the square at {square:?}", all[0]);
+        assert!(all.windows(2).all(|w| w[0][2] <= w[1][2]), "nearest first");
+        assert!(
+            all.iter().skip_while(|q| q[2] < 700.0).all(|q| (q[2] - 1500.0).abs() < 1.0),
+            "then the wall"
+        );
+        assert_eq!(scene_places_with(&img, &cam, &p, &mut scratch, 120.0, 5), all[..5]);
+        assert!(scene_places_with(&DepthImage::zeros(320, 240), &cam, &p, &mut scratch, 120.0, 8).is_empty());
+        assert_eq!(scene_places_with(&img, &cam, &p, &mut scratch, 120.0, 1000), all);
     }
 
     #[test]

@@ -88,25 +88,32 @@ impl HandTracker {
         Self { params, last: None, tracking: false, scratch: CentreScratch::default() }
     }
 
+    /// How this tracker searches.
+    pub fn params(&self) -> &TrackerParams {
+        &self.params
+    }
+
     /// Locates the hand of the next frame by the blob rules alone.
     pub fn locate(&mut self, image: &DepthImage, camera: &CameraIntrinsics) -> Located {
         self.locate_choosing(image, camera, Candidates::RULES, &mut |_| 0)
     }
 
     /// Locates the hand of the next frame, with `choose` telling a hand among candidate centres
-    /// (camera mm; it returns the index of the one it takes): the centre network's hand score
-    /// where the run has one. Detection takes the chosen one of the frame's `most`
-    /// candidates (the blob rules' choice first) instead of the rules' choice. While a hand is
-    /// tracked and the rules' choice lies elsewhere, `choose` weighs the followed hand (offered
-    /// first) against the frame's candidates: a followed forearm, body or object loses to the
-    /// hand elsewhere, which is then detected there. With [`Candidates::RULES`], this is
-    /// [`Self::locate`].
+    /// (camera mm; it returns the index of the one it takes, and may append places of its own
+    /// to choose among): the centre network's hand score where the run has one. Detection takes
+    /// the chosen one of the frame's `most` candidates (the blob rules' choice first) instead of
+    /// the rules' choice. While a hand is tracked, `choose` is offered the followed hand first:
+    /// alone where the rules' choice agrees with it, else against the frame's candidates, so
+    /// that a followed forearm, body or object loses to the hand elsewhere, which is then
+    /// detected there. A chooser that keeps the first it is offered (as the hand score does
+    /// where it has one candidate and no scene search) is the rules' tracker on the first
+    /// candidates; with [`Candidates::RULES`] and such a chooser, this is [`Self::locate`].
     pub fn locate_choosing(
         &mut self,
         image: &DepthImage,
         camera: &CameraIntrinsics,
         most: Candidates,
-        choose: &mut dyn FnMut(&[[f64; 3]]) -> usize,
+        choose: &mut dyn FnMut(&mut Vec<[f64; 3]>) -> usize,
     ) -> Located {
         // The rules' choice first; the other candidates only where a choice is to be made (a
         // second search, which most frames of a tracked hand do not need).
@@ -119,7 +126,7 @@ impl HandTracker {
         };
         if let Some(last) = self.last {
             if let Some(&c) = candidates.first().filter(|c| distance(**c, last) <= self.params.max_jump_mm) {
-                return self.found(Located::Tracked(c));
+                return self.kept_or_chosen(c, vec![c], choose);
             }
             let mut window = self.params.centre;
             window.min_depth = window.min_depth.max(last[2] as f32 - self.params.window_mm);
@@ -128,24 +135,37 @@ impl HandTracker {
                 && distance(c, last) <= self.params.max_jump_mm
             {
                 all(&mut candidates, &mut self.scratch);
-                if candidates.len() > 1
-                    || candidates.first().is_some_and(|&w| distance(w, c) > SAME_CANDIDATE_MM)
+                if !(candidates.len() > 1
+                    || candidates.first().is_some_and(|&w| distance(w, c) > SAME_CANDIDATE_MM))
                 {
-                    candidates.insert(0, c);
-                    let k = choose(&candidates);
-                    if k != 0 {
-                        return self.found(Located::Detected(candidates[k.min(candidates.len() - 1)]));
-                    }
+                    candidates.clear();
                 }
-                return self.found(Located::Tracked(c));
+                candidates.insert(0, c);
+                return self.kept_or_chosen(c, candidates, choose);
             }
         }
         all(&mut candidates, &mut self.scratch);
         self.found(match candidates.len() {
             0 => Located::NoHand,
-            1 => Located::Detected(candidates[0]),
-            n => Located::Detected(candidates[choose(&candidates).min(n - 1)]),
+            _ => {
+                let k = choose(&mut candidates);
+                Located::Detected(candidates[k.min(candidates.len() - 1)])
+            }
         })
+    }
+
+    /// The followed hand `c` tracked, unless `choose` takes another of `offered` (`c` first),
+    /// which is then detected.
+    fn kept_or_chosen(
+        &mut self,
+        c: [f64; 3],
+        mut offered: Vec<[f64; 3]>,
+        choose: &mut dyn FnMut(&mut Vec<[f64; 3]>) -> usize,
+    ) -> Located {
+        match choose(&mut offered) {
+            0 => self.found(Located::Tracked(c)),
+            k => self.found(Located::Detected(offered[k.min(offered.len() - 1)])),
+        }
     }
 
     /// `located`, now the hand followed (none after [`Located::NoHand`]).
@@ -216,7 +236,7 @@ mod tests {
     fn a_chooser_detects_the_hand_and_moves_a_tracker_off_another_blob() {
         let hand = |u| (u, 60, 8, 600.0f32);
         let object = |u| (u, 30, 9, 450.0f32);
-        let mut prefer_600 = |c: &[[f64; 3]]| {
+        let mut prefer_600 = |c: &mut Vec<[f64; 3]>| {
             (0..c.len()).min_by(|&a, &b| (c[a][2] - 600.0).abs().total_cmp(&(c[b][2] - 600.0).abs())).unwrap()
         };
         // Detection: the rules take the nearer object, the chooser the hand.
@@ -250,6 +270,17 @@ mod tests {
         for f in &frames {
             assert_eq!(a.locate(f, &CAM), b.locate_choosing(f, &CAM, Candidates::blobs(4), &mut |_| 0));
         }
+        // A chooser may add a place of its own and take it: detected there, and the tracker
+        // follows it.
+        let place = [1.0, 2.0, 610.0];
+        let mut t = HandTracker::new(TrackerParams::default());
+        let mut add = |c: &mut Vec<[f64; 3]>| {
+            c.push(place);
+            c.len() - 1
+        };
+        let f = frame(&[hand(70), object(120)]);
+        assert_eq!(t.locate_choosing(&f, &CAM, Candidates::blobs(4), &mut add), Located::Detected(place));
+        assert_eq!(t.follow(place), place);
     }
 
     #[test]

@@ -35,7 +35,7 @@ pub use finger_dynamics::{DynamicsParams, FingerDynamics, FingerState, hand_dyna
 pub use hand::{Hand, Mirror};
 pub use hand_centre::{
     Candidates, CentreParams, CentreScratch, NoHand, SAME_CANDIDATE_MM, distance, estimate_centre,
-    estimate_centre_with, hand_candidates_with,
+    estimate_centre_with, hand_candidates_with, scene_places_with,
 };
 pub use hand_tracker::{HandTracker, Located, TrackerParams};
 pub use joint_layout::{HandLayout, JointLayout};

@@ -21,7 +21,10 @@ use crate::network::{channels_last, onnx_block, onnx_linear};
 use crate::onnx::{Attribute, GraphBuilder, Mode};
 use crate::onnx_engine::{EngineError, OrtSingle, calibrate_graph};
 use crate::precision::ConvLayout;
-use handtree_core::{CameraIntrinsics, Candidates, Crop, CropSpec, CropTransform, DepthImage, Rng};
+use handtree_core::{
+    CameraIntrinsics, Candidates, CentreParams, CentreScratch, Crop, CropSpec, CropTransform, DepthImage,
+    Rng, scene_places_with,
+};
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig as _};
 
@@ -256,6 +259,20 @@ pub struct ScoreConfig {
     /// (docs/model.md, leg 5).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub ends: usize,
+    /// Where none of a frame's candidates scores as the hand (a logit below 0), the places of
+    /// the whole scene (`handtree_core::scene_places_with`, cells of this edge, mm, the nearest
+    /// [`SEARCH_PLACES`]) are scored too, and the best of those scored as the hand is taken:
+    /// the hand that the blob rules' places miss, as where an arm and a body merge into one
+    /// blob. The live tracker then also asks the score of the hand it follows on every frame,
+    /// and a followed arm or body that does not score as a hand gives way to the search's
+    /// place. At test time only (the score trains on the blobs' candidates). 0 (the presets'
+    /// default, the shipped model's, and what a table without the key reads; left out of files
+    /// when 0): no search. 120 tracks 2.5 % more frames of twenty scene sequences (5128 against
+    /// 5001 of 6000) but moved the real NYU frame with a body off its hand and costs live 10-15
+    /// % of its frame rate (docs/real.md, "Searching the scene where no candidate is a hand"),
+    /// so it is a setting.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub search_mm: f64,
     /// A candidate this near the palm centre (mm) is the hand: inside the coarse cube, from
     /// where the coarse pass's offset reaches the palm.
     pub hand_mm: f64,
@@ -268,9 +285,14 @@ pub struct ScoreConfig {
 
 impl Default for ScoreConfig {
     fn default() -> Self {
-        Self { candidates: 4, ends: 0, hand_mm: 100.0, not_hand_mm: 150.0, weight: 0.1 }
+        Self { candidates: 4, ends: 0, search_mm: 0.0, hand_mm: 100.0, not_hand_mm: 150.0, weight: 0.1 }
     }
 }
+
+/// Most places of the scene scored where a frame's candidates hold no hand
+/// ([`ScoreConfig::search_mm`]): the nearest 48 cells, about a scene of a body and a table in
+/// 120 mm cells (38 a frame on average in twelve realistic scene sequences).
+pub const SEARCH_PLACES: usize = 48;
 
 /// The refinement: the coarse pass, then the fine pass where configured.
 #[derive(Debug)]
@@ -675,17 +697,74 @@ impl CentreNet {
             return vec![0; frames.len()];
         }
         let most = self.config.candidates().total();
-        let (depths, centres) = self.each_candidate(frames);
+        let capped: Vec<(&DepthImage, &[[f64; 3]])> =
+            frames.iter().map(|(d, c)| (*d, &c[..c.len().min(most)])).collect();
+        self.score_each(&capped, camera)
+            .iter()
+            .map(|scores| {
+                (0..scores.len()).fold(0, |best, k| if scores[k] > scores[best] { k } else { best })
+            })
+            .collect()
+    }
+
+    /// [`CentreNet::choose`], searching the scene where the configuration says so
+    /// ([`ScoreConfig::search_mm`]): each frame's candidates (camera mm) are cut to the first
+    /// [`CentreConfig::candidates`], and where none of them scores as the hand, the scene's places
+    /// (found with `params`' depth limits) are appended and scored, and the best of all is taken.
+    /// Returns the index of the chosen place in each frame's (now extended) candidates.
+    pub fn choose_searching(
+        &self,
+        frames: &mut [(&DepthImage, Vec<[f64; 3]>)],
+        camera: &CameraIntrinsics,
+        params: &CentreParams,
+        scratch: &mut CentreScratch,
+    ) -> Vec<usize> {
+        let search = self.config.score.as_ref().map_or(0.0, |s| s.search_mm);
+        // Nothing to choose: no score, or one candidate each and no search.
+        if !self.scores() || (search <= 0.0 && frames.iter().all(|(_, c)| c.len() <= 1)) {
+            return vec![0; frames.len()];
+        }
+        let most = self.config.candidates().total();
+        frames.iter_mut().for_each(|(_, c)| c.truncate(most));
+        let first: Vec<(&DepthImage, &[[f64; 3]])> = frames.iter().map(|(d, c)| (*d, &c[..])).collect();
+        let mut scores = self.score_each(&first, camera);
+        // The frames none of whose candidates is taken for the hand, with the scene's places.
+        let lost: Vec<usize> =
+            (0..frames.len()).filter(|&i| search > 0.0 && scores[i].iter().all(|&s| s < 0.0)).collect();
+        let places: Vec<Vec<[f64; 3]>> = lost
+            .iter()
+            .map(|&i| scene_places_with(frames[i].0, camera, params, scratch, search, SEARCH_PLACES))
+            .collect();
+        let asked: Vec<(&DepthImage, &[[f64; 3]])> =
+            lost.iter().zip(&places).map(|(&i, p)| (frames[i].0, &p[..])).collect();
+        let found = self.score_each(&asked, camera);
+        for ((&i, p), s) in lost.iter().zip(places).zip(found) {
+            // Only a place scored as the hand: where none is, the best candidate stays.
+            let keep: Vec<usize> = (0..p.len()).filter(|&k| s[k] >= 0.0).collect();
+            frames[i].1.extend(keep.iter().map(|&k| p[k]));
+            scores[i].extend(keep.iter().map(|&k| s[k]));
+        }
+        scores.iter().map(|s| (0..s.len()).fold(0, |best, k| if s[k] > s[best] { k } else { best })).collect()
+    }
+
+    /// The hand score (a logit: above 0, more likely the hand than not) of every candidate centre
+    /// of every frame (camera mm), `-inf` where its crop holds no reading; empty rows without a
+    /// score. What [`CentreNet::choose`] ranks.
+    pub fn score_each(
+        &self,
+        frames: &[(&DepthImage, &[[f64; 3]])],
+        camera: &CameraIntrinsics,
+    ) -> Vec<Vec<f64>> {
+        if !self.scores() {
+            return vec![Vec::new(); frames.len()];
+        }
+        let (depths, centres): (Vec<&DepthImage>, Vec<[f64; 3]>) =
+            frames.iter().flat_map(|(depth, cands)| cands.iter().map(move |c| (*depth, *c))).unzip();
         let mut outputs = self.coarse.run(&depths, &centres, camera).into_iter();
         frames
             .iter()
             .map(|(_, cands)| {
-                let scores: Vec<f64> = outputs
-                    .by_ref()
-                    .take(cands.len().min(most))
-                    .map(|o| o.map_or(f64::NEG_INFINITY, |o| o[3]))
-                    .collect();
-                (0..scores.len()).fold(0, |best, k| if scores[k] > scores[best] { k } else { best })
+                outputs.by_ref().take(cands.len()).map(|o| o.map_or(f64::NEG_INFINITY, |o| o[3])).collect()
             })
             .collect()
     }
@@ -983,7 +1062,8 @@ mod tests {
     #[test]
     fn the_hand_score_tells_the_hand_from_another_place_and_choose_takes_it() {
         tch::manual_seed(6);
-        let config = CentreConfig { cube_mm: 100.0, score: Some(ScoreConfig::default()), ..small(None) };
+        let score = ScoreConfig { search_mm: 60.0, ..ScoreConfig::default() };
+        let config = CentreConfig { cube_mm: 100.0, score: Some(score), ..small(None) };
         let cam = CameraIntrinsics::MSRA;
         let mut img = DepthImage::zeros(160, 120);
         for v in 40..70 {
@@ -1006,6 +1086,27 @@ mod tests {
         let frames = |c: &[[f64; 3]]| net.choose(&[(&img, c)], &cam)[0];
         assert_eq!(frames(&[elsewhere, hand]), 1);
         assert_eq!(frames(&[hand, elsewhere]), 0);
+        // Offered only the empty stretch (not a hand), the search appends the scene's places,
+        // the square's among them, and takes one scored as the hand; offered the hand, it
+        // searches nothing; a run that does not search keeps its one candidate.
+        let s = net.score_each(&[(&img, &[hand, elsewhere][..])], &cam).remove(0);
+        assert!(s[0] >= 0.0 && s[1] < 0.0, "{s:?}");
+        let (p, mut scratch) = (CentreParams::default(), CentreScratch::default());
+        let mut offered = [(&img, vec![elsewhere])];
+        let k = net.choose_searching(&mut offered, &cam, &p, &mut scratch)[0];
+        let found = &offered[0].1;
+        assert!(found.len() > 1 && k >= 1, "{found:?}, chose {k}");
+        assert!(handtree_core::distance(found[k], hand) < 60.0, "{:?} for the square at {hand:?}", found[k]);
+        let mut offered = [(&img, vec![hand])];
+        assert_eq!(net.choose_searching(&mut offered, &cam, &p, &mut scratch), vec![0]);
+        assert_eq!(offered[0].1, vec![hand]);
+        let plain = CentreConfig { score: Some(ScoreConfig::default()), ..config.clone() };
+        let saved = tempfile::tempdir().unwrap();
+        net.save(&saved.path().join("c.safetensors")).unwrap();
+        let no_search = CentreNet::load(&plain, &saved.path().join("c.safetensors"), Device::Cpu).unwrap();
+        let mut offered = [(&img, vec![elsewhere])];
+        assert_eq!(no_search.choose_searching(&mut offered, &cam, &p, &mut scratch), vec![0]);
+        assert_eq!(offered[0].1, vec![elsewhere]);
         // A copy for another thread refines and chooses as the original does, bit for bit.
         let copy = net.try_clone(1).unwrap();
         let probe = [(&img, hand), (&img, elsewhere)];

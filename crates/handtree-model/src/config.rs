@@ -748,19 +748,25 @@ mod tests {
         }
     }
 
-    /// The presets score blob centres alone (`centre.score.ends` 0, left out of files); the
-    /// realistic scenes' setting, two places within the blobs, is written and read back.
+    /// The presets score blob centres alone (`centre.score.ends` 0, left out of files) and do
+    /// not search the scene; the realistic scenes' setting, two places within the blobs, and a
+    /// scene search are written and read back.
     #[test]
     fn presets_score_blob_centres_and_the_places_within_them_are_a_setting() {
         for preset in Preset::ALL {
             let c = RunConfig::preset(preset);
             assert_eq!(c.centre.candidates(), handtree_core::Candidates::blobs(4));
             assert!(!c.to_toml().contains("ends = "), "left out when 0");
-            let set = c.with_overrides(&["centre.score.ends=2".into()]).unwrap();
+            let set = c.clone().with_overrides(&["centre.score.ends=2".into()]).unwrap();
             assert_eq!(set.centre.candidates(), handtree_core::Candidates { blobs: 4, ends: 2 });
             let text = set.to_toml();
             assert!(text.contains("ends = 2"), "{text}");
             assert_eq!(RunConfig::from_toml(&text, "run.toml").unwrap().centre.candidates().ends, 2);
+            // The scene search is a setting too, left out of files when off.
+            assert!(!text.contains("search_mm"), "left out when 0");
+            let set = c.with_overrides(&["centre.score.search_mm=120".into()]).unwrap();
+            let read = RunConfig::from_toml(&set.to_toml(), "run.toml").unwrap();
+            assert_eq!(read.centre.score.map(|s| s.search_mm), Some(120.0));
         }
     }
 

@@ -7,7 +7,10 @@
 use std::path::Path;
 use std::sync::Mutex;
 
-use handtree_core::{CameraIntrinsics, Crop, CropSpec, DepthImage, Hand, HandTracker, Located, Mirror};
+use handtree_core::{
+    CameraIntrinsics, CentreParams, CentreScratch, Crop, CropSpec, DepthImage, Hand, HandTracker, Located,
+    Mirror,
+};
 use handtree_data::CentreStrategy;
 use handtree_data::{Sample, SampleError};
 use tch::Device;
@@ -176,7 +179,12 @@ impl Predictor {
     pub fn centre_finder(&self, threads: usize) -> Result<CentreFinder, TrainError> {
         let net = self.model.centre.as_ref().map(|n| n.try_clone(threads)).transpose();
         let net = net.map_err(|e| TrainError::Run(format!("the centre network's copy: {e}")))?;
-        Ok(CentreFinder { net, hand: self.hand, mirrored: DepthImage::zeros(0, 0) })
+        Ok(CentreFinder {
+            net,
+            hand: self.hand,
+            mirrored: DepthImage::zeros(0, 0),
+            scratch: CentreScratch::default(),
+        })
     }
 
     /// Runs both networks once on an empty `width` x `height` frame, so that the first real
@@ -228,6 +236,8 @@ pub struct CentreFinder {
     hand: Hand,
     /// The mirrored frame of a left hand.
     mirrored: DepthImage,
+    /// The scene search's buffers.
+    scratch: CentreScratch,
 }
 
 impl CentreFinder {
@@ -258,8 +268,9 @@ impl CentreFinder {
         camera: &CameraIntrinsics,
         observe: &mut dyn FnMut(&[[f64; 3]], usize),
     ) -> Tracked {
+        let params = tracker.params().centre;
         let located = tracker.locate_choosing(depth, camera, self.candidates(), &mut |c| {
-            let k = self.choose(depth, camera, c);
+            let k = self.choose(depth, camera, &params, c);
             observe(c, k);
             k
         });
@@ -268,17 +279,28 @@ impl CentreFinder {
     }
 
     /// Which of a frame's candidate centres (camera mm) the run's centre network scores as the
-    /// hand ([`CentreNet::choose`]); 0 where it has no score.
+    /// hand, the scene's places (found with `params`' depth limits) appended to `candidates`
+    /// where none is and the run searches ([`CentreNet::choose_searching`]); 0 where it has no
+    /// score.
     pub fn choose(
         &mut self,
         depth: &DepthImage,
         camera: &CameraIntrinsics,
-        candidates: &[[f64; 3]],
+        params: &CentreParams,
+        candidates: &mut Vec<[f64; 3]>,
     ) -> usize {
         let Some(net) = self.net.as_ref().filter(|n| n.scores()) else { return 0 };
+        let scratch = &mut self.scratch;
+        candidates.truncate(net.config().candidates().total());
         as_trained(self.hand, &mut self.mirrored, depth, camera, |depth, camera, map| {
-            let candidates: Vec<[f64; 3]> = candidates.iter().map(|&c| map(c)).collect();
-            net.choose(&[(depth, &candidates[..])], camera)[0]
+            let seen: Vec<[f64; 3]> = candidates.iter().map(|&c| map(c)).collect();
+            let mut frame = [(depth, seen)];
+            let k = net.choose_searching(&mut frame, camera, params, scratch)[0];
+            // The places the search added, in this frame's camera.
+            let [(_, seen)] = frame;
+            let asked = candidates.len();
+            candidates.extend(seen[asked..].iter().map(|&c| map(c)));
+            k
         })
     }
 }

@@ -85,7 +85,8 @@ impl<'a> Localiser<'a> {
     }
 
     /// For each frame, the candidate `net`'s hand score chooses among the depth-only estimate's
-    /// (camera mm; the estimate itself where `net` has no score, its one candidate); on failure,
+    /// (camera mm; the estimate itself where `net` has no score, its one candidate), or among the
+    /// scene's places where none is a hand and `net` searches ([`CentreNet::choose_searching`]); on failure,
     /// the position in `frames` of the first frame without a hand.
     fn chosen(
         net: &CentreNet,
@@ -94,19 +95,17 @@ impl<'a> Localiser<'a> {
     ) -> Result<Vec<[f64; 3]>, (usize, SampleError)> {
         let params = CentreParams::default();
         let most = net.config().candidates();
-        let candidates: Vec<Vec<[f64; 3]>> = frames
+        let mut candidates: Vec<(&DepthImage, Vec<[f64; 3]>)> = frames
             .par_iter()
             .map_init(CentreScratch::default, |scratch, (depth, _)| {
-                hand_candidates_with(depth, camera, &params, scratch, most)
+                (*depth, hand_candidates_with(depth, camera, &params, scratch, most))
             })
             .collect();
-        if let Some(k) = candidates.iter().position(|c| c.is_empty()) {
+        if let Some(k) = candidates.iter().position(|(_, c)| c.is_empty()) {
             return Err((k, SampleError::NoHand(NoHand { min_pixels: params.min_pixels })));
         }
-        let pairs: Vec<(&DepthImage, &[[f64; 3]])> =
-            frames.iter().zip(&candidates).map(|((d, _), c)| (*d, &c[..])).collect();
-        let chosen = net.choose(&pairs, camera);
-        Ok(chosen.into_iter().zip(&candidates).map(|(k, c)| c[k]).collect())
+        let chosen = net.choose_searching(&mut candidates, camera, &params, &mut CentreScratch::default());
+        Ok(chosen.into_iter().zip(&candidates).map(|(k, (_, c))| c[k]).collect())
     }
 
     /// The centres the data crate can compute, before any refinement.

@@ -122,17 +122,18 @@ fn a_cameras_16_bit_frames_run_through_predict_and_live() {
         let coarse = handtree_core::estimate_centre(&depth, &intrinsics, &Default::default()).unwrap();
         // The hand score's choice among the candidates is the mirrored frame's too.
         let most = right_finder.candidates();
-        let candidates = handtree_core::hand_candidates_with(
+        let mut candidates = handtree_core::hand_candidates_with(
             &depth,
             &intrinsics,
             &Default::default(),
             &mut Default::default(),
             most,
         );
-        let flipped_candidates: Vec<[f64; 3]> = candidates.iter().map(|&c| mirror.point(c)).collect();
+        let mut flipped_candidates: Vec<[f64; 3]> = candidates.iter().map(|&c| mirror.point(c)).collect();
+        let p = handtree_core::CentreParams::default();
         assert_eq!(
-            right_finder.choose(&depth, &intrinsics, &candidates),
-            left_finder.choose(&flipped, &intrinsics, &flipped_candidates)
+            right_finder.choose(&depth, &intrinsics, &p, &mut candidates),
+            left_finder.choose(&flipped, &intrinsics, &p, &mut flipped_candidates)
         );
         let c = right_finder.refine(&depth, &intrinsics, coarse);
         let c_left = left_finder.refine(&flipped, &intrinsics, mirror.point(coarse));
