@@ -126,7 +126,8 @@ impl HandTracker {
         };
         if let Some(last) = self.last {
             if let Some(&c) = candidates.first().filter(|c| distance(**c, last) <= self.params.max_jump_mm) {
-                return self.kept_or_chosen(c, vec![c], choose);
+                // The rules' choice alone: the followed hand, offered by itself.
+                return self.kept_or_chosen(c, candidates, choose);
             }
             let mut window = self.params.centre;
             window.min_depth = window.min_depth.max(last[2] as f32 - self.params.window_mm);
@@ -135,9 +136,10 @@ impl HandTracker {
                 && distance(c, last) <= self.params.max_jump_mm
             {
                 all(&mut candidates, &mut self.scratch);
-                if !(candidates.len() > 1
-                    || candidates.first().is_some_and(|&w| distance(w, c) > SAME_CANDIDATE_MM))
-                {
+                // The frame's candidates beside the followed hand, unless they are it alone.
+                let only_c = candidates.len() <= 1
+                    && candidates.first().is_none_or(|&w| distance(w, c) <= SAME_CANDIDATE_MM);
+                if only_c {
                     candidates.clear();
                 }
                 candidates.insert(0, c);

@@ -294,6 +294,11 @@ impl Default for ScoreConfig {
 /// 120 mm cells (38 a frame on average in twelve realistic scene sequences).
 pub const SEARCH_PLACES: usize = 48;
 
+/// The index of the highest of `scores` (the first of equals; 0 where empty).
+fn highest(scores: &[f64]) -> usize {
+    (0..scores.len()).fold(0, |best, k| if scores[k] > scores[best] { k } else { best })
+}
+
 /// The refinement: the coarse pass, then the fine pass where configured.
 #[derive(Debug)]
 pub struct CentreNet {
@@ -699,19 +704,15 @@ impl CentreNet {
         let most = self.config.candidates().total();
         let capped: Vec<(&DepthImage, &[[f64; 3]])> =
             frames.iter().map(|(d, c)| (*d, &c[..c.len().min(most)])).collect();
-        self.score_each(&capped, camera)
-            .iter()
-            .map(|scores| {
-                (0..scores.len()).fold(0, |best, k| if scores[k] > scores[best] { k } else { best })
-            })
-            .collect()
+        self.score_each(&capped, camera).iter().map(|s| highest(s)).collect()
     }
 
     /// [`CentreNet::choose`], searching the scene where the configuration says so
     /// ([`ScoreConfig::search_mm`]): each frame's candidates (camera mm) are cut to the first
     /// [`CentreConfig::candidates`], and where none of them scores as the hand, the scene's places
-    /// (found with `params`' depth limits) are appended and scored, and the best of all is taken.
-    /// Returns the index of the chosen place in each frame's (now extended) candidates.
+    /// (found with `params`' depth limits) are scored and those that score as the hand appended;
+    /// the best scored of all is taken. Returns the index of the chosen place in each frame's
+    /// (now extended) candidates.
     pub fn choose_searching(
         &self,
         frames: &mut [(&DepthImage, Vec<[f64; 3]>)],
@@ -744,7 +745,7 @@ impl CentreNet {
             frames[i].1.extend(keep.iter().map(|&k| p[k]));
             scores[i].extend(keep.iter().map(|&k| s[k]));
         }
-        scores.iter().map(|s| (0..s.len()).fold(0, |best, k| if s[k] > s[best] { k } else { best })).collect()
+        scores.iter().map(|s| highest(s)).collect()
     }
 
     /// The hand score (a logit: above 0, more likely the hand than not) of every candidate centre
