@@ -49,7 +49,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             if !objective.requires_grad() {
                 continue;
             }
-            objective.backward();
+            out.backward(&objective);
             let flat = Tensor::cat(
                 &params
                     .iter()

@@ -111,7 +111,7 @@ pub fn train_step_phases(config: &RunConfig, device: Device, repeats: usize) -> 
         marks[2] = Instant::now();
         Sgd::zero_grad(&params);
         marks[3] = Instant::now();
-        objective.backward();
+        out.backward(&objective);
         marks[4] = Instant::now();
         sgd.step(&params, 1e-4, 1.0);
         marks[5] = Instant::now();
@@ -145,7 +145,7 @@ pub fn train_steps(config: &RunConfig, device: Device, repeats: usize, simple_lo
             loss(&out, b, &config.model, &config.loss).objective
         };
         Sgd::zero_grad(&params);
-        objective.backward();
+        out.backward(&objective);
         sgd.step(&params, 1e-4, 1.0);
         let _ = objective.double_value(&[]);
         if i >= 3 {
@@ -172,7 +172,7 @@ pub fn pipeline_images_per_second(
         let out = net.forward(&b.input, true);
         let l = loss(&out, &b, &config.model, &config.loss);
         Sgd::zero_grad(&params);
-        l.objective.backward();
+        out.backward(&l.objective);
         sgd.step(&params, 1e-4, 1.0);
         let _ = l.values();
         Ok(())

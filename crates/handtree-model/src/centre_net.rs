@@ -17,6 +17,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use crate::batch::network_input;
+use crate::first_block::{FirstBlock, FirstBlockTape};
 use crate::network::{channels_last, onnx_block, onnx_linear};
 use crate::onnx::{Attribute, GraphBuilder, Mode};
 use crate::onnx_engine::{EngineError, OrtSingle, calibrate_graph};
@@ -424,12 +425,33 @@ impl Pass {
     }
 
     fn forward(&self, x: &Tensor) -> Tensor {
-        let mut h = if self.channels_last { channels_last(x) } else { x.shallow_clone() };
-        for c in &self.convs {
+        self.forward_taped(x).0
+    }
+
+    /// [`Pass::forward`], the first block fused where the pass runs channels_last on the CPU
+    /// ([`crate::first_block`], as the pose network's), with the tape that block's weight
+    /// gradient comes from: call its `backward` after the loss's.
+    fn forward_taped(&self, x: &Tensor) -> (Tensor, Option<FirstBlockTape>) {
+        let mut convs = self.convs.iter();
+        let first = self.convs.first().filter(|c| c.ws.device() == Device::Cpu && c.bs.is_some());
+        let fused = first
+            .filter(|_| self.channels_last && self.spec.size.is_multiple_of(2))
+            .and_then(|c| FirstBlock::supports(c.ws.size()[0]));
+        let (mut h, tape) = match (fused, convs.next()) {
+            (Some(block), Some(c)) => {
+                let (y, tape) = block.forward(x, &c.ws, c.bs.as_ref().expect("a bias"));
+                (y, Some(tape))
+            }
+            (_, first) => {
+                let x = if self.channels_last { channels_last(x) } else { x.shallow_clone() };
+                (first.map_or(x.shallow_clone(), |c| x.apply(c).max_pool2d_default(2).relu()), None)
+            }
+        };
+        for c in convs {
             // Pooled before the ReLU, as TreeNet::forward: the same values and gradients.
             h = h.apply(c).max_pool2d_default(2).relu();
         }
-        h.flatten(1, -1).apply(&self.fc).relu().apply(&self.out)
+        (h.flatten(1, -1).apply(&self.fc).relu().apply(&self.out), tape)
     }
 
     /// The pass's outputs for the crops of frames `depth[i]` around `centres[i]` (camera mm):
@@ -553,7 +575,7 @@ impl Pass {
             }
             let xt = Tensor::from_slice(&x).view([c.batch as i64, 1, s, s]).to_device(device);
             let yt = Tensor::from_slice(&y).view([c.batch as i64, 3]).to_device(device);
-            let out = self.forward(&xt);
+            let (out, first_block) = self.forward_taped(&xt);
             let loss = if self.outputs == 4 {
                 // The offset where the palm is in the crop, plus the score's logistic loss
                 // where the sample has a label; both averaged over the batch.
@@ -570,7 +592,12 @@ impl Pass {
             } else {
                 (out - yt).square().sum_dim_intlist(1, false, Kind::Float).mean(Kind::Float)
             };
-            opt.backward_step(&loss);
+            opt.zero_grad();
+            loss.backward();
+            if let Some(tape) = &first_block {
+                tape.backward();
+            }
+            opt.step();
             if step + 50 >= steps {
                 window += loss.double_value(&[]);
                 count += 1;
@@ -947,6 +974,34 @@ impl CentreTrainingSet {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// On the CPU a pass runs its first block fused, with the values of libtorch's conv, pool
+    /// and ReLU and the first conv's gradient from the tape.
+    #[test]
+    fn a_pass_runs_its_first_block_fused() {
+        let config = CentreConfig::default();
+        let pass = Pass::new(&config, config.crop_spec(), COARSE, true, Device::Cpu);
+        let s = config.input_size as i64;
+        let x = Tensor::rand([3, 1, s, s], (Kind::Float, Device::Cpu));
+        let (fused, tape) = pass.forward_taped(&x);
+        let tape = tape.expect("fused on the CPU");
+        let mut h = channels_last(&x);
+        for c in &pass.convs {
+            h = h.apply(c).max_pool2d_default(2).relu();
+        }
+        let plain = h.flatten(1, -1).apply(&pass.fc).relu().apply(&pass.out);
+        let diff = (&fused - &plain).abs().max().double_value(&[]);
+        assert!(diff < 1e-5, "fused and plain differ by {diff}");
+        let w = &pass.convs[0].ws;
+        plain.sum(Kind::Float).backward();
+        let want = w.grad().copy();
+        let _ = w.grad().zero_();
+        fused.sum(Kind::Float).backward();
+        tape.backward();
+        let scale = want.abs().max().double_value(&[]).max(1e-9);
+        let diff = (w.grad() - &want).abs().max().double_value(&[]) / scale;
+        assert!(diff < 1e-3, "the first conv's gradient differs by {diff} of its largest value");
+    }
 
     /// The cap leaves out the offsets longer than it (the estimate on another blob); 0 keeps all;
     /// a negative or infinite cap is refused.

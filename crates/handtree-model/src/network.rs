@@ -10,6 +10,7 @@
 use tch::nn;
 use tch::{Kind, Tensor};
 
+use crate::first_block::{FirstBlock, FirstBlockTape};
 use crate::model_config::{Architecture, ModelConfig, PalmHead};
 use crate::onnx::{Attribute, GraphBuilder};
 use crate::precision::{ConvLayout, Precision};
@@ -141,6 +142,21 @@ pub struct Outputs {
     pub quaternion: Option<Tensor>,
     /// The global pose `[B, 3 J]` (J the layout's joints), where the model has the fusion network.
     pub global: Option<Tensor>,
+    /// Where the first block ran fused ([`crate::first_block`]), what its weight gradient is
+    /// computed from after the backward pass: call [`Outputs::backward`], not the objective's
+    /// own, so that the block's weights get theirs.
+    pub first_block: Option<FirstBlockTape>,
+}
+
+impl Outputs {
+    /// The backward pass of `objective` (a scalar computed from these outputs), the first
+    /// block's weight gradient included where it ran fused: what every training step calls.
+    pub fn backward(&self, objective: &Tensor) {
+        objective.backward();
+        if let Some(tape) = &self.first_block {
+            tape.backward();
+        }
+    }
 }
 
 /// Which outputs a forward pass or an exported graph computes.
@@ -167,6 +183,8 @@ pub struct TreeNet {
     precision: Precision,
     /// Conv weights and activations in channels_last on the CPU ([`TreeNet::set_precision`]).
     channels_last: bool,
+    /// The first block computed by [`crate::first_block`] (fp32, channels_last, CPU).
+    fused_first: Option<FirstBlock>,
 }
 
 impl TreeNet {
@@ -257,6 +275,7 @@ impl TreeNet {
             fusion,
             precision: Precision::Fp32,
             channels_last: false,
+            fused_first: None,
         })
     }
 
@@ -270,6 +289,7 @@ impl TreeNet {
         assert!(precision != Precision::Auto, "resolve the precision first");
         self.precision = precision;
         self.channels_last = layout.resolve(device) == ConvLayout::ChannelsLast;
+        self.set_fused_first_block(true);
         if self.channels_last {
             tch::no_grad(|| {
                 for c in self.blocks.iter_mut().flatten().chain(self.leaf_convs.iter_mut()) {
@@ -278,6 +298,19 @@ impl TreeNet {
                 }
             });
         }
+    }
+
+    /// Whether the first block runs fused ([`crate::first_block`]): `on` takes effect where
+    /// the network computes in fp32 and channels_last on the CPU and its first conv has a
+    /// channel count the fused kernels cover; [`TreeNet::set_precision`] turns it on there.
+    /// Off, the block is libtorch's conv, pool and ReLU (a reference for tests and timings).
+    pub fn set_fused_first_block(&mut self, on: bool) {
+        let first = &self.blocks[0][0];
+        let on_cpu = first.ws.device() == tch::Device::Cpu;
+        let fits = self.config.input_size.is_multiple_of(2) && first.bs.is_some();
+        self.fused_first = (on && on_cpu && fits && self.channels_last && self.precision == Precision::Fp32)
+            .then(|| FirstBlock::supports(first.ws.size()[0]))
+            .flatten();
     }
 
     /// The arithmetic of [`TreeNet::forward`].
@@ -383,11 +416,18 @@ impl TreeNet {
         let k = Compute { bf16: precision.is_bf16() };
         let input = if self.channels_last { channels_last(&k.cast(input)) } else { k.cast(input) };
         let mut maps: Vec<Option<Tensor>> = (0..self.layout.nodes.len()).map(|_| None).collect();
+        let mut first_block = None;
         for (i, convs) in self.blocks.iter().enumerate() {
             let mut x = match self.layout.parents[i] {
                 None => input.shallow_clone(),
                 Some(p) => maps[p].as_ref().expect("parents first").shallow_clone(),
             };
+            let mut convs = convs.iter();
+            if let (None, Some(fused)) = (self.layout.parents[i], self.fused_first) {
+                let c = convs.next().expect("a block");
+                let (y, tape) = fused.forward(&x, &c.ws, c.bs.as_ref().expect("a bias"));
+                (x, first_block) = (y, Some(tape));
+            }
             for c in convs {
                 // Pooled before the ReLU: the same values and gradients bit for bit (max and
                 // ReLU commute), with a quarter of the elements to activate forwards and back
@@ -443,7 +483,7 @@ impl TreeNet {
             let h = k.linear(fc, &Tensor::cat(&fused, 1).dropout(dropout, train)).relu();
             k.output(k.linear(out, &h)) // [B, 3n]
         });
-        Outputs { local, quaternion, global }
+        Outputs { local, quaternion, global, first_block }
     }
 }
 
@@ -629,6 +669,56 @@ mod tests {
         assert_eq!(ConvLayout::Auto.resolve(Device::Cuda(0)), ConvLayout::Nchw);
         assert_eq!("channels_last".parse::<ConvLayout>().unwrap(), ConvLayout::ChannelsLast);
         assert!("nhwc".parse::<ConvLayout>().is_err());
+    }
+
+    /// The fused first block (fp32, channels_last, CPU: what `auto` trains with there) gives
+    /// libtorch's outputs and every parameter's gradient up to float rounding, through
+    /// [`Outputs::backward`]; it is off in NCHW and bf16.
+    #[test]
+    fn the_fused_first_block_trains_as_libtorchs_does() {
+        let c = RunConfig::preset(Preset::Cpu);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let mut net = TreeNet::new(&vs.root(), &c.model).unwrap();
+        let s = c.model.input_size as i64;
+        let x = Tensor::rand([2, 1, s, s], (KIND, Device::Cpu));
+        let _ = x.narrow(2, 0, s / 3).fill_(1.0); // a flat background: ties in the pool windows
+        let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        let first = named.iter().position(|(n, _)| n == "tree.root.0.weight").expect("the first conv");
+        let params: Vec<Tensor> = named.into_iter().map(|(_, t)| t).collect();
+        let pass = |net: &TreeNet| {
+            crate::optimizer::Sgd::zero_grad(&params);
+            let out = net.forward(&x, false);
+            let g = out.global.as_ref().unwrap();
+            let objective = (g * g).sum(Kind::Float) + out.quaternion.as_ref().unwrap().sum(Kind::Float);
+            out.backward(&objective);
+            // Parameters the objective does not reach (the local heads) have no gradient.
+            let grads: Vec<Option<Tensor>> =
+                params.iter().map(|p| Some(p.grad()).filter(Tensor::defined).map(|g| g.copy())).collect();
+            (g.detach(), grads, out.first_block.is_some())
+        };
+        net.set_precision(Precision::Fp32, ConvLayout::Auto, Device::Cpu);
+        let (fused, fused_grads, was_fused) = pass(&net);
+        assert!(was_fused, "the cpu preset's first block runs fused in fp32 channels_last");
+        net.set_fused_first_block(false);
+        let (plain, plain_grads, was_fused) = pass(&net);
+        assert!(!was_fused);
+        let diff = (&fused - &plain).abs().max().double_value(&[]);
+        assert!(diff < 1e-5, "outputs differ by {diff}");
+        assert_eq!(fused_grads.iter().flatten().count(), plain_grads.iter().flatten().count());
+        assert!(fused_grads[first].is_some() && plain_grads[first].is_some(), "the first conv's weight");
+        for (a, b) in
+            fused_grads.iter().zip(&plain_grads).filter_map(|(a, b)| Some((a.as_ref()?, b.as_ref()?)))
+        {
+            let scale = b.abs().max().double_value(&[]).max(1e-6);
+            let diff = (a - b).abs().max().double_value(&[]) / scale;
+            assert!(diff < 1e-3, "a gradient {:?} differs by {diff} of its largest value", b.size());
+        }
+        for (precision, layout) in [(Precision::Fp32, ConvLayout::Nchw), (Precision::Bf16, ConvLayout::Auto)]
+        {
+            net.set_precision(precision, layout, Device::Cpu);
+            assert!(net.forward(&x, false).first_block.is_none(), "{precision:?} {layout:?}");
+        }
     }
 
     #[test]

@@ -226,7 +226,12 @@ impl OrtNet {
         let x = TensorRef::from_array_view(([batch as i64, 1, s, s], input)).map_err(runtime)?;
         let mut session = self.session.lock().expect("an unpoisoned session");
         let results = session.run(ort::inputs!["input" => x]).map_err(runtime)?;
-        let mut out = Outputs { local: PARTS.iter().map(|_| None).collect(), quaternion: None, global: None };
+        let mut out = Outputs {
+            local: PARTS.iter().map(|_| None).collect(),
+            quaternion: None,
+            global: None,
+            first_block: None,
+        };
         for name in &self.outputs {
             let (shape, values) = results[name.as_str()].try_extract_tensor::<f32>().map_err(runtime)?;
             let t = Tensor::from_slice(values).view([shape[0], shape[1]]).to_kind(Kind::Float);

@@ -663,7 +663,7 @@ fn train_in(
         let l = loss(&out, &batch, &config.model, &config.loss);
         let mut values = l.values();
         Sgd::zero_grad(&params);
-        l.objective.backward();
+        out.backward(&l.objective);
         // Rank 0's clock decides the budget for every rank.
         let mut out_of_budget = writer && out_of_time(c, elapsed_before + t0.elapsed().as_secs_f64());
         if let Some(sync) = &mut sync {

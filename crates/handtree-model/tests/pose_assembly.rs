@@ -81,7 +81,7 @@ fn every_layout_trains_through_the_network_and_the_loss() {
         if hand.dynamics.is_none() {
             assert_eq!(v.dynamics, 0.0, "{what}");
         }
-        l.objective.backward();
+        out.backward(&l.objective);
         let grads: f64 =
             vs.trainable_variables().iter().map(|t| t.grad().abs().sum(Kind::Double).double_value(&[])).sum();
         assert!(grads.is_finite() && grads > 0.0, "{what}");
@@ -146,7 +146,7 @@ fn local_poses_are_averaged_joint_by_joint() {
             Some(Tensor::from_slice(&v).view([1, -1]))
         })
         .collect();
-    let out = Outputs { local, quaternion: None, global: None };
+    let out = Outputs { local, quaternion: None, global: None, first_block: None };
     let pose = values(&assemble_local(&out, &c.model).unwrap());
     for j in 0..hand.len() {
         let outputs: Vec<usize> = (0..PARTS.len())
@@ -175,8 +175,12 @@ fn the_palm_from_the_viewpoint_is_the_rotated_template_at_the_palm_centroid() {
     let g = Tensor::from_slice(&global).view([1, -1]);
     let angle = 0.7f64;
     let q = [(angle / 2.0).cos(), 0.0, 0.0, (angle / 2.0).sin()];
-    let out =
-        Outputs { local: vec![], quaternion: Some(Tensor::from_slice(&q).view([1, 4])), global: Some(g) };
+    let out = Outputs {
+        local: vec![],
+        quaternion: Some(Tensor::from_slice(&q).view([1, 4])),
+        global: Some(g),
+        first_block: None,
+    };
     let pose = values(&final_pose(&out, &c.model, &template));
     let centroid: Vec<f64> =
         (0..3).map(|k| hand.palm.iter().map(|&j| global[3 * j + k]).sum::<f64>() / 4.0).collect();
@@ -213,6 +217,7 @@ fn the_objective_is_the_weighted_terms_on_the_half_cube_scale() {
         local: (0..6).map(|_| None).collect(),
         quaternion: Some(q),
         global: Some(g.shallow_clone()),
+        first_block: None,
     };
     (c.loss.local, c.loss.global, c.loss.appearance, c.loss.dynamics, c.loss.viewpoint) =
         (0.0, 4.0, 0.0, 0.0, 0.0);
@@ -267,7 +272,12 @@ fn the_constraints_act_on_the_pose_the_config_names() {
             })
         })
         .collect();
-    let out = Outputs { local, quaternion: None, global: Some(towards(bt.joints.shallow_clone(), 25.0)) };
+    let out = Outputs {
+        local,
+        quaternion: None,
+        global: Some(towards(bt.joints.shallow_clone(), 25.0)),
+        first_block: None,
+    };
     (c.loss.local, c.loss.global, c.loss.appearance, c.loss.dynamics, c.loss.viewpoint) =
         (0.0, 0.0, 3.0, 20.0, 0.0);
     let chains = JointLayout::Canonical21.hand().dynamics.unwrap();

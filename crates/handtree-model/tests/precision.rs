@@ -67,7 +67,7 @@ fn bf16_gradients_of_the_whole_objective_follow_fp32s() {
             assert_eq!(t.kind(), Kind::Float, "outputs reach the loss in fp32");
         }
         let l = loss(&out, &bt, &config.model, &config.loss);
-        l.objective.backward();
+        out.backward(&l.objective);
         terms.push(l.values());
         let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
         named.sort_by(|x, y| x.0.cmp(&y.0));
