@@ -293,48 +293,82 @@ pub fn run(args: BenchArgs) -> Result<()> {
             if name == "cpu" {
                 // handtree's step timed again right after each PyTorch recipe, and each ratio
                 // taken against that: a shared host's speed drifts by 15 % and more between
-                // measurements minutes apart.
+                // measurements minutes apart. Each recipe runs STEP_ROUNDS rounds of the pair
+                // (PyTorch, then handtree), and the figures are the rounds' medians: one
+                // round's ratio moved from 1.04x to 1.61x between two runs of the same code.
                 let beside = || median(&train_steps(&cpu, device, (args.repeats / 2).max(5), true));
                 let mut recipes = Vec::new();
                 let mut recipe = |results: &mut serde_json::Map<String, serde_json::Value>,
                                   key: &str,
                                   name: &'static str,
-                                  r: serde_json::Value| {
-                    let t = r["train_step_ms"].as_f64().unwrap_or(f64::NAN);
-                    let ours = beside();
-                    results.insert(format!("{key}_handtree_beside_ms"), ours.into());
+                                  first: serde_json::Value,
+                                  flags: &[&str]|
+                 -> Result<()> {
+                    let (mut theirs, mut ours, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+                    let mut r = first.clone();
+                    for round in 0..STEP_ROUNDS {
+                        if round > 0 {
+                            let mut extra = flags.to_vec();
+                            if !extra.contains(&"--skip-latency") {
+                                extra.push("--skip-latency");
+                            }
+                            r = reference(&path, batch, &extra)?;
+                        }
+                        let t = r["train_step_ms"].as_f64().unwrap_or(f64::NAN);
+                        let o = beside();
+                        theirs.push(t);
+                        ours.push(o);
+                        ratios.push(t / o);
+                    }
+                    let (t, o, ratio) = (median(&theirs), median(&ours), median(&ratios));
+                    results.insert(format!("{key}_handtree_beside_ms"), o.into());
+                    results.insert(
+                        format!("{key}_rounds"),
+                        serde_json::json!({ "pytorch_ms": theirs, "handtree_ms": ours, "ratio": ratios }),
+                    );
+                    let each: Vec<String> = ratios.iter().map(|x| format!("{x:.2}x")).collect();
                     say(
                         results,
                         key,
                         t,
                         format!(
-                            "PyTorch {} {name}, cpu preset training step (squared error): {t:.1} ms; handtree ({precision}) beside it {ours:.1} ms, {:.2}x as fast",
-                            r["torch"],
-                            t / ours
+                            "PyTorch {} {name}, cpu preset training step (squared error): {t:.1} ms; handtree ({precision}) beside it {o:.1} ms, {ratio:.2}x as fast (median of {STEP_ROUNDS} alternated rounds: {})",
+                            first["torch"],
+                            each.join(", ")
                         ),
                     );
-                    recipes.push((name, t, ours));
+                    recipes.push((name, t, o, ratio));
+                    Ok(())
                 };
-                recipe(&mut results, "pytorch_cpu_train_step_ms", "fp32 NCHW", r.clone());
+                recipe(&mut results, "pytorch_cpu_train_step_ms", "fp32 NCHW", r.clone(), &[])?;
                 // PyTorch's best recipe on this CPU: the fastest of fp32 in NCHW, fp32 in
                 // channels_last and, where the CPU computes bf16, autocast with channels_last.
-                let r = reference(&path, batch, &["--channels-last", "--skip-latency"])?;
-                recipe(&mut results, "pytorch_cpu_train_step_channels_last_ms", "fp32 channels_last", r);
+                let flags = ["--channels-last", "--skip-latency"];
+                let r = reference(&path, batch, &flags)?;
+                recipe(
+                    &mut results,
+                    "pytorch_cpu_train_step_channels_last_ms",
+                    "fp32 channels_last",
+                    r,
+                    &flags,
+                )?;
                 if precision.is_bf16() {
-                    let r = reference(&path, batch, &["--precision", "bf16", "--skip-latency"])?;
+                    let flags = ["--precision", "bf16", "--skip-latency"];
+                    let r = reference(&path, batch, &flags)?;
                     recipe(
                         &mut results,
                         "pytorch_cpu_train_step_bf16_ms",
                         "bf16 autocast + channels_last",
                         r,
-                    );
+                        &flags,
+                    )?;
                 }
-                let (best, t, ours) = recipes
+                let (best, t, ours, ratio) = recipes
                     .iter()
                     .copied()
-                    .filter(|(_, t, _)| t.is_finite())
+                    .filter(|(_, t, ..)| t.is_finite())
                     .min_by(|a, b| a.1.total_cmp(&b.1))
-                    .unwrap_or(("none", f64::NAN, f64::NAN));
+                    .unwrap_or(("none", f64::NAN, f64::NAN, f64::NAN));
                 results.insert("pytorch_best_train_step_handtree_beside_ms".into(), ours.into());
                 say(
                     &mut results,
@@ -343,9 +377,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
                     format!(
                         "PyTorch's best recipe on this CPU ({best}, of {}): {t:.1} ms; handtree ({precision}) is {:.2}x as fast",
                         recipes.iter().map(|(n, ..)| *n).collect::<Vec<_>>().join(", "),
-                        t / ours
+                        ratio
                     ),
                 );
+                results.insert("pytorch_best_train_step_ratio".into(), ratio.into());
                 let mut a: Vec<String> = vec![
                     "--root".into(),
                     folder.join("train").to_string_lossy().into_owned(),
@@ -419,6 +454,9 @@ fn run_script(python: &str, script: &str, args: &[String], threads: usize) -> Re
     }
     Ok(serde_json::from_slice(o.stdout.split(|&b| b == b'\n').rfind(|l| !l.is_empty()).unwrap_or(&[]))?)
 }
+
+/// Rounds of PyTorch's step and handtree's beside it, per PyTorch recipe ([`run`]).
+const STEP_ROUNDS: usize = 3;
 
 /// The network's structure as JSON, for the reference script.
 fn tch_free_structure(c: &RunConfig) -> Result<String> {
