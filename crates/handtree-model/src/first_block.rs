@@ -189,6 +189,25 @@ fn tap_major(weight: &Tensor, c: usize) -> Vec<f32> {
     (0..TAPS * c).map(|i| w[(i % c) * TAPS + i / c]).collect()
 }
 
+/// Calls `$avx2(c, args)` where the CPU has AVX2 and FMA, else the portable kernel
+/// `$portable::<C>(args)` compiled for the channel count `c` (one of [`FirstBlock::supports`]'s).
+macro_rules! dispatch {
+    ($c:expr, $avx2:path, $portable:ident, ($($arg:expr),*)) => {{
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            return unsafe { $avx2($c, $($arg),*) };
+        }
+        match $c {
+            8 => $portable::<8>($($arg),*),
+            16 => $portable::<16>($($arg),*),
+            32 => $portable::<32>($($arg),*),
+            64 => $portable::<64>($($arg),*),
+            _ => unreachable!("FirstBlock::supports lists the channel counts"),
+        }
+    }};
+}
+
 /// One sample's forward pass, on the AVX2+FMA kernel where the CPU has it.
 fn forward_sample(
     c: usize,
@@ -199,21 +218,7 @@ fn forward_sample(
     out: &mut [f32],
     winner: &mut [u8],
 ) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU has AVX2 and FMA (checked just above).
-        unsafe { avx2::forward(c, x, size, taps, bias, out, winner) };
-        return;
-    }
-    macro_rules! portable {
-        ($($n:literal),*) => {
-            match c {
-                $($n => forward_kernel::<$n>(x, size, taps, bias, out, winner),)*
-                _ => unreachable!("FirstBlock::supports lists the channel counts"),
-            }
-        };
-    }
-    portable!(8, 16, 32, 64)
+    dispatch!(c, avx2::forward, forward_kernel, (x, size, taps, bias, out, winner))
 }
 
 /// For each pooled output, the four conv values of its window (from the window's 4x4 input
@@ -284,21 +289,7 @@ fn backward_sample(
     winner: &[u8],
     sums: &mut [f32],
 ) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU has AVX2 and FMA (checked just above).
-        unsafe { avx2::backward(c, x, size, grad, out, winner, sums) };
-        return;
-    }
-    macro_rules! portable {
-        ($($n:literal),*) => {
-            match c {
-                $($n => backward_kernel::<$n>(x, size, grad, out, winner, sums),)*
-                _ => unreachable!("FirstBlock::supports lists the channel counts"),
-            }
-        };
-    }
-    portable!(8, 16, 32, 64)
+    dispatch!(c, avx2::backward, backward_kernel, (x, size, grad, out, winner, sums))
 }
 
 /// For each pooled output whose ReLU passes (output > 0), its gradient goes to the winning
@@ -539,6 +530,36 @@ mod tests {
             assert!(max_diff(&w.grad(), &(&dw_ref * 2.0)) < 2e-4);
         }
         assert!(FirstBlock::supports(12).is_none());
+    }
+
+    /// The portable kernels (for CPUs without AVX2 and FMA) compute what the dispatched ones
+    /// do, which the tests above hold to libtorch's.
+    #[test]
+    fn the_portable_kernels_match_the_dispatched_ones() {
+        let (size, c) = (10usize, 16usize);
+        let p = size + 2;
+        let mut x = vec![0.0f32; p * p];
+        let wave = |i: usize| ((i * 7919) % 101) as f32 / 50.0 - 1.0;
+        for r in 1..=size {
+            for col in 1..=size {
+                x[r * p + col] = if col < 4 { 0.5 } else { wave(r * 31 + col) };
+            }
+        }
+        let taps: Vec<f32> = (0..TAPS * c).map(|i| wave(i + 5)).collect();
+        let bias: Vec<f32> = (0..c).map(|i| wave(i + 300) * 0.1).collect();
+        let n = (size / 2) * (size / 2) * c;
+        let (mut out, mut winner) = (vec![0.0f32; n], vec![0u8; n]);
+        let (mut out_p, mut winner_p) = (vec![0.0f32; n], vec![0u8; n]);
+        forward_sample(c, &x, size, &taps, &bias, &mut out, &mut winner);
+        forward_kernel::<16>(&x, size, &taps, &bias, &mut out_p, &mut winner_p);
+        assert_eq!(winner, winner_p);
+        assert!(out.iter().zip(&out_p).all(|(a, b)| (a - b).abs() < 1e-5));
+        assert!(out.iter().any(|&v| v > 0.0) && out.contains(&0.0), "the ReLU both passes and stops");
+        let grad: Vec<f32> = (0..n).map(|i| wave(i + 17)).collect();
+        let (mut sums, mut sums_p) = (vec![0.0f32; TAPS * c + c], vec![0.0f32; TAPS * c + c]);
+        backward_sample(c, &x, size, &grad, &out, &winner, &mut sums);
+        backward_kernel::<16>(&x, size, &grad, &out, &winner, &mut sums_p);
+        assert!(sums.iter().zip(&sums_p).all(|(a, b)| (a - b).abs() < 1e-4), "{sums:?} {sums_p:?}");
     }
 
     /// Where no gradient reaches the output, the tape adds none.
