@@ -433,19 +433,15 @@ impl Pass {
     /// gradient comes from: call its `backward` after the loss's.
     fn forward_taped(&self, x: &Tensor) -> (Tensor, Option<FirstBlockTape>) {
         let mut convs = self.convs.iter();
-        let first = self.convs.first().filter(|c| c.ws.device() == Device::Cpu && c.bs.is_some());
-        let fused = first
-            .filter(|_| self.channels_last && self.spec.size.is_multiple_of(2))
-            .and_then(|c| FirstBlock::supports(c.ws.size()[0]));
-        let (mut h, tape) = match (fused, convs.next()) {
-            (Some(block), Some(c)) => {
-                let (y, tape) = block.forward(x, &c.ws, c.bs.as_ref().expect("a bias"));
+        let first = self.convs.first().filter(|_| self.channels_last);
+        let fused = first.and_then(|c| FirstBlock::for_conv(c, self.spec.size));
+        let (mut h, tape) = match fused {
+            Some(block) => {
+                let (y, tape) = block.forward_conv(x, convs.next().expect("a first conv"));
                 (y, Some(tape))
             }
-            (_, first) => {
-                let x = if self.channels_last { channels_last(x) } else { x.shallow_clone() };
-                (first.map_or(x.shallow_clone(), |c| x.apply(c).max_pool2d_default(2).relu()), None)
-            }
+            None if self.channels_last => (channels_last(x), None),
+            None => (x.shallow_clone(), None),
         };
         for c in convs {
             // Pooled before the ReLU, as TreeNet::forward: the same values and gradients.

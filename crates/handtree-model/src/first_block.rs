@@ -19,7 +19,7 @@
 
 use std::sync::Mutex;
 
-use tch::{Device, Kind, Tensor};
+use tch::{Device, Kind, Tensor, nn};
 
 use crate::openmp;
 
@@ -47,11 +47,9 @@ pub struct FirstBlockTape {
     padded: Vec<f32>,
     /// Per pooled output (`[B, S/2, S/2, C]`), the winning position `2 dy + dx` in its window.
     winner: Vec<u8>,
-    /// The block's output `[B, C, S/2, S/2]` (channels_last strides), a leaf requiring a
-    /// gradient.
+    /// The block's output `[B, C, S/2, S/2]` (channels_last strides: `[B, S/2, S/2, C]` in
+    /// memory), a leaf requiring a gradient.
     output: Tensor,
-    /// The output's values, `[B, S/2, S/2, C]` (the same storage).
-    values: Tensor,
     weight: Tensor,
     bias: Tensor,
 }
@@ -60,6 +58,22 @@ impl FirstBlock {
     /// The fused block for `channels` output channels, where its kernels cover that count.
     pub fn supports(channels: i64) -> Option<Self> {
         matches!(channels, 8 | 16 | 32 | 64).then_some(Self { channels: channels as usize })
+    }
+
+    /// The fused block for `conv`, a 3x3 conv of one input channel (a tree's first, padding 1),
+    /// on inputs of `input_size` px, where the kernels can run it: weights on the CPU, a bias,
+    /// an even size and a channel count they cover. Whether the pass computes in fp32 and
+    /// channels_last is the caller's to check.
+    pub fn for_conv(conv: &nn::Conv2D, input_size: usize) -> Option<Self> {
+        let [channels, 1, 3, 3] = conv.ws.size()[..] else { return None };
+        let fits = conv.ws.device() == Device::Cpu && conv.bs.is_some() && input_size.is_multiple_of(2);
+        fits.then(|| Self::supports(channels)).flatten()
+    }
+
+    /// [`FirstBlock::forward`] with `conv`'s weight and bias (a block [`FirstBlock::for_conv`]
+    /// gave for it).
+    pub fn forward_conv(self, input: &Tensor, conv: &nn::Conv2D) -> (Tensor, FirstBlockTape) {
+        self.forward(input, &conv.ws, conv.bs.as_ref().expect("for_conv checks the bias"))
     }
 
     /// `relu(max_pool_2x2(conv3x3(input, weight, bias, padding 1)))` for `input` `[B, 1, S, S]`
@@ -109,7 +123,6 @@ impl FirstBlock {
             padded,
             winner,
             output: output.shallow_clone(),
-            values: nhwc,
             weight: weight.shallow_clone(),
             bias: bias.shallow_clone(),
         };
@@ -140,7 +153,8 @@ impl FirstBlockTape {
         let (c, half) = (self.channels, self.size / 2);
         // The gradient in the output's NHWC order; the ReLU passes it where the output is > 0.
         let grad = grad.permute([0, 2, 3, 1]).to_kind(Kind::Float).contiguous();
-        let (grad, out) = (cpu_values(&grad), cpu_values(&self.values));
+        let out = self.output.detach().permute([0, 2, 3, 1]); // contiguous: its own memory order
+        let (grad, out) = (cpu_values(&grad), cpu_values(&out));
         let per_sample = half * half * c;
         let padded_size = self.size + 2;
         let (size, padded, winner) = (self.size, &self.padded, &self.winner);

@@ -305,11 +305,9 @@ impl TreeNet {
     /// channel count the fused kernels cover; [`TreeNet::set_precision`] turns it on there.
     /// Off, the block is libtorch's conv, pool and ReLU (a reference for tests and timings).
     pub fn set_fused_first_block(&mut self, on: bool) {
-        let first = &self.blocks[0][0];
-        let on_cpu = first.ws.device() == tch::Device::Cpu;
-        let fits = self.config.input_size.is_multiple_of(2) && first.bs.is_some();
-        self.fused_first = (on && on_cpu && fits && self.channels_last && self.precision == Precision::Fp32)
-            .then(|| FirstBlock::supports(first.ws.size()[0]))
+        let fp32_channels_last = self.channels_last && self.precision == Precision::Fp32;
+        self.fused_first = (on && fp32_channels_last)
+            .then(|| FirstBlock::for_conv(&self.blocks[0][0], self.config.input_size))
             .flatten();
     }
 
@@ -424,8 +422,7 @@ impl TreeNet {
             };
             let mut convs = convs.iter();
             if let (None, Some(fused)) = (self.layout.parents[i], self.fused_first) {
-                let c = convs.next().expect("a block");
-                let (y, tape) = fused.forward(&x, &c.ws, c.bs.as_ref().expect("a bias"));
+                let (y, tape) = fused.forward_conv(&x, convs.next().expect("a block"));
                 (x, first_block) = (y, Some(tape));
             }
             for c in convs {
