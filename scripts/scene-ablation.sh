@@ -13,7 +13,9 @@
 # the pose network's jitter (+cap60: centre.jitter_max_mm = 60), +endsN has the hand score choose
 # among N places within the blobs after their centres (centre.score.ends, 0 in the presets;
 # +ends2 is the scenes' setting), +csN trains each centre pass N steps (centre.steps; 600 in the
-# cpu preset); e.g. realistic-right+widest+cap60. Rows
+# cpu preset), +wrist draws the wrist over its anatomical range of motion (flexion 80, extension
+# 70, radial 20, ulnar 30 degrees; WristRange::ANATOMICAL) instead of the symmetric 30;
+# e.g. realistic-right+widest+cap60. Rows
 # already trained (their folder holds model.safetensors) are only scored.
 #
 #   scripts/scene-ablation.sh [STEPS] [SEEDS] [ROWS]
@@ -37,7 +39,8 @@ row_args() {
       cap[0-9]*) extra+=(--set "centre.jitter_max_mm=${suffix#cap}") ;;
       ends[0-9]*) extra+=(--set "centre.score.ends=${suffix#ends}") ;;
       cs[0-9]*) extra+=(--set "centre.steps=${suffix#cs}") ;;
-      *) echo "unknown suffix '+$suffix' in row '$1' (upright widest capMM endsN csN)" >&2; exit 2 ;;
+      wrist) extra+=(--set 'data.synth.shape.wrist_deg={flexion=80.0, extension=70.0, radial=20.0, ulnar=30.0}') ;;
+      *) echo "unknown suffix '+$suffix' in row '$1' (upright widest capMM endsN csN wrist)" >&2; exit 2 ;;
     esac
   done
   case "$base" in
@@ -52,7 +55,7 @@ row_args() {
     realistic) args=(--scene realistic --set 'data.synth.chirality="both"') ;;
     realistic-right) args=(--scene realistic --set 'data.synth.chirality="right"') ;;
     realistic-frontal) args=(--scene realistic --set 'data.synth.view.frontal=0.5') ;;
-    *) echo "unknown row '$1' (hand-only chirality thickness views backs surroundings sensors surface realistic realistic-right realistic-frontal, each with optional suffixes +upright, +widest, +capMM, +endsN, +csN)" >&2; exit 2 ;;
+    *) echo "unknown row '$1' (hand-only chirality thickness views backs surroundings sensors surface realistic realistic-right realistic-frontal, each with optional suffixes +upright, +widest, +capMM, +endsN, +csN, +wrist)" >&2; exit 2 ;;
   esac
   args+=("${extra[@]}")
 }

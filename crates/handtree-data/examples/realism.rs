@@ -3,7 +3,10 @@
 //! kinematics), rendered with NYU's camera through a sensor (the Kinect-like effects of earlier
 //! versions, and the Kinect v1 structured-light model), and compared with the real frame inside
 //! the 300 mm cube around the labelled palm: the silhouette IoU and the median depth residual
-//! where both see the hand. Run it before and after a renderer change:
+//! where both see the hand. The labels do not give the wrist's bend: the fit's forearm is
+//! straight, and the last two columns turn it within the symmetric 30 degrees of today's
+//! distribution and within the anatomical range (`WristRange`) to where it best covers the
+//! frame's forearm (`fit_wrist`, setting 3's look). Run it before and after a renderer change:
 //!
 //!     cargo run --release -p handtree-data --example realism [-- DATA_DIR]
 
@@ -11,7 +14,8 @@ use std::path::PathBuf;
 
 use handtree_core::{CameraIntrinsics, Dataset, JointLayout};
 use handtree_data::read_depth;
-use handtree_data::synth::fit::{FitTargets, Look, compare, fit_hand};
+use handtree_data::synth::fit::{FitTargets, Look, compare, fit_hand, fit_wrist};
+use handtree_data::synth::pose_sampler::WristRange;
 use handtree_data::synth::{HandSurface, SensorModel};
 use nalgebra::Vector3;
 
@@ -46,8 +50,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for (k, (name, ..)) in settings.iter().enumerate() {
         println!("setting {k}: {name}");
     }
+    let wrists = [
+        ("the wrist within the symmetric 30 degrees", WristRange::Symmetric(30.0)),
+        ("the wrist within its anatomical range", WristRange::ANATOMICAL),
+    ];
+    for (k, (name, _)) in wrists.iter().enumerate() {
+        println!("setting {}: setting 3, {name} (fitted to the frame's forearm)", settings.len() + k);
+    }
     println!("frame                          fit rms (mm)  hand    IoU / median residual (mm) per setting");
-    let mut sums = vec![[0.0f64; 2]; settings.len()];
+    let mut sums = vec![[0.0f64; 2]; settings.len() + wrists.len()];
     let mut frames = 0usize;
     for (line, name) in labels.lines().zip(names.lines()) {
         let values: Vec<f64> = line.split_whitespace().map(str::parse).collect::<Result<_, _>>()?;
@@ -85,6 +96,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             row += &format!("  {:.3} / {:.1}", m.silhouette_iou, m.median_residual_mm);
             sums[k][0] += m.silhouette_iou;
             sums[k][1] += m.median_residual_mm;
+        }
+        let (_, thickness, sensor, surface) = settings[3];
+        let look = Look { sensor, surface };
+        for (k, (_, range)) in wrists.iter().enumerate() {
+            let mut hand = hand;
+            hand.shape.thickness = thickness;
+            let (turned, m) = fit_wrist(&hand, range, &real, &camera, look, nyu14[13], 300.0, 1);
+            let [fe, dev] = turned.shape.wrist.map(f64::to_degrees);
+            row += &format!("  {:.3} / {:.1} ({fe:+.0}, {dev:+.0})", m.silhouette_iou, m.median_residual_mm);
+            sums[settings.len() + k][0] += m.silhouette_iou;
+            sums[settings.len() + k][1] += m.median_residual_mm;
         }
         println!("{row}");
         frames += 1;

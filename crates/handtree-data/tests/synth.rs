@@ -152,3 +152,68 @@ proptest! {
         prop_assert_eq!(j.len(), JOINT_COUNT);
     }
 }
+
+/// The wrist's anatomical range bends the forearm the way each name says (hand frame: x towards
+/// the thumb, z out of the palm): flexed, the forearm leans to the palm's side; extended, to the
+/// back; deviated radially, towards the thumb. Every draw lies within its limits.
+#[test]
+fn the_anatomical_wrist_bends_each_way_within_its_limits() {
+    use handtree_data::synth::pose_sampler::WristRange;
+    let WristRange::Anatomical(l) = WristRange::ANATOMICAL else { panic!("not per direction") };
+    let bent = |flex_ext: f64, deviation: f64| {
+        let shape = hand_model::HandShape {
+            wrist: [flex_ext.to_radians(), deviation.to_radians()],
+            ..Default::default()
+        };
+        hand_model::forearm_direction(&shape)
+    };
+    assert!(bent(-l.flexion, 0.0).z > 0.9, "flexed: {:?}", bent(-l.flexion, 0.0));
+    assert!(bent(l.extension, 0.0).z < -0.9, "extended: {:?}", bent(l.extension, 0.0));
+    assert!(bent(0.0, l.radial).x > 0.3, "radial: {:?}", bent(0.0, l.radial));
+    assert!(bent(0.0, -l.ulnar).x < -0.45, "ulnar: {:?}", bent(0.0, -l.ulnar));
+
+    let mut rng = Rng::new(5);
+    let (mut most_flexed, mut most_extended) = (0.0f64, 0.0f64);
+    for _ in 0..2000 {
+        let [fe, dev] = WristRange::ANATOMICAL.sample(&mut rng).map(f64::to_degrees);
+        assert!((-l.flexion..=l.extension).contains(&fe) && (-l.ulnar..=l.radial).contains(&dev));
+        (most_flexed, most_extended) = (most_flexed.min(fe), most_extended.max(fe));
+    }
+    assert!(most_flexed < -75.0 && most_extended > 65.0, "{most_flexed} {most_extended}");
+
+    // The symmetric range draws what it drew before the anatomical one existed.
+    let (mut a, mut b) = (Rng::new(9), Rng::new(9));
+    let d = 30.0;
+    let before = [b.uniform(-d, d).to_radians(), b.uniform(-d, d).to_radians() * 0.5];
+    assert_eq!(WristRange::Symmetric(d).sample(&mut a), before);
+}
+
+/// A configuration file says the wrist either way: a number (every run folder before the
+/// anatomical range, written back as a number) or a limit per direction; out of range is refused
+/// naming the limit.
+#[test]
+fn the_wrist_range_reads_as_a_number_or_per_direction() {
+    use handtree_data::synth::pose_sampler::WristRange;
+    let old: ShapeRange = toml::from_str("wrist_deg = 30.0").unwrap();
+    assert_eq!(old.wrist_deg, WristRange::Symmetric(30.0));
+    assert!(toml::to_string(&old).unwrap().contains("wrist_deg = 30.0"));
+    let new: ShapeRange =
+        toml::from_str("wrist_deg = { flexion = 80.0, extension = 70.0, radial = 20.0, ulnar = 30.0 }")
+            .unwrap();
+    assert_eq!(new.wrist_deg, WristRange::ANATOMICAL);
+    let back: ShapeRange = toml::from_str(&toml::to_string(&new).unwrap()).unwrap();
+    assert_eq!(back, new);
+    assert!(toml::from_str::<ShapeRange>("wrist_deg = { flexion = 80.0 }").is_err());
+
+    let mut config = SynthConfig::default();
+    config.shape.wrist_deg = WristRange::Anatomical(handtree_data::synth::pose_sampler::WristLimits {
+        flexion: 120.0,
+        extension: 70.0,
+        radial: 20.0,
+        ulnar: 30.0,
+    });
+    let err = config.validate().unwrap_err();
+    assert!(err.contains("wrist_deg.flexion") && err.contains("120"), "{err}");
+    config.shape.wrist_deg = WristRange::Symmetric(f64::NAN);
+    assert!(config.validate().unwrap_err().contains("shape.wrist_deg"));
+}

@@ -15,6 +15,7 @@ use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, Vector3};
 
 use super::HandSurface;
 use super::hand_model::{self, DOF, HandPose, HandShape, LIMITS};
+use super::pose_sampler::WristRange;
 use super::render::{Renderer, SensorEffects};
 use super::sensor::SensorModel;
 
@@ -239,6 +240,46 @@ pub fn compare(
     }
 }
 
+/// The wrist's bend the labels do not give: the fitted hand's forearm turned, within `range`, to
+/// where it best covers the real frame's forearm (the highest silhouette IoU of [`compare`] over
+/// a 5 degree grid of flexion-extension and deviation, the straight wrist among them). What the
+/// renderer can draw of a frame with that range, as a realism figure: it reads the real frame,
+/// so it measures the renderer, never a model.
+#[allow(clippy::too_many_arguments)]
+pub fn fit_wrist(
+    hand: &FittedHand,
+    range: &WristRange,
+    real: &DepthImage,
+    camera: &CameraIntrinsics,
+    look: Look,
+    centre: Vector3<f64>,
+    cube_mm: f64,
+    seed: u64,
+) -> (FittedHand, Realism) {
+    // Degrees, as [`WristRange::sample`] draws them: [low, high] of flexion-extension (positive
+    // towards extension) and of deviation (positive towards the radial side).
+    let [fe, dev] = match *range {
+        WristRange::Symmetric(d) => [[-d, d], [-d / 2.0, d / 2.0]],
+        WristRange::Anatomical(l) => [[-l.flexion, l.extension], [-l.ulnar, l.radial]],
+    };
+    let grid = |[lo, hi]: [f64; 2]| {
+        let steps = ((hi - lo) / 5.0).floor() as i64;
+        (0..=steps).map(move |k| lo + 5.0 * k as f64).chain([0.0f64.clamp(lo, hi)])
+    };
+    let mut best: Option<(FittedHand, Realism)> = None;
+    for a in grid(fe) {
+        for b in grid(dev) {
+            let mut turned = *hand;
+            turned.shape.wrist = [a.to_radians(), b.to_radians()];
+            let m = compare(&turned, real, camera, look, centre, cube_mm, seed);
+            if best.as_ref().is_none_or(|(_, top)| m.silhouette_iou > top.silhouette_iou) {
+                best = Some((turned, m));
+            }
+        }
+    }
+    best.expect("a grid holds the straight wrist")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -275,5 +316,35 @@ mod tests {
         let m = compare(&fit, &real, &cam, look, centre, 300.0, 1);
         assert!(m.silhouette_iou > 0.85, "{m:?}");
         assert!(m.median_residual_mm < 3.0, "{m:?}");
+    }
+
+    /// A frame whose hand is flexed 60 degrees at the wrist: the labels do not say it, the
+    /// straight fit's forearm misses the frame's, and the wrist fitted within the anatomical
+    /// range finds the bend where the symmetric 30 degrees stops at its limit.
+    #[test]
+    fn the_wrist_is_turned_to_the_frames_forearm() {
+        let bent = HandShape { wrist: [-60f64.to_radians(), 0.0], ..HandShape::default() };
+        let pose = HandPose::from_degrees([0.0; DOF]);
+        let rotation = *Rotation3::new(Vector3::new(0.2, 0.4, 0.1)).matrix();
+        let translation = Vector3::new(0.0, 0.0, 700.0);
+        let joints = hand_model::joints(&bent, &pose);
+        let mut flesh = Vec::new();
+        hand_model::flesh(&bent, &joints, true, &mut flesh);
+        let cam = CameraIntrinsics { fx: 588.0, fy: 587.0, cx: 320.0, cy: 240.0 };
+        let mut r = Renderer::new(cam, 640, 480);
+        let prims: Vec<_> = flesh.iter().map(|f| f.transformed(&rotation, &translation)).collect();
+        let real = r.render(&prims).clone();
+        let straight =
+            FittedHand { shape: HandShape::default(), pose, rotation, translation, left: false, rms_mm: 0.0 };
+        let centre = translation + rotation * Vector3::new(0.0, 44.0, 0.0);
+        let look = Look { sensor: None, surface: HandSurface::Capsules };
+        let before = compare(&straight, &real, &cam, look, centre, 300.0, 1).silhouette_iou;
+        let (wide, m) = fit_wrist(&straight, &WristRange::ANATOMICAL, &real, &cam, look, centre, 300.0, 1);
+        assert!((wide.shape.wrist[0].to_degrees() + 60.0).abs() < 2.5, "{:?}", wide.shape.wrist);
+        assert!(m.silhouette_iou > before + 0.05, "{} against {before}", m.silhouette_iou);
+        let (narrow, n) =
+            fit_wrist(&straight, &WristRange::Symmetric(30.0), &real, &cam, look, centre, 300.0, 1);
+        assert!(narrow.shape.wrist[0].to_degrees() >= -30.0 - 1e-9);
+        assert!(n.silhouette_iou < m.silhouette_iou, "{} against {}", n.silhouette_iou, m.silhouette_iou);
     }
 }

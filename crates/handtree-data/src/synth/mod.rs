@@ -211,6 +211,7 @@ impl SynthConfig {
     pub fn validate(&self) -> Result<(), String> {
         self.scene.validate()?;
         self.view.validate()?;
+        self.shape.wrist_deg.validate()?;
         self.surface.validate()?;
         let [lo, hi] = self.distance_mm;
         if !(lo.is_finite() && hi.is_finite() && lo >= 100.0 && lo <= hi) {

@@ -129,8 +129,81 @@ pub struct ShapeRange {
     pub finger_jitter: f64,
     /// Thickness scale range.
     pub thickness: [f64; 2],
-    /// Wrist flexion/deviation range (degrees, symmetric).
-    pub wrist_deg: f64,
+    /// Where the forearm points from the hand: the wrist's flexion-extension and deviation
+    /// (degrees). A number is the symmetric range every run before [`WristRange::Anatomical`]
+    /// drew.
+    pub wrist_deg: WristRange,
+}
+
+/// The wrist angles a shape draws (degrees), uniform in each range. The hand model bends its
+/// forearm by them (`hand_model::forearm_direction`): the labels stay on the hand, but the arm's
+/// direction in the crop, which the upright crops turn by (`handtree_core::upright`), moves.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum WristRange {
+    /// ±d of flexion-extension and ±d/2 of deviation (`wrist_deg = 30.0`).
+    Symmetric(f64),
+    /// Each direction to its own limit
+    /// (`wrist_deg = { flexion = 80.0, extension = 70.0, radial = 20.0, ulnar = 30.0 }`).
+    Anatomical(WristLimits),
+}
+
+/// A wrist's range of motion in each direction (degrees from straight, each in [0, 90]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WristLimits {
+    /// Palmar flexion: the hand bent towards the palm.
+    pub flexion: f64,
+    /// Extension (dorsiflexion): the hand bent towards its back.
+    pub extension: f64,
+    /// Radial deviation: the hand bent towards the thumb, in the palm's plane.
+    pub radial: f64,
+    /// Ulnar deviation: the hand bent towards the little finger.
+    pub ulnar: f64,
+}
+
+impl WristRange {
+    /// The adult wrist's normal range of motion (the American Academy of Orthopaedic Surgeons'
+    /// values: flexion 80, extension 70, radial deviation 20, ulnar deviation 30 degrees). Real
+    /// captures show it whole: a hand flexed down from a level forearm, seen from its back, is
+    /// among NYU's test frames, where the symmetric 30 degrees never turns a hand past 30
+    /// degrees from its forearm.
+    pub const ANATOMICAL: WristRange =
+        WristRange::Anatomical(WristLimits { flexion: 80.0, extension: 70.0, radial: 20.0, ulnar: 30.0 });
+
+    /// Draws `[flexion-extension, deviation]` in radians as `HandShape::wrist` takes them:
+    /// positive towards extension and towards the radial side. The symmetric range draws as
+    /// every run before it did (same draws, same values).
+    pub fn sample(&self, rng: &mut Rng) -> [f64; 2] {
+        match *self {
+            WristRange::Symmetric(d) => {
+                [rng.uniform(-d, d).to_radians(), rng.uniform(-d, d).to_radians() * 0.5]
+            }
+            WristRange::Anatomical(l) => [
+                rng.uniform(-l.flexion, l.extension).to_radians(),
+                rng.uniform(-l.ulnar, l.radial).to_radians(),
+            ],
+        }
+    }
+
+    /// Every limit finite and within [0, 90] degrees.
+    pub fn validate(&self) -> Result<(), String> {
+        let limits = match *self {
+            WristRange::Symmetric(d) => vec![("wrist_deg", d)],
+            WristRange::Anatomical(l) => vec![
+                ("wrist_deg.flexion", l.flexion),
+                ("wrist_deg.extension", l.extension),
+                ("wrist_deg.radial", l.radial),
+                ("wrist_deg.ulnar", l.ulnar),
+            ],
+        };
+        for (name, v) in limits {
+            if !(v.is_finite() && (0.0..=90.0).contains(&v)) {
+                return Err(format!("shape.{name} must lie within 0-90 degrees, got {v}"));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl ShapeRange {
@@ -143,7 +216,7 @@ impl ShapeRange {
         fingers: [0.85, 1.15],
         finger_jitter: 0.04,
         thickness: [0.95, 1.35],
-        wrist_deg: 30.0,
+        wrist_deg: WristRange::Symmetric(30.0),
     };
 }
 
@@ -154,7 +227,7 @@ impl Default for ShapeRange {
             fingers: [0.85, 1.15],
             finger_jitter: 0.04,
             thickness: [0.9, 1.1],
-            wrist_deg: 30.0,
+            wrist_deg: WristRange::Symmetric(30.0),
         }
     }
 }
@@ -168,10 +241,7 @@ pub fn sample_shape(rng: &mut Rng, r: &ShapeRange) -> HandShape {
             (base * (1.0 + r.finger_jitter * rng.uniform(-1.0, 1.0))).clamp(r.fingers[0], r.fingers[1])
         }),
         thickness: rng.uniform(r.thickness[0], r.thickness[1]),
-        wrist: [
-            rng.uniform(-r.wrist_deg, r.wrist_deg).to_radians(),
-            rng.uniform(-r.wrist_deg, r.wrist_deg).to_radians() * 0.5,
-        ],
+        wrist: r.wrist_deg.sample(rng),
     }
 }
 

@@ -19,7 +19,7 @@ use std::str::FromStr;
 use serde::{Deserialize, Serialize};
 
 use super::SynthConfig;
-use super::pose_sampler::{PoseMix, ShapeRange, ViewRange};
+use super::pose_sampler::{PoseMix, ShapeRange, ViewRange, WristRange};
 
 /// A protocol. One list: [`Protocol::ALL`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
@@ -66,14 +66,14 @@ impl Protocol {
                     fingers: [0.97, 1.0],
                     finger_jitter: 0.01,
                     thickness: [1.0, 1.0],
-                    wrist_deg: 20.0,
+                    wrist_deg: WristRange::Symmetric(20.0),
                 };
                 let others = ShapeRange {
                     palm: [1.05, 1.15],
                     fingers: [0.85, 0.93],
                     finger_jitter: 0.04,
                     thickness: [0.9, 0.95],
-                    wrist_deg: 30.0,
+                    wrist_deg: WristRange::Symmetric(30.0),
                 };
                 let train_poses = PoseMix { uniform: 0.5, grasp: 0.5, gesture: 0.0, ..base.pose };
                 let test_poses = PoseMix { uniform: 0.15, grasp: 0.15, gesture: 0.7, ..base.pose };
@@ -88,7 +88,7 @@ impl Protocol {
                     fingers: [1.0, 1.0],
                     finger_jitter: 0.0,
                     thickness: [1.0, 1.0],
-                    wrist_deg: 20.0,
+                    wrist_deg: WristRange::Symmetric(20.0),
                 };
                 let c = with(one, base.pose, ViewRange::Sphere);
                 (c.clone(), c)
