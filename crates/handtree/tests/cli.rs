@@ -401,6 +401,21 @@ fn synth_writes_scenes_and_sensor_models_and_refuses_bad_settings() {
     ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("surface.radius_mm must be within 0.5-30 mm, got 40"), "{}", stderr(&o));
+    let o = handtree(&[
+        "train",
+        "--preset",
+        "tiny",
+        "--set",
+        "data.synth.shape.wrist_deg={flexion=120.0, extension=70.0, radial=20.0, ulnar=30.0}",
+        "--out",
+        bad.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("shape.wrist_deg.flexion must lie within 0-90 degrees, got 120"),
+        "{}",
+        stderr(&o)
+    );
     let o = handtree(&["synth", "--set", "scene.bdy=1", "--out", bad.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--set scene.bdy=1"), "{}", stderr(&o));
