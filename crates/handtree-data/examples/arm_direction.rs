@@ -6,11 +6,14 @@
 //! crop (the labels). After the turn that difference is what rotation the network still has
 //! to learn, so its spread is the figure: the median and p90 of its size, and the frames off
 //! by more than 30 and 60 degrees (wrist flexion makes part of it, for every estimate alike).
+//! The third distribution is today's hands with the wrist's anatomical range
+//! (`WristRange::ANATOMICAL`): how far a bent wrist turns the hand from its arm.
 //! A crop whose arm is not found stays as seen and counts with the view's own roll.
 //! Run: `cargo run --release -p handtree-data --example arm_direction -- [FRAMES]`.
 
 use handtree_core::upright::{ArmEstimate, arm_direction};
 use handtree_core::{Crop, CropSpec, CropTransform, palm_centre};
+use handtree_data::synth::pose_sampler::WristRange;
 use handtree_data::{SynthConfig, Synthesizer};
 use rayon::prelude::*;
 
@@ -24,7 +27,13 @@ fn main() {
     println!(
         "distribution  estimate         found   median  p90     >30 deg  >60 deg   (of {frames} frames)"
     );
-    for (name, config) in [("hand-only", SynthConfig::default()), ("realistic", SynthConfig::realistic())] {
+    let mut bent = SynthConfig::default();
+    bent.shape.wrist_deg = WristRange::ANATOMICAL;
+    let estimates =
+        [("all crossings", ArmEstimate::AllCrossings), ("widest crossing", ArmEstimate::WidestCrossing)];
+    for (name, config) in
+        [("hand-only", SynthConfig::default()), ("realistic", SynthConfig::realistic()), ("hand+wrist", bent)]
+    {
         // Per frame: the hand's axis in the crop, and each estimate's direction (None: no arm).
         let rows: Vec<(f64, [Option<f64>; 2])> = (0..frames)
             .into_par_iter()
@@ -37,14 +46,13 @@ fn main() {
                     let [wu, wv, _] = t.forward(sample.joints[WRIST]);
                     let [mu, mv, _] = t.forward(sample.joints[MIDDLE_MCP]);
                     let axis = (wv - mv).atan2(wu - mu);
-                    let est = [ArmEstimate::AllCrossings, ArmEstimate::WidestCrossing]
-                        .map(|e| arm_direction(&crop, e));
+                    let est = estimates.map(|(_, e)| arm_direction(&crop, e));
                     Some((axis, est))
                 },
             )
             .flatten()
             .collect();
-        for (k, label) in ["all crossings", "widest crossing"].iter().enumerate() {
+        for (k, (label, _)) in estimates.iter().enumerate() {
             // Where no arm is found the crop stays as seen: its hand is as far from upright as
             // the view left it (the arm down is +v, pi/2).
             let found = rows.iter().filter(|(_, est)| est[k].is_some()).count();
