@@ -102,7 +102,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         for (k, (_, range)) in wrists.iter().enumerate() {
             let mut hand = hand;
             hand.shape.thickness = thickness;
-            let (turned, m) = fit_wrist(&hand, range, &real, &camera, look, nyu14[13], 300.0, 1);
+            let against = |h: &_| compare(h, &real, &camera, look, nyu14[13], 300.0, 1);
+            let (turned, m) = fit_wrist(&hand, range, against);
             let [fe, dev] = turned.shape.wrist.map(f64::to_degrees);
             row += &format!("  {:.3} / {:.1} ({fe:+.0}, {dev:+.0})", m.silhouette_iou, m.median_residual_mm);
             sums[settings.len() + k][0] += m.silhouette_iou;

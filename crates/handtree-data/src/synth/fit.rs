@@ -241,20 +241,15 @@ pub fn compare(
 }
 
 /// The wrist's bend the labels do not give: the fitted hand's forearm turned, within `range`, to
-/// where it best covers the real frame's forearm (the highest silhouette IoU of [`compare`] over
-/// a 5 degree grid of flexion-extension and deviation, the straight wrist among them). What the
-/// renderer can draw of a frame with that range, as a realism figure: it reads the real frame,
-/// so it measures the renderer, never a model.
-#[allow(clippy::too_many_arguments)]
+/// where it best covers the real frame's forearm: the highest silhouette IoU that `compare`
+/// gives (a [`compare`] of the turned hand with the frame) over a 5 degree grid of
+/// flexion-extension and deviation, the straight wrist among them. What the renderer can draw of
+/// a frame with that range, as a realism figure: it reads the real frame, so it measures the
+/// renderer, never a model.
 pub fn fit_wrist(
     hand: &FittedHand,
     range: &WristRange,
-    real: &DepthImage,
-    camera: &CameraIntrinsics,
-    look: Look,
-    centre: Vector3<f64>,
-    cube_mm: f64,
-    seed: u64,
+    compare: impl Fn(&FittedHand) -> Realism,
 ) -> (FittedHand, Realism) {
     // Degrees, as [`WristRange::sample`] draws them: [low, high] of flexion-extension (positive
     // towards extension) and of deviation (positive towards the radial side).
@@ -271,7 +266,7 @@ pub fn fit_wrist(
         for b in grid(dev) {
             let mut turned = *hand;
             turned.shape.wrist = [a.to_radians(), b.to_radians()];
-            let m = compare(&turned, real, camera, look, centre, cube_mm, seed);
+            let m = compare(&turned);
             if best.as_ref().is_none_or(|(_, top)| m.silhouette_iou > top.silhouette_iou) {
                 best = Some((turned, m));
             }
@@ -339,11 +334,11 @@ mod tests {
         let centre = translation + rotation * Vector3::new(0.0, 44.0, 0.0);
         let look = Look { sensor: None, surface: HandSurface::Capsules };
         let before = compare(&straight, &real, &cam, look, centre, 300.0, 1).silhouette_iou;
-        let (wide, m) = fit_wrist(&straight, &WristRange::ANATOMICAL, &real, &cam, look, centre, 300.0, 1);
+        let against = |h: &FittedHand| compare(h, &real, &cam, look, centre, 300.0, 1);
+        let (wide, m) = fit_wrist(&straight, &WristRange::ANATOMICAL, against);
         assert!((wide.shape.wrist[0].to_degrees() + 60.0).abs() < 2.5, "{:?}", wide.shape.wrist);
         assert!(m.silhouette_iou > before + 0.05, "{} against {before}", m.silhouette_iou);
-        let (narrow, n) =
-            fit_wrist(&straight, &WristRange::Symmetric(30.0), &real, &cam, look, centre, 300.0, 1);
+        let (narrow, n) = fit_wrist(&straight, &WristRange::Symmetric(30.0), against);
         assert!(narrow.shape.wrist[0].to_degrees() >= -30.0 - 1e-9);
         assert!(n.silhouette_iou < m.silhouette_iou, "{} against {}", n.silhouette_iou, m.silhouette_iou);
     }
