@@ -81,15 +81,20 @@ pub fn run(args: BenchArgs) -> Result<()> {
     for (suffix, c) in &configs {
         let p = c.train.precision.resolve(device).0;
         // The two steps in alternating blocks, so that a host whose speed drifts (a shared
-        // machine's does, by 15 % and more) gives both the same conditions: their ratio is
-        // the constrained loss's cost.
-        let (mut full, mut simple) = (Vec::new(), Vec::new());
-        let block = (args.repeats / 5).max(2);
+        // machine's does, by 15 % and more) gives both the same conditions: the median of the
+        // blocks' ratios is the constrained loss's cost. Blocks of half the repeats (15 steps
+        // by default): blocks of six moved the cost from +4 % to +34 % between runs on the
+        // noisy EPYC (docs/training.md).
+        let (mut full, mut simple, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+        let block = (args.repeats / 2).max(2);
         for _ in 0..5 {
-            full.extend(train_steps(c, device, block, false));
-            simple.extend(train_steps(c, device, block, true));
+            let f = train_steps(c, device, block, false);
+            let s = train_steps(c, device, block, true);
+            ratios.push(median(&f) / median(&s));
+            full.extend(f);
+            simple.extend(s);
         }
-        let (full, simple) = (median(&full), median(&simple));
+        let (full, simple, cost) = (median(&full), median(&simple), median(&ratios) - 1.0);
         say(
             &mut results,
             &format!("cpu_train_step{suffix}_ms"),
@@ -106,10 +111,16 @@ pub fn run(args: BenchArgs) -> Result<()> {
             simple,
             format!(
                 "cpu preset, training step ({p}, squared error only): {simple:.1} ms = {:.0} images/s; \
-                 the constrained loss costs {:+.1} % of it (alternated blocks)",
+                 the constrained loss costs {:+.1} % of it (median of 5 alternated blocks)",
                 c.train.batch as f64 / simple * 1e3,
-                100.0 * (full / simple - 1.0)
+                100.0 * cost
             ),
+        );
+        say(
+            &mut results,
+            &format!("cpu_train_step_loss_cost{suffix}"),
+            cost,
+            format!("the constrained loss's cost by block: {ratios:.3?} (full / squared error)"),
         );
     }
     let steps = args.repeats.max(10);
