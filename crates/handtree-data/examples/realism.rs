@@ -99,9 +99,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         let (_, thickness, sensor, surface) = settings[3];
         let look = Look { sensor, surface };
+        let mut hand = hand;
+        hand.shape.thickness = thickness;
         for (k, (_, range)) in wrists.iter().enumerate() {
-            let mut hand = hand;
-            hand.shape.thickness = thickness;
             let against = |h: &_| compare(h, &real, &camera, look, nyu14[13], 300.0, 1);
             let (turned, m) = fit_wrist(&hand, range, against);
             let [fe, dev] = turned.shape.wrist.map(f64::to_degrees);

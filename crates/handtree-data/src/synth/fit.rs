@@ -251,12 +251,7 @@ pub fn fit_wrist(
     range: &WristRange,
     compare: impl Fn(&FittedHand) -> Realism,
 ) -> (FittedHand, Realism) {
-    // Degrees, as [`WristRange::sample`] draws them: [low, high] of flexion-extension (positive
-    // towards extension) and of deviation (positive towards the radial side).
-    let [fe, dev] = match *range {
-        WristRange::Symmetric(d) => [[-d, d], [-d / 2.0, d / 2.0]],
-        WristRange::Anatomical(l) => [[-l.flexion, l.extension], [-l.ulnar, l.radial]],
-    };
+    let [fe, dev] = range.bounds_deg();
     let grid = |[lo, hi]: [f64; 2]| {
         let steps = ((hi - lo) / 5.0).floor() as i64;
         (0..=steps).map(move |k| lo + 5.0 * k as f64).chain([0.0f64.clamp(lo, hi)])

@@ -171,19 +171,20 @@ impl WristRange {
     pub const ANATOMICAL: WristRange =
         WristRange::Anatomical(WristLimits { flexion: 80.0, extension: 70.0, radial: 20.0, ulnar: 30.0 });
 
-    /// Draws `[flexion-extension, deviation]` in radians as `HandShape::wrist` takes them:
-    /// positive towards extension and towards the radial side. The symmetric range draws as
-    /// every run before it did (same draws, same values).
-    pub fn sample(&self, rng: &mut Rng) -> [f64; 2] {
+    /// `[low, high]` of flexion-extension and of deviation (degrees), in the signs
+    /// `HandShape::wrist` takes: positive towards extension and towards the radial side.
+    pub fn bounds_deg(&self) -> [[f64; 2]; 2] {
         match *self {
-            WristRange::Symmetric(d) => {
-                [rng.uniform(-d, d).to_radians(), rng.uniform(-d, d).to_radians() * 0.5]
-            }
-            WristRange::Anatomical(l) => [
-                rng.uniform(-l.flexion, l.extension).to_radians(),
-                rng.uniform(-l.ulnar, l.radial).to_radians(),
-            ],
+            WristRange::Symmetric(d) => [[-d, d], [-d / 2.0, d / 2.0]],
+            WristRange::Anatomical(l) => [[-l.flexion, l.extension], [-l.ulnar, l.radial]],
         }
+    }
+
+    /// Draws `[flexion-extension, deviation]` in radians as `HandShape::wrist` takes them,
+    /// uniform within [`Self::bounds_deg`]. The symmetric range draws as every run before it did
+    /// (the same draws; halving the range is exact, so the same values).
+    pub fn sample(&self, rng: &mut Rng) -> [f64; 2] {
+        self.bounds_deg().map(|[lo, hi]| rng.uniform(lo, hi).to_radians())
     }
 
     /// Every limit finite and within [0, 90] degrees.
