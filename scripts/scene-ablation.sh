@@ -15,7 +15,8 @@
 # +ends2 is the scenes' setting), +csN trains each centre pass N steps (centre.steps; 600 in the
 # cpu preset), +wrist draws the wrist over its anatomical range of motion (flexion 80, extension
 # 70, radial 20, ulnar 30 degrees; WristRange::ANATOMICAL) instead of the symmetric 30;
-# e.g. realistic-right+widest+cap60. Rows
+# +reach and +noreach set data.synth.scene.reach (the body within the arm's reach; the realistic
+# scenes' default since 2026-12-24); e.g. realistic-right+widest+cap60. Rows
 # already trained (their folder holds model.safetensors) are only scored.
 #
 #   scripts/scene-ablation.sh [STEPS] [SEEDS] [ROWS]
@@ -40,7 +41,9 @@ row_args() {
       ends[0-9]*) extra+=(--set "centre.score.ends=${suffix#ends}") ;;
       cs[0-9]*) extra+=(--set "centre.steps=${suffix#cs}") ;;
       wrist) extra+=(--set 'data.synth.shape.wrist_deg={flexion=80.0, extension=70.0, radial=20.0, ulnar=30.0}') ;;
-      *) echo "unknown suffix '+$suffix' in row '$1' (upright widest capMM endsN csN wrist)" >&2; exit 2 ;;
+      reach) extra+=(--set 'data.synth.scene.reach=true') ;;
+      noreach) extra+=(--set 'data.synth.scene.reach=false') ;;
+      *) echo "unknown suffix '+$suffix' in row '$1' (upright widest capMM endsN csN wrist reach noreach)" >&2; exit 2 ;;
     esac
   done
   case "$base" in
@@ -49,13 +52,13 @@ row_args() {
     thickness) args=(--scene hand-only --set 'data.synth.shape.thickness=[0.95, 1.35]') ;;
     views) args=(--scene hand-only --set 'data.synth.view={kind="wide", roll_deg=180.0, pitch_deg=60.0, yaw_deg=100.0, egocentric=0.2}') ;;
     backs) args=(--scene hand-only --set 'data.synth.view={kind="around", roll_deg=60.0, pitch_deg=40.0, yaw_deg=180.0}') ;;
-    surroundings) args=(--scene hand-only --set 'data.synth.scene={arm=true, body=0.75, body_behind_mm=[150.0, 600.0], plane=0.5, object=0.25, object_in_front=0.35, second_hand=0.1}') ;;
+    surroundings) args=(--scene hand-only --set 'data.synth.scene={arm=true, body=0.75, body_behind_mm=[150.0, 600.0], plane=0.5, object=0.25, object_in_front=0.35, second_hand=0.1, reach=true}') ;;
     sensors) args=(--scene hand-only --set 'data.synth.sensor_models=["kinect_v1", "time_of_flight", "coded_light", "active_stereo"]') ;;
     surface) args=(--scene hand-only --set 'data.synth.surface={kind="blended", radius_mm=8.0}') ;;
     realistic) args=(--scene realistic --set 'data.synth.chirality="both"') ;;
     realistic-right) args=(--scene realistic --set 'data.synth.chirality="right"') ;;
     realistic-frontal) args=(--scene realistic --set 'data.synth.view.frontal=0.5') ;;
-    *) echo "unknown row '$1' (hand-only chirality thickness views backs surroundings sensors surface realistic realistic-right realistic-frontal, each with optional suffixes +upright, +widest, +capMM, +endsN, +csN, +wrist)" >&2; exit 2 ;;
+    *) echo "unknown row '$1' (hand-only chirality thickness views backs surroundings sensors surface realistic realistic-right realistic-frontal, each with optional suffixes +upright, +widest, +capMM, +endsN, +csN, +wrist, +reach, +noreach)" >&2; exit 2 ;;
   esac
   args+=("${extra[@]}")
 }

@@ -4,7 +4,8 @@
 # hand (the replay of docs/live.md, seed 5 there), replayed through `handtree live --fps 0`; a
 # frame is tracked where the predicted palm centre lies within 30 mm of the labels'. Prints the
 # tracked frames and the mean 3D error per seed, then the total. The sequences are written once
-# into out/scene-tracking/seq-SEED and kept.
+# into out/scene-tracking/seq-SEED and kept, and written again where they were rendered by an
+# older scene model (their `scenes` stamp differs from this script's).
 #
 #   scripts/scene-tracking.sh [RUN] [SEEDS]     # default: the shipped model, seeds 5 to 12
 set -euo pipefail
@@ -18,12 +19,17 @@ model=()
 mkdir -p "$out"
 total=0
 frames=0
+# The scene model the sequences were rendered with: since 2026-12-24 the body stands within the
+# arm's reach (scene.reach).
+stamp="reach"
 for seed in $seeds; do
   seq=$out/seq-$seed
-  if [[ ! -f "$seq/test/labels_uvd.txt" ]]; then
+  if [[ ! -f "$seq/test/labels_uvd.txt" || "$(cat "$seq/scenes" 2>/dev/null)" != "$stamp" ]]; then
+    rm -rf "$seq"
     "$bin" synth --sequence --scene realistic --set scene.body=1 --set scene.object=1 \
       --set scene.object_in_front=1 --set scene.second_hand=0 --count 0 --test 300 --seed "$seed" \
       --out "$seq" >/dev/null
+    echo "$stamp" >"$seq/scenes"
   fi
   rec=$out/live-$seed
   rm -rf "$rec"

@@ -23,10 +23,14 @@ echo "== live replays (300 frames each, --fps 0)"
 if [ ! -f out/seq-hand/test/labels_uvd.txt ]; then
   "$bin" synth --sequence --count 0 --test 300 --seed 5 --out out/seq-hand >/dev/null
 fi
-if [ ! -f out/seq-scene/test/labels_uvd.txt ]; then
+# Written again where an older scene model rendered it (since 2026-12-24 the body stands within
+# the arm's reach, scene.reach).
+if [ ! -f out/seq-scene/test/labels_uvd.txt ] || [ "$(cat out/seq-scene/scenes 2>/dev/null)" != reach ]; then
+  rm -rf out/seq-scene
   "$bin" synth --sequence --scene realistic --set scene.body=1 --set scene.object=1 \
     --set scene.object_in_front=1 --set scene.second_hand=0 --count 0 --test 300 --seed 5 \
     --out out/seq-scene >/dev/null
+  echo reach >out/seq-scene/scenes
 fi
 for seq in hand scene; do
   rm -rf "$out/live-$seq"

@@ -490,12 +490,14 @@ impl Synthesizer {
         hand_model::flesh(&p.shape, &joints_h, !arm, &mut self.flesh);
         self.placed.clear();
         self.placed.extend(self.flesh.iter().map(|f| f.transformed(&r, &t)));
+        let mut shift = Vector3::zeros();
         if arm {
             let hand = self.hand_in_view(p, &joints_h);
-            scene::arm(&hand, self.surroundings.shoulder, &mut self.placed);
+            shift = scene::body_shift(&self.config.scene, &hand, &self.surroundings);
+            scene::arm(&hand, self.surroundings.shoulder.map(|s| s + shift), &mut self.placed);
         }
         let hand_and_arm = self.placed.len();
-        self.placed.extend_from_slice(&self.surroundings.primitives);
+        self.surroundings.place_into(shift, &mut self.placed);
         self.renderer.render_within(&self.placed, hand_and_arm, self.config.surface.radius_mm(), window);
         self.mark_visible(&mut sample);
         match self.config.sensor_models.as_slice() {

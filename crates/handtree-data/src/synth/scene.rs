@@ -32,6 +32,15 @@ pub struct SceneConfig {
     pub object_in_front: f64,
     /// Probability of a second (unlabelled) hand beside the first.
     pub second_hand: f64,
+    /// The body stands within its arm's reach of the hand: its shoulder an upper arm's length
+    /// ([`UPPER_ARM_MM`] times the hand's scale) from the elbow, the body moved from where it was
+    /// drawn along the line from the elbow to that shoulder, frame by frame in a sequence (the
+    /// person follows the hand), and never nearer than [`MIN_BODY_BEHIND_MM`] behind the palm
+    /// ([`body_shift`]). Off (what a file without the key reads, as every run folder written
+    /// before 2026-12-24 does): the upper arm runs from the elbow to the shoulder wherever the body
+    /// was drawn, 100-900 mm in single frames and more in a sequence, whose body stays where its
+    /// first frame's hand put it.
+    pub reach: bool,
 }
 
 impl SceneConfig {
@@ -45,6 +54,7 @@ impl SceneConfig {
         object: 0.0,
         object_in_front: 0.0,
         second_hand: 0.0,
+        reach: false,
     };
 
     /// Scenes as a depth camera sees them in use: the whole arm, a body behind the hand in
@@ -58,11 +68,13 @@ impl SceneConfig {
         object: 0.25,
         object_in_front: 0.35,
         second_hand: 0.1,
+        reach: true,
     };
 
-    /// Whether this is [`SceneConfig::HAND_ONLY`].
+    /// Whether this is [`SceneConfig::HAND_ONLY`] (whatever `reach` says: with no body it moves
+    /// nothing).
     pub fn is_hand_only(&self) -> bool {
-        *self == Self::HAND_ONLY
+        Self { reach: false, ..*self } == Self::HAND_ONLY
     }
 
     /// Checks every setting: probabilities in [0, 1], a body range of 50-2000 mm, low <= high.
@@ -121,13 +133,25 @@ pub struct Surroundings {
     pub primitives: Vec<Primitive>,
     /// Where a second hand's palm centre goes, if there is one.
     pub second_hand_at: Option<Vector3<f64>>,
-    /// The shoulder of the labelled hand's arm, on the body where there is one.
+    /// The shoulder of the labelled hand's arm, on the body where there is one, as drawn.
     pub shoulder: Option<Vector3<f64>>,
+    /// The body's surfaces (torso, neck, head) among `primitives`, and its torso's front depth as
+    /// drawn (camera mm): what [`body_shift`] moves.
+    pub body: Option<(std::ops::Range<usize>, f64)>,
 }
 
 /// Nearest depth a surface of the scene is placed at (mm): nothing nearer than a depth camera's
 /// minimum range.
 const NEAREST_MM: f64 = 150.0;
+
+/// The upper arm, elbow to shoulder joint, for a palm scale of 1 (mm): 1.17 times the forearm's
+/// 260 mm, as adults' upper arms (acromion to radiale, about 300-340 mm in men and 280-310 mm in
+/// women) are to their forearms.
+pub const UPPER_ARM_MM: f64 = 305.0;
+
+/// Least depth of the torso's front behind the palm centre once the body stands within reach
+/// (mm): a hand held just in front of the chest.
+pub const MIN_BODY_BEHIND_MM: f64 = 100.0;
 
 fn turn(axis: Vector3<f64>, deg: f64) -> Matrix3<f64> {
     *Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), deg.to_radians()).matrix()
@@ -151,7 +175,42 @@ impl Surroundings {
         self.primitives.clear();
         self.second_hand_at = None;
         self.shoulder = None;
+        self.body = None;
     }
+
+    /// Appends the surroundings' surfaces to `out`, the body's moved by `shift` (camera mm; from
+    /// [`body_shift`]).
+    pub fn place_into(&self, shift: Vector3<f64>, out: &mut Vec<Primitive>) {
+        let body = self.body.as_ref().map_or(0..0, |(range, _)| range.clone());
+        let still = Matrix3::identity();
+        out.extend(
+            self.primitives
+                .iter()
+                .enumerate()
+                .map(|(i, p)| if body.contains(&i) { p.transformed(&still, &shift) } else { *p }),
+        );
+    }
+}
+
+/// How far the body of `s` moves (camera mm) to stand within its arm's reach of the hand placed
+/// as `hand` ([`SceneConfig::reach`]): its shoulder goes onto the sphere of an upper arm's length
+/// around the elbow, along the line from the elbow to where the shoulder was drawn, and the torso
+/// stays [`MIN_BODY_BEHIND_MM`] or more behind the palm (where that holds the body back, the
+/// upper arm's length is what is left). Zero without a body, without the arm, or with `reach`
+/// off.
+pub fn body_shift(config: &SceneConfig, hand: &HandInView, s: &Surroundings) -> Vector3<f64> {
+    let (Some(shoulder), Some((_, front_z))) = (s.shoulder, &s.body) else { return Vector3::zeros() };
+    if !(config.reach && config.arm) {
+        return Vector3::zeros();
+    }
+    let e = elbow(hand);
+    let upper = UPPER_ARM_MM * hand.scale;
+    let along = shoulder - e;
+    let length = along.norm();
+    let reached = if length > 1e-6 { e + along * (upper / length) } else { e + Vector3::z() * upper };
+    let mut shift = reached - shoulder;
+    shift.z = shift.z.max(hand.palm.z + MIN_BODY_BEHIND_MM - front_z);
+    shift
 }
 
 /// Draws the surroundings of `hand` from `rng` into `out` (cleared first; no allocation once its
@@ -170,6 +229,7 @@ pub fn surroundings(config: &SceneConfig, rng: &mut Rng, hand: &HandInView, out:
         let facing =
             turn(Vector3::y(), rng.uniform(-30.0, 30.0)) * turn(Vector3::x(), rng.uniform(-10.0, 10.0));
         let front_z = hand.palm.z + behind;
+        let first = out.primitives.len();
         // The shoulder lies beside and above the elbow; the torso hangs from it.
         let shoulder_offset = facing * Vector3::new(-side * half_w * 0.85, -half_h * 0.8, 0.0);
         let centre = Vector3::new(
@@ -190,6 +250,7 @@ pub fn surroundings(config: &SceneConfig, rng: &mut Rng, hand: &HandInView, out:
         let head = neck + facing * Vector3::new(rng.uniform(-15.0, 15.0), -(head_r.y + 40.0), 0.0);
         out.primitives.push(Primitive::round_cone(neck, head, 50.0, 45.0));
         out.primitives.push(Primitive::ellipsoid(head, facing.transpose(), head_r));
+        out.body = Some((first..out.primitives.len(), front_z));
         torso_back = Some(centre.z + half_d);
     }
     // A wall behind everything, or a table below the hand.
@@ -345,6 +406,76 @@ mod tests {
             SceneConfig { body_behind_mm: [600.0, 150.0], ..SceneConfig::REALISTIC }.validate().unwrap_err();
         assert!(e.contains("body_behind_mm"), "{e}");
         assert!(SceneConfig::REALISTIC.validate().is_ok());
+    }
+
+    /// Within reach, the body's shoulder lies an upper arm's length from the elbow, or the torso
+    /// is held at its least depth behind the palm; wherever the hand moves after the scene was
+    /// drawn (a sequence), and whichever way its forearm points. Without reach nothing moves.
+    #[test]
+    fn the_body_stands_within_the_arms_reach() {
+        let config = SceneConfig { body: 1.0, ..SceneConfig::REALISTIC };
+        let (mut held, mut reached) = (0, 0);
+        for i in 0..200 {
+            let mut rng = Rng::stream(11, i);
+            let mut s = Surroundings::default();
+            surroundings(&config, &mut rng, &hand(), &mut s);
+            let (Some(shoulder), Some((range, front_z))) = (s.shoulder, s.body.clone()) else {
+                panic!("no body drawn")
+            };
+            assert_eq!(range, 0..3, "torso, neck and head");
+            // The hand moved as in a sequence: elsewhere, its forearm turned.
+            let moved = HandInView {
+                palm: Vector3::new(
+                    rng.uniform(-250.0, 250.0),
+                    rng.uniform(-200.0, 200.0),
+                    rng.uniform(550.0, 900.0),
+                ),
+                forearm: Vector3::new(
+                    rng.uniform(-1.0, 1.0),
+                    rng.uniform(-1.0, 1.0),
+                    rng.uniform(-0.25, 1.0),
+                )
+                .normalize(),
+                ..hand()
+            };
+            let moved = HandInView { wrist: moved.palm + Vector3::new(0.0, 80.0, 10.0), ..moved };
+            let shift = body_shift(&config, &moved, &s);
+            let front = front_z + shift.z;
+            assert!(front >= moved.palm.z + MIN_BODY_BEHIND_MM - 1e-9, "{front} {:?}", moved.palm);
+            let upper = (shoulder + shift - elbow(&moved)).norm();
+            if (front - (moved.palm.z + MIN_BODY_BEHIND_MM)).abs() < 1e-9 {
+                held += 1;
+            } else {
+                reached += 1;
+                assert!((upper - UPPER_ARM_MM).abs() < 1e-6, "{upper}");
+            }
+            // Every surface of the body moves alike; the rest stays.
+            let mut placed = Vec::new();
+            s.place_into(shift, &mut placed);
+            let (Primitive::Ellipsoid { centre: a, .. }, Primitive::Ellipsoid { centre: b, .. }) =
+                (s.primitives[0], placed[0])
+            else {
+                panic!("no torso first")
+            };
+            assert!((b - a - shift).norm() < 1e-9);
+            assert_eq!(placed[3..], s.primitives[3..]);
+            let off = SceneConfig { reach: false, ..config };
+            assert_eq!(body_shift(&off, &moved, &s), Vector3::zeros());
+        }
+        assert!(reached > 100 && held > 0, "{reached} reached, {held} held back");
+    }
+
+    /// A file that does not name `reach` reads it off (every run folder before it was added);
+    /// the realistic scenes have it on, and their files say so; a hand alone is a hand alone
+    /// either way.
+    #[test]
+    fn reach_is_off_unless_named() {
+        let read: SceneConfig = toml::from_str("arm = true\nbody = 0.75").unwrap();
+        assert!(!read.reach);
+        let written = toml::to_string(&SceneConfig::REALISTIC).unwrap();
+        assert!(written.contains("reach = true"), "{written}");
+        assert_eq!(toml::from_str::<SceneConfig>(&written).unwrap(), SceneConfig::REALISTIC);
+        assert!(SceneConfig { reach: true, ..SceneConfig::HAND_ONLY }.is_hand_only());
     }
 
     /// An egocentric arm reaching towards the camera is cut before it.
