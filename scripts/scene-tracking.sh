@@ -4,8 +4,8 @@
 # hand (the replay of docs/live.md, seed 5 there), replayed through `handtree live --fps 0`; a
 # frame is tracked where the predicted palm centre lies within 30 mm of the labels'. Prints the
 # tracked frames and the mean 3D error per seed, then the total. The sequences are written once
-# into out/scene-tracking/seq-SEED and kept, and written again where they were rendered by an
-# older scene model (their `scenes` stamp differs from this script's).
+# into out/scene-tracking/seq-SEED and kept, and written again after the scenes change
+# (scripts/render-once.sh).
 #
 #   scripts/scene-tracking.sh [RUN] [SEEDS]     # default: the shipped model, seeds 5 to 12
 set -euo pipefail
@@ -19,18 +19,11 @@ model=()
 mkdir -p "$out"
 total=0
 frames=0
-# The scene model the sequences were rendered with: since 2026-12-24 the body stands within the
-# arm's reach (scene.reach).
-stamp="reach"
+source scripts/render-once.sh
 for seed in $seeds; do
   seq=$out/seq-$seed
-  if [[ ! -f "$seq/test/labels_uvd.txt" || "$(cat "$seq/scenes" 2>/dev/null)" != "$stamp" ]]; then
-    rm -rf "$seq"
-    "$bin" synth --sequence --scene realistic --set scene.body=1 --set scene.object=1 \
-      --set scene.object_in_front=1 --set scene.second_hand=0 --count 0 --test 300 --seed "$seed" \
-      --out "$seq" >/dev/null
-    echo "$stamp" >"$seq/scenes"
-  fi
+  render_once "$seq" --sequence --scene realistic --set scene.body=1 --set scene.object=1 \
+    --set scene.object_in_front=1 --set scene.second_hand=0 --count 0 --test 300 --seed "$seed"
   rec=$out/live-$seed
   rm -rf "$rec"
   "$bin" live "${model[@]}" --source "$seq/test" --fps 0 --port 0 --record "$rec" >"$out/live-$seed.log" 2>&1

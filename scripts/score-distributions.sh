@@ -11,16 +11,10 @@ cd "$(dirname "$0")/.."
 run=${1:?usage: scripts/score-distributions.sh RUN [OUT]}
 out=${2:-out/score/$(basename "$run")}
 bin=${HANDTREE:-target/release/handtree}
-# The scene model the held-out sets were rendered with: since 2026-12-24 the realistic scenes'
-# body stands within the arm's reach (scene.reach); sets stamped otherwise are written again.
-stamp=reach
+source scripts/render-once.sh
 for scene in hand-only realistic; do
   held=out/heldout-$scene
-  if [ ! -f "$held/test/labels_uvd.txt" ] || [ "$(cat "$held/scenes" 2>/dev/null)" != "$stamp" ]; then
-    rm -rf "$held"
-    "$bin" synth --scene "$scene" --count 0 --test 300 --seed 77 --out "$held" >/dev/null
-    echo "$stamp" >"$held/scenes"
-  fi
+  render_once "$held" --scene "$scene" --count 0 --test 300 --seed 77
   "$bin" predict --model "$run" --dataset synth --input "$held"/test/depth_1_*.png --out "$out/$scene" >/dev/null
   "$bin" eval --dataset synth --gt "$held/test/labels_uvd.txt" --pred "$scene=$out/$scene/predictions_uvd.txt" \
     --out "$out/$scene/eval" | grep -E "^$scene "

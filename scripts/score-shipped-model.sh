@@ -20,18 +20,10 @@ echo "== held-out sets and the real NYU frames"
 scripts/score-distributions.sh "$model" "$out/score"
 
 echo "== live replays (300 frames each, --fps 0)"
-if [ ! -f out/seq-hand/test/labels_uvd.txt ]; then
-  "$bin" synth --sequence --count 0 --test 300 --seed 5 --out out/seq-hand >/dev/null
-fi
-# Written again where an older scene model rendered it (since 2026-12-24 the body stands within
-# the arm's reach, scene.reach).
-if [ ! -f out/seq-scene/test/labels_uvd.txt ] || [ "$(cat out/seq-scene/scenes 2>/dev/null)" != reach ]; then
-  rm -rf out/seq-scene
-  "$bin" synth --sequence --scene realistic --set scene.body=1 --set scene.object=1 \
-    --set scene.object_in_front=1 --set scene.second_hand=0 --count 0 --test 300 --seed 5 \
-    --out out/seq-scene >/dev/null
-  echo reach >out/seq-scene/scenes
-fi
+source scripts/render-once.sh
+render_once out/seq-hand --sequence --count 0 --test 300 --seed 5
+render_once out/seq-scene --sequence --scene realistic --set scene.body=1 --set scene.object=1 \
+  --set scene.object_in_front=1 --set scene.second_hand=0 --count 0 --test 300 --seed 5
 for seq in hand scene; do
   rm -rf "$out/live-$seq"
   "$bin" live --model "$model" --source "out/seq-$seq/test" --fps 0 --record "$out/live-$seq" \

@@ -38,8 +38,8 @@ pub struct SceneConfig {
     /// person follows the hand), and never nearer than [`MIN_BODY_BEHIND_MM`] behind the palm
     /// ([`body_shift`]). Off (what a file without the key reads, as every run folder written
     /// before 2026-12-24 does): the upper arm runs from the elbow to the shoulder wherever the body
-    /// was drawn, 100-900 mm in single frames and more in a sequence, whose body stays where its
-    /// first frame's hand put it.
+    /// was drawn (466 mm median and up to 877 mm over 2000 realistic frames, more in a sequence,
+    /// whose body stays where its first frame's hand put it; docs/real.md).
     pub reach: bool,
 }
 
