@@ -9,6 +9,8 @@
 # The schedule: 14,500 steps of batch 32, the learning rate 0.01, dropped tenfold at step 2,987
 # and again at 12,500 (docs/model.md says how the shipped folder came to it, in legs); the
 # centre network's hand score chooses among four blob centres and two places within the blobs.
+# Each frame is cropped three times at test time: at the depth path's centre, then twice at the palm
+# centre the last crop's joints give (`model.recentre = 2`), the mean of the three its pose.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUN=${1:-runs/synth-v1}
@@ -20,7 +22,7 @@ if [[ -f "$RUN/checkpoint.safetensors" && ! -f "$RUN/model.safetensors" ]]; then
 elif [[ ! -f "$RUN/model.safetensors" ]]; then
   "$HANDTREE" train --preset cpu --scene realistic --joints union24 --steps 14500 --seed 1 \
     --set 'train.lr_steps=[2987, 12500]' \
-    --set centre.steps=3000 --set centre.train_frames=16384 --set centre.score.ends=2 \
+    --set centre.steps=3000 --set centre.train_frames=16384 --set centre.score.ends=2 --set model.recentre=2 \
     --set train.eval_every=1000 --set train.checkpoint_every=500 \
     --out "$RUN"
 fi

@@ -440,6 +440,7 @@ impl RunConfig {
                     // Crops turned so the arm leaves them at the bottom: better at equal steps on
                     // every held-out set and on the real frames (docs/real.md).
                     roll: handtree_core::CropRoll::ArmDown,
+                    recentre: 0,
                 },
                 loss,
                 train: TrainConfig {
@@ -491,6 +492,7 @@ impl RunConfig {
                     // Crops turned so the arm leaves them at the bottom: better at equal steps on
                     // every held-out set and on the real frames (docs/real.md).
                     roll: handtree_core::CropRoll::ArmDown,
+                    recentre: 0,
                 },
                 loss,
                 train: TrainConfig {

@@ -5,12 +5,13 @@
 
 use handtree_core::{Crop, CropTransform, DepthImage, PalmTemplate};
 use handtree_data::{CentreErrorStats, CentreStrategy, LabelledFrames, Sample, SourceError};
+use handtree_eval::JointErrors;
 
 use crate::batch::{BatchData, SampleScratch, write_sample};
 use crate::config::RunConfig;
 use crate::error::TrainError;
 use crate::localiser::Localiser;
-use crate::model::Model;
+use crate::model::{Model, Scores};
 use crate::pipeline::BatchSpec;
 use crate::sources::RunFrames;
 
@@ -149,4 +150,30 @@ pub fn training_samples(model: &Model, n: usize) -> Result<HeldOut, TrainError> 
     let frames = RunFrames::open(&model.config)?;
     let spec = batch_spec(&model.config, model.template.clone());
     HeldOut::build(&*frames.train, n, &Localiser::ground_truth(model.config.model.joints), &spec)
+}
+
+/// `model`'s scores on `set` (the first frames of the run's held-out stream, `held_out`) as the
+/// user's path makes them: [`Model::score`]'s one crop a frame, then, on the depth path of a
+/// run that re-centres (`model.recentre`), its further crops ([`crate::inference::recentre`]),
+/// the frames read again. What `eval --model` and the run's report score; the training log's
+/// curve is the one crop.
+pub fn score_as_predicted(model: &Model, set: &HeldOut) -> Result<Scores, TrainError> {
+    let mut scores = model.score(set);
+    if model.config.model.recentre == 0 || set.strategy != CentreStrategy::Depth {
+        return Ok(scores);
+    }
+    let frames = RunFrames::open(&model.config)?;
+    let (frames, camera) = (&*frames.held_out, frames.held_out.camera());
+    let mut reader = frames.reader();
+    for first in (0..set.len()).step_by(CHUNK) {
+        let end = (first + CHUNK).min(set.len());
+        let depths: Vec<DepthImage> =
+            (first..end).map(|i| reader.read(i as u64).map(|f| f.depth.clone())).collect::<Result<_, _>>()?;
+        let refs: Vec<&DepthImage> = depths.iter().collect();
+        crate::inference::recentre(model, &refs, &camera, &mut scores.predicted[first..end]);
+    }
+    let flat = |v: &[Vec<[f64; 3]>]| v.iter().flatten().copied().collect::<Vec<[f64; 3]>>();
+    scores.errors = JointErrors::between(model.joint_count(), &flat(&set.truth), &flat(&scores.predicted));
+    scores.mean_mm = scores.errors.mean();
+    Ok(scores)
 }

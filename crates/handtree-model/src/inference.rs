@@ -59,6 +59,13 @@ impl Predictor {
         Self { hand, ..self }
     }
 
+    /// The same predictor with `passes` re-centred crops on the depth path, whatever its run's
+    /// configuration says ([`ModelConfig::recentre`](crate::model_config::ModelConfig::recentre)).
+    pub fn with_recentre(mut self, passes: usize) -> Self {
+        self.model.config.model.recentre = passes;
+        self
+    }
+
     /// The hand the frames show.
     pub fn hand(&self) -> Hand {
         self.hand
@@ -116,7 +123,16 @@ impl Predictor {
             crops.push(self.crop_at(depth, camera, *c).map_err(|e| (k, e))?);
         }
         let refs: Vec<&Crop> = crops.iter().collect();
-        let joints = self.model.predict_crops(&refs);
+        let mut joints = self.model.predict_crops(&refs);
+        if localiser.strategy() == CentreStrategy::Depth {
+            let last = recentre(&self.model, depths, camera, &mut joints);
+            for (crop, last) in crops.iter_mut().zip(last) {
+                if let Some(last) = last {
+                    *crop = last;
+                }
+            }
+        }
+        let centres = crops.iter().map(|c| c.transform().centre()).collect();
         Ok((centres, crops, joints))
     }
 
@@ -158,19 +174,14 @@ impl Predictor {
         Ok(predictions)
     }
 
-    /// The cube crop of `depth` at `centre` (camera mm), made where every sample is made and
-    /// turned as the run's crops are (`ModelConfig::roll`).
+    /// The crop of `depth` at `centre` the network reads ([`crop_at`]).
     fn crop_at(
         &self,
         depth: &DepthImage,
         camera: &CameraIntrinsics,
         centre: [f64; 3],
     ) -> Result<Crop, SampleError> {
-        let spec = self.crop_spec();
-        let mut s = Sample::blank(spec);
-        s.fill_at(depth, camera, &[], centre, spec)?;
-        handtree_core::upright::turn(&mut s.crop, self.model.config.model.roll);
-        Ok(s.crop)
+        crop_at(&self.model, depth, camera, centre)
     }
 
     /// The live path's hand finder: this run's centre network, copied so that it can locate
@@ -201,28 +212,42 @@ impl Predictor {
         let _ = self.predict_at(&depth, camera, centre);
     }
 
-    /// Predicts one frame at a given centre (camera mm): the live path, one frame at a time.
+    /// Predicts one frame at a given depth-path centre (camera mm), re-centred as
+    /// [`Self::predict_frames`] re-centres the depth path's: the live path, one frame at a time.
     pub fn predict_at(
         &self,
         depth: &DepthImage,
         camera: &CameraIntrinsics,
         centre: [f64; 3],
     ) -> Result<Prediction, SampleError> {
-        let crop = self.crop_at(depth, camera, centre)?;
         if self.hand == Hand::Right {
-            let joints = self.model.predict_crops(&[&crop]).remove(0);
+            let (crop, joints) = self.posed_at(depth, camera, centre)?;
             return Ok(Prediction { crop, joints });
         }
-        let seen = {
+        let (seen_centre, joints) = {
             let mut mirrored = self.mirrored.lock().unwrap_or_else(|p| p.into_inner());
             as_trained(self.hand, &mut mirrored, depth, camera, |depth, camera, map| {
-                self.crop_at(depth, camera, map(centre))
+                self.posed_at(depth, camera, map(centre))
+                    .map(|(crop, joints)| (crop.transform().centre(), joints))
             })?
         };
         let mirror = Mirror::new(depth.width());
-        let joints =
-            self.model.predict_crops(&[&seen]).remove(0).into_iter().map(|j| mirror.point(j)).collect();
-        Ok(Prediction { crop, joints })
+        let crop = self.crop_at(depth, camera, mirror.point(seen_centre))?;
+        Ok(Prediction { crop, joints: joints.into_iter().map(|j| mirror.point(j)).collect() })
+    }
+
+    /// One frame's last crop and joints from a depth-path centre, in the frame as the network
+    /// sees it ([`recentre`]).
+    fn posed_at(
+        &self,
+        depth: &DepthImage,
+        camera: &CameraIntrinsics,
+        centre: [f64; 3],
+    ) -> Result<(Crop, Vec<[f64; 3]>), SampleError> {
+        let crop = self.crop_at(depth, camera, centre)?;
+        let mut joints = self.model.predict_crops(&[&crop]);
+        let last = recentre(&self.model, &[depth], camera, &mut joints).remove(0);
+        Ok((last.unwrap_or(crop), joints.remove(0)))
     }
 }
 
@@ -314,6 +339,66 @@ pub struct Tracked {
     pub refined: Option<[f64; 3]>,
     /// The hand's centre: the refinement, or the located centre where the tracker refused it.
     pub centre: Option<[f64; 3]>,
+}
+
+/// The cube crop of `depth` at `centre` (camera mm) that `model` reads: made where every
+/// sample is made and turned as the run's crops are (`ModelConfig::roll`).
+pub fn crop_at(
+    model: &Model,
+    depth: &DepthImage,
+    camera: &CameraIntrinsics,
+    centre: [f64; 3],
+) -> Result<Crop, SampleError> {
+    let spec = model.config.model.crop_spec();
+    let mut s = Sample::blank(spec);
+    s.fill_at(depth, camera, &[], centre, spec)?;
+    handtree_core::upright::turn(&mut s.crop, model.config.model.roll);
+    Ok(s.crop)
+}
+
+/// The depth path's last step ([`ModelConfig::recentre`](crate::model_config::ModelConfig::recentre)
+/// more crops of each frame): `joints` come in as the joints (camera mm) of one crop of each
+/// of `depths` and leave as the mean of every crop's, each further crop centred at the palm
+/// centre of the joints the frame's last crop gave. Returns each frame's last crop, `None` where
+/// it was not cropped again (no re-centring, or a palm centre behind the camera: the frame
+/// keeps what it has). Run wherever the depth path is scored: `predict`, `test`, `live` and the
+/// run's report alike.
+pub fn recentre(
+    model: &Model,
+    depths: &[&DepthImage],
+    camera: &CameraIntrinsics,
+    joints: &mut [Vec<[f64; 3]>],
+) -> Vec<Option<Crop>> {
+    let mut last_crops: Vec<Option<Crop>> = vec![None; depths.len()];
+    let passes = model.config.model.recentre;
+    if passes == 0 {
+        return last_crops;
+    }
+    let hand = model.config.model.joints.hand();
+    let mut sums = joints.to_vec();
+    let mut counts = vec![1.0; joints.len()];
+    let mut last = joints.to_vec();
+    for _ in 0..passes {
+        let mut moved: Vec<usize> = Vec::with_capacity(depths.len());
+        for (k, depth) in depths.iter().enumerate() {
+            if let Ok(crop) = crop_at(model, depth, camera, hand.palm_centre(&last[k])) {
+                last_crops[k] = Some(crop);
+                moved.push(k);
+            }
+        }
+        let refs: Vec<&Crop> = moved.iter().filter_map(|&k| last_crops[k].as_ref()).collect();
+        for (&k, posed) in moved.iter().zip(model.predict_crops(&refs)) {
+            for (sum, j) in sums[k].iter_mut().zip(&posed) {
+                (0..3).for_each(|a| sum[a] += j[a]);
+            }
+            counts[k] += 1.0;
+            last[k] = posed;
+        }
+    }
+    for ((out, sum), n) in joints.iter_mut().zip(sums).zip(counts) {
+        *out = sum.into_iter().map(|s| s.map(|v| v / n)).collect();
+    }
+    last_crops
 }
 
 /// `f` run on the frame as the run's networks (trained on right hands) see `hand`: `depth` and

@@ -110,6 +110,16 @@ pub struct ModelConfig {
     /// `arm_down_widest` (the arm as the widest crossing).
     #[serde(default)]
     pub roll: handtree_core::CropRoll,
+    /// More crops of each frame on the depth path (`predict`, `test`, `live`, `eval --model` and
+    /// the run's report, the real-frame check; not with a centres file or the labels' centres),
+    /// each centred at the palm centre (camera mm) of the joints the frame's last crop gave: the
+    /// centre the training crops have, where the depth path's lies a few cm off it on hard
+    /// frames. The pose is the mean of every crop's joints (`inference::recentre`). 0 (the
+    /// presets', and runs from before the setting): one crop. Each costs one more pose pass a
+    /// frame, so `live` runs at about half its frame rate with 2. The training log's curve is
+    /// the one crop. The shipped model sets 2 (docs/real.md, "Crops centred again").
+    #[serde(default)]
+    pub recentre: usize,
 }
 
 impl ModelConfig {

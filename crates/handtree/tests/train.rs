@@ -450,6 +450,20 @@ fn predict_on_held_out_frames_and_eval_model_agree() {
         (mean_error(&e.join("evaluation.json")), mean_error(&run.join("report/evaluation.json")));
     assert!((files - model).abs() < 0.01, "predict + eval {files} vs eval --model {model}");
 
+    // So with re-centred crops (`model.recentre`): both score the same further crops.
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    std::fs::write(run.join("config.toml"), config.replacen("recentre = 0", "recentre = 1", 1)).unwrap();
+    let (pred2, e2) = (dir.path().join("pred2"), dir.path().join("e2"));
+    ok(&predict(&run, &pred2, &[], &frames));
+    ok(&eval_files(&synth.join("test/labels_uvd.txt"), &pred2.join("predictions_uvd.txt"), &e2));
+    ok(&handtree(&["eval", "--model", run.to_str().unwrap(), "--frames", &n.to_string()]));
+    let (files2, model2) =
+        (mean_error(&e2.join("evaluation.json")), mean_error(&run.join("report/evaluation.json")));
+    assert!((files2 - model2).abs() < 0.01, "re-centred: predict + eval {files2} vs eval --model {model2}");
+    assert_ne!(files2, files, "the further crops changed nothing");
+    std::fs::write(run.join("config.toml"), config).unwrap();
+    ok(&handtree(&["eval", "--model", run.to_str().unwrap(), "--frames", &n.to_string()]));
+
     // The ground-truth diagnostic is labelled and kept apart; it differs from the user's path.
     let o = handtree(&[
         "eval",

@@ -13,7 +13,7 @@ use handtree_core::{Dataset, write_atomic};
 use handtree_data::MsraSet;
 use handtree_eval::{Evaluation, JointErrors, MethodScore, PoseTable, default_thresholds};
 use handtree_model::config::{Preset, Variant};
-use handtree_model::held_out::held_out;
+use handtree_model::held_out::{held_out, score_as_predicted};
 use handtree_model::run_dir::RunDir;
 use handtree_model::train::train;
 use handtree_model::{DataConfig, RunConfig};
@@ -136,7 +136,7 @@ pub fn run(args: CrossvalArgs) -> Result<()> {
         }
         let model = args.device.load(&dir)?;
         let set = held_out(&model, usize::MAX, &model.localiser())?;
-        let scores = model.score(&set);
+        let scores = score_as_predicted(&model, &set)?;
         let result_file = dir.join("result_uvd.txt");
         let uvd: Vec<[f64; 3]> = scores.predicted.iter().flatten().map(|&p| camera.xyz_to_uvd(p)).collect();
         PoseTable::new(model.joint_count(), uvd).write(&result_file)?;

@@ -141,6 +141,7 @@ pub fn run(args: LiveArgs) -> Result<()> {
     let predictor = Predictor::load(&model, handtree_model::Device::Cpu, engine)
         .with_context(|| format!("{}: cannot load the run", model.display()))?
         .with_hand(args.hand.hand);
+    let predictor = args.model.apply(predictor);
     let engine_name = predictor.model().engine().name();
     println!("{} with {} on {engine_name}", source.describe(), model.display());
     if !args.bind.is_loopback() {

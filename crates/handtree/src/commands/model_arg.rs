@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Result, anyhow};
 use clap::Args;
+use handtree_model::inference::Predictor;
 use handtree_model::run_dir::RunDir;
 
 /// The shipped model's folder, relative to the repository root.
@@ -22,6 +23,11 @@ pub struct ModelArg {
     /// The trained run folder (default: the model shipped in models/handtree-synth-v1).
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// More crops of each frame on the depth path, each at the palm centre the last one's joints
+    /// give, the pose their mean (default: the run's `model.recentre`; the shipped model's is 2).
+    /// 0 is one crop, the fastest: each crop costs one more pose pass a frame.
+    #[arg(long, value_name = "N")]
+    pub recentre: Option<usize>,
 }
 
 impl ModelArg {
@@ -30,6 +36,14 @@ impl ModelArg {
         match &self.model {
             Some(dir) => Ok(dir.clone()),
             None => shipped_model(),
+        }
+    }
+
+    /// `predictor` with `--recentre` where it is given.
+    pub fn apply(&self, predictor: Predictor) -> Predictor {
+        match self.recentre {
+            Some(n) => predictor.with_recentre(n),
+            None => predictor,
         }
     }
 }

@@ -81,8 +81,9 @@ pub fn run(args: PredictArgs) -> Result<()> {
     let frames = args.camera.resolve(args.dataset)?;
     let camera = frames.camera();
     let centres = args.centres.resolve(&camera, Some(args.input.len()))?;
-    let predictor =
-        Predictor::load(&model, args.device.device()?, args.device.engine)?.with_hand(args.hand.hand);
+    let predictor = args
+        .model
+        .apply(Predictor::load(&model, args.device.device()?, args.device.engine)?.with_hand(args.hand.hand));
     if centres.strategy == CentreStrategy::GroundTruth {
         bail!("predict reads no labels: --centre ground-truth is for eval --model");
     }

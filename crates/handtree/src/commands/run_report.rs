@@ -13,7 +13,7 @@ use handtree_eval::overlay::{
 };
 use handtree_eval::plot::line_chart;
 use handtree_eval::{Evaluation, MethodScore, PoseTable, RealScore, default_thresholds};
-use handtree_model::held_out::held_out;
+use handtree_model::held_out::{held_out, score_as_predicted};
 use handtree_model::inference::Predictor;
 use handtree_model::model::Engine;
 use handtree_model::run_dir::RunDir;
@@ -68,12 +68,12 @@ pub fn write_run_report(
     let localiser = model.localiser_for(strategy, given)?;
     let val = held_out(&model, frames, &localiser)?;
     let refined = strategy == CentreStrategy::Depth && localiser.refines();
-    let scores = model.score(&val);
-    // int8 is scored beside fp32 on the same crops, so that its cost is visible.
+    let scores = score_as_predicted(&model, &val)?;
+    // int8 is scored beside fp32 on the same frames, so that its cost is visible.
     let int8 = model.engine() == Engine::OnnxRuntimeInt8;
     let fp32_mean_mm = if int8 {
         model.use_engine(Engine::Auto, &run)?;
-        Some(model.score(&val).mean_mm)
+        Some(score_as_predicted(&model, &val)?.mean_mm)
     } else {
         None
     };

@@ -70,6 +70,7 @@ pub fn run(args: TestArgs) -> Result<()> {
     let predictor = Predictor::load(&model, args.device.device()?, args.device.engine)
         .with_context(|| format!("{}: cannot load the run", model.display()))?
         .with_hand(args.hand.hand);
+    let predictor = args.model.apply(predictor);
     let wanted = args.dataset.eval_layout();
     let (layout, selection) = predictor.model().output_layout(wanted);
     if layout != wanted {

@@ -1,0 +1,112 @@
+//! The depth path's re-centred crops (`model.recentre`): each more crop is centred at the palm
+//! centre of the joints the last crop gave, and the prediction is the mean of every crop's
+//! joints, on `predict`'s path and `live`'s alike; a centres file's centres are used as given.
+
+mod common;
+
+use std::path::Path;
+
+use common::{handtree, ok};
+use handtree_core::{Dataset, DepthImage};
+use handtree_model::Device;
+use handtree_model::inference::Predictor;
+use handtree_model::localiser::Localiser;
+use handtree_model::model::Engine;
+
+/// `run`'s files in `to`, its configuration's `[model]` table set to `recentre = passes`.
+fn with_recentre(run: &Path, to: &Path, passes: usize) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(run).unwrap() {
+        let entry = entry.unwrap();
+        if entry.file_type().unwrap().is_file() {
+            std::fs::copy(entry.path(), to.join(entry.file_name())).unwrap();
+        }
+    }
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    let edited = config.replacen("[model]\n", &format!("[model]\nrecentre = {passes}\n"), 1);
+    assert_ne!(edited, config);
+    std::fs::write(to.join("config.toml"), edited).unwrap();
+}
+
+fn mean(a: &[[f64; 3]], b: &[[f64; 3]]) -> Vec<[f64; 3]> {
+    a.iter().zip(b).map(|(p, q)| [0, 1, 2].map(|k| (p[k] + q[k]) / 2.0)).collect()
+}
+
+/// Equal to 1e-4 mm: a batch of crops and one crop at a time differ in the last digits.
+fn assert_close(a: &[[f64; 3]], b: &[[f64; 3]], what: &str) {
+    for (p, q) in a.iter().zip(b) {
+        assert!((0..3).all(|k| (p[k] - q[k]).abs() < 1e-4), "{what}: {p:?} vs {q:?}");
+    }
+}
+
+#[test]
+fn recentred_crops_average_the_palm_centred_crop_with_the_first() {
+    let dir = tempfile::tempdir().unwrap();
+    let (frames, run, twice) = (dir.path().join("frames"), dir.path().join("run"), dir.path().join("twice"));
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    ok(&handtree(&["synth", "--count", "0", "--test", "3", "--seed", "4", "--out", &s(&frames)]));
+    ok(&handtree(&["train", "--preset", "tiny", "--steps", "10", "--out", &s(&run)]));
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(config.contains("recentre = 0"), "the presets crop once: {config}");
+    let plain = config.replacen("recentre = 0\n", "", 1);
+    std::fs::write(run.join("config.toml"), &plain).unwrap();
+    with_recentre(&run, &twice, 1);
+
+    let load = |dir: &Path| Predictor::load(dir, Device::Cpu, Engine::Libtorch).unwrap();
+    let (once, recentred) = (load(&run), load(&twice));
+    assert_eq!(once.model().config.model.recentre, 0, "a file without the key crops once");
+    let camera = Dataset::Synth.camera();
+    let hand = once.model().config.model.joints.hand();
+    let depths: Vec<DepthImage> = (1..=3)
+        .map(|i| {
+            handtree_data::read_depth(Dataset::Synth, &frames.join(format!("test/depth_1_{i:07}.png")))
+                .unwrap()
+        })
+        .collect();
+    let refs: Vec<&DepthImage> = depths.iter().collect();
+    let localiser = Localiser::depth(once.model().centre.as_ref());
+    let unlabelled: &[[f64; 3]] = &[];
+    let pairs: Vec<(&DepthImage, &[[f64; 3]])> = refs.iter().map(|d| (*d, unlabelled)).collect();
+    let centres = localiser.centres(0, &pairs, &camera).unwrap();
+
+    let got = recentred
+        .predict_frames(0, &refs, &camera, &Localiser::depth(recentred.model().centre.as_ref()))
+        .unwrap();
+    let mut moved = 0;
+    for ((depth, &c), p) in refs.iter().zip(&centres).zip(&got) {
+        let first = once.predict_at(depth, &camera, c).unwrap();
+        let at = hand.palm_centre(&first.joints);
+        let second = once.predict_at(depth, &camera, at).unwrap();
+        let expected = mean(&first.joints, &second.joints);
+        assert_close(&p.joints, &expected, "predict");
+        assert_close(&[p.crop.transform().centre()], &[at], "the crop returned is the last one");
+        // live's path: the same.
+        assert_close(&recentred.predict_at(depth, &camera, c).unwrap().joints, &expected, "live");
+        moved += usize::from(first.joints != expected);
+    }
+    assert!(moved > 0, "the second crop changed no prediction");
+
+    // A centres file's centres are the crops' centres: one crop, as given.
+    let file = Localiser::file(centres.iter().map(|&c| Some(c)).collect());
+    let given = recentred.predict_frames(0, &refs, &camera, &file).unwrap();
+    for ((depth, &c), p) in refs.iter().zip(&centres).zip(&given) {
+        assert_close(&p.joints, &once.predict_at(depth, &camera, c).unwrap().joints, "file");
+    }
+
+    // `--recentre N` overrides the run's setting: the plain run told 1 predicts as the run set to 1.
+    let inputs: Vec<String> = (1..=3).map(|i| s(&frames.join(format!("test/depth_1_{i:07}.png")))).collect();
+    let predicted = |run: &Path, extra: &[&str], out: &str| {
+        let out = dir.path().join(out);
+        let mut args = vec!["predict", "--model", run.to_str().unwrap(), "--dataset", "synth", "--out"];
+        let out_s = s(&out);
+        args.push(&out_s);
+        args.extend_from_slice(extra);
+        args.push("--input");
+        args.extend(inputs.iter().map(String::as_str));
+        ok(&handtree(&args));
+        std::fs::read_to_string(out.join("predictions_uvd.txt")).unwrap()
+    };
+    let told = predicted(&run, &["--recentre", "1"], "told");
+    assert_eq!(told, predicted(&twice, &[], "set"));
+    assert_ne!(told, predicted(&twice, &["--recentre", "0"], "told-once"));
+}
