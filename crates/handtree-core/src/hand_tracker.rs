@@ -11,7 +11,9 @@
 //! Given a chooser (the centre network's hand score, [`HandTracker::locate_choosing`]), a
 //! detection takes the candidate blob it prefers, and a tracker whose rules' choice lies
 //! elsewhere weighs the hand it follows against the frame's candidates, so that a followed
-//! forearm or body gives way to the hand.
+//! forearm or body gives way to the hand. The chooser is told which it is offered
+//! ([`Offered`]), so that a followed hand it still takes for a hand is not given up for a
+//! candidate that scores higher (a ball or a second blob of the arm, for frames on end).
 //!
 //! (Following the cube's centre of mass alone, the tracker slid along arms that come from the
 //! camera's side, frame after frame: `tests/scenes.rs` in handtree-data measures both.)
@@ -71,6 +73,16 @@ impl Located {
     }
 }
 
+/// What a chooser is offered ([`HandTracker::locate_choosing`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Offered {
+    /// A frame's candidates, to detect the hand among.
+    Detecting,
+    /// The followed hand first, then (where the rules' choice lies elsewhere) the frame's
+    /// candidates: a chooser may keep the followed hand where it still tells it for a hand.
+    Following,
+}
+
 /// Follows one hand through a stream.
 #[derive(Debug, Clone)]
 pub struct HandTracker {
@@ -95,12 +107,14 @@ impl HandTracker {
 
     /// Locates the hand of the next frame by the blob rules alone.
     pub fn locate(&mut self, image: &DepthImage, camera: &CameraIntrinsics) -> Located {
-        self.locate_choosing(image, camera, Candidates::RULES, &mut |_| 0)
+        self.locate_choosing(image, camera, Candidates::RULES, &mut |_, _| 0)
     }
 
     /// Locates the hand of the next frame, with `choose` telling a hand among candidate centres
     /// (camera mm; it returns the index of the one it takes, and may append places of its own
-    /// to choose among): the centre network's hand score where the run has one. Detection takes
+    /// to choose among; it is told whether the first is the followed hand, [`Offered`]): the
+    /// centre network's hand score where the run has one, which keeps a followed hand that
+    /// still scores as a hand. Detection takes
     /// the chosen one of the frame's `most` candidates (the blob rules' choice first) instead of
     /// the rules' choice. While a hand is tracked, `choose` is offered the followed hand first:
     /// alone where the rules' choice agrees with it, else against the frame's candidates, so
@@ -113,7 +127,7 @@ impl HandTracker {
         image: &DepthImage,
         camera: &CameraIntrinsics,
         most: Candidates,
-        choose: &mut dyn FnMut(&mut Vec<[f64; 3]>) -> usize,
+        choose: &mut dyn FnMut(&mut Vec<[f64; 3]>, Offered) -> usize,
     ) -> Located {
         // The rules' choice first; the other candidates only where a choice is to be made (a
         // second search, which most frames of a tracked hand do not need).
@@ -150,7 +164,7 @@ impl HandTracker {
         self.found(match candidates.len() {
             0 => Located::NoHand,
             _ => {
-                let k = choose(&mut candidates);
+                let k = choose(&mut candidates, Offered::Detecting);
                 Located::Detected(candidates[k.min(candidates.len() - 1)])
             }
         })
@@ -162,9 +176,9 @@ impl HandTracker {
         &mut self,
         c: [f64; 3],
         mut offered: Vec<[f64; 3]>,
-        choose: &mut dyn FnMut(&mut Vec<[f64; 3]>) -> usize,
+        choose: &mut dyn FnMut(&mut Vec<[f64; 3]>, Offered) -> usize,
     ) -> Located {
-        match choose(&mut offered) {
+        match choose(&mut offered, Offered::Following) {
             0 => self.found(Located::Tracked(c)),
             k => self.found(Located::Detected(offered[k.min(offered.len() - 1)])),
         }
@@ -238,7 +252,7 @@ mod tests {
     fn a_chooser_detects_the_hand_and_moves_a_tracker_off_another_blob() {
         let hand = |u| (u, 60, 8, 600.0f32);
         let object = |u| (u, 30, 9, 450.0f32);
-        let mut prefer_600 = |c: &mut Vec<[f64; 3]>| {
+        let mut prefer_600 = |c: &mut Vec<[f64; 3]>, _: Offered| {
             (0..c.len()).min_by(|&a, &b| (c[a][2] - 600.0).abs().total_cmp(&(c[b][2] - 600.0).abs())).unwrap()
         };
         // Detection: the rules take the nearer object, the chooser the hand.
@@ -270,19 +284,51 @@ mod tests {
         let (mut a, mut b) =
             (HandTracker::new(TrackerParams::default()), HandTracker::new(TrackerParams::default()));
         for f in &frames {
-            assert_eq!(a.locate(f, &CAM), b.locate_choosing(f, &CAM, Candidates::blobs(4), &mut |_| 0));
+            assert_eq!(a.locate(f, &CAM), b.locate_choosing(f, &CAM, Candidates::blobs(4), &mut |_, _| 0));
         }
         // A chooser may add a place of its own and take it: detected there, and the tracker
         // follows it.
         let place = [1.0, 2.0, 610.0];
         let mut t = HandTracker::new(TrackerParams::default());
-        let mut add = |c: &mut Vec<[f64; 3]>| {
+        let mut add = |c: &mut Vec<[f64; 3]>, _: Offered| {
             c.push(place);
             c.len() - 1
         };
         let f = frame(&[hand(70), object(120)]);
         assert_eq!(t.locate_choosing(&f, &CAM, Candidates::blobs(4), &mut add), Located::Detected(place));
         assert_eq!(t.follow(place), place);
+    }
+
+    /// The chooser is told what it is offered: a detection's candidates, or the followed hand
+    /// first; a chooser that keeps the followed hand keeps the tracker on it.
+    #[test]
+    fn the_chooser_is_told_a_followed_hand_from_a_detection() {
+        let hand = |u| (u, 60, 8, 600.0f32);
+        let object = |u| (u, 30, 9, 450.0f32);
+        let mut seen = Vec::new();
+        let mut t = HandTracker::new(TrackerParams::default());
+        let mut prefer_600 = |c: &mut Vec<[f64; 3]>, offered: Offered| {
+            seen.push((offered, c.len()));
+            match offered {
+                Offered::Following => 0,
+                Offered::Detecting => (0..c.len())
+                    .min_by(|&a, &b| (c[a][2] - 600.0).abs().total_cmp(&(c[b][2] - 600.0).abs()))
+                    .unwrap(),
+            }
+        };
+        let f = frame(&[hand(70), object(120)]);
+        assert!(matches!(
+            t.locate_choosing(&f, &CAM, Candidates::blobs(4), &mut prefer_600),
+            Located::Detected(_)
+        ));
+        let next = frame(&[hand(72), object(121)]);
+        let Located::Tracked(c) = t.locate_choosing(&next, &CAM, Candidates::blobs(4), &mut prefer_600)
+        else {
+            panic!("tracked")
+        };
+        assert!((c[2] - 600.0).abs() < 5.0, "{c:?}");
+        assert_eq!(seen[0], (Offered::Detecting, 2), "{seen:?}");
+        assert_eq!(seen[1].0, Offered::Following, "{seen:?}");
     }
 
     #[test]

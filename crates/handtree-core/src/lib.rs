@@ -37,7 +37,7 @@ pub use hand_centre::{
     Candidates, CentreParams, CentreScratch, NoHand, SAME_CANDIDATE_MM, distance, estimate_centre,
     estimate_centre_with, hand_candidates_with, scene_places_with,
 };
-pub use hand_tracker::{HandTracker, Located, TrackerParams};
+pub use hand_tracker::{HandTracker, Located, Offered, TrackerParams};
 pub use joint_layout::{HandLayout, JointLayout};
 pub use kinematics::{HandFrame, Kinematics};
 pub use names::{UnknownName, parse_named};

@@ -48,7 +48,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             if !blobs.is_empty() {
                 n[1] += hit(blobs[net.choose(&[(&depth, &blobs[..])], &camera)[0]]);
                 let mut frame: [(&DepthImage, Vec<[f64; 3]>); 1] = [(&depth, blobs.clone())];
-                let k = net.choose_searching(&mut frame, &camera, &p, &mut scratch)[0];
+                let k = net.choose_searching(&mut frame, &camera, &p, &mut scratch, false)[0];
                 n[3] += hit(frame[0].1[k]);
                 n[4] += usize::from(k >= blobs.len().min(net.config().candidates().total()));
             }

@@ -734,14 +734,18 @@ impl CentreNet {
     /// ([`ScoreConfig::search_mm`]): each frame's candidates (camera mm) are cut to the first
     /// [`CentreConfig::candidates`], and where none of them scores as the hand, the scene's places
     /// (found with `params`' depth limits) are scored and those that score as the hand appended;
-    /// the best scored of all is taken. Returns the index of the chosen place in each frame's
-    /// (now extended) candidates.
+    /// the best scored of all is taken. With `keep_first` (the live tracker's followed hand
+    /// first), a first candidate that scores as the hand (a logit of 0 or more) is taken
+    /// whatever the others score: a hand once followed gives way only where it no longer looks
+    /// like one. Returns the index of the chosen place in each frame's (now extended)
+    /// candidates.
     pub fn choose_searching(
         &self,
         frames: &mut [(&DepthImage, Vec<[f64; 3]>)],
         camera: &CameraIntrinsics,
         params: &CentreParams,
         scratch: &mut CentreScratch,
+        keep_first: bool,
     ) -> Vec<usize> {
         let search = self.config.score.as_ref().map_or(0.0, |s| s.search_mm);
         // Nothing to choose: no score, or one candidate each and no search.
@@ -768,7 +772,10 @@ impl CentreNet {
             frames[i].1.extend(keep.iter().map(|&k| p[k]));
             scores[i].extend(keep.iter().map(|&k| s[k]));
         }
-        scores.iter().map(|s| highest(s)).collect()
+        scores
+            .iter()
+            .map(|s| if keep_first && s.first().is_some_and(|&f| f >= 0.0) { 0 } else { highest(s) })
+            .collect()
     }
 
     /// The hand score (a logit: above 0, more likely the hand than not) of every candidate centre
@@ -1145,19 +1152,35 @@ mod tests {
         assert!(s[0] >= 0.0 && s[1] < 0.0, "{s:?}");
         let (p, mut scratch) = (CentreParams::default(), CentreScratch::default());
         let mut offered = [(&img, vec![elsewhere])];
-        let k = net.choose_searching(&mut offered, &cam, &p, &mut scratch)[0];
+        let k = net.choose_searching(&mut offered, &cam, &p, &mut scratch, false)[0];
         let found = &offered[0].1;
         assert!(found.len() > 1 && k >= 1, "{found:?}, chose {k}");
         assert!(handtree_core::distance(found[k], hand) < 60.0, "{:?} for the square at {hand:?}", found[k]);
         let mut offered = [(&img, vec![hand])];
-        assert_eq!(net.choose_searching(&mut offered, &cam, &p, &mut scratch), vec![0]);
+        assert_eq!(net.choose_searching(&mut offered, &cam, &p, &mut scratch, false), vec![0]);
         assert_eq!(offered[0].1, vec![hand]);
+        // A followed hand first (`keep_first`) is kept while it scores as a hand, though a place
+        // beside it scores higher; one that does not score as a hand gives way.
+        let beside = cam.uvd_to_xyz([22.0, 55.0, 500.0]);
+        let both = net.score_each(&[(&img, &[hand, beside][..])], &cam).remove(0);
+        assert!(both.iter().all(|&b| b >= 0.0) && both[0] != both[1], "{both:?}");
+        let (low, high) = if both[0] < both[1] { (hand, beside) } else { (beside, hand) };
+        for (keep, expect) in [(false, 1), (true, 0)] {
+            let mut offered = [(&img, vec![low, high])];
+            assert_eq!(
+                net.choose_searching(&mut offered, &cam, &p, &mut scratch, keep),
+                vec![expect],
+                "{keep}"
+            );
+        }
+        let mut offered = [(&img, vec![elsewhere, hand])];
+        assert_eq!(net.choose_searching(&mut offered, &cam, &p, &mut scratch, true), vec![1]);
         let plain = CentreConfig { score: Some(ScoreConfig::default()), ..config.clone() };
         let saved = tempfile::tempdir().unwrap();
         net.save(&saved.path().join("c.safetensors")).unwrap();
         let no_search = CentreNet::load(&plain, &saved.path().join("c.safetensors"), Device::Cpu).unwrap();
         let mut offered = [(&img, vec![elsewhere])];
-        assert_eq!(no_search.choose_searching(&mut offered, &cam, &p, &mut scratch), vec![0]);
+        assert_eq!(no_search.choose_searching(&mut offered, &cam, &p, &mut scratch, false), vec![0]);
         assert_eq!(offered[0].1, vec![elsewhere]);
         // A copy for another thread refines and chooses as the original does, bit for bit.
         let copy = net.try_clone(1).unwrap();

@@ -9,7 +9,7 @@ use std::sync::Mutex;
 
 use handtree_core::{
     CameraIntrinsics, CentreParams, CentreScratch, Crop, CropSpec, DepthImage, Hand, HandTracker, Located,
-    Mirror,
+    Mirror, Offered,
 };
 use handtree_data::CentreStrategy;
 use handtree_data::{Sample, SampleError};
@@ -294,8 +294,8 @@ impl CentreFinder {
         observe: &mut dyn FnMut(&[[f64; 3]], usize),
     ) -> Tracked {
         let params = tracker.params().centre;
-        let located = tracker.locate_choosing(depth, camera, self.candidates(), &mut |c| {
-            let k = self.choose(depth, camera, &params, c);
+        let located = tracker.locate_choosing(depth, camera, self.candidates(), &mut |c, offered| {
+            let k = self.choose_offered(depth, camera, &params, c, offered);
             observe(c, k);
             k
         });
@@ -314,13 +314,27 @@ impl CentreFinder {
         params: &CentreParams,
         candidates: &mut Vec<[f64; 3]>,
     ) -> usize {
+        self.choose_offered(depth, camera, params, candidates, Offered::Detecting)
+    }
+
+    /// [`Self::choose`], told what the tracker offers: a followed hand (the first candidate)
+    /// that still scores as a hand is kept ([`CentreNet::choose_searching`]'s `keep_first`).
+    fn choose_offered(
+        &mut self,
+        depth: &DepthImage,
+        camera: &CameraIntrinsics,
+        params: &CentreParams,
+        candidates: &mut Vec<[f64; 3]>,
+        offered: Offered,
+    ) -> usize {
         let Some(net) = self.net.as_ref().filter(|n| n.scores()) else { return 0 };
+        let keep_first = offered == Offered::Following;
         let scratch = &mut self.scratch;
         candidates.truncate(net.config().candidates().total());
         as_trained(self.hand, &mut self.mirrored, depth, camera, |depth, camera, map| {
             let seen: Vec<[f64; 3]> = candidates.iter().map(|&c| map(c)).collect();
             let mut frame = [(depth, seen)];
-            let k = net.choose_searching(&mut frame, camera, params, scratch)[0];
+            let k = net.choose_searching(&mut frame, camera, params, scratch, keep_first)[0];
             // The places the search added, in this frame's camera.
             let [(_, seen)] = frame;
             let asked = candidates.len();

@@ -104,7 +104,8 @@ impl<'a> Localiser<'a> {
         if let Some(k) = candidates.iter().position(|(_, c)| c.is_empty()) {
             return Err((k, SampleError::NoHand(NoHand { min_pixels: params.min_pixels })));
         }
-        let chosen = net.choose_searching(&mut candidates, camera, &params, &mut CentreScratch::default());
+        let chosen =
+            net.choose_searching(&mut candidates, camera, &params, &mut CentreScratch::default(), false);
         Ok(chosen.into_iter().zip(&candidates).map(|(k, (_, c))| c[k]).collect())
     }
 

@@ -116,7 +116,7 @@ pub struct ModelConfig {
     /// centre the training crops have, where the depth path's lies a few cm off it on hard
     /// frames. The pose is the mean of every crop's joints (`inference::recentre`). 0 (the
     /// presets', and runs from before the setting): one crop. Each costs one more pose pass a
-    /// frame, so `live` runs at about half its frame rate with 2. The training log's curve is
+    /// frame: with 2, `live` ran 0.71-0.77x the one-crop frame rate on 2 AVX2 cores. The training log's curve is
     /// the one crop. The shipped model sets 2 (docs/real.md, "Crops centred again").
     #[serde(default)]
     pub recentre: usize,
