@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use handtree_core::{Dataset, DynamicsParams, JointLayout};
 
 use crate::centre_net::CentreConfig;
-pub use crate::model_config::{Architecture, ModelConfig, PalmHead, TreeNode, ViewpointPalm};
+pub use crate::model_config::{Architecture, MAX_RECENTRE, ModelConfig, PalmHead, TreeNode, ViewpointPalm};
 use crate::precision::{ConvLayout, Precision};
 use handtree_data::augment::{AugmentConfig, AugmentMode};
 use handtree_data::synth::protocol::Protocol;
@@ -600,7 +600,8 @@ impl RunConfig {
     pub fn from_toml(text: &str, path: &str) -> Result<Self, ConfigError> {
         let c: RunConfig = toml::from_str(text)
             .map_err(|e| ConfigError::Parse { path: path.into(), message: e.to_string() })?;
-        c.validate()?;
+        // A value out of range names the file it is in.
+        c.validate().map_err(|e| ConfigError::Parse { path: path.into(), message: e.to_string() })?;
         Ok(c)
     }
 
@@ -640,6 +641,9 @@ impl RunConfig {
         }
         if !(0.0..1.0).contains(&m.dropout) {
             return bad(format!("dropout {} must be in [0, 1)", m.dropout));
+        }
+        if m.recentre > MAX_RECENTRE {
+            return bad(format!("model.recentre {} out of range: 0 to {MAX_RECENTRE}", m.recentre));
         }
         if m.palm_from_viewpoint && !m.viewpoint {
             return bad("palm_from_viewpoint needs viewpoint".into());
@@ -778,6 +782,13 @@ mod tests {
         assert!(e.starts_with("run.toml:"), "{e}");
         let mut c = RunConfig::preset(Preset::Cpu);
         c.model.dropout = 1.5;
-        assert!(RunConfig::from_toml(&c.to_toml(), "r.toml").unwrap_err().to_string().contains("dropout"));
+        let e = RunConfig::from_toml(&c.to_toml(), "r.toml").unwrap_err().to_string();
+        assert!(e.contains("dropout") && e.starts_with("r.toml: "), "{e}");
+        let mut c = RunConfig::preset(Preset::Cpu);
+        c.model.recentre = MAX_RECENTRE + 1;
+        let e = RunConfig::from_toml(&c.to_toml(), "r.toml").unwrap_err().to_string();
+        assert!(e.contains("model.recentre 9 out of range: 0 to 8"), "{e}");
+        c.model.recentre = MAX_RECENTRE;
+        assert!(RunConfig::from_toml(&c.to_toml(), "r.toml").is_ok());
     }
 }

@@ -5,6 +5,10 @@
 use handtree_core::{CropSpec, JointLayout};
 use serde::{Deserialize, Serialize};
 
+/// Most further crops a frame (`ModelConfig::recentre`): the third gains under 0.2 mm on the
+/// synthetic sets (docs/real.md), so more only costs.
+pub const MAX_RECENTRE: usize = 8;
+
 /// Which network family.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -109,4 +109,34 @@ fn recentred_crops_average_the_palm_centred_crop_with_the_first() {
     let told = predicted(&run, &["--recentre", "1"], "told");
     assert_eq!(told, predicted(&twice, &[], "set"));
     assert_ne!(told, predicted(&twice, &["--recentre", "0"], "told-once"));
+
+    // Out of range: refused by name, exit 2, nothing written.
+    let refused = dir.path().join("refused");
+    let o = handtree(&[
+        "predict",
+        "--model",
+        &s(&run),
+        "--recentre",
+        "9",
+        "--out",
+        &s(&refused),
+        "--input",
+        &inputs[0],
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(common::stderr(&o).contains("--recentre"), "{}", common::stderr(&o));
+    let o = handtree(&[
+        "train",
+        "--preset",
+        "tiny",
+        "--steps",
+        "2",
+        "--set",
+        "model.recentre=9",
+        "--out",
+        &s(&refused),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(common::stderr(&o).contains("model.recentre 9 out of range"), "{}", common::stderr(&o));
+    assert!(!refused.exists(), "nothing written");
 }

@@ -26,8 +26,8 @@ pub struct ModelArg {
     /// More crops of each frame on the depth path, each at the palm centre the last one's joints
     /// give, the pose their mean (default: the run's `model.recentre`; the shipped model's is 2).
     /// 0 is one crop, the fastest: each crop costs one more pose pass a frame.
-    #[arg(long, value_name = "N")]
-    pub recentre: Option<usize>,
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u8).range(0..=handtree_model::model_config::MAX_RECENTRE as i64))]
+    pub recentre: Option<u8>,
 }
 
 impl ModelArg {
@@ -42,7 +42,7 @@ impl ModelArg {
     /// `predictor` with `--recentre` where it is given.
     pub fn apply(&self, predictor: Predictor) -> Predictor {
         match self.recentre {
-            Some(n) => predictor.with_recentre(n),
+            Some(n) => predictor.with_recentre(usize::from(n)),
             None => predictor,
         }
     }
