@@ -5,7 +5,6 @@
 
 use handtree_core::{Crop, CropTransform, DepthImage, PalmTemplate};
 use handtree_data::{CentreErrorStats, CentreStrategy, LabelledFrames, Sample, SourceError};
-use handtree_eval::JointErrors;
 
 use crate::batch::{BatchData, SampleScratch, write_sample};
 use crate::config::RunConfig;
@@ -158,10 +157,11 @@ pub fn training_samples(model: &Model, n: usize) -> Result<HeldOut, TrainError> 
 /// the frames read again. What `eval --model` and the run's report score; the training log's
 /// curve is the one crop.
 pub fn score_as_predicted(model: &Model, set: &HeldOut) -> Result<Scores, TrainError> {
-    let mut scores = model.score(set);
+    let scores = model.score(set);
     if model.config.model.recentre == 0 || set.strategy != CentreStrategy::Depth {
         return Ok(scores);
     }
+    let Scores { mut predicted, loss, .. } = scores;
     let frames = RunFrames::open(&model.config)?;
     let (frames, camera) = (&*frames.held_out, frames.held_out.camera());
     let mut reader = frames.reader();
@@ -170,10 +170,7 @@ pub fn score_as_predicted(model: &Model, set: &HeldOut) -> Result<Scores, TrainE
         let depths: Vec<DepthImage> =
             (first..end).map(|i| reader.read(i as u64).map(|f| f.depth.clone())).collect::<Result<_, _>>()?;
         let refs: Vec<&DepthImage> = depths.iter().collect();
-        crate::inference::recentre(model, &refs, &camera, &mut scores.predicted[first..end]);
+        crate::inference::recentre(model, &refs, &camera, &mut predicted[first..end]);
     }
-    let flat = |v: &[Vec<[f64; 3]>]| v.iter().flatten().copied().collect::<Vec<[f64; 3]>>();
-    scores.errors = JointErrors::between(model.joint_count(), &flat(&set.truth), &flat(&scores.predicted));
-    scores.mean_mm = scores.errors.mean();
-    Ok(scores)
+    Ok(Scores::of(model.joint_count(), &set.truth, predicted, loss))
 }

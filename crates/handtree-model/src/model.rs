@@ -43,6 +43,21 @@ pub struct Scores {
     pub predicted: Vec<Vec<[f64; 3]>>,
 }
 
+impl Scores {
+    /// Scores of `predicted` against `truth` (per frame, camera mm, `joints` joints each), the
+    /// errors computed by handtree-eval; `loss` as measured where the predictions were made.
+    pub fn of(
+        joints: usize,
+        truth: &[Vec<[f64; 3]>],
+        predicted: Vec<Vec<[f64; 3]>>,
+        loss: LossValues,
+    ) -> Self {
+        let flat = |v: &[Vec<[f64; 3]>]| v.iter().flatten().copied().collect::<Vec<[f64; 3]>>();
+        let errors = JointErrors::between(joints, &flat(truth), &flat(&predicted));
+        Scores { mean_mm: errors.mean(), loss, errors, predicted }
+    }
+}
+
 /// The model of a run, with everything needed to save and restore it.
 pub struct Model {
     /// Parameters of the pose network.
@@ -429,9 +444,7 @@ impl Model {
             sum.add_scaled(&l, b.size as f64);
             n += b.size;
         }
-        let flat = |v: &[Vec<[f64; 3]>]| v.iter().flatten().copied().collect::<Vec<[f64; 3]>>();
-        let errors = JointErrors::between(self.joint_count(), &flat(&set.truth), &flat(&predicted));
-        Scores { mean_mm: errors.mean(), loss: sum.divided(n.max(1) as f64), errors, predicted }
+        Scores::of(self.joint_count(), &set.truth, predicted, sum.divided(n.max(1) as f64))
     }
 
     /// Writes the weights alone (PyTorch names), atomically.
