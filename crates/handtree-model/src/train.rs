@@ -146,9 +146,29 @@ fn key_of(config: &RunConfig, centre: &CentreConfig) -> String {
 }
 
 /// Whether a `centre.json` key `stored` names the centre network `config` needs: [`centre_key`],
-/// or the key as runs of 2026-12-23 wrote it, their cap included.
+/// or the key as runs of 2026-12-23 wrote it, their cap included, or a key written before a
+/// setting existed ([`key_read_again`]).
 fn centre_key_matches(stored: &str, config: &RunConfig) -> bool {
-    stored == centre_key(config) || stored == key_of(config, &config.centre)
+    let key = centre_key(config);
+    stored == key
+        || stored == key_of(config, &config.centre)
+        || key_read_again(stored).is_some_and(|k| k == key)
+}
+
+/// `stored` read back into its seed, centre settings and data settings and written again as
+/// [`centre_key`] writes it: a setting added since the key was written takes its default (the
+/// value the run's own config.toml reads for it: a file without `scene.reach` reads it off), so
+/// the centre network trained then is still found for the run it was trained for. `None` where
+/// the key does not read (a setting since removed or renamed): the network is trained again.
+fn key_read_again(stored: &str) -> Option<String> {
+    let (seed, rest) = stored.split_once('\n')?;
+    // The data settings are a table tagged by `source`, the first line they write.
+    let at = if rest.starts_with("source = ") { 0 } else { rest.find("\nsource = ")? + 1 };
+    let (centre, data) = rest.split_at(at);
+    let centre = CentreConfig { jitter_max_mm: 0.0, ..toml::from_str(centre).ok()? };
+    let data: crate::config::DataConfig = toml::from_str(data).ok()?;
+    let (centre, data) = (toml::to_string(&centre).ok()?, toml::to_string(&data).ok()?);
+    Some(format!("{seed}\n{centre}\n{data}"))
 }
 
 /// The settings `train --resume` may change in a run's configuration: its schedule, which
@@ -776,4 +796,40 @@ fn train_in(
         world_size: world,
         skipped: frames.train.skipped(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Preset;
+
+    /// A key written before `scene.reach` existed (the shipped model's, 2026-12-20) has no
+    /// `reach` line; read again it is the key of a configuration that reads reach off.
+    #[test]
+    fn a_key_from_before_a_setting_matches_its_default() {
+        let mut config = RunConfig::preset(Preset::Tiny);
+        // The realistic scenes as the shipped model's configuration reads them: reach off.
+        if let crate::config::DataConfig::Synth { synth, .. } = &mut config.data {
+            *synth = handtree_data::SynthConfig::realistic();
+            synth.scene.reach = false;
+        }
+        let key = centre_key(&config);
+        assert!(centre_key_matches(&key, &config));
+        let without: String =
+            key.lines().filter(|l| !l.starts_with("reach = ")).map(|l| format!("{l}\n")).collect();
+        assert_ne!(without.trim_end(), key.trim_end(), "the scenes' key names reach");
+        assert!(centre_key_matches(&without, &config), "a key without reach reads it off");
+        // Anything else still tells networks apart: the seed, a centre setting, the data.
+        config.train.seed += 1;
+        assert!(!centre_key_matches(&without, &config));
+        config.train.seed -= 1;
+        config.centre.steps += 1;
+        assert!(!centre_key_matches(&without, &config));
+        config.centre.steps -= 1;
+        let on = without.replace("[synth.scene]\n", "[synth.scene]\nreach = true\n");
+        assert!(!centre_key_matches(&on, &config), "a key with reach on is another network");
+        // A key that does not read is no match (the network is trained again), never a panic.
+        assert!(!centre_key_matches("seed 1\nno such = [\n", &config));
+        assert!(!centre_key_matches("", &config));
+    }
 }
