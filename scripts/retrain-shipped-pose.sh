@@ -1,0 +1,61 @@
+#!/usr/bin/env bash
+# Retrains the pose network of the shipped model (models/handtree-synth-v1) with the jitter cap
+# (`centre.jitter_max_mm = 60`, the presets' default since 2026-12-23; docs/real.md, "Training
+# crops that lost the hand"), from its seed, on the folder's own configuration and schedule
+# and on its own centre network, which is kept; then assembles the folder again: the int8
+# graph, the report re-scored (`eval --model`) and SHA256SUMS rebuilt.
+#
+#   scripts/retrain-shipped-pose.sh [RUN] [DEST]   # defaults: runs/synth-v1-pose, the shipped folder
+#
+# DEST elsewhere (e.g. out/synth-v1-candidate) assembles the new folder there and leaves the
+# shipped one as it is, to be scored first (scripts/score-shipped-model.sh DEST).
+# The centre network is kept by copying it into RUN before `train` (stage 1 finds its key).
+# Its key names no `centre.score.ends` (its hand score was trained on blob centres alone), so
+# the run trains with ends = 0 and the folder keeps its ends = 2, a test-time choice (leg 5 of
+# docs/model.md). A RUN that already holds its pose network is not trained again; an
+# interrupted one resumes from its checkpoint.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+RUN=${1:-runs/synth-v1-pose}
+MODEL=models/handtree-synth-v1
+DEST=${2:-$MODEL}
+HANDTREE=${HANDTREE:-target/release/handtree}
+
+if [[ -f "$RUN/checkpoint.safetensors" && ! -f "$RUN/model.safetensors" ]]; then
+  "$HANDTREE" train --out "$RUN" --resume
+elif [[ ! -f "$RUN/model.safetensors" ]]; then
+  mkdir -p "$RUN"
+  cp "$MODEL/centre.safetensors" "$MODEL/centre.json" "$RUN"/
+  "$HANDTREE" train --config "$MODEL/config.toml" --set centre.jitter_max_mm=60 \
+    --set centre.score.ends=0 --set 'train.precision="auto"' --out "$RUN"
+fi
+# The int8 graph, calibrated on the run's training crops.
+"$HANDTREE" eval --model "$RUN" --engine onnxruntime-int8 >/dev/null
+
+mkdir -p "$(dirname "$DEST")"
+tmp=$(mktemp -d "${DEST}.tmpXXXXXX")
+chmod 755 "$tmp"
+cp -r "$MODEL"/. "$tmp"/
+rm -f "$tmp/SHA256SUMS"
+for f in model.safetensors palm_template.json model_int8.onnx metrics.jsonl; do
+  cp "$RUN/$f" "$tmp/"
+done
+# The run's configuration, with the folder's test-time choice among the places within the blobs.
+python3 - "$RUN/config.toml" "$tmp/config.toml" <<'PY'
+import sys
+text = open(sys.argv[1]).read()
+at = text.index("[centre.score]\n") + len("[centre.score]\n")
+assert "\nends = " not in text[at:text.index("[centre.fine]")], "the run's config names ends"
+text = text[:at] + text[at:].replace("candidates = 4\n", "candidates = 4\nends = 2\n", 1)
+open(sys.argv[2], "w").write(text)
+PY
+report=out/retrain-shipped-pose
+rm -rf "$report"
+"$HANDTREE" eval --model "$tmp" --engine onnxruntime-int8 --out "$report" >/dev/null
+for f in evaluation.json table.txt real_nyu.json centres.json; do
+  cp "$report/$f" "$tmp/report/"
+done
+(cd "$tmp" && find . -type f ! -name SHA256SUMS -printf '%P\n' | sort | xargs sha256sum > SHA256SUMS)
+rm -rf "$DEST"
+mv "$tmp" "$DEST"
+du -sh "$DEST"
