@@ -15,6 +15,7 @@ cd "$(dirname "$0")/.."
 RUN=${1:-runs/synth-v1-centre}
 MODEL=models/handtree-synth-v1
 HANDTREE=${HANDTREE:-target/release/handtree}
+source scripts/model-folder.sh
 
 config=$(mktemp --suffix .toml)
 trap 'rm -f "$config"' EXIT
@@ -39,13 +40,5 @@ cp "$RUN/centre.safetensors" "$RUN/centre.json" "$tmp"/
 cp "$config" "$tmp/config.toml"
 # The report of the folder's held-out set with the new centres (the shipped engine, int8): the
 # four files the folder keeps.
-report=out/retrain-shipped-centre
-rm -rf "$report"
-"$HANDTREE" eval --model "$tmp" --engine onnxruntime-int8 --out "$report" >/dev/null
-for f in evaluation.json table.txt real_nyu.json centres.json; do
-  cp "$report/$f" "$tmp/report/"
-done
-(cd "$tmp" && find . -type f ! -name SHA256SUMS -printf '%P\n' | sort | xargs sha256sum > SHA256SUMS)
-rm -rf "$MODEL"
-mv "$tmp" "$MODEL"
-du -sh "$MODEL"
+rescore_report "$tmp" out/retrain-shipped-centre "$MODEL"
+put_in_place "$tmp" "$MODEL"

@@ -20,6 +20,7 @@ RUN=${1:-runs/synth-v1-pose}
 MODEL=models/handtree-synth-v1
 DEST=${2:-$MODEL}
 HANDTREE=${HANDTREE:-target/release/handtree}
+source scripts/model-folder.sh
 
 if [[ -f "$RUN/checkpoint.safetensors" && ! -f "$RUN/model.safetensors" ]]; then
   "$HANDTREE" train --out "$RUN" --resume
@@ -49,13 +50,5 @@ assert "\nends = " not in text[at:text.index("[centre.fine]")], "the run's confi
 text = text[:at] + text[at:].replace("candidates = 4\n", "candidates = 4\nends = 2\n", 1)
 open(sys.argv[2], "w").write(text)
 PY
-report=out/retrain-shipped-pose
-rm -rf "$report"
-"$HANDTREE" eval --model "$tmp" --engine onnxruntime-int8 --out "$report" >/dev/null
-for f in evaluation.json table.txt real_nyu.json centres.json; do
-  cp "$report/$f" "$tmp/report/"
-done
-(cd "$tmp" && find . -type f ! -name SHA256SUMS -printf '%P\n' | sort | xargs sha256sum > SHA256SUMS)
-rm -rf "$DEST"
-mv "$tmp" "$DEST"
-du -sh "$DEST"
+rescore_report "$tmp" out/retrain-shipped-pose "$DEST"
+put_in_place "$tmp" "$DEST"

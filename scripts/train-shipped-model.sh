@@ -16,6 +16,7 @@ cd "$(dirname "$0")/.."
 RUN=${1:-runs/synth-v1}
 MODEL=models/handtree-synth-v1
 HANDTREE=${HANDTREE:-target/release/handtree}
+source scripts/model-folder.sh
 
 if [[ -f "$RUN/checkpoint.safetensors" && ! -f "$RUN/model.safetensors" ]]; then
   "$HANDTREE" train --out "$RUN" --resume
@@ -41,8 +42,4 @@ mkdir -p "$tmp/report"
 for f in evaluation.json table.txt real_nyu.json centres.json; do
   [[ -f "$RUN/report/$f" ]] && cp "$RUN/report/$f" "$tmp/report/"
 done
-# The checksums every verb checks before it uses the folder (`sha256sum -c SHA256SUMS` too).
-(cd "$tmp" && find . -type f ! -name SHA256SUMS -printf '%P\n' | sort | xargs sha256sum > SHA256SUMS)
-rm -rf "$MODEL"
-mv "$tmp" "$MODEL"
-du -sh "$MODEL"
+put_in_place "$tmp" "$MODEL"
