@@ -146,20 +146,19 @@ fn key_of(config: &RunConfig, centre: &CentreConfig) -> String {
 }
 
 /// Whether a `centre.json` key `stored` names the centre network `config` needs: [`centre_key`],
-/// or the key as runs of 2026-12-23 wrote it, their cap included, or a key written before a
-/// setting existed ([`key_read_again`]).
+/// as written now or as read again ([`key_read_again`]), which also covers the keys of runs of
+/// 2026-12-23 (their cap included) and keys written before a setting existed.
 fn centre_key_matches(stored: &str, config: &RunConfig) -> bool {
     let key = centre_key(config);
-    stored == key
-        || stored == key_of(config, &config.centre)
-        || key_read_again(stored).is_some_and(|k| k == key)
+    stored == key || key_read_again(stored).is_some_and(|k| k == key)
 }
 
 /// `stored` read back into its seed, centre settings and data settings and written again as
-/// [`centre_key`] writes it: a setting added since the key was written takes its default (the
-/// value the run's own config.toml reads for it: a file without `scene.reach` reads it off), so
-/// the centre network trained then is still found for the run it was trained for. `None` where
-/// the key does not read (a setting since removed or renamed): the network is trained again.
+/// [`centre_key`] writes it: the cap left out, and a setting added since the key was written at
+/// its default (the value the run's own config.toml reads for it: a file without `scene.reach`
+/// reads it off), so the centre network trained then is still found for the run it was trained
+/// for. `None` where the key does not read (a setting since removed or renamed): the network is
+/// trained again.
 fn key_read_again(stored: &str) -> Option<String> {
     let (seed, rest) = stored.split_once('\n')?;
     // The data settings are a table tagged by `source`, the first line they write.
@@ -815,6 +814,9 @@ mod tests {
         }
         let key = centre_key(&config);
         assert!(centre_key_matches(&key, &config));
+        // The key as runs of 2026-12-23 wrote it, their cap included.
+        let capped = CentreConfig { jitter_max_mm: 60.0, ..config.centre.clone() };
+        assert!(centre_key_matches(&key_of(&config, &capped), &config), "a key with the cap matches");
         let without: String =
             key.lines().filter(|l| !l.starts_with("reach = ")).map(|l| format!("{l}\n")).collect();
         assert_ne!(without.trim_end(), key.trim_end(), "the scenes' key names reach");
