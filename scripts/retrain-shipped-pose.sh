@@ -2,10 +2,14 @@
 # Retrains the pose network of the shipped model (models/handtree-synth-v1) with the jitter cap
 # (`centre.jitter_max_mm = 60`, the presets' default since 2026-12-23; docs/real.md, "Training
 # crops that lost the hand"), from its seed, on the folder's own configuration and schedule
-# and on its own centre network, which is kept; then assembles the folder again: the int8
-# graph, the report re-scored (`eval --model`) and SHA256SUMS rebuilt.
+# (or the settings given after DEST) and on its own centre network, which is kept; then
+# assembles the folder again: the int8 graph, the report re-scored (`eval --model`) and
+# SHA256SUMS rebuilt. Legs 7 and 8 of docs/model.md were trained by it.
 #
-#   scripts/retrain-shipped-pose.sh [RUN] [DEST]   # defaults: runs/synth-v1-pose, the shipped folder
+#   scripts/retrain-shipped-pose.sh [RUN] [DEST] [TRAIN ARGS...]   # defaults: runs/synth-v1-pose, the shipped folder
+#
+# TRAIN ARGS go to `handtree train` after the folder's own settings, e.g. a schedule of its own:
+#   scripts/retrain-shipped-pose.sh runs/synth-v3 out/synth-v1-candidate --set 'train.lr_steps=[10875]'
 #
 # DEST elsewhere (e.g. out/synth-v1-candidate) assembles the new folder there and leaves the
 # shipped one as it is, to be scored first (scripts/score-shipped-model.sh DEST).
@@ -19,6 +23,7 @@ cd "$(dirname "$0")/.."
 RUN=${1:-runs/synth-v1-pose}
 MODEL=models/handtree-synth-v1
 DEST=${2:-$MODEL}
+shift $(( $# < 2 ? $# : 2 ))
 HANDTREE=${HANDTREE:-target/release/handtree}
 source scripts/model-folder.sh
 
@@ -28,7 +33,7 @@ elif [[ ! -f "$RUN/model.safetensors" ]]; then
   mkdir -p "$RUN"
   cp "$MODEL/centre.safetensors" "$MODEL/centre.json" "$RUN"/
   "$HANDTREE" train --config "$MODEL/config.toml" --set centre.jitter_max_mm=60 \
-    --set centre.score.ends=0 --set 'train.precision="auto"' --out "$RUN"
+    --set centre.score.ends=0 --set 'train.precision="auto"' "$@" --out "$RUN"
 fi
 # The int8 graph, calibrated on the run's training crops.
 "$HANDTREE" eval --model "$RUN" --engine onnxruntime-int8 >/dev/null
