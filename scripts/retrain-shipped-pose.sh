@@ -4,11 +4,13 @@
 # crops that lost the hand"), from its seed, on the folder's own configuration and schedule
 # (or the settings given after DEST) and on its own centre network, which is kept; then
 # assembles the folder again: the int8 graph, the report re-scored (`eval --model`) and
-# SHA256SUMS rebuilt. Legs 7 and 8 of docs/model.md were trained by it.
+# SHA256SUMS rebuilt. Legs 7 and 8 of docs/model.md were trained by it; leg 9 (trained on by
+# `train --resume --steps 20000`) was assembled by it.
 #
 #   scripts/retrain-shipped-pose.sh [RUN] [DEST] [TRAIN ARGS...]   # defaults: runs/synth-v1-pose, the shipped folder
 #
-# TRAIN ARGS go to `handtree train` after the folder's own settings, e.g. a schedule of its own:
+# TRAIN ARGS go to `handtree train` after the folder's own settings when RUN is new, e.g. a schedule
+# of its own (an interrupted RUN resumes on the settings it started with):
 #   scripts/retrain-shipped-pose.sh runs/synth-v3 out/synth-v1-candidate --set 'train.lr_steps=[10875]'
 #
 # DEST elsewhere (e.g. out/synth-v1-candidate) assembles the new folder there and leaves the

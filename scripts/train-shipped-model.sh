@@ -8,8 +8,8 @@
 # with the same arguments: the training resumes from its last checkpoint (`train --resume`).
 # The schedule: 20,000 steps of batch 32, the learning rate 0.01, dropped tenfold at step 10,875
 # (three quarters of 14,500, as in the cpu preset; docs/model.md says how the shipped folder came
-# to it, in legs); the
-# centre network's hand score chooses among four blob centres and two places within the blobs.
+# to it, in legs); the centre network's hand score chooses among four blob centres and two places
+# within the blobs.
 # Each frame is cropped three times at test time: at the depth path's centre, then twice at the palm
 # centre the last crop's joints give (`model.recentre = 2`), the mean of the three its pose.
 set -euo pipefail
