@@ -114,6 +114,19 @@ pub struct TrainConfig {
     /// seed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init_from: Option<std::path::PathBuf>,
+    /// Stochastic weight averaging (Izmailov et al., 2018; PyTorch's `swa_utils.AveragedModel`):
+    /// from this step on, the run keeps the running mean of the pose network's weights at each
+    /// checkpoint (every step `>= average_from` that is a multiple of `checkpoint_every`, and the
+    /// last), carried in the checkpoint, and its final weights (`model.safetensors`) are that
+    /// mean. Meant for the low-rate steps after the last `lr_steps` drop. 0 (the default, left out
+    /// of files): the weights of the last step. A step number like `lr_steps`: a plan from
+    /// `minutes` or a moved end keeps its fraction of the run while it is ahead.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub average_from: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 fn yes() -> bool {
@@ -136,20 +149,25 @@ impl TrainConfig {
     /// already passed stays where it was, so the steps taken keep the rates they were taken at.
     pub fn move_end(&mut self, step: usize, total: usize) {
         let old = self.steps.max(1) as f64;
-        for s in &mut self.lr_steps {
+        let ahead = |s: &mut usize| {
             if *s > step {
                 *s = (((*s as f64 / old) * total as f64).round() as usize)
                     .clamp(step + 1, total.max(step + 1));
             }
-        }
+        };
+        self.lr_steps.iter_mut().for_each(ahead);
+        ahead(&mut self.average_from);
         self.steps = total;
     }
 
     /// Sets the run's length to `total` steps; `lr_steps` keep their fractions of it.
     pub fn set_steps(&mut self, total: usize) {
         let old = self.steps.max(1) as f64;
-        self.lr_steps =
-            self.lr_steps.iter().map(|&s| ((s as f64 / old) * total as f64).round() as usize).collect();
+        let scaled = |s: usize| ((s as f64 / old) * total as f64).round() as usize;
+        self.lr_steps = self.lr_steps.iter().map(|&s| scaled(s)).collect();
+        if self.average_from > 0 {
+            self.average_from = scaled(self.average_from).max(1);
+        }
         self.steps = total;
     }
 }
@@ -465,6 +483,7 @@ impl RunConfig {
                     precision: Precision::Auto,
                     conv_layout: ConvLayout::Auto,
                     init_from: None,
+                    average_from: 0,
                 },
                 data,
                 augment: AugmentConfig::default(),
@@ -517,6 +536,7 @@ impl RunConfig {
                     precision: Precision::Auto,
                     conv_layout: ConvLayout::Auto,
                     init_from: None,
+                    average_from: 0,
                 },
                 data,
                 augment: AugmentConfig::default(),
@@ -635,6 +655,12 @@ impl RunConfig {
         }
         if t.batch == 0 || t.steps == 0 || t.lr.is_nan() || t.lr <= 0.0 {
             return bad("batch, steps and lr must be positive".into());
+        }
+        if t.average_from > t.steps {
+            return bad(format!(
+                "train.average_from {} lies beyond the run's {} steps: nothing would be averaged",
+                t.average_from, t.steps
+            ));
         }
         if !t.minutes.is_finite() || t.minutes < 0.0 {
             return bad(format!("minutes {} must be 0 (no limit) or positive", t.minutes));

@@ -29,6 +29,7 @@ pub mod run_dir;
 pub mod sources;
 pub mod train;
 pub mod tree_layout;
+pub mod weight_average;
 
 pub use config::{
     Architecture, DataConfig, LossConfig, ModelConfig, Preset, RunConfig, TrainConfig, Variant,

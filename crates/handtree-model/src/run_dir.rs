@@ -3,7 +3,8 @@
 //! `centre.safetensors` + `centre.json` (the centre network and its measured errors),
 //! `model_int8.onnx`, `centre_int8.onnx` and `centre_fine_int8.onnx` (the int8 graphs, written
 //! the first time the int8 engine runs),
-//! `checkpoint.safetensors` (weights, momentum, step, seconds), `model.safetensors` (final
+//! `checkpoint.safetensors` (weights, momentum, step, seconds, and the weights' running mean
+//! where `train.average_from` asks for it), `model.safetensors` (final
 //! weights, PyTorch names), `metrics.jsonl`, `report/`. Every file is written atomically. A
 //! folder that is shipped (the repository's `models/`) adds `SHA256SUMS` (`sha256sum`'s
 //! format), checked before it is used.
@@ -15,6 +16,7 @@ use handtree_data::CentreErrorStats;
 use tch::Tensor;
 
 use crate::error::{TrainError, run_err};
+use crate::weight_average::WeightAverage;
 
 /// Files of a run directory.
 #[derive(Debug, Clone)]
@@ -168,7 +170,9 @@ pub struct CentreReport {
 }
 
 /// A training checkpoint: weights (`model.` names), SGD momentum (`sgd.` names), the step and
-/// the training seconds so far. The one type written and read for `--resume`.
+/// the training seconds so far, and the weights' running mean where the run averages them
+/// (`avg.` names and `meta.averaged`; `train.average_from`). The one type written and read for
+/// `--resume`.
 pub struct Checkpoint {
     /// Steps done.
     pub step: usize,
@@ -180,6 +184,8 @@ pub struct Checkpoint {
     pub momentum: Vec<(String, Tensor)>,
     /// Processes that trained the run (data parallelism; 1 in checkpoints from before it).
     pub world_size: usize,
+    /// The weights' running mean so far (none before `train.average_from`, or without it).
+    pub average: Option<WeightAverage>,
 }
 
 impl Checkpoint {
@@ -191,6 +197,10 @@ impl Checkpoint {
         tensors.push(("meta.step".into(), Tensor::from_slice(&[self.step as f64])));
         tensors.push(("meta.seconds".into(), Tensor::from_slice(&[self.seconds])));
         tensors.push(("meta.world_size".into(), Tensor::from_slice(&[self.world_size as f64])));
+        if let Some(avg) = self.average.as_ref().filter(|a| a.count > 0) {
+            tensors.extend(avg.mean.iter().map(|(n, t)| (format!("avg.{n}"), t.shallow_clone())));
+            tensors.push(("meta.averaged".into(), Tensor::from_slice(&[avg.count as f64])));
+        }
         write_tensors_atomic(path, &tensors)
     }
 
@@ -206,6 +216,21 @@ impl Checkpoint {
                 .ok_or_else(|| run_err(path, format!("no tensor {k}")))
         };
         Ok((meta("meta.step")? as usize, meta("meta.seconds")?))
+    }
+
+    /// The weights alone of the checkpoint at `path` (`model.` names, the prefix dropped), sorted
+    /// by name as [`crate::model::Model::named_params`] lists them.
+    pub fn weights(path: &Path) -> Result<Vec<(String, Tensor)>, TrainError> {
+        let mut weights: Vec<(String, Tensor)> = Tensor::read_safetensors(path)
+            .map_err(|e| run_err(path, e))?
+            .into_iter()
+            .filter_map(|(n, t)| n.strip_prefix("model.").map(|n| (n.to_string(), t)))
+            .collect();
+        if weights.is_empty() {
+            return Err(run_err(path, "holds no weights (model.* tensors): not a checkpoint"));
+        }
+        weights.sort_by(|a, b| a.0.cmp(&b.0));
+        Ok(weights)
     }
 
     /// Reads a checkpoint; `names` are the parameters expected (in order).
@@ -224,7 +249,17 @@ impl Checkpoint {
         let step = take("meta.step".into())?.double_value(&[0]) as usize;
         let seconds = take("meta.seconds".into())?.double_value(&[0]);
         let world_size = take("meta.world_size".into()).map_or(1, |t| t.double_value(&[0]) as usize);
-        Ok(Self { step, seconds, params, momentum, world_size })
+        let average = match take("meta.averaged".into()) {
+            Err(_) => None,
+            Ok(count) => Some(WeightAverage {
+                count: count.double_value(&[0]) as usize,
+                mean: names
+                    .iter()
+                    .map(|n| Ok((n.clone(), take(format!("avg.{n}"))?)))
+                    .collect::<Result<_, TrainError>>()?,
+            }),
+        };
+        Ok(Self { step, seconds, params, momentum, world_size, average })
     }
 }
 

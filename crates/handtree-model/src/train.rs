@@ -38,6 +38,7 @@ use crate::pipeline::{Augment, Augmentation, Pipeline, Shard};
 use crate::precision::Precision;
 use crate::run_dir::{CentreReport, Checkpoint, MetricsPoint, RunDir};
 use crate::sources::RunFrames;
+use crate::weight_average::WeightAverage;
 
 /// Progress reports during training (the command line draws a progress bar from them).
 pub trait Observer {
@@ -84,6 +85,9 @@ pub struct TrainSummary {
     pub world_size: usize,
     /// Training frames skipped as unreadable in this session (`data.unreadable = "skip"`).
     pub skipped: handtree_data::SkippedFrames,
+    /// How many checkpoints' weights the final weights average (`train.average_from`; 0: the
+    /// last step's weights).
+    pub averaged: usize,
 }
 
 /// The learning rate at `step`.
@@ -172,8 +176,14 @@ fn key_read_again(stored: &str) -> Option<String> {
 
 /// The settings `train --resume` may change in a run's configuration: its schedule, which
 /// says when the run stops, validates and saves, and the rates of the steps it has not taken.
-pub const RESUME_SETTINGS: [&str; 5] =
-    ["train.steps", "train.lr_steps", "train.minutes", "train.eval_every", "train.checkpoint_every"];
+pub const RESUME_SETTINGS: [&str; 6] = [
+    "train.steps",
+    "train.lr_steps",
+    "train.minutes",
+    "train.eval_every",
+    "train.checkpoint_every",
+    "train.average_from",
+];
 
 /// Changes the schedule of the run in `dir` before it is resumed, in its config.toml (written
 /// atomically): `steps` moves its end (a finished run trains on from its last checkpoint, a
@@ -223,6 +233,7 @@ pub fn amend_run(
         eval_every: 0,
         checkpoint_every: 0,
         plan_from_minutes: false,
+        average_from: 0,
         ..t.clone()
     };
     let changed: Vec<&str> = sections
@@ -258,7 +269,22 @@ pub fn amend_run(
             ),
         ));
     }
+    // The average holds the checkpoints from its first step on: it cannot begin among the steps
+    // taken, nor move once it has begun.
+    let begun = |from: usize| from > 0 && from <= done;
+    if a.average_from != b.average_from && (begun(a.average_from) || begun(b.average_from)) {
+        return Err(run_err(
+            &run.checkpoint(),
+            format!(
+                "has taken {done} steps: the weight average (train.average_from {}) cannot move to {} among them",
+                b.average_from, a.average_from
+            ),
+        ));
+    }
     let mut changes = Vec::new();
+    if a.average_from != b.average_from {
+        changes.push(format!("weights averaged from step {} -> {}", b.average_from, a.average_from));
+    }
     if (a.steps, &a.lr_steps) != (b.steps, &b.lr_steps) {
         changes.push(format!(
             "steps {} -> {} (learning-rate drops {:?} -> {:?}; {done} taken)",
@@ -383,6 +409,9 @@ struct Prepared {
     elapsed_before: f64,
     /// The held-out set (rank 0 only).
     val: Option<HeldOut>,
+    /// The weights' running mean, where the run averages them (rank 0 only; from the checkpoint
+    /// on resume).
+    average: Option<WeightAverage>,
 }
 
 /// Rank 0's (a lone process's) preparation: the configuration (read back on resume), the run
@@ -463,6 +492,7 @@ fn prepare(
     model.centre = centre_net;
     let names: Vec<String> = model.named_params().into_iter().map(|(n, _)| n).collect();
     let (mut start, mut elapsed_before) = (0, centre_seconds);
+    let mut average = None;
     if from_checkpoint {
         let ck = Checkpoint::read(&run.checkpoint(), &names)?;
         if ck.world_size != world {
@@ -483,12 +513,16 @@ fn prepare(
             }
         });
         (start, elapsed_before) = (ck.step, ck.seconds);
+        average = ck.average;
         truncate_log(&run.metrics(), start)?;
     } else if let Some(from) = &init {
         model.copy_in_run(from)?;
     }
     let spec = batch_spec(&config, template.clone());
     let val = HeldOut::build(&*frames.held_out, config.train.val_samples, &model.localiser(), &spec)?;
+    if average.is_none() && config.train.average_from > 0 {
+        average = Some(WeightAverage::new(&model.named_params()));
+    }
     centre_report.held_out_error = val.centre_error();
     write_centre_report(run, &centre_report)?;
     Ok(Prepared {
@@ -501,6 +535,7 @@ fn prepare(
         start,
         elapsed_before,
         val: Some(val),
+        average,
     })
 }
 
@@ -585,6 +620,7 @@ fn share(
                 start: 0,
                 elapsed_before: 0.0,
                 val: None,
+                average: None,
             }
         }
     };
@@ -618,11 +654,21 @@ fn train_in(
         tch::set_num_threads(threads as i32);
     }
     let prepared = writer.then(|| prepare(&run, config, resume, device, world, observer));
-    let Prepared { mut config, frames, template, centre_report, model, mut sgd, start, elapsed_before, val } =
-        match parallel {
-            None => prepared.expect("a lone process is rank 0")?,
-            Some(p) => share(p, prepared, device)?,
-        };
+    let Prepared {
+        mut config,
+        frames,
+        template,
+        centre_report,
+        model,
+        mut sgd,
+        start,
+        elapsed_before,
+        val,
+        mut average,
+    } = match parallel {
+        None => prepared.expect("a lone process is rank 0")?,
+        Some(p) => share(p, prepared, device)?,
+    };
     let precision = config.train.precision;
     let params: Vec<Tensor> = model.named_params().into_iter().map(|(_, t)| t).collect();
 
@@ -653,11 +699,17 @@ fn train_in(
     // The loss terms and rank 0's budget verdict travel with the gradients.
     const EXTRA: usize = 7;
     let mut sync = parallel.map(|p| p.gradients(&params, EXTRA));
-    let save_checkpoint = |model: &Model, step: usize, seconds: f64, sgd: &Sgd| -> Result<(), TrainError> {
+    let save_checkpoint = |model: &Model,
+                           step: usize,
+                           seconds: f64,
+                           sgd: &Sgd,
+                           average: Option<&WeightAverage>|
+     -> Result<(), TrainError> {
         let params = model.named_params();
         let momentum =
             params.iter().zip(&sgd.buffers).map(|((n, _), b)| (n.clone(), b.shallow_clone())).collect();
-        Checkpoint { step, seconds, params, momentum, world_size: world }.write(&run.checkpoint())
+        let average = average.map(WeightAverage::shallow_clone);
+        Checkpoint { step, seconds, params, momentum, world_size: world, average }.write(&run.checkpoint())
     };
     observer.started(start, config.train.steps);
     let t0 = Instant::now();
@@ -768,13 +820,23 @@ fn train_in(
             )?;
         }
         if step.is_multiple_of(c.checkpoint_every) || step == c.steps || stopped_by_budget {
-            save_checkpoint(&model, step, seconds, &sgd)?;
+            if let Some(avg) = average.as_mut().filter(|_| c.average_from > 0 && step >= c.average_from) {
+                avg.add(&model.named_params());
+            }
+            save_checkpoint(&model, step, seconds, &sgd, average.as_ref())?;
         }
     }
     let session_seconds = t0.elapsed().as_secs_f64();
     let session_steps = step - start;
+    // The run's weights: the mean of the checkpoints from `average_from` on, where it has any.
+    let averaged = average.as_ref().map_or(0, |a| a.count);
     let val_mean_mm = match &val {
         Some(val) => {
+            if let Some(avg) = average.as_ref().filter(|a| a.count > 0) {
+                let mean: HashMap<String, Tensor> =
+                    avg.mean.iter().map(|(n, t)| (n.clone(), t.shallow_clone())).collect();
+                model.copy_in(&mean, "", &run.checkpoint())?;
+            }
             model.save_weights(&run.model())?;
             model.score(val).mean_mm
         }
@@ -794,6 +856,7 @@ fn train_in(
         precision,
         world_size: world,
         skipped: frames.train.skipped(),
+        averaged,
     })
 }
 

@@ -392,6 +392,7 @@ fn bad_run_arguments_are_refused_before_anything_is_written() {
         (vec!["train", "--preset", "tiny", "--minutes=-1"], "minutes -1"),
         (vec!["train", "--preset", "tiny", "--minutes", "inf"], "minutes inf"),
         (vec!["train", "--preset", "tiny", "--steps", "0"], "steps"),
+        (vec!["train", "--preset", "tiny", "--set", "train.average_from=201"], "average_from 201"),
     ] {
         let mut a = args.clone();
         a.extend(["--out", o]);

@@ -330,12 +330,16 @@ fn train_and_report(
     let summary = train_parallel(&args.out, config, args.resume, device, parallel, &mut progress)?;
     progress.bar.finish_and_clear();
     println!(
-        "{} steps ({} this session, {:.0} s, {:.1} images/s); held-out mean error {:.2} mm{}",
+        "{} steps ({} this session, {:.0} s, {:.1} images/s); held-out mean error {:.2} mm{}{}",
         summary.steps,
         summary.session_steps,
         summary.session_seconds,
         summary.images_per_second,
         summary.val_mean_mm,
+        match summary.averaged {
+            0 => String::new(),
+            n => format!(" (the mean of the weights at {n} checkpoints, train.average_from)"),
+        },
         if summary.stopped_by_budget { " (stopped by the time budget)" } else { "" }
     );
     if summary.skipped.count > 0 {
