@@ -54,14 +54,20 @@ pub enum Mode {
 struct QParams {
     scale: f32,
     zero: u8,
+    /// The calibrated range it was made from, widened to include 0: what a concatenation
+    /// requantises to, rather than the nominal `scale`-wide range, which for an activation that
+    /// is 0 on every calibration crop is an arbitrary 0..255.
+    range: Range,
 }
 
 impl QParams {
-    /// Asymmetric uint8 over `r` widened to include 0 (so that 0 is exact).
+    /// Asymmetric uint8 over `r` widened to include 0 (so that 0 is exact). An empty range (a
+    /// ReLU that never fires on the calibration crops) takes scale 1: its zeros stay exact, and
+    /// the bias of a layer reading it keeps an int32 scale that does not overflow.
     fn of(r: Range) -> Self {
         let (lo, hi) = (r.min.min(0.0), r.max.max(0.0));
         let scale = if hi > lo { (hi - lo) / 255.0 } else { 1.0 };
-        Self { scale, zero: (-lo / scale).round().clamp(0.0, 255.0) as u8 }
+        Self { scale, zero: (-lo / scale).round().clamp(0.0, 255.0) as u8, range: Range { min: lo, max: hi } }
     }
 }
 
@@ -324,8 +330,10 @@ impl GraphBuilder {
         if qs.len() != xs.len() || qs.is_empty() {
             return y;
         }
-        let max = qs.iter().map(|q| q.scale * (255.0 - f32::from(q.zero))).fold(0.0, f32::max);
-        let min = qs.iter().map(|q| -q.scale * f32::from(q.zero)).fold(0.0, f32::min);
+        // The inputs' calibrated ranges: one input that never fires must not widen the others'
+        // (its nominal scale-1 range made a 40,000-step network's int8 pose 104 mm off).
+        let max = qs.iter().map(|q| q.range.max).fold(0.0, f32::max);
+        let min = qs.iter().map(|q| q.range.min).fold(0.0, f32::min);
         self.qdq(&y, QParams::of(Range { min, max }))
     }
 

@@ -243,6 +243,22 @@ fn exported_files_match(palm_head: PalmHead) {
 
 #[test]
 fn the_int8_graph_calibrated_on_crops_stays_near_fp32() {
+    int8_stays_near_fp32(None);
+}
+
+/// A layer whose ReLU never fires on the calibration crops (here the palm's global hidden layer,
+/// which feeds the fusion; in a 40,000-step network it died by itself) has an empty range: the
+/// fusion's concatenation must keep its other inputs' ranges. Its nominal 0..255 range made the
+/// int8 pose of that network 104 mm off where fp32 was 13 mm.
+#[test]
+fn a_layer_that_never_fires_leaves_the_int8_graph_near_fp32() {
+    int8_stays_near_fp32(Some("heads.palm.global.fc2"));
+}
+
+/// The cpu preset's network with random weights (and the layer `dead`, if any, made never to
+/// fire: zero weights, a negative bias), calibrated on one batch of crops and compared with
+/// fp32 on another.
+fn int8_stays_near_fp32(dead: Option<&str>) {
     use handtree_model::onnx_engine::calibrate;
     if !ort_or_skip() {
         return;
@@ -252,9 +268,20 @@ fn the_int8_graph_calibrated_on_crops_stays_near_fp32() {
     let vs = nn::VarStore::new(Device::Cpu);
     let net = TreeNet::new(&vs.root(), &c.model).unwrap();
     randomise(&vs);
+    if let Some(layer) = dead {
+        let vars = vs.variables();
+        tch::no_grad(|| {
+            let _ = vars[&format!("{layer}.weight")].shallow_clone().zero_();
+            let _ = vars[&format!("{layer}.bias")].shallow_clone().fill_(-1.0);
+        });
+    }
     // Calibrated on one batch, tested on the other.
     let ranges = calibrate(&net, &batches[0].input, Heads::Pose).unwrap();
     assert!(ranges.contains_key("tree.root.0") && ranges.contains_key("fusion.fc"), "{:?}", ranges.keys());
+    if let Some(layer) = dead {
+        let r = ranges[layer];
+        assert_eq!((r.min, r.max), (0.0, 0.0), "{layer} fires");
+    }
     // The input stays fp32: the first block convolves in fp32 and is quantised after its pool.
     assert!(!ranges.contains_key("input"), "{:?}", ranges.keys());
     let s = c.model.input_size as i64;
@@ -265,7 +292,9 @@ fn the_int8_graph_calibrated_on_crops_stays_near_fp32() {
     let (ga, gb) = (a.global.unwrap(), b.global.unwrap());
     let spread = ga.std(true).double_value(&[]);
     let err = (&ga - &gb).square().mean(Kind::Float).sqrt().double_value(&[]);
-    eprintln!("int8 vs fp32, global pose: rms difference {err:.4} against a spread of {spread:.4}");
+    eprintln!(
+        "int8 vs fp32 ({dead:?} dead), global pose: rms difference {err:.4} against a spread of {spread:.4}"
+    );
     assert!(err < 0.05 * spread, "int8 rms difference {err} against a spread of {spread}");
     assert!(err > 0.0, "the int8 graph computed exactly in fp32: nothing was quantised");
 }
