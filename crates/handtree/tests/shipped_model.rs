@@ -74,6 +74,17 @@ fn the_shipped_model_serves_every_verb() {
     let o = handtree(&["live", "--source", s(&seq.join("test")), "--fps", "0", "--port", &port]);
     ok(&o);
     said_once(&o);
+    // live runs the folder's int8 graph: it finds and poses the hand as fp32 would (a graph
+    // quantised wrongly once put the pose 104 mm off and lost the hand in most frames).
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("10 of 10 labelled frames"), "{text}");
+    let error: f64 = text
+        .split("mean 3D error against the source's labels: ")
+        .nth(1)
+        .and_then(|t| t.split(" mm").next())
+        .and_then(|t| t.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no mean error in {text}"));
+    assert!(error < 30.0, "live's mean error {error} mm on a hand alone");
 
     // eval of the held-out set writes its report outside the shipped folder.
     let report = dir.path().join("report");
