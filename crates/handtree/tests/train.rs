@@ -138,6 +138,40 @@ fn a_finished_run_trains_on_to_a_larger_step_count() {
     assert!(String::from_utf8_lossy(&o.stdout).contains("time budget 0 -> 5 minutes for the whole run"));
     let text = std::fs::read_to_string(b.join("config.toml")).unwrap();
     assert!(text.lines().any(|l| l == "minutes = 5.0"), "{text}");
+
+    // Weight averaging set on resume, ahead of the steps taken and beyond the preset's 200 steps
+    // (the settings are the run's, not the preset's): 1000 steps, the mean of the checkpoints
+    // at 900, 920, ..., 1000. A spent budget first moves the end without a step.
+    let b_ = b.to_str().unwrap();
+    ok(&handtree(&[
+        "train",
+        "--preset",
+        "tiny",
+        "--out",
+        b_,
+        "--resume",
+        "--steps",
+        "1000",
+        "--minutes",
+        "1e-9",
+    ]));
+    let o = handtree(&[
+        "train",
+        "--preset",
+        "tiny",
+        "--out",
+        b_,
+        "--resume",
+        "--minutes",
+        "0",
+        "--set",
+        "train.average_from=900",
+    ]);
+    ok(&o);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("weights averaged from step 0 -> 900"), "{stdout}");
+    assert!(stdout.contains("1000 steps (700 this session"), "{stdout}");
+    assert!(stdout.contains("(the mean of the weights at 6 checkpoints, train.average_from)"), "{stdout}");
 }
 
 #[test]

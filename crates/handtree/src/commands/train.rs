@@ -165,7 +165,9 @@ impl TrainArgs {
         if let Some(from) = &self.init_from {
             c.train.init_from = Some(from.clone());
         }
-        let c = c.with_overrides(&self.sets)?;
+        // On resume the settings change the run's own configuration (`amend_run`, which checks
+        // them against it), not this one: a step beyond this one's end may lie within the run's.
+        let c = if self.resume { c } else { c.with_overrides(&self.sets)? };
         c.validate()?;
         Ok(c)
     }
