@@ -142,31 +142,11 @@ fn a_finished_run_trains_on_to_a_larger_step_count() {
     // Weight averaging set on resume, ahead of the steps taken and beyond the preset's 200 steps
     // (the settings are the run's, not the preset's): 1000 steps, the mean of the checkpoints
     // at 900, 920, ..., 1000. A spent budget first moves the end without a step.
-    let b_ = b.to_str().unwrap();
-    ok(&handtree(&[
-        "train",
-        "--preset",
-        "tiny",
-        "--out",
-        b_,
-        "--resume",
-        "--steps",
-        "1000",
-        "--minutes",
-        "1e-9",
-    ]));
-    let o = handtree(&[
-        "train",
-        "--preset",
-        "tiny",
-        "--out",
-        b_,
-        "--resume",
-        "--minutes",
-        "0",
-        "--set",
-        "train.average_from=900",
-    ]);
+    let resume = |extra: &[&str]| {
+        handtree(&[&["train", "--preset", "tiny", "--out", b.to_str().unwrap(), "--resume"], extra].concat())
+    };
+    ok(&resume(&["--steps", "1000", "--minutes", "1e-9"]));
+    let o = resume(&["--minutes", "0", "--set", "train.average_from=900"]);
     ok(&o);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("weights averaged from step 0 -> 900"), "{stdout}");
