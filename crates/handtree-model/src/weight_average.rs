@@ -36,20 +36,18 @@ impl WeightAverage {
     /// not average (`examples/average_checkpoints.rs`). Every checkpoint must hold the same
     /// parameters, by name and shape.
     pub fn of_checkpoints(paths: &[&Path]) -> Result<Self, TrainError> {
-        let Some(first) = paths.first() else {
-            return Err(TrainError::Run("no checkpoints to average".into()));
-        };
-        let mut average = Self::new(&Checkpoint::weights(first)?);
+        let mut average: Option<Self> = None;
         for path in paths {
             let weights = Checkpoint::weights(path)?;
-            let same = weights.len() == average.mean.len()
-                && weights.iter().zip(&average.mean).all(|((a, x), (b, y))| a == b && x.size() == y.size());
+            let avg = average.get_or_insert_with(|| Self::new(&weights));
+            let same = weights.len() == avg.mean.len()
+                && weights.iter().zip(&avg.mean).all(|((a, x), (b, y))| a == b && x.size() == y.size());
             if !same {
-                return Err(run_err(path, format!("holds other parameters than {}", first.display())));
+                return Err(run_err(path, format!("holds other parameters than {}", paths[0].display())));
             }
-            average.add(&weights);
+            avg.add(&weights);
         }
-        Ok(average)
+        average.ok_or_else(|| TrainError::Run("no checkpoints to average".into()))
     }
 
     /// The same tensors, shared (to write them without a copy).
