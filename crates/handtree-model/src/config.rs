@@ -147,16 +147,18 @@ impl TrainConfig {
     /// Moves the end of a run that has taken `step` steps to `total` (which the caller keeps at
     /// `step` or beyond): the `lr_steps` still ahead keep their fractions of the run, a drop
     /// already passed stays where it was, so the steps taken keep the rates they were taken at.
+    /// A drop at `step` itself is still ahead: it applies from the step of that index on
+    /// (`train::learning_rate`), the next one to take. The weight average, which holds the
+    /// checkpoint of its first step, has begun once `average_from` is `step`.
     pub fn move_end(&mut self, step: usize, total: usize) {
         let old = self.steps.max(1) as f64;
-        let ahead = |s: &mut usize| {
-            if *s > step {
-                *s = (((*s as f64 / old) * total as f64).round() as usize)
-                    .clamp(step + 1, total.max(step + 1));
-            }
+        let scaled = |s: usize| {
+            (((s as f64 / old) * total as f64).round() as usize).clamp(step + 1, total.max(step + 1))
         };
-        self.lr_steps.iter_mut().for_each(ahead);
-        ahead(&mut self.average_from);
+        self.lr_steps.iter_mut().filter(|s| **s >= step).for_each(|s| *s = scaled(*s));
+        if self.average_from > step {
+            self.average_from = scaled(self.average_from);
+        }
         self.steps = total;
     }
 
@@ -739,6 +741,22 @@ mod tests {
         assert_eq!((t.steps, t.lr_steps.clone()), (1550 + 475, vec![2006]));
         t.plan_steps(30, -5.0, 0.1);
         assert_eq!(t.steps, 31, "a spent budget still ends after the current step");
+    }
+
+    /// A drop at exactly the steps taken has not been applied yet (the step of that index is
+    /// the next one), so a longer run moves it with the rest of the schedule; a drop among the
+    /// steps taken stays.
+    #[test]
+    fn a_drop_at_the_steps_taken_moves_with_the_end() {
+        let mut t = RunConfig::preset(Preset::Cpu).train;
+        (t.steps, t.lr_steps) = (40_000, vec![20_000, 30_000]);
+        t.move_end(30_000, 80_000);
+        assert_eq!((t.steps, t.lr_steps.clone()), (80_000, vec![20_000, 60_000]));
+        assert_eq!(t.average_from, 0, "no average stays no average");
+        let mut t = RunConfig::preset(Preset::Cpu).train;
+        (t.steps, t.lr_steps, t.average_from) = (100, vec![50], 50);
+        t.move_end(50, 200);
+        assert_eq!((t.lr_steps.clone(), t.average_from), (vec![100], 50), "the average began at 50");
     }
 
     #[test]

@@ -46,7 +46,9 @@ fn the_final_weights_are_the_mean_of_the_checkpoints_and_a_resumed_run_averages_
         if session == 0 {
             train(&split, &config(10), false, Device::Cpu, &mut Silent).unwrap();
         } else {
-            let changes = amend_run(&split, Some(steps), None, &[]).unwrap();
+            // The drop at 20 kept where the whole run has it: at the end of the second session it
+            // is still ahead, and would otherwise keep its fraction of the longer run.
+            let changes = amend_run(&split, Some(steps), None, &["train.lr_steps=[20]".into()]).unwrap();
             assert_eq!(changes.len(), 1, "{changes:?}");
             let r = train(&split, &config(steps), true, Device::Cpu, &mut Silent).unwrap();
             assert_eq!((r.steps, r.averaged), (steps, session + 1));
