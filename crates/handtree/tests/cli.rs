@@ -4,7 +4,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::{handtree, stderr};
+use common::{handtree, refused, stderr};
 
 fn data_nyu() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/nyu")
@@ -46,12 +46,7 @@ fn expect_rejected(pred: &Path, needles: &[&str]) {
         "--out",
         out.to_str().unwrap(),
     ]);
-    let err = stderr(&o);
-    assert_eq!(o.status.code(), Some(2), "stderr: {err}");
-    for n in needles {
-        assert!(err.contains(n), "{n:?} not in {err:?}");
-    }
-    assert!(!err.contains("panicked"), "{err}");
+    refused(&o, needles);
     assert!(!out.exists(), "partial output left behind");
 }
 
@@ -229,8 +224,7 @@ fn crop_rejects_a_frame_of_the_wrong_kind() {
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("depth_1_0000001.png: expected a 16-bit grey"), "{}", stderr(&o));
+    refused(&o, &["depth_1_0000001.png: expected a 16-bit grey"]);
     // A 128x128 preprocessed crop (8-bit values in RGB) holds no depth readings in range.
     let crop = data_nyu().join("samples/crop128_0.png");
     let o = handtree(&[
@@ -242,12 +236,7 @@ fn crop_rejects_a_frame_of_the_wrong_kind() {
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(
-        stderr(&o).contains("crop128_0.png: cannot estimate the hand centre: no hand found"),
-        "{}",
-        stderr(&o)
-    );
+    refused(&o, &["crop128_0.png: cannot estimate the hand centre: no hand found"]);
     let o = handtree(&[
         "crop",
         "--dataset",
@@ -257,8 +246,7 @@ fn crop_rejects_a_frame_of_the_wrong_kind() {
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("depth_1_0000001.png: image size"), "{}", stderr(&o));
+    refused(&o, &["depth_1_0000001.png: image size"]);
     assert!(!out.exists());
 }
 
@@ -360,8 +348,7 @@ fn synth_writes_scenes_and_sensor_models_and_refuses_bad_settings() {
     assert_eq!(json["config"]["surface"]["radius_mm"], 8.0);
     let bad = dir.path().join("bad");
     let o = handtree(&["synth", "--sensor", "lidar", "--out", bad.to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("unknown sensor model \"lidar\""), "{}", stderr(&o));
+    refused(&o, &["unknown sensor model \"lidar\""]);
     let o = handtree(&[
         "train",
         "--preset",
@@ -373,8 +360,7 @@ fn synth_writes_scenes_and_sensor_models_and_refuses_bad_settings() {
         "--out",
         bad.to_str().unwrap(),
     ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("scene.body must be a probability"), "{}", stderr(&o));
+    refused(&o, &["scene.body must be a probability"]);
     let o = handtree(&[
         "train",
         "--preset",
@@ -386,12 +372,10 @@ fn synth_writes_scenes_and_sensor_models_and_refuses_bad_settings() {
         "--out",
         bad.to_str().unwrap(),
     ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("view.egocentric"), "{}", stderr(&o));
+    refused(&o, &["view.egocentric"]);
     let o =
         handtree(&["synth", "--scene", "realistic", "--set", "scene.body=3", "--out", bad.to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("scene.body must be a probability in [0, 1], got 3"), "{}", stderr(&o));
+    refused(&o, &["scene.body must be a probability in [0, 1], got 3"]);
     let o = handtree(&[
         "synth",
         "--set",
@@ -399,8 +383,7 @@ fn synth_writes_scenes_and_sensor_models_and_refuses_bad_settings() {
         "--out",
         bad.to_str().unwrap(),
     ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("surface.radius_mm must be within 0.5-30 mm, got 40"), "{}", stderr(&o));
+    refused(&o, &["surface.radius_mm must be within 0.5-30 mm, got 40"]);
     let o = handtree(&[
         "train",
         "--preset",
@@ -410,14 +393,8 @@ fn synth_writes_scenes_and_sensor_models_and_refuses_bad_settings() {
         "--out",
         bad.to_str().unwrap(),
     ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(
-        stderr(&o).contains("shape.wrist_deg.flexion must lie within 0-90 degrees, got 120"),
-        "{}",
-        stderr(&o)
-    );
+    refused(&o, &["shape.wrist_deg.flexion must lie within 0-90 degrees, got 120"]);
     let o = handtree(&["synth", "--set", "scene.bdy=1", "--out", bad.to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("--set scene.bdy=1"), "{}", stderr(&o));
+    refused(&o, &["--set scene.bdy=1"]);
     assert!(!bad.exists(), "nothing is written on bad input");
 }

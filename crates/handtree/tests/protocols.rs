@@ -7,7 +7,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::{handtree, ok, stderr};
+use common::{handtree, ok, refused};
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
@@ -31,16 +31,6 @@ fn train(dataset: &str, root: &Path, run: &Path, steps: &str, extra: &[&str]) ->
     args.extend_from_slice(&["--out", s(run)]);
     args.extend_from_slice(extra);
     handtree(&args)
-}
-
-/// Exit code 2, a message with every needle, no panic.
-fn refused(o: &std::process::Output, needles: &[&str]) {
-    let err = stderr(o);
-    assert_eq!(o.status.code(), Some(2), "stderr: {err}");
-    for n in needles {
-        assert!(err.contains(n), "{n:?} not in {err:?}");
-    }
-    assert!(!err.contains("panicked"), "{err}");
 }
 
 fn lines_of(path: &Path) -> Vec<Vec<f64>> {

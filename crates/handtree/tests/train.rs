@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use common::{handtree, ok, stderr, wait_for_checkpoint};
+use common::{handtree, ok, refused, stderr, wait_for_checkpoint};
 
 const STEPS: &str = "400";
 
@@ -107,23 +107,20 @@ fn a_finished_run_trains_on_to_a_larger_step_count() {
 
     let config = std::fs::read(b.join("config.toml")).unwrap();
     let o = train(&b, "150", &["--resume"]);
-    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(stderr(&o).contains("checkpoint.safetensors: has taken 200 steps"), "{}", stderr(&o));
+    refused(&o, &["checkpoint.safetensors: has taken 200 steps"]);
     assert!(std::fs::read(b.join("config.toml")).unwrap() == config, "a refused change rewrote config.toml");
 
     // A --set on resume may change the schedule ahead, never what the run has computed.
-    let refused = |extra: &[&str], says: &str| {
-        let o = train(&b, "200", &[&["--resume"], extra].concat());
-        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-        assert!(stderr(&o).contains(says), "{}", stderr(&o));
+    let resume_refused = |extra: &[&str], says: &str| {
+        refused(&train(&b, "200", &[&["--resume"], extra].concat()), &[says]);
         assert!(
             std::fs::read(b.join("config.toml")).unwrap() == config,
             "a refused change rewrote config.toml"
         );
     };
-    refused(&["--set", "model.dropout=0.5"], "a resumed run keeps its model: only train.steps");
-    refused(&["--set", "train.momentum=0.5"], "keeps its other train settings");
-    refused(&["--set", "train.lr_steps=[30]"], "learning-rate drops among them ([60]) cannot move");
+    resume_refused(&["--set", "model.dropout=0.5"], "a resumed run keeps its model: only train.steps");
+    resume_refused(&["--set", "train.momentum=0.5"], "keeps its other train settings");
+    resume_refused(&["--set", "train.lr_steps=[30]"], "learning-rate drops among them ([60]) cannot move");
     let o = train(&b, "300", &["--resume", "--set", "train.lr_steps=[60, 250]"]);
     ok(&o);
     let stdout = String::from_utf8_lossy(&o.stdout);
@@ -316,8 +313,7 @@ fn a_trained_run_predicts_and_is_scored() {
         assert!(std::fs::metadata(&file).unwrap().len() > 10_000, "{format}");
     }
     let o = handtree(&["export", "--model", "/nonexistent-run", "--format", "onnx", "--out", "/tmp/x.onnx"]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("/nonexistent-run"), "{}", stderr(&o));
+    refused(&o, &["/nonexistent-run"]);
     let o = handtree(&["export", "--model", run.to_str().unwrap(), "--format", "pt", "--out", "/tmp/x.pt"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("onnx") && stderr(&o).contains("safetensors"), "{}", stderr(&o));
@@ -500,12 +496,10 @@ fn predict_on_held_out_frames_and_eval_model_agree() {
     let p2 = dir.path().join("p2");
     let with_centres = || predict(&run, &p2, &["--centres", short.to_str().unwrap()], &frames[..2]);
     let o = with_centres();
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("short.txt: 1 centres for 2 frames"), "{}", stderr(&o));
+    refused(&o, &["short.txt: 1 centres for 2 frames"]);
     std::fs::write(&short, "320 240 700\n320 NaN 700\n").unwrap();
     let o = with_centres();
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("short.txt:2"), "{}", stderr(&o));
+    refused(&o, &["short.txt:2"]);
     assert!(!p2.exists());
     // A complete centres file is accepted.
     std::fs::write(&short, "320 240 700\n320 240 700\n").unwrap();
@@ -674,9 +668,7 @@ fn an_unreadable_training_frame_stops_the_run_or_is_skipped_by_setting() {
         handtree(&args)
     };
     let stopped = train("stop", &[]);
-    assert_eq!(stopped.status.code(), Some(2), "{}", stderr(&stopped));
-    assert!(stderr(&stopped).contains("depth_2_0000005.png"), "{}", stderr(&stopped));
-    assert!(!stderr(&stopped).contains("panicked"), "{}", stderr(&stopped));
+    refused(&stopped, &["depth_2_0000005.png"]);
 
     let skipped = train("skip", &["--set", "data.unreadable=\"skip\""]);
     ok(&skipped);
@@ -688,8 +680,7 @@ fn an_unreadable_training_frame_stops_the_run_or_is_skipped_by_setting() {
     let config = std::fs::read_to_string(dir.path().join("skip/config.toml")).unwrap();
     assert!(config.contains("unreadable = \"skip\""), "{config}");
     let bad_policy = train("bad", &["--set", "data.unreadable=\"ignore\""]);
-    assert_eq!(bad_policy.status.code(), Some(2));
-    assert!(stderr(&bad_policy).contains("ignore"), "{}", stderr(&bad_policy));
+    refused(&bad_policy, &["ignore"]);
     assert!(!dir.path().join("bad").exists());
 }
 

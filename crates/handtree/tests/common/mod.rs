@@ -20,6 +20,18 @@ pub fn ok(o: &Output) {
     assert!(o.status.success(), "stderr: {}\nstdout: {}", stderr(o), String::from_utf8_lossy(&o.stdout));
 }
 
+/// Asserts a refusal: exit code 2, a message on stderr holding every one of `needles`, and no
+/// panic.
+#[allow(dead_code)]
+pub fn refused(o: &Output, needles: &[&str]) {
+    let err = stderr(o);
+    assert_eq!(o.status.code(), Some(2), "stderr: {err}");
+    for n in needles {
+        assert!(err.contains(n), "{n:?} not in {err:?}");
+    }
+    assert!(!err.contains("panicked"), "{err}");
+}
+
 /// Waits (at most 120 s) until a run folder holds its first checkpoint.
 #[allow(dead_code)]
 pub fn wait_for_checkpoint(run: &Path) {
