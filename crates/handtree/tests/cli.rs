@@ -165,9 +165,7 @@ fn empty_and_missing_files_are_rejected() {
 #[test]
 fn unknown_dataset_is_rejected() {
     let o = handtree(&["eval", "--dataset", "hands2016", "--gt", "x", "--pred", "y"]);
-    assert_eq!(o.status.code(), Some(2));
-    let err = stderr(&o);
-    assert!(err.contains("unknown dataset \"hands2016\"") && err.contains("hands2017"), "{err}");
+    refused(&o, &["unknown dataset \"hands2016\"", "hands2017"]);
 }
 
 #[test]

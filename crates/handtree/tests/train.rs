@@ -315,8 +315,7 @@ fn a_trained_run_predicts_and_is_scored() {
     let o = handtree(&["export", "--model", "/nonexistent-run", "--format", "onnx", "--out", "/tmp/x.onnx"]);
     refused(&o, &["/nonexistent-run"]);
     let o = handtree(&["export", "--model", run.to_str().unwrap(), "--format", "pt", "--out", "/tmp/x.pt"]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("onnx") && stderr(&o).contains("safetensors"), "{}", stderr(&o));
+    refused(&o, &["onnx", "safetensors"]);
 }
 
 #[test]
