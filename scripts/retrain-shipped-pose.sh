@@ -4,7 +4,7 @@
 # crops that lost the hand"), from its seed, on the folder's own configuration and schedule
 # (or the settings given after DEST) and on its own centre network, which is kept; then
 # assembles the folder again: the int8 graph, the report re-scored (`eval --model`) and
-# SHA256SUMS rebuilt. Legs 7, 8 and 10 of docs/model.md were trained by it; leg 9 (trained on by
+# SHA256SUMS rebuilt. Legs 7, 8, 10 and 11 of docs/model.md were trained by it; leg 9 (trained on by
 # `train --resume --steps 20000`) was assembled by it.
 #
 #   scripts/retrain-shipped-pose.sh [RUN] [DEST] [TRAIN ARGS...]   # defaults: runs/synth-v1-pose, the shipped folder

@@ -6,7 +6,7 @@
 # The cpu preset on the realistic scenes, labelled in the union of the datasets' joints
 # (union24: writes NYU's 14, ICVL's 16, MSRA's and HANDS2017's 21). Interrupted, it is run again
 # with the same arguments: the training resumes from its last checkpoint (`train --resume`).
-# The schedule: 40,000 steps of batch 32, the learning rate 0.01, dropped tenfold at step 30,000
+# The schedule: 80,000 steps of batch 32, the learning rate 0.01, dropped tenfold at step 60,000
 # (three quarters of the run, as in the cpu preset; docs/model.md says how the shipped folder came
 # to it, in legs); the centre network's hand score chooses among four blob centres and two places
 # within the blobs.
@@ -22,8 +22,8 @@ source scripts/model-folder.sh
 if [[ -f "$RUN/checkpoint.safetensors" && ! -f "$RUN/model.safetensors" ]]; then
   "$HANDTREE" train --out "$RUN" --resume
 elif [[ ! -f "$RUN/model.safetensors" ]]; then
-  "$HANDTREE" train --preset cpu --scene realistic --joints union24 --steps 40000 --seed 1 \
-    --set 'train.lr_steps=[30000]' \
+  "$HANDTREE" train --preset cpu --scene realistic --joints union24 --steps 80000 --seed 1 \
+    --set 'train.lr_steps=[60000]' \
     --set centre.steps=3000 --set centre.train_frames=16384 --set centre.score.ends=2 --set model.recentre=2 \
     --set train.eval_every=1000 --set train.checkpoint_every=500 \
     --out "$RUN"
