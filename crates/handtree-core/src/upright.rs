@@ -89,11 +89,22 @@ pub fn arm_direction(crop: &Crop, estimate: ArmEstimate) -> Option<f64> {
 /// Turns `crop` as `roll` says (see [`CropRoll`]); returns the pixel turn applied (radians, 0
 /// where none). A crop that was already rolled is turned further, from the view it shows.
 pub fn turn(crop: &mut Crop, roll: CropRoll) -> f64 {
-    let Some(estimate) = roll.arm_estimate() else { return 0.0 };
+    turn_by(crop, roll, 0.0)
+}
+
+/// [`turn`], then `extra` radians more in the crop's pixels (from +u towards +v), in one
+/// resampling: the further views of a test-time turn (`ModelConfig::turns_deg` of the model
+/// crate). A crop whose arm is not found, or a roll of `as_seen`, is turned by `extra` alone.
+/// Returns the pixel turn applied, `extra` included.
+pub fn turn_by(crop: &mut Crop, roll: CropRoll, extra: f64) -> f64 {
     with_scratch(|s| {
-        let Some(arm) = arm_direction_with(crop, estimate, &mut s.seen, &mut s.queue) else { return 0.0 };
-        // Turn the arm to +v (pi/2); the turn in the range (-pi, pi].
-        let mut turn = std::f64::consts::FRAC_PI_2 - arm;
+        let arm = roll.arm_estimate().and_then(|e| arm_direction_with(crop, e, &mut s.seen, &mut s.queue));
+        // Turn the arm to +v (pi/2).
+        let mut turn = arm.map_or(0.0, |arm| std::f64::consts::FRAC_PI_2 - arm) + extra;
+        if turn == 0.0 && arm.is_none() {
+            return 0.0;
+        }
+        // The turn in the range (-pi, pi].
         if turn > std::f64::consts::PI {
             turn -= std::f64::consts::TAU;
         } else if turn <= -std::f64::consts::PI {
@@ -252,6 +263,36 @@ mod tests {
                 turn(&mut crop, roll);
                 let down = arm_direction(&crop, estimate).expect("an arm after the turn");
                 assert!((down - std::f64::consts::FRAC_PI_2).abs() < 0.1, "{deg}: {:.1}", down.to_degrees());
+            }
+        }
+    }
+
+    /// A further turn lands the arm that much past +v, in one resampling, on cameras whose v
+    /// axis points down or up alike; a crop as seen is turned by the further turn alone.
+    #[test]
+    fn a_further_turn_lands_the_arm_past_the_bottom_by_that_angle() {
+        for camera in [CameraIntrinsics::NYU, CameraIntrinsics::NYU.y_up()] {
+            for (deg, extra_deg) in [(-120.0f64, 20.0f64), (30.0, -20.0), (170.0, 10.0), (60.0, 0.0)] {
+                let centre = [10.0, 25.0, 620.0];
+                let img = frame(&camera, centre, deg.to_radians(), true);
+                let spec = CropSpec { cube_mm: 300.0, size: 96 };
+                let seen = Crop::new(&img, CropTransform::new(camera, centre, spec).unwrap());
+                let (mut plain, mut further) = (seen.clone(), seen.clone());
+                let base = turn(&mut plain, CropRoll::ArmDown);
+                let applied = turn_by(&mut further, CropRoll::ArmDown, extra_deg.to_radians());
+                assert!((applied - base - extra_deg.to_radians()).abs() < 1e-9, "{deg}: {applied} vs {base}");
+                let arm = arm_direction(&further, ArmEstimate::AllCrossings).expect("an arm").to_degrees();
+                let want = 90.0 + extra_deg;
+                assert!((arm - want).abs() < 6.0, "{deg} + {extra_deg}: the arm at {arm:.1} deg, not {want}");
+                let mut as_seen = seen.clone();
+                let alone = turn_by(&mut as_seen, CropRoll::AsSeen, extra_deg.to_radians());
+                assert_eq!(alone, extra_deg.to_radians());
+                let arm = arm_direction(&as_seen, ArmEstimate::AllCrossings).expect("an arm").to_degrees();
+                let want = deg + extra_deg;
+                assert!(
+                    ((arm - want + 180.0).rem_euclid(360.0) - 180.0).abs() < 6.0,
+                    "as seen {deg} + {extra_deg}: {arm:.1}"
+                );
             }
         }
     }

@@ -7,7 +7,9 @@ use std::path::PathBuf;
 use handtree_core::{Dataset, DynamicsParams, JointLayout};
 
 use crate::centre_net::CentreConfig;
-pub use crate::model_config::{Architecture, MAX_RECENTRE, ModelConfig, PalmHead, TreeNode, ViewpointPalm};
+pub use crate::model_config::{
+    Architecture, MAX_RECENTRE, MAX_TURNS, ModelConfig, PalmHead, TreeNode, ViewpointPalm, check_turns,
+};
 use crate::precision::{ConvLayout, Precision};
 use handtree_data::augment::{AugmentConfig, AugmentMode};
 use handtree_data::synth::protocol::Protocol;
@@ -461,6 +463,7 @@ impl RunConfig {
                     // every held-out set and on the real frames (docs/real.md).
                     roll: handtree_core::CropRoll::ArmDown,
                     recentre: 0,
+                    turns_deg: Vec::new(),
                 },
                 loss,
                 train: TrainConfig {
@@ -514,6 +517,7 @@ impl RunConfig {
                     // every held-out set and on the real frames (docs/real.md).
                     roll: handtree_core::CropRoll::ArmDown,
                     recentre: 0,
+                    turns_deg: Vec::new(),
                 },
                 loss,
                 train: TrainConfig {
@@ -672,6 +676,9 @@ impl RunConfig {
         }
         if m.recentre > MAX_RECENTRE {
             return bad(format!("model.recentre {} out of range: 0 to {MAX_RECENTRE}", m.recentre));
+        }
+        if let Err(e) = check_turns(&m.turns_deg) {
+            return bad(format!("model.turns_deg: {e}"));
         }
         if m.palm_from_viewpoint && !m.viewpoint {
             return bad("palm_from_viewpoint needs viewpoint".into());
@@ -834,5 +841,19 @@ mod tests {
         assert!(e.contains("model.recentre 9 out of range: 0 to 8"), "{e}");
         c.model.recentre = MAX_RECENTRE;
         assert!(RunConfig::from_toml(&c.to_toml(), "r.toml").is_ok());
+        for (turns, needle) in [
+            (vec![10.0, 0.0], "model.turns_deg: turn 0 degrees out of range"),
+            (vec![-91.0], "turn -91 degrees out of range: each turn is non-zero and within ±90 degrees"),
+            (vec![5.0; MAX_TURNS + 1], "9 turns given: at most 8"),
+        ] {
+            c.model.turns_deg = turns;
+            let e = RunConfig::from_toml(&c.to_toml(), "r.toml").unwrap_err().to_string();
+            assert!(e.contains(needle) && e.starts_with("r.toml: "), "{e}");
+        }
+        c.model.turns_deg = vec![-20.0, 20.0];
+        let back = RunConfig::from_toml(&c.to_toml(), "r.toml").unwrap();
+        assert_eq!(back.model.turns_deg, [-20.0, 20.0]);
+        c.model.turns_deg.clear();
+        assert!(!c.to_toml().contains("turns_deg"), "no turns leave the file as before the setting");
     }
 }

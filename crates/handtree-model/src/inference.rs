@@ -66,6 +66,14 @@ impl Predictor {
         self
     }
 
+    /// The same predictor with these test-time turns (degrees) of each re-centred crop,
+    /// whatever its run's configuration says ([`ModelConfig::turns_deg`](crate::model_config::ModelConfig::turns_deg)); checked by the
+    /// caller ([`crate::model_config::check_turns`]).
+    pub fn with_turns(mut self, turns_deg: Vec<f64>) -> Self {
+        self.model.config.model.turns_deg = turns_deg;
+        self
+    }
+
     /// The hand the frames show.
     pub fn hand(&self) -> Hand {
         self.hand
@@ -363,20 +371,33 @@ pub fn crop_at(
     camera: &CameraIntrinsics,
     centre: [f64; 3],
 ) -> Result<Crop, SampleError> {
+    crop_turned(model, depth, camera, centre, 0.0)
+}
+
+/// [`crop_at`], turned `extra` radians further in its plane (crop pixels, from +u towards +v)
+/// in the same resampling: a test-time view ([`ModelConfig::turns_deg`](crate::model_config::ModelConfig::turns_deg)).
+pub fn crop_turned(
+    model: &Model,
+    depth: &DepthImage,
+    camera: &CameraIntrinsics,
+    centre: [f64; 3],
+    extra: f64,
+) -> Result<Crop, SampleError> {
     let spec = model.config.model.crop_spec();
     let mut s = Sample::blank(spec);
     s.fill_at(depth, camera, &[], centre, spec)?;
-    handtree_core::upright::turn(&mut s.crop, model.config.model.roll);
+    handtree_core::upright::turn_by(&mut s.crop, model.config.model.roll, extra);
     Ok(s.crop)
 }
 
-/// The depth path's last step ([`ModelConfig::recentre`](crate::model_config::ModelConfig::recentre)
-/// more crops of each frame): `joints` come in as the joints (camera mm) of one crop of each
-/// of `depths` and leave as the mean of every crop's, each further crop centred at the palm
-/// centre of the joints the frame's last crop gave. Returns each frame's last crop, `None` where
-/// it was not cropped again (no re-centring, or a palm centre behind the camera: the frame
-/// keeps what it has). Run wherever the depth path is scored: `predict`, `test`, `live` and the
-/// run's report alike.
+/// The depth path's last step ([`ModelConfig::recentre`](crate::model_config::ModelConfig::recentre) more crops of each frame): `joints`
+/// come in as the joints (camera mm) of one crop of each of `depths` and leave as the mean of
+/// every crop's, each further crop centred at the palm centre of the joints the frame's last
+/// pass gave, and read as it is and at each of [`ModelConfig::turns_deg`](crate::model_config::ModelConfig::turns_deg)'s further turns (the
+/// pass's joints the mean of its views). Returns each frame's last crop (unturned), `None`
+/// where it was not cropped again (no re-centring, or a palm centre behind the camera: the
+/// frame keeps what it has). Run wherever the depth path is scored: `predict`, `test`, `live`
+/// and the run's report alike.
 pub fn recentre(
     model: &Model,
     depths: &[&DepthImage],
@@ -389,24 +410,41 @@ pub fn recentre(
         return last_crops;
     }
     let hand = model.config.model.joints.hand();
+    let turns: Vec<f64> = model.config.model.turns_deg.iter().map(|d| d.to_radians()).collect();
+    let views = 1 + turns.len();
     let mut sums = joints.to_vec();
     let mut counts = vec![1.0; joints.len()];
     let mut last = joints.to_vec();
     for _ in 0..passes {
+        // Each moved frame's views, in order: the crop, then its turns.
         let mut moved: Vec<usize> = Vec::with_capacity(depths.len());
+        let mut crops: Vec<Crop> = Vec::with_capacity(depths.len() * views);
         for (k, depth) in depths.iter().enumerate() {
-            if let Ok(crop) = crop_at(model, depth, camera, hand.palm_centre(&last[k])) {
-                last_crops[k] = Some(crop);
+            let centre = hand.palm_centre(&last[k]);
+            let frame_views: Result<Vec<Crop>, _> = std::iter::once(0.0)
+                .chain(turns.iter().copied())
+                .map(|extra| crop_turned(model, depth, camera, centre, extra))
+                .collect();
+            if let Ok(frame_views) = frame_views {
+                last_crops[k] = Some(frame_views[0].clone());
+                crops.extend(frame_views);
                 moved.push(k);
             }
         }
-        let refs: Vec<&Crop> = moved.iter().filter_map(|&k| last_crops[k].as_ref()).collect();
-        for (&k, posed) in moved.iter().zip(model.predict_crops(&refs)) {
-            for (sum, j) in sums[k].iter_mut().zip(&posed) {
-                (0..3).for_each(|a| sum[a] += j[a]);
+        let refs: Vec<&Crop> = crops.iter().collect();
+        let posed = model.predict_crops(&refs);
+        for (&k, frame_poses) in moved.iter().zip(posed.chunks_exact(views)) {
+            let mut pass = vec![[0.0; 3]; frame_poses[0].len()];
+            for pose in frame_poses {
+                for ((sum, p), j) in sums[k].iter_mut().zip(pass.iter_mut()).zip(pose) {
+                    (0..3).for_each(|a| {
+                        sum[a] += j[a];
+                        p[a] += j[a] / views as f64;
+                    });
+                }
             }
-            counts[k] += 1.0;
-            last[k] = posed;
+            counts[k] += views as f64;
+            last[k] = pass;
         }
     }
     for ((out, sum), n) in joints.iter_mut().zip(sums).zip(counts) {

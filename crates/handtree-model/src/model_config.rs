@@ -9,6 +9,29 @@ use serde::{Deserialize, Serialize};
 /// synthetic sets (docs/real.md), so more only costs.
 pub const MAX_RECENTRE: usize = 8;
 
+/// Most test-time turns of each re-centred crop (`ModelConfig::turns_deg`): each is one more
+/// pose pass per crop.
+pub const MAX_TURNS: usize = 8;
+
+/// The largest test-time turn (degrees, either way): past a quarter turn the upright crop's
+/// fingers point sideways, a view the network's training crops do not hold.
+pub const MAX_TURN_DEG: f64 = 90.0;
+
+/// Checks test-time turns (degrees; `ModelConfig::turns_deg`, `--turns`): at most
+/// [`MAX_TURNS`], each finite, not 0 (the crop itself is always read) and within
+/// ±[`MAX_TURN_DEG`]. The one check for the configuration and the command line.
+pub fn check_turns(turns_deg: &[f64]) -> Result<(), String> {
+    if turns_deg.len() > MAX_TURNS {
+        return Err(format!("{} turns given: at most {MAX_TURNS}", turns_deg.len()));
+    }
+    match turns_deg.iter().find(|d| !d.is_finite() || **d == 0.0 || d.abs() > MAX_TURN_DEG) {
+        Some(d) => Err(format!(
+            "turn {d} degrees out of range: each turn is non-zero and within ±{MAX_TURN_DEG} degrees"
+        )),
+        None => Ok(()),
+    }
+}
+
 /// Which network family.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -70,7 +93,8 @@ pub struct TreeNode {
     pub part: Option<String>,
 }
 
-/// The network.
+/// The network's settings: its joints, family, tree, widths, the ablation methods' switches, and
+/// the test-time choices its crops are read with (`roll`, `recentre`, `turns_deg`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelConfig {
@@ -124,6 +148,16 @@ pub struct ModelConfig {
     /// the one crop. The shipped model sets 2 (docs/real.md, "Crops centred again").
     #[serde(default)]
     pub recentre: usize,
+    /// Test-time turns (degrees in the crop's plane, from +u towards +v, after the upright turn
+    /// of `roll`): each re-centred crop ([`Self::recentre`]) is read again turned by each, its
+    /// joints brought back to the camera through its own crop's transform, and the pose is the
+    /// mean of every crop's joints (`inference::recentre`; the next crop is centred at the palm
+    /// of the mean of one pass's views). Test-time augmentation over the in-plane rotation: the
+    /// arm's direction, which turns crops upright, is a few degrees off on any frame. Empty (the
+    /// presets', and runs from before the setting): none; none either without re-centred crops.
+    /// Each costs one more pose pass per re-centred crop.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub turns_deg: Vec<f64>,
 }
 
 impl ModelConfig {

@@ -140,3 +140,129 @@ fn recentred_crops_average_the_palm_centred_crop_with_the_first() {
     assert!(common::stderr(&o).contains("model.recentre 9 out of range"), "{}", common::stderr(&o));
     assert!(!refused.exists(), "nothing written");
 }
+
+/// Test-time turns (`model.turns_deg`): each re-centred crop is read again turned by each, and
+/// the pose is the mean of every view's joints, each view's brought back to the camera through
+/// its own crop; `--turns` overrides the run's setting, and bad turns are refused by name.
+#[test]
+fn turned_views_of_each_recentred_crop_join_the_mean() {
+    let dir = tempfile::tempdir().unwrap();
+    let (frames, run, turned) =
+        (dir.path().join("frames"), dir.path().join("run"), dir.path().join("turned"));
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    ok(&handtree(&["synth", "--count", "0", "--test", "2", "--seed", "6", "--out", &s(&frames)]));
+    ok(&handtree(&[
+        "train",
+        "--preset",
+        "tiny",
+        "--steps",
+        "10",
+        "--set",
+        "model.recentre=1",
+        "--out",
+        &s(&run),
+    ]));
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(!config.contains("turns_deg"), "the presets turn nothing: {config}");
+    std::fs::create_dir_all(&turned).unwrap();
+    for f in std::fs::read_dir(&run).unwrap().map(|e| e.unwrap()).filter(|e| e.file_type().unwrap().is_file())
+    {
+        std::fs::copy(f.path(), turned.join(f.file_name())).unwrap();
+    }
+    let edited = config.replacen("[model]\n", "[model]\nturns_deg = [-25.0, 15.0]\n", 1);
+    std::fs::write(turned.join("config.toml"), edited).unwrap();
+
+    let load = |dir: &Path| Predictor::load(dir, Device::Cpu, Engine::Libtorch).unwrap();
+    let (plain, views) = (load(&run), load(&turned));
+    assert_eq!(views.model().config.model.turns_deg, [-25.0, 15.0]);
+    let model = plain.model();
+    let camera = Dataset::Synth.camera();
+    let hand = model.config.model.joints.hand();
+    let depths: Vec<DepthImage> = (1..=2)
+        .map(|i| {
+            handtree_data::read_depth(Dataset::Synth, &frames.join(format!("test/depth_1_{i:07}.png")))
+                .unwrap()
+        })
+        .collect();
+    let refs: Vec<&DepthImage> = depths.iter().collect();
+    let localiser = Localiser::depth(model.centre.as_ref());
+    let got = views.predict_frames(0, &refs, &camera, &localiser).unwrap();
+    let unturned = plain.predict_frames(0, &refs, &camera, &localiser).unwrap();
+    let unlabelled: &[[f64; 3]] = &[];
+    let pairs: Vec<(&DepthImage, &[[f64; 3]])> = refs.iter().map(|d| (*d, unlabelled)).collect();
+    let centres = localiser.centres(0, &pairs, &camera).unwrap();
+    for (((depth, &c), p), u) in refs.iter().zip(&centres).zip(&got).zip(&unturned) {
+        // The first crop, then the palm-centred crop as it is and turned by each angle.
+        let first = handtree_model::inference::crop_at(model, depth, &camera, c).unwrap();
+        let first = model.predict_crops(&[&first]).remove(0);
+        let at = hand.palm_centre(&first);
+        let crops: Vec<_> = [0.0f64, -25.0, 15.0]
+            .iter()
+            .map(|d| {
+                handtree_model::inference::crop_turned(model, depth, &camera, at, d.to_radians()).unwrap()
+            })
+            .collect();
+        let rolls: Vec<f64> = crops.iter().map(|c| c.transform().roll()).collect();
+        let turned_by = |k: usize| rolls[k] - rolls[0];
+        let pixel_turn = |d: f64| crops[0].transform().roll_for_pixel_turn(d.to_radians());
+        assert!(
+            (turned_by(1) - pixel_turn(-25.0)).abs() < 1e-9 && (turned_by(2) - pixel_turn(15.0)).abs() < 1e-9
+        );
+        let posed = model.predict_crops(&crops.iter().collect::<Vec<_>>());
+        let expected: Vec<[f64; 3]> = (0..first.len())
+            .map(|j| [0, 1, 2].map(|a| (first[j][a] + posed.iter().map(|v| v[j][a]).sum::<f64>()) / 4.0))
+            .collect();
+        assert_close(&p.joints, &expected, "predict");
+        assert_close(&views.predict_at(depth, &camera, c).unwrap().joints, &expected, "live");
+        assert_eq!(p.crop.transform().roll(), rolls[0], "the crop returned is the unturned one");
+        assert_ne!(p.joints, u.joints, "the turns changed nothing");
+    }
+
+    // `--turns` overrides the run's setting; `none` turns nothing.
+    let input = s(&frames.join("test/depth_1_0000001.png"));
+    let predicted = |run: &Path, extra: &[&str], out: &str| {
+        let out = s(&dir.path().join(out));
+        let mut args = vec!["predict", "--model", run.to_str().unwrap(), "--dataset", "synth", "--out", &out];
+        args.extend_from_slice(extra);
+        args.extend(["--input", &input]);
+        ok(&handtree(&args));
+        std::fs::read_to_string(Path::new(&out).join("predictions_uvd.txt")).unwrap()
+    };
+    let told = predicted(&run, &["--turns", "-25,15"], "told");
+    assert_eq!(told, predicted(&turned, &[], "set"));
+    assert_eq!(predicted(&turned, &["--turns", "none"], "none"), predicted(&run, &[], "plain"));
+
+    // Bad turns: refused by name, exit 2, nothing written.
+    let refused = dir.path().join("refused");
+    for (turns, needle) in [
+        ("0", "turn 0 degrees out of range"),
+        ("-10,95", "turn 95 degrees out of range"),
+        ("10,ten", "\"ten\" is not a number of degrees"),
+    ] {
+        let o = handtree(&[
+            "predict",
+            "--model",
+            &s(&run),
+            "--turns",
+            turns,
+            "--out",
+            &s(&refused),
+            "--input",
+            &input,
+        ]);
+        common::refused(&o, &["--turns", needle]);
+    }
+    let o = handtree(&[
+        "train",
+        "--preset",
+        "tiny",
+        "--steps",
+        "2",
+        "--set",
+        "model.turns_deg=[5, 0]",
+        "--out",
+        &s(&refused),
+    ]);
+    common::refused(&o, &["model.turns_deg: turn 0 degrees out of range"]);
+    assert!(!refused.exists(), "nothing written");
+}

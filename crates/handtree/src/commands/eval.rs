@@ -59,7 +59,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         if !args.preds.is_empty() || args.gt.is_some() {
             bail!("--pred and --gt score result files: give their --dataset");
         }
-        let run = ModelArg { model: args.model.clone(), recentre: None }.resolve()?;
+        let run = ModelArg { model: args.model.clone(), ..ModelArg::default() }.resolve()?;
         let out = match (&args.out, &args.model) {
             (Some(out), _) => Some(out.clone()),
             (None, None) => Some(PathBuf::from("out/eval-handtree-synth-v1")),

@@ -28,6 +28,28 @@ pub struct ModelArg {
     /// 0 is one crop, the fastest: each crop costs one more pose pass a frame.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u8).range(0..=handtree_model::model_config::MAX_RECENTRE as i64))]
     pub recentre: Option<u8>,
+    /// Test-time turns of each re-centred crop, degrees in its plane, comma-separated (e.g.
+    /// `-10,10`), or `none` (default: the run's `model.turns_deg`). The pose is the mean of every
+    /// view's joints; each turn costs one more pose pass per re-centred crop.
+    #[arg(long, value_name = "DEG,...|none", value_parser = parse_turns, allow_hyphen_values = true)]
+    pub turns: Option<Turns>,
+}
+
+/// `--turns`: the degrees given (empty for `none`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Turns(pub Vec<f64>);
+
+/// Parses `--turns`: `none`, or comma-separated degrees checked as the configuration's are.
+fn parse_turns(s: &str) -> Result<Turns, String> {
+    if s == "none" {
+        return Ok(Turns(Vec::new()));
+    }
+    let turns = s
+        .split(',')
+        .map(|d| d.trim().parse::<f64>().map_err(|_| format!("{d:?} is not a number of degrees")))
+        .collect::<Result<Vec<_>, _>>()?;
+    handtree_model::model_config::check_turns(&turns)?;
+    Ok(Turns(turns))
 }
 
 impl ModelArg {
@@ -39,10 +61,14 @@ impl ModelArg {
         }
     }
 
-    /// `predictor` with `--recentre` where it is given.
+    /// `predictor` with `--recentre` and `--turns` where they are given.
     pub fn apply(&self, predictor: Predictor) -> Predictor {
-        match self.recentre {
+        let predictor = match self.recentre {
             Some(n) => predictor.with_recentre(usize::from(n)),
+            None => predictor,
+        };
+        match &self.turns {
+            Some(Turns(turns)) => predictor.with_turns(turns.clone()),
             None => predictor,
         }
     }
