@@ -7,14 +7,14 @@ mod common;
 use std::path::Path;
 
 use common::{handtree, ok};
-use handtree_core::{Dataset, DepthImage};
+use handtree_core::{CameraIntrinsics, Dataset, DepthImage};
 use handtree_model::Device;
 use handtree_model::inference::Predictor;
 use handtree_model::localiser::Localiser;
 use handtree_model::model::Engine;
 
-/// `run`'s files in `to`, its configuration's `[model]` table set to `recentre = passes`.
-fn with_recentre(run: &Path, to: &Path, passes: usize) {
+/// `run`'s files in `to`, its configuration's `[model]` table given `setting` (`key = value`).
+fn with_model_setting(run: &Path, to: &Path, setting: &str) {
     std::fs::create_dir_all(to).unwrap();
     for entry in std::fs::read_dir(run).unwrap() {
         let entry = entry.unwrap();
@@ -23,9 +23,30 @@ fn with_recentre(run: &Path, to: &Path, passes: usize) {
         }
     }
     let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
-    let edited = config.replacen("[model]\n", &format!("[model]\nrecentre = {passes}\n"), 1);
+    let edited = config.replacen("[model]\n", &format!("[model]\n{setting}\n"), 1);
     assert_ne!(edited, config);
     std::fs::write(to.join("config.toml"), edited).unwrap();
+}
+
+/// The first `n` test frames `synth` wrote in `frames`.
+fn test_frames(frames: &Path, n: usize) -> Vec<DepthImage> {
+    (1..=n)
+        .map(|i| {
+            handtree_data::read_depth(Dataset::Synth, &frames.join(format!("test/depth_1_{i:07}.png")))
+                .unwrap()
+        })
+        .collect()
+}
+
+/// The depth path's centres of `depths` (camera mm), as `localiser` gives them with no labels.
+fn depth_centres(
+    localiser: &Localiser<'_>,
+    depths: &[&DepthImage],
+    camera: &CameraIntrinsics,
+) -> Vec<[f64; 3]> {
+    let unlabelled: &[[f64; 3]] = &[];
+    let pairs: Vec<(&DepthImage, &[[f64; 3]])> = depths.iter().map(|d| (*d, unlabelled)).collect();
+    localiser.centres(0, &pairs, camera).unwrap()
 }
 
 fn mean(a: &[[f64; 3]], b: &[[f64; 3]]) -> Vec<[f64; 3]> {
@@ -50,24 +71,16 @@ fn recentred_crops_average_the_palm_centred_crop_with_the_first() {
     assert!(config.contains("recentre = 0"), "the presets crop once: {config}");
     let plain = config.replacen("recentre = 0\n", "", 1);
     std::fs::write(run.join("config.toml"), &plain).unwrap();
-    with_recentre(&run, &twice, 1);
+    with_model_setting(&run, &twice, "recentre = 1");
 
     let load = |dir: &Path| Predictor::load(dir, Device::Cpu, Engine::Libtorch).unwrap();
     let (once, recentred) = (load(&run), load(&twice));
     assert_eq!(once.model().config.model.recentre, 0, "a file without the key crops once");
     let camera = Dataset::Synth.camera();
     let hand = once.model().config.model.joints.hand();
-    let depths: Vec<DepthImage> = (1..=3)
-        .map(|i| {
-            handtree_data::read_depth(Dataset::Synth, &frames.join(format!("test/depth_1_{i:07}.png")))
-                .unwrap()
-        })
-        .collect();
+    let depths = test_frames(&frames, 3);
     let refs: Vec<&DepthImage> = depths.iter().collect();
-    let localiser = Localiser::depth(once.model().centre.as_ref());
-    let unlabelled: &[[f64; 3]] = &[];
-    let pairs: Vec<(&DepthImage, &[[f64; 3]])> = refs.iter().map(|d| (*d, unlabelled)).collect();
-    let centres = localiser.centres(0, &pairs, &camera).unwrap();
+    let centres = depth_centres(&Localiser::depth(once.model().centre.as_ref()), &refs, &camera);
 
     let got = recentred
         .predict_frames(0, &refs, &camera, &Localiser::depth(recentred.model().centre.as_ref()))
@@ -164,13 +177,7 @@ fn turned_views_of_each_recentred_crop_join_the_mean() {
     ]));
     let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
     assert!(!config.contains("turns_deg"), "the presets turn nothing: {config}");
-    std::fs::create_dir_all(&turned).unwrap();
-    for f in std::fs::read_dir(&run).unwrap().map(|e| e.unwrap()).filter(|e| e.file_type().unwrap().is_file())
-    {
-        std::fs::copy(f.path(), turned.join(f.file_name())).unwrap();
-    }
-    let edited = config.replacen("[model]\n", "[model]\nturns_deg = [-25.0, 15.0]\n", 1);
-    std::fs::write(turned.join("config.toml"), edited).unwrap();
+    with_model_setting(&run, &turned, "turns_deg = [-25.0, 15.0]");
 
     let load = |dir: &Path| Predictor::load(dir, Device::Cpu, Engine::Libtorch).unwrap();
     let (plain, views) = (load(&run), load(&turned));
@@ -178,19 +185,12 @@ fn turned_views_of_each_recentred_crop_join_the_mean() {
     let model = plain.model();
     let camera = Dataset::Synth.camera();
     let hand = model.config.model.joints.hand();
-    let depths: Vec<DepthImage> = (1..=2)
-        .map(|i| {
-            handtree_data::read_depth(Dataset::Synth, &frames.join(format!("test/depth_1_{i:07}.png")))
-                .unwrap()
-        })
-        .collect();
+    let depths = test_frames(&frames, 2);
     let refs: Vec<&DepthImage> = depths.iter().collect();
     let localiser = Localiser::depth(model.centre.as_ref());
     let got = views.predict_frames(0, &refs, &camera, &localiser).unwrap();
     let unturned = plain.predict_frames(0, &refs, &camera, &localiser).unwrap();
-    let unlabelled: &[[f64; 3]] = &[];
-    let pairs: Vec<(&DepthImage, &[[f64; 3]])> = refs.iter().map(|d| (*d, unlabelled)).collect();
-    let centres = localiser.centres(0, &pairs, &camera).unwrap();
+    let centres = depth_centres(&localiser, &refs, &camera);
     for (((depth, &c), p), u) in refs.iter().zip(&centres).zip(&got).zip(&unturned) {
         // The first crop, then the palm-centred crop as it is and turned by each angle.
         let first = handtree_model::inference::crop_at(model, depth, &camera, c).unwrap();
