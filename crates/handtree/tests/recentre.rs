@@ -136,8 +136,7 @@ fn recentred_crops_average_the_palm_centred_crop_with_the_first() {
         "--input",
         &inputs[0],
     ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(common::stderr(&o).contains("--recentre"), "{}", common::stderr(&o));
+    common::refused(&o, &["--recentre"]);
     let o = handtree(&[
         "train",
         "--preset",
@@ -149,8 +148,7 @@ fn recentred_crops_average_the_palm_centred_crop_with_the_first() {
         "--out",
         &s(&refused),
     ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(common::stderr(&o).contains("model.recentre 9 out of range"), "{}", common::stderr(&o));
+    common::refused(&o, &["model.recentre 9 out of range"]);
     assert!(!refused.exists(), "nothing written");
 }
 
