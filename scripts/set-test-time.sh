@@ -2,7 +2,7 @@
 # Writes a copy of a model folder with one test-time setting of its `[model]` table set (a
 # setting read only at inference, such as `recentre` or `turns_deg`: the networks are not
 # touched), its `report/` re-scored as the shipped engine runs it and its SHA256SUMS rebuilt
-# (scripts/model-folder.sh). How legs 5, 6 and 12 of docs/model.md changed the shipped folder.
+# (scripts/model-folder.sh). Leg 13 of docs/model.md (the turns) was set by it.
 #
 #   scripts/set-test-time.sh SRC DEST 'KEY = VALUE'
 #   scripts/set-test-time.sh models/handtree-synth-v1 out/synth-v1-turns 'turns_deg = [-20.0, -10.0, 10.0, 20.0]'

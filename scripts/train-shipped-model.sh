@@ -6,12 +6,12 @@
 # The cpu preset on the realistic scenes, labelled in the union of the datasets' joints
 # (union24: writes NYU's 14, ICVL's 16, MSRA's and HANDS2017's 21). Interrupted, it is run again
 # with the same arguments: the training resumes from its last checkpoint (`train --resume`).
-# The schedule: 80,000 steps of batch 32, the learning rate 0.01, dropped tenfold at step 60,000
-# (three quarters of the run, as in the cpu preset; docs/model.md says how the shipped folder came
-# to it, in legs); the centre network's hand score chooses among four blob centres and two places
-# within the blobs.
+# The schedule: 100,000 steps of batch 32, the learning rate 0.01, dropped tenfold at step 60,000
+# and again at 90,000 (docs/model.md says how the shipped folder came to it, in legs); the centre
+# network's hand score chooses among four blob centres and two places within the blobs.
 # Each frame is cropped three times at test time: at the depth path's centre, then twice at the palm
-# centre the last crop's joints give (`model.recentre = 2`), the mean of the three its pose.
+# centre the last crop's joints give (`model.recentre = 2`), each of those two read again turned
+# ±15° in its plane (`model.turns_deg`), the mean of the seven views its pose.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUN=${1:-runs/synth-v1}
@@ -22,9 +22,10 @@ source scripts/model-folder.sh
 if [[ -f "$RUN/checkpoint.safetensors" && ! -f "$RUN/model.safetensors" ]]; then
   "$HANDTREE" train --out "$RUN" --resume
 elif [[ ! -f "$RUN/model.safetensors" ]]; then
-  "$HANDTREE" train --preset cpu --scene realistic --joints union24 --steps 80000 --seed 1 \
-    --set 'train.lr_steps=[60000]' \
-    --set centre.steps=3000 --set centre.train_frames=16384 --set centre.score.ends=2 --set model.recentre=2 \
+  "$HANDTREE" train --preset cpu --scene realistic --joints union24 --steps 100000 --seed 1 \
+    --set 'train.lr_steps=[60000, 90000]' \
+    --set centre.steps=3000 --set centre.train_frames=16384 --set centre.score.ends=2 \
+    --set model.recentre=2 --set 'model.turns_deg=[-15.0, 15.0]' \
     --set train.eval_every=1000 --set train.checkpoint_every=500 \
     --out "$RUN"
 fi
