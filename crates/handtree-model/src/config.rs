@@ -439,115 +439,78 @@ impl RunConfig {
         // seven or so is that far off, training on those crops cost 6-7 mm on every held-out set
         // at 1000 steps (docs/real.md, "Training crops that lost the hand"). Not `tiny` (below).
         let centre = CentreConfig { jitter_max_mm: 60.0, ..CentreConfig::default() };
+        let paper = RunConfig {
+            name: "paper/full".into(),
+            model: ModelConfig {
+                joints: JointLayout::Canonical21,
+                architecture: Architecture::Tree,
+                input_size: 192,
+                cube_mm: 300.0,
+                // 192 -> 96 -> 48 | 24 | 12 -> 6, then a 6x6 conv to the feature vector.
+                tree: paper_tree(&[32, 64], &[64], &[96, 128]),
+                feature: 1024,
+                hidden: 1024,
+                fusion_hidden: 1024,
+                dropout: 0.3,
+                local_palm: true,
+                viewpoint: true,
+                fusion: true,
+                palm_from_viewpoint: false,
+                palm_head: PalmHead::Paper,
+                viewpoint_palm: ViewpointPalm::All,
+                // Crops turned so the arm leaves them at the bottom: better at equal steps on
+                // every held-out set and on the real frames (docs/real.md).
+                roll: handtree_core::CropRoll::ArmDown,
+                recentre: 0,
+                turns_deg: Vec::new(),
+            },
+            loss,
+            train: TrainConfig {
+                seed: 1,
+                batch: 50,
+                steps: 12_000,
+                // The paper's 0.5e-6 is for its unnormalised loss; ours is in half-cube units.
+                lr: 1e-2,
+                lr_steps: vec![9_000],
+                lr_gamma: 0.1,
+                momentum: 0.9,
+                weight_decay: 0.0005,
+                decay_biases: true,
+                clip_grad_norm: 10.0,
+                checkpoint_every: 1000,
+                eval_every: 500,
+                val_samples: 1000,
+                workers: 4,
+                threads: 0,
+                minutes: 0.0,
+                plan_from_minutes: false,
+                precision: Precision::Auto,
+                conv_layout: ConvLayout::Auto,
+                init_from: None,
+                average_from: 0,
+            },
+            data,
+            augment: AugmentConfig::default(),
+            centre,
+        };
         match preset {
-            Preset::Paper => RunConfig {
-                name: "paper/full".into(),
-                model: ModelConfig {
-                    joints: JointLayout::Canonical21,
-                    architecture: Architecture::Tree,
-                    input_size: 192,
-                    cube_mm: 300.0,
-                    // 192 -> 96 -> 48 | 24 | 12 -> 6, then a 6x6 conv to the feature vector.
-                    tree: paper_tree(&[32, 64], &[64], &[96, 128]),
-                    feature: 1024,
-                    hidden: 1024,
-                    fusion_hidden: 1024,
-                    dropout: 0.3,
-                    local_palm: true,
-                    viewpoint: true,
-                    fusion: true,
-                    palm_from_viewpoint: false,
-                    palm_head: PalmHead::Paper,
-                    viewpoint_palm: ViewpointPalm::All,
-                    // Crops turned so the arm leaves them at the bottom: better at equal steps on
-                    // every held-out set and on the real frames (docs/real.md).
-                    roll: handtree_core::CropRoll::ArmDown,
-                    recentre: 0,
-                    turns_deg: Vec::new(),
-                },
-                loss,
-                train: TrainConfig {
-                    seed: 1,
-                    batch: 50,
-                    steps: 12_000,
-                    // The paper's 0.5e-6 is for its unnormalised loss; ours is in half-cube units.
-                    lr: 1e-2,
-                    lr_steps: vec![9_000],
-                    lr_gamma: 0.1,
-                    momentum: 0.9,
-                    weight_decay: 0.0005,
-                    decay_biases: true,
-                    clip_grad_norm: 10.0,
-                    checkpoint_every: 1000,
-                    eval_every: 500,
-                    val_samples: 1000,
-                    workers: 4,
-                    threads: 0,
-                    minutes: 0.0,
-                    plan_from_minutes: false,
-                    precision: Precision::Auto,
-                    conv_layout: ConvLayout::Auto,
-                    init_from: None,
-                    average_from: 0,
-                },
-                data,
-                augment: AugmentConfig::default(),
-                centre,
-            },
-            Preset::Cpu => RunConfig {
-                name: "cpu/full".into(),
-                model: ModelConfig {
-                    joints: JointLayout::Canonical21,
-                    architecture: Architecture::Tree,
-                    input_size: 96,
-                    cube_mm: 300.0,
-                    // 96 -> 48 -> 24 | 12 | 6 -> 3, then a 3x3 conv to the feature vector.
-                    tree: paper_tree(&[16, 32], &[32], &[48, 64]),
-                    feature: 128,
-                    hidden: 256,
-                    fusion_hidden: 256,
-                    dropout: 0.2,
-                    local_palm: true,
-                    viewpoint: true,
-                    fusion: true,
-                    palm_from_viewpoint: false,
-                    palm_head: PalmHead::Paper,
-                    viewpoint_palm: ViewpointPalm::All,
-                    // Crops turned so the arm leaves them at the bottom: better at equal steps on
-                    // every held-out set and on the real frames (docs/real.md).
-                    roll: handtree_core::CropRoll::ArmDown,
-                    recentre: 0,
-                    turns_deg: Vec::new(),
-                },
-                loss,
-                train: TrainConfig {
-                    seed: 1,
-                    batch: 32,
-                    // About 20 minutes on 2 cores at ~200 images/s.
-                    steps: 7_500,
-                    lr: 1e-2,
-                    lr_steps: vec![5_600],
-                    lr_gamma: 0.1,
-                    momentum: 0.9,
-                    weight_decay: 0.0005,
-                    decay_biases: true,
-                    clip_grad_norm: 10.0,
-                    checkpoint_every: 250,
-                    eval_every: 250,
-                    val_samples: 512,
-                    workers: 1,
-                    threads: 2,
-                    minutes: 0.0,
-                    plan_from_minutes: false,
-                    precision: Precision::Auto,
-                    conv_layout: ConvLayout::Auto,
-                    init_from: None,
-                    average_from: 0,
-                },
-                data,
-                augment: AugmentConfig::default(),
-                centre,
-            },
+            Preset::Paper => paper,
+            Preset::Cpu => {
+                // The paper's network and optimiser at half its input size and a fraction of
+                // its widths, on 2 cores.
+                let mut c = paper;
+                c.name = "cpu/full".into();
+                let m = &mut c.model;
+                // 96 -> 48 -> 24 | 12 | 6 -> 3, then a 3x3 conv to the feature vector.
+                (m.input_size, m.tree, m.feature, m.hidden, m.fusion_hidden, m.dropout) =
+                    (96, paper_tree(&[16, 32], &[32], &[48, 64]), 128, 256, 256, 0.2);
+                let t = &mut c.train;
+                // About 20 minutes on 2 cores at ~200 images/s.
+                (t.batch, t.steps, t.lr_steps) = (32, 7_500, vec![5_600]);
+                (t.checkpoint_every, t.eval_every, t.val_samples, t.workers, t.threads) =
+                    (250, 250, 512, 1, 2);
+                c
+            }
             Preset::Tiny => {
                 // A minimal network for tests and smoke runs: seconds, one thread, deterministic.
                 let mut c = Self::preset(Preset::Cpu);
