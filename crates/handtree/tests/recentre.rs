@@ -28,6 +28,11 @@ fn with_model_setting(run: &Path, to: &Path, setting: &str) {
     std::fs::write(to.join("config.toml"), edited).unwrap();
 }
 
+/// `handtree train` of the tiny preset for 2 steps into `out`, given `setting` (`--set`).
+fn train_with(out: &Path, setting: &str) -> std::process::Output {
+    handtree(&["train", "--preset", "tiny", "--steps", "2", "--set", setting, "--out", out.to_str().unwrap()])
+}
+
 /// The first `n` test frames `synth` wrote in `frames`.
 fn test_frames(frames: &Path, n: usize) -> Vec<DepthImage> {
     (1..=n)
@@ -137,17 +142,7 @@ fn recentred_crops_average_the_palm_centred_crop_with_the_first() {
         &inputs[0],
     ]);
     common::refused(&o, &["--recentre"]);
-    let o = handtree(&[
-        "train",
-        "--preset",
-        "tiny",
-        "--steps",
-        "2",
-        "--set",
-        "model.recentre=9",
-        "--out",
-        &s(&refused),
-    ]);
+    let o = train_with(&refused, "model.recentre=9");
     common::refused(&o, &["model.recentre 9 out of range"]);
     assert!(!refused.exists(), "nothing written");
 }
@@ -250,17 +245,7 @@ fn turned_views_of_each_recentred_crop_join_the_mean() {
         ]);
         common::refused(&o, &["--turns", needle]);
     }
-    let o = handtree(&[
-        "train",
-        "--preset",
-        "tiny",
-        "--steps",
-        "2",
-        "--set",
-        "model.turns_deg=[5, 0]",
-        "--out",
-        &s(&refused),
-    ]);
+    let o = train_with(&refused, "model.turns_deg=[5, 0]");
     common::refused(&o, &["model.turns_deg: turn 0 degrees out of range"]);
     assert!(!refused.exists(), "nothing written");
 }
