@@ -97,23 +97,37 @@ pub fn turn(crop: &mut Crop, roll: CropRoll) -> f64 {
 /// crate). A crop whose arm is not found, or a roll of `as_seen`, is turned by `extra` alone.
 /// Returns the pixel turn applied, `extra` included.
 pub fn turn_by(crop: &mut Crop, roll: CropRoll, extra: f64) -> f64 {
-    with_scratch(|s| {
-        let arm = roll.arm_estimate().and_then(|e| arm_direction_with(crop, e, &mut s.seen, &mut s.queue));
-        // Turn the arm to +v (pi/2).
-        let mut turn = arm.map_or(0.0, |arm| std::f64::consts::FRAC_PI_2 - arm) + extra;
-        if turn == 0.0 && arm.is_none() {
-            return 0.0;
-        }
-        // The turn in the range (-pi, pi].
-        if turn > std::f64::consts::PI {
-            turn -= std::f64::consts::TAU;
-        } else if turn <= -std::f64::consts::PI {
-            turn += std::f64::consts::TAU;
-        }
-        let roll = crop.transform().roll() + crop.transform().roll_for_pixel_turn(turn);
-        crop.roll_in_place(roll, s.spare.get_or_insert_with(|| crop.clone()));
-        turn
-    })
+    let arm = arm_turn(crop, roll);
+    roll_by(crop, arm, extra)
+}
+
+/// The pixel turn (radians, from +u towards +v) that brings the arm of `crop` to its bottom as
+/// `roll` says; `None` where the roll is `as_seen` or no arm is found. Found once, it turns every
+/// test-time view of one crop ([`roll_by`]), so the arm is searched once per crop, not per view.
+pub fn arm_turn(crop: &Crop, roll: CropRoll) -> Option<f64> {
+    let estimate = roll.arm_estimate()?;
+    // Turn the arm to +v (pi/2).
+    with_scratch(|s| arm_direction_with(crop, estimate, &mut s.seen, &mut s.queue))
+        .map(|arm| std::f64::consts::FRAC_PI_2 - arm)
+}
+
+/// Turns `crop` by `arm` (from [`arm_turn`] of this crop as it is) and `extra` radians more, in
+/// one resampling; returns the pixel turn applied. `turn_by(crop, roll, extra)` is
+/// `roll_by(crop, arm_turn(crop, roll), extra)`, to the bit.
+pub fn roll_by(crop: &mut Crop, arm: Option<f64>, extra: f64) -> f64 {
+    let mut turn = arm.unwrap_or(0.0) + extra;
+    if turn == 0.0 && arm.is_none() {
+        return 0.0;
+    }
+    // The turn in the range (-pi, pi].
+    if turn > std::f64::consts::PI {
+        turn -= std::f64::consts::TAU;
+    } else if turn <= -std::f64::consts::PI {
+        turn += std::f64::consts::TAU;
+    }
+    let roll = crop.transform().roll() + crop.transform().roll_for_pixel_turn(turn);
+    with_scratch(|s| crop.roll_in_place(roll, s.spare.get_or_insert_with(|| crop.clone())));
+    turn
 }
 
 fn with_scratch<T>(f: impl FnOnce(&mut Scratch) -> T) -> T {
@@ -281,6 +295,11 @@ mod tests {
                 let base = turn(&mut plain, CropRoll::ArmDown);
                 let applied = turn_by(&mut further, CropRoll::ArmDown, extra_deg.to_radians());
                 assert!((applied - base - extra_deg.to_radians()).abs() < 1e-9, "{deg}: {applied} vs {base}");
+                // The arm found once and the roll apart: the same view, to the bit.
+                let mut apart = seen.clone();
+                let once = arm_turn(&seen, CropRoll::ArmDown);
+                assert_eq!(roll_by(&mut apart, once, extra_deg.to_radians()), applied);
+                assert_eq!((apart.depth(), apart.transform()), (further.depth(), further.transform()));
                 let arm = arm_direction(&further, ArmEstimate::AllCrossings).expect("an arm").to_degrees();
                 let want = 90.0 + extra_deg;
                 assert!((arm - want).abs() < 6.0, "{deg} + {extra_deg}: the arm at {arm:.1} deg, not {want}");

@@ -383,11 +383,35 @@ pub fn crop_turned(
     centre: [f64; 3],
     extra: f64,
 ) -> Result<Crop, SampleError> {
+    let mut views = crop_views(model, depth, camera, centre, &[extra])?;
+    Ok(views.pop().expect("one view asked"))
+}
+
+/// The views of one crop: [`crop_turned`] at each of `extras` (radians), in that order, to the
+/// bit. The crop is filled from the frame and its arm searched once; each view is one
+/// resampling of that crop ([`upright::roll_by`](handtree_core::upright::roll_by)).
+pub fn crop_views(
+    model: &Model,
+    depth: &DepthImage,
+    camera: &CameraIntrinsics,
+    centre: [f64; 3],
+    extras: &[f64],
+) -> Result<Vec<Crop>, SampleError> {
     let spec = model.config.model.crop_spec();
     let mut s = Sample::blank(spec);
     s.fill_at(depth, camera, &[], centre, spec)?;
-    handtree_core::upright::turn_by(&mut s.crop, model.config.model.roll, extra);
-    Ok(s.crop)
+    let arm = handtree_core::upright::arm_turn(&s.crop, model.config.model.roll);
+    let mut views = Vec::with_capacity(extras.len());
+    if let Some((&last, rest)) = extras.split_last() {
+        for &extra in rest {
+            let mut view = s.crop.clone();
+            handtree_core::upright::roll_by(&mut view, arm, extra);
+            views.push(view);
+        }
+        handtree_core::upright::roll_by(&mut s.crop, arm, last);
+        views.push(s.crop);
+    }
+    Ok(views)
 }
 
 /// The depth path's last step ([`ModelConfig::recentre`](crate::model_config::ModelConfig::recentre) more crops of each frame): `joints`
@@ -410,8 +434,10 @@ pub fn recentre(
         return last_crops;
     }
     let hand = model.config.model.joints.hand();
-    let turns: Vec<f64> = model.config.model.turns_deg.iter().map(|d| d.to_radians()).collect();
-    let views = 1 + turns.len();
+    // Each view's further turn: none, then the run's turns.
+    let extras: Vec<f64> =
+        std::iter::once(0.0).chain(model.config.model.turns_deg.iter().map(|d| d.to_radians())).collect();
+    let views = extras.len();
     let mut sums = joints.to_vec();
     let mut counts = vec![1.0; joints.len()];
     let mut last = joints.to_vec();
@@ -421,11 +447,7 @@ pub fn recentre(
         let mut crops: Vec<Crop> = Vec::with_capacity(depths.len() * views);
         for (k, depth) in depths.iter().enumerate() {
             let centre = hand.palm_centre(&last[k]);
-            let frame_views: Result<Vec<Crop>, _> = std::iter::once(0.0)
-                .chain(turns.iter().copied())
-                .map(|extra| crop_turned(model, depth, camera, centre, extra))
-                .collect();
-            if let Ok(frame_views) = frame_views {
+            if let Ok(frame_views) = crop_views(model, depth, camera, centre, &extras) {
                 last_crops[k] = Some(frame_views[0].clone());
                 crops.extend(frame_views);
                 moved.push(k);

@@ -195,6 +195,9 @@ fn turned_views_of_each_recentred_crop_join_the_mean() {
                 handtree_model::inference::crop_turned(model, depth, &camera, at, d.to_radians()).unwrap()
             })
             .collect();
+        let radians = [0.0f64, -25.0, 15.0].map(|d: f64| d.to_radians());
+        let once = handtree_model::inference::crop_views(model, depth, &camera, at, &radians).unwrap();
+        assert_eq!(once, crops, "the views of one fill and one arm search are the crops made apart");
         let rolls: Vec<f64> = crops.iter().map(|c| c.transform().roll()).collect();
         let turned_by = |k: usize| rolls[k] - rolls[0];
         let pixel_turn = |d: f64| crops[0].transform().roll_for_pixel_turn(d.to_radians());
