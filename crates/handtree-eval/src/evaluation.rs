@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 use handtree_core::dataset::NYU_PAPER_11;
-use handtree_core::{Dataset, EvalJoint, JointLayout};
+use handtree_core::{CameraIntrinsics, Dataset, EvalJoint, JointLayout};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -216,9 +216,24 @@ impl Evaluation {
     }
 }
 
-/// Reads the ground truth and every prediction (in parallel) and scores them.
+/// Reads the ground truth and every prediction (in parallel) and scores them, the uvd files
+/// turned into mm with the camera the field's scripts use for `dataset`
+/// ([`Dataset::eval_camera`]).
 pub fn evaluate(
     dataset: Dataset,
+    ground_truth: &Path,
+    predictions: &[Prediction],
+    subset: JointSubset,
+) -> Result<Evaluation, EvalError> {
+    evaluate_in(dataset, dataset.eval_camera(), ground_truth, predictions, subset)
+}
+
+/// [`evaluate`] for uvd files of another camera (`camera`: pixels, with the depth in mm), as
+/// `handtree predict --camera` writes them for a user's own sensor; `dataset` names the
+/// joints. The sign of `fy` does not change a distance.
+pub fn evaluate_in(
+    dataset: Dataset,
+    camera: CameraIntrinsics,
     ground_truth: &Path,
     predictions: &[Prediction],
     subset: JointSubset,
@@ -244,7 +259,6 @@ pub fn evaluate(
             });
         }
     }
-    let camera = dataset.eval_camera();
     let gt_xyz = to_xyz(&gt, &camera);
     let thresholds = default_thresholds();
     let methods = predictions
@@ -283,5 +297,39 @@ mod tests {
         assert_eq!(n("my_method.txt"), "my_method");
         assert_eq!(Prediction::from_arg("Ours=a/b.txt").name, "Ours");
         assert_eq!(Prediction::from_arg("a/b.txt").path, PathBuf::from("a/b.txt"));
+    }
+
+    /// Result files in a user's camera are turned into mm with that camera: a prediction 10 mm
+    /// off every joint along x scores 10 mm there, and otherwise through NYU's camera.
+    #[test]
+    fn uvd_files_of_another_camera_are_scored_in_its_mm() {
+        let camera = CameraIntrinsics { fx: 383.0, fy: -383.0, cx: 318.0, cy: 242.0 };
+        let dir = tempfile::tempdir().unwrap();
+        let line = |shift_mm: f64, frame: usize| {
+            (0..21)
+                .map(|j| {
+                    let xyz = [
+                        -40.0 + 4.0 * j as f64 + shift_mm,
+                        25.0 - 3.0 * frame as f64,
+                        480.0 + 2.0 * j as f64,
+                    ];
+                    let [u, v, d] = camera.xyz_to_uvd(xyz);
+                    format!("{u:.4} {v:.4} {d:.4}")
+                })
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        let write = |name: &str, shift: f64| {
+            let path = dir.path().join(name);
+            std::fs::write(&path, (0..4).map(|f| line(shift, f) + "\n").collect::<String>()).unwrap();
+            path
+        };
+        let (gt, pred) = (write("gt.txt", 0.0), write("pred.txt", 10.0));
+        let preds = [Prediction { name: "off".into(), path: pred }];
+        let mean = |e: Evaluation| e.methods[0].mean_error_mm;
+        let ours = mean(evaluate_in(Dataset::Synth, camera, &gt, &preds, JointSubset::All).unwrap());
+        assert!((ours - 10.0).abs() < 1e-3, "{ours}");
+        let nyu = mean(evaluate(Dataset::Synth, &gt, &preds, JointSubset::All).unwrap());
+        assert!((nyu - 10.0 * 383.0 / CameraIntrinsics::NYU.fx).abs() < 0.05, "{nyu}");
     }
 }

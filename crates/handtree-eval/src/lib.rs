@@ -11,7 +11,7 @@ pub mod report;
 pub mod result_file;
 
 pub use evaluation::{
-    EvalError, Evaluation, JointSubset, MethodScore, Prediction, evaluate, method_name_from_path,
+    EvalError, Evaluation, JointSubset, MethodScore, Prediction, evaluate, evaluate_in, method_name_from_path,
 };
 pub use metrics::{JointErrors, default_thresholds, success_rate};
 pub use real_frames::{RealFrames, RealFramesError, RealScore};

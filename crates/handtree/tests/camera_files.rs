@@ -49,6 +49,42 @@ fn a_cameras_16_bit_frames_run_through_predict_and_live() {
     let lines = std::fs::read_to_string(out.join("predictions_uvd.txt")).unwrap();
     assert_eq!(lines.lines().count(), 8);
     assert!(lines.lines().all(|l| l.split_whitespace().count() == 63), "canonical21");
+    // eval scores them in the camera's mm (`--camera`), against the labels in its uvd.
+    let scored = |extra: &[&str]| {
+        let preds = out.join("predictions_uvd.txt");
+        let (labels, to) = (test.join("labels_uvd.txt"), dir.path().join("eval"));
+        let mut args = vec!["eval", "--dataset", "synth", "--gt", s(&labels), "--pred"];
+        args.extend([s(&preds), "--out", s(&to)]);
+        args.extend_from_slice(extra);
+        handtree(&args)
+    };
+    let mean_of = |o: &std::process::Output| -> f64 {
+        let text = String::from_utf8_lossy(&o.stdout).to_string();
+        let row =
+            text.lines().find(|l| l.starts_with("predictions_uvd ")).unwrap_or_else(|| panic!("{text}"));
+        row.split_whitespace().nth(1).unwrap().parse().unwrap()
+    };
+    let (theirs, nyus) = (scored(&["--camera", s(&camera)]), scored(&[]));
+    ok(&theirs);
+    assert!(String::from_utf8_lossy(&theirs.stdout).contains("uvd in "), "the camera is named");
+    // The mean 3D distance in the camera's mm, computed here from the two files.
+    let sr300 =
+        handtree_core::CameraIntrinsics { fx: 475.065948, fy: -475.065857, cx: 315.944855, cy: 245.287079 };
+    let xyz = |path: &Path| -> Vec<[f64; 3]> {
+        let v: Vec<f64> =
+            std::fs::read_to_string(path).unwrap().split_whitespace().map(|t| t.parse().unwrap()).collect();
+        v.chunks_exact(3).map(|p| sr300.uvd_to_xyz([p[0], p[1], p[2]])).collect()
+    };
+    let (p, g) = (xyz(&out.join("predictions_uvd.txt")), xyz(&test.join("labels_uvd.txt")));
+    let want =
+        p.iter().zip(&g).map(|(a, b)| (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()).sum::<f64>()
+            / p.len() as f64;
+    let (theirs, nyus) = (mean_of(&theirs), mean_of(&nyus));
+    assert!((theirs - want).abs() < 2e-3, "scored {theirs} mm, the files' distance {want}");
+    assert!((nyus - want).abs() > 0.01, "NYU's camera gave the camera's mm: {nyus}");
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "fx = 'wide'\n").unwrap();
+    common::refused(&scored(&["--camera", s(&bad)]), &["bad.toml"]);
     // The same camera written as its intrinsics usually are, y down (positive fy): the same
     // predictions (the networks work y up; uvd does not depend on it). Before, y flipped.
     let y_down = dir.path().join("y_down.toml");

@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use handtree_core::Dataset;
-use handtree_eval::{JointSubset, Prediction, evaluate};
+use handtree_data::Sensor;
+use handtree_eval::{JointSubset, Prediction, evaluate, evaluate_in};
 
 use crate::commands::centres::CentreArgs;
 use crate::commands::device::DeviceArg;
@@ -45,6 +46,11 @@ pub struct EvalArgs {
     /// the given methods stand in the field's table.
     #[arg(long, requires = "preds")]
     with_published: bool,
+    /// The camera the --gt and --pred files' uvd are in, where it is not --dataset's: a camera
+    /// file as `predict --camera` takes (fx, fy, cx, cy in pixels); its intrinsics turn uvd into
+    /// mm. --dataset still names the joints (`synth`: the canonical 21).
+    #[arg(long, requires_all = ["gt", "preds"], conflicts_with_all = ["model", "with_published"])]
+    camera: Option<PathBuf>,
     /// Joints to score: all, or paper11 (the paper's 11 NYU joints).
     #[arg(long, default_value = "all")]
     joints: JointSubset,
@@ -99,7 +105,21 @@ pub fn run(args: EvalArgs) -> Result<()> {
         }
         given
     };
-    let eval = evaluate(dataset, &gt, &preds, args.joints)?;
+    let eval = match &args.camera {
+        Some(file) => {
+            let camera = Sensor::read(file)?.camera();
+            println!(
+                "uvd in {}: fx {} fy {} cx {} cy {}",
+                file.display(),
+                camera.fx,
+                camera.fy,
+                camera.cx,
+                camera.cy
+            );
+            evaluate_in(dataset, camera, &gt, &preds, args.joints)?
+        }
+        None => evaluate(dataset, &gt, &preds, args.joints)?,
+    };
     print!("{}", eval.table());
     let out = args.out.unwrap_or_else(|| PathBuf::from("out").join(format!("eval-{dataset}")));
     let written = eval.write_report(&out)?;
