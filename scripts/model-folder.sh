@@ -1,6 +1,6 @@
 # Sourced (from the repository root) by the scripts that assemble a model folder
-# (train-shipped-model.sh, retrain-shipped-centre.sh, retrain-shipped-pose.sh). `$HANDTREE` is the
-# handtree binary.
+# (train-shipped-model.sh, retrain-shipped-centre.sh, retrain-shipped-pose.sh,
+# assemble-shipped-model.sh). `$HANDTREE` is the handtree binary.
 #
 # `rescore_report TMP OUT DEST`: scores the held-out set of the folder being assembled in TMP as
 # the shipped engine runs it (`eval --model TMP --engine onnxruntime-int8`, its report in OUT)
@@ -31,4 +31,18 @@ put_in_place() {
   rm -rf "$dest"
   mv "$tmp" "$dest"
   du -sh "$dest"
+}
+# `with_test_time_ends SRC DEST`: writes the run configuration SRC to DEST with the folder's
+# test-time choice among the places within the blobs (`ends = 2` under `[centre.score]`; leg 5 of
+# docs/model.md): the runs train their hand score on blob centres alone (ends = 0, left out of
+# their files).
+with_test_time_ends() {
+  python3 - "$1" "$2" <<'PY'
+import sys
+text = open(sys.argv[1]).read()
+at = text.index("[centre.score]\n") + len("[centre.score]\n")
+assert "\nends = " not in text[at:text.index("[centre.fine]")], "the run's config names ends"
+text = text[:at] + text[at:].replace("candidates = 4\n", "candidates = 4\nends = 2\n", 1)
+open(sys.argv[2], "w").write(text)
+PY
 }

@@ -49,13 +49,6 @@ for f in model.safetensors palm_template.json model_int8.onnx metrics.jsonl; do
   cp "$RUN/$f" "$tmp/"
 done
 # The run's configuration, with the folder's test-time choice among the places within the blobs.
-python3 - "$RUN/config.toml" "$tmp/config.toml" <<'PY'
-import sys
-text = open(sys.argv[1]).read()
-at = text.index("[centre.score]\n") + len("[centre.score]\n")
-assert "\nends = " not in text[at:text.index("[centre.fine]")], "the run's config names ends"
-text = text[:at] + text[at:].replace("candidates = 4\n", "candidates = 4\nends = 2\n", 1)
-open(sys.argv[2], "w").write(text)
-PY
+with_test_time_ends "$RUN/config.toml" "$tmp/config.toml"
 rescore_report "$tmp" out/retrain-shipped-pose "$DEST"
 put_in_place "$tmp" "$DEST"
