@@ -394,5 +394,10 @@ fn synth_writes_scenes_and_sensor_models_and_refuses_bad_settings() {
     refused(&o, &["shape.wrist_deg.flexion must lie within 0-90 degrees, got 120"]);
     let o = handtree(&["synth", "--set", "scene.bdy=1", "--out", bad.to_str().unwrap()]);
     refused(&o, &["--set scene.bdy=1"]);
+    // A layout's camera is the dataset's: a camera setting would be ignored, so it is refused.
+    for set in ["camera.fx=383.0", "width=320"] {
+        let o = handtree(&["synth", "--test", "2", "--set", set, "--out", bad.to_str().unwrap()]);
+        refused(&o, &[&format!("--set {set}"), "--sensor NAME --camera-files"]);
+    }
     assert!(!bad.exists(), "nothing is written on bad input");
 }

@@ -138,7 +138,21 @@ pub fn run(args: SynthArgs) -> Result<()> {
         (true, [one]) => Some(one.depth_unit_mm()),
         (true, _) => bail!("--camera-files writes one camera's files: give one --sensor"),
     };
-    // A camera's files are seen through its own camera; a layout's through the dataset's.
+    // A camera's files are seen through its own camera; a layout's through the dataset's, which
+    // a setting of the camera or the frame size would not change: refused, not ignored.
+    if camera_unit.is_none() {
+        let key = |set: &String| set.split('=').next().unwrap_or_default().trim().to_string();
+        if let Some(set) = args.sets.iter().find(|set| {
+            let k = key(set);
+            k == "camera" || k.starts_with("camera.") || k == "width" || k == "height"
+        }) {
+            bail!(
+                "--set {set}: the {} layout's frames are seen through {}'s camera and size; a camera of its own: --sensor NAME --camera-files",
+                args.layout,
+                if args.layout == Dataset::Synth { Dataset::Nyu } else { args.layout }
+            );
+        }
+    }
     let config = if camera_unit.is_some() { base.clone() } else { layouts::config_for(args.layout, &base) };
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
     let json = serde_json::to_string_pretty(
