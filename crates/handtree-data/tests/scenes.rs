@@ -331,3 +331,46 @@ fn places_within_the_blobs_find_hands_their_centres_miss() {
         "within 60 mm: four blobs and two places {with_ends}, eight blobs {eight}"
     );
 }
+
+/// `sensor_models_share` splits a stream between the camera models and the default effects:
+/// each frame is the one the models alone or the effects alone would give, both kinds occur at
+/// an even share, a share of 0 is the effects' stream and a share of 1 the models'.
+#[test]
+fn a_share_of_the_frames_goes_through_the_sensor_models() {
+    let models = vec![SensorModel::KinectV1, SensorModel::TimeOfFlight];
+    let effects = SynthConfig::realistic();
+    let through = SynthConfig { sensor_models: models.clone(), ..effects.clone() };
+    let depths = |config: SynthConfig| -> Vec<Vec<f32>> {
+        let mut s = Synthesizer::new(config);
+        (0..24u64)
+            .map(|i| {
+                s.generate(5, i);
+                s.depth().pixels().to_vec()
+            })
+            .collect()
+    };
+    let (plain, modelled) = (depths(effects.clone()), depths(through.clone()));
+    let shared = |share: f64| depths(SynthConfig { sensor_models_share: share, ..through.clone() });
+    assert_eq!(shared(0.0), plain, "a share of 0: the effects alone");
+    assert_eq!(shared(1.0), modelled, "a share of 1: the models alone");
+    let half = shared(0.5);
+    let (mut by_models, mut by_effects) = (0, 0);
+    for (i, frame) in half.iter().enumerate() {
+        assert_ne!(plain[i], modelled[i], "frame {i}: the two streams differ");
+        match (*frame == plain[i], *frame == modelled[i]) {
+            (true, false) => by_effects += 1,
+            (false, true) => by_models += 1,
+            _ => panic!("frame {i} is neither stream's"),
+        }
+    }
+    assert!(by_models >= 6 && by_effects >= 6, "{by_models} through the models, {by_effects} not");
+    // Out of range, or with no models to share with: refused by name.
+    for (bad, needle) in
+        [(1.5, "sensor_models_share must be a share in [0, 1], got 1.5"), (f64::NAN, "got NaN")]
+    {
+        let err = SynthConfig { sensor_models_share: bad, ..through.clone() }.validate().unwrap_err();
+        assert!(err.contains(needle), "{err}");
+    }
+    let err = SynthConfig { sensor_models_share: 0.5, ..effects }.validate().unwrap_err();
+    assert!(err.contains("needs sensor_models"), "{err}");
+}

@@ -61,6 +61,11 @@ pub struct SynthConfig {
     /// of files when empty, as before the models.)
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub sensor_models: Vec<SensorModel>,
+    /// The share of samples (0-1) seen through `sensor_models`; the others get the `sensor`
+    /// effects, so that a stream can add the camera models to the effects earlier runs trained
+    /// on. 1 (the default, left out of files): every sample, as before the setting.
+    #[serde(skip_serializing_if = "is_one")]
+    pub sensor_models_share: f64,
     /// How consecutive samples relate: independent draws, or one hand moving smoothly.
     /// (Left out of files when independent, so that older configurations read and compare
     /// unchanged.)
@@ -159,6 +164,10 @@ pub enum Motion {
     },
 }
 
+fn is_one(share: &f64) -> bool {
+    *share == 1.0
+}
+
 impl Default for SynthConfig {
     /// NYU's camera and image size, hands 550-900 mm away, Kinect-like sensor effects.
     fn default() -> Self {
@@ -174,6 +183,7 @@ impl Default for SynthConfig {
             image_fraction: 0.6,
             sensor: SensorEffects::default(),
             sensor_models: Vec::new(),
+            sensor_models_share: 1.0,
             motion: Motion::Independent,
             scene: SceneConfig::HAND_ONLY,
             chirality: Chirality::Right,
@@ -213,6 +223,13 @@ impl SynthConfig {
         self.view.validate()?;
         self.shape.wrist_deg.validate()?;
         self.surface.validate()?;
+        let share = self.sensor_models_share;
+        if !(0.0..=1.0).contains(&share) {
+            return Err(format!("sensor_models_share must be a share in [0, 1], got {share}"));
+        }
+        if share < 1.0 && self.sensor_models.is_empty() {
+            return Err(format!("sensor_models_share = {share} needs sensor_models to share with"));
+        }
         let [lo, hi] = self.distance_mm;
         if !(lo.is_finite() && hi.is_finite() && lo >= 100.0 && lo <= hi) {
             return Err(format!(
@@ -264,6 +281,8 @@ const SEQUENCE_SENSOR: u64 = 0x5E9_0000_0000_5E45;
 /// Seed salt of the scene around the hand (its own stream, so that a hand-only stream draws
 /// exactly what it drew before scenes existed).
 const SCENE: u64 = 0x5CE_0000_0000_0E0E;
+/// The stream index of a sample's choice between `sensor_models` and the `sensor` effects.
+const SENSOR_SHARE: u64 = 0x5E5_0000_0000_5A4E;
 
 /// The Catmull-Rom spline through p0..p3 at t in [0, 1] between p1 and p2.
 fn catmull_rom(p: [f64; 4], t: f64) -> f64 {
@@ -506,6 +525,14 @@ impl Synthesizer {
                 self.renderer.apply_sensor(&fx, rng);
             }
             [] => {}
+            // Drawn apart from `rng` (a generator seeded from its state), so that each sample is
+            // the one the effects alone or the models alone would give.
+            _ if self.config.sensor_models_share < 1.0
+                && Rng::stream(rng.state()[0], SENSOR_SHARE).unit() >= self.config.sensor_models_share =>
+            {
+                let fx = self.config.sensor;
+                self.renderer.apply_sensor(&fx, rng);
+            }
             [model] => self.renderer.apply_model(*model, rng),
             models => {
                 let model = models[rng.below(models.len())];
