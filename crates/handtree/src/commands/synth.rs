@@ -43,8 +43,9 @@ pub struct SynthArgs {
     scene: SceneChoice,
     /// Depth cameras as models: `kinect_v1` (structured light, NYU's camera), `time_of_flight`
     /// (Azure Kinect class), `coded_light` (RealSense SR300/SR305, HANDS2017's camera, 1/8 mm
-    /// units), `active_stereo` (RealSense D4xx). One: its error pattern and its camera; several:
-    /// one drawn per frame, NYU's camera. Default: the Kinect-like effects of earlier versions.
+    /// units), `active_stereo` (RealSense D4xx). Several: one drawn per frame. Each frame takes the
+    /// model's error pattern; the camera is the model's own with --camera-files, else the
+    /// layout's (NYU's for `synth`). Default: the Kinect-like effects of earlier versions.
     #[arg(long, num_args = 1.., conflicts_with = "exact")]
     sensor: Vec<handtree_data::SensorModel>,
     /// Write each split as the one --sensor's software exports frames: 16-bit grey PNGs
