@@ -6,6 +6,17 @@
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
+/// The KEY of one `KEY=VALUE` (trimmed), as [`with_overrides`] reads it; `None` where there is
+/// no `=`.
+pub fn set_key(set: &str) -> Option<&str> {
+    split_set(set).map(|(key, _)| key)
+}
+
+/// One `KEY=VALUE` as its trimmed KEY and its VALUE's text.
+fn split_set(set: &str) -> Option<(&str, &str)> {
+    set.split_once('=').map(|(key, text)| (key.trim(), text))
+}
+
 /// `config` with every `KEY=VALUE` of `sets` applied in order. A key the configuration does not
 /// have, or a value of the wrong type, is an error naming the `--set` (the configuration's
 /// tables deny unknown fields, so a misspelt key fails here).
@@ -14,8 +25,8 @@ pub fn with_overrides<T: Serialize + DeserializeOwned>(config: &T, sets: &[Strin
     let mut table =
         toml::Table::try_from(config).map_err(|e| format!("the configuration does not serialise: {e}"))?;
     for set in sets {
-        let (key, text) = set.split_once('=').ok_or_else(|| bad(set, "expected KEY=VALUE"))?;
-        let path: Vec<&str> = key.trim().split('.').collect();
+        let (key, text) = split_set(set).ok_or_else(|| bad(set, "expected KEY=VALUE"))?;
+        let path: Vec<&str> = key.split('.').collect();
         if path.iter().any(|k| k.is_empty()) {
             return Err(bad(set, "empty key"));
         }

@@ -142,11 +142,11 @@ pub fn run(args: SynthArgs) -> Result<()> {
     // A camera's files are seen through its own camera; a layout's through the dataset's, which
     // a setting of the camera or the frame size would not change: refused, not ignored.
     if camera_unit.is_none() {
-        let key = |set: &String| set.split('=').next().unwrap_or_default().trim().to_string();
-        if let Some(set) = args.sets.iter().find(|set| {
-            let k = key(set);
-            k == "camera" || k.starts_with("camera.") || k == "width" || k == "height"
-        }) {
+        let sets_camera = |set: &&String| {
+            handtree_data::overrides::set_key(set)
+                .is_some_and(|k| k == "camera" || k.starts_with("camera.") || k == "width" || k == "height")
+        };
+        if let Some(set) = args.sets.iter().find(sets_camera) {
             bail!(
                 "--set {set}: the {} layout's frames are seen through {}'s camera and size; a camera of its own: --sensor NAME --camera-files",
                 args.layout,
